@@ -1,0 +1,30 @@
+from setuptools import find_packages, setup
+
+package_name = 'sea_agent'
+
+setup(
+    name=package_name,
+    version='0.1.0',
+    packages=find_packages(exclude=['test']),
+    data_files=[
+        ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
+        ('share/' + package_name, ['package.xml']),
+        # The parameter files live at the workspace root (config/); each package
+        # installs its own so that `ros2 run` finds them from any directory.
+        ('share/' + package_name + '/config', ['../../config/agent.yaml']),
+    ],
+    install_requires=['setuptools'],
+    zip_safe=True,
+    maintainer='SEA RL maintainers',
+    maintainer_email='maintainers@sea-rl.org',
+    description='TorchRL PPO agent that learns SEA force tracking through the graph; evaluation, PID baseline and analysis.',
+    license='Apache-2.0',
+    entry_points={
+        'console_scripts': [
+            'trainer = sea_agent.trainer_node:main',
+            'evaluate = sea_agent.evaluate_node:main',
+            'pid = sea_agent.pid_node:main',
+            'analyze = sea_agent.analyze:main',
+        ],
+    },
+)

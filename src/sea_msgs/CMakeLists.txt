@@ -1,0 +1,21 @@
+cmake_minimum_required(VERSION 3.8)
+project(sea_msgs)
+
+find_package(ament_cmake REQUIRED)
+find_package(rosidl_default_generators REQUIRED)
+find_package(builtin_interfaces REQUIRED)
+find_package(std_msgs REQUIRED)
+
+rosidl_generate_interfaces(${PROJECT_NAME}
+  "msg/ForceStamped.msg"
+  "msg/JointDerivatives.msg"
+  "msg/CurrentCommand.msg"
+  "msg/SafetyStatus.msg"
+  "msg/EpisodeEvent.msg"
+  "msg/PlantTruth.msg"
+  "srv/Rearm.srv"
+  DEPENDENCIES builtin_interfaces std_msgs
+)
+
+ament_export_dependencies(rosidl_default_runtime)
+ament_package()
