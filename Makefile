@@ -1,0 +1,32 @@
+# The two commands of the README: `make train` and `make test`. Both set everything up first.
+SHELL := /bin/bash
+ARGS ?=
+PYTEST_ARGS ?=
+SETUP := bash tools/bootstrap.sh
+ENV := source install/setup.bash
+
+.PHONY: setup train test test-unit stand bench lint clean
+
+setup:
+	@$(SETUP)
+
+train: setup
+	@$(ENV) && exec python -m sea_agent.bringup train $(ARGS)
+
+test: setup
+	@$(ENV) && exec python -m pytest $(PYTEST_ARGS)
+
+test-unit: setup
+	@$(ENV) && exec python -m pytest -m "not graph" $(PYTEST_ARGS)
+
+stand: setup
+	@$(ENV) && exec python -m sea_agent.bringup stand $(ARGS)
+
+bench: setup
+	@$(ENV) && exec python bench/run_all.py $(ARGS)
+
+lint: setup
+	@$(ENV) && ruff check .
+
+clean:
+	rm -rf build install log

@@ -1,0 +1,140 @@
+"""Test isolation for the whole workspace: a DDS domain of its own per run, localhost only."""
+
+import os
+import random
+
+import pytest
+
+# Chosen before any test imports rclpy: every process a test starts inherits them,
+# so two runs on one machine never see each other's topics.
+os.environ.setdefault("ROS_DOMAIN_ID", str(random.SystemRandom().randint(1, 100)))
+os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+os.environ.setdefault("RMW_IMPLEMENTATION", "rmw_fastrtps_cpp")
+# Hypothesis writes its example database under the test folder; keep it out of the tree.
+os.environ.setdefault("HYPOTHESIS_STORAGE_DIRECTORY", "/tmp/sea-hypothesis")
+
+
+@pytest.fixture(scope="session")
+def ros_domain_id() -> int:
+    return int(os.environ["ROS_DOMAIN_ID"])
+
+
+# ---- helpers for graph tests: real node processes, a test-side node ----------
+import signal  # noqa: E402
+import subprocess  # noqa: E402
+import threading  # noqa: E402
+import time  # noqa: E402
+from collections.abc import Callable, Iterator  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+WORKSPACE = Path(__file__).resolve().parent
+
+
+def ros_executable(package: str, executable: str) -> Path:
+    """Path of an installed executable, as `ros2 run PACKAGE EXECUTABLE` would find it."""
+    for prefix in os.environ.get("AMENT_PREFIX_PATH", "").split(os.pathsep):
+        candidate = Path(prefix) / "lib" / package / executable
+        if candidate.is_file():
+            return candidate
+    raise FileNotFoundError(f"{package}/{executable} not installed: run `make test` (it builds first)")
+
+
+def wait_for(predicate: Callable[[], object], timeout_s: float, what: str, poll_s: float = 0.01) -> object:
+    """Poll until predicate() is truthy; fail the test naming `what` on timeout."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        value = predicate()
+        if value:
+            return value
+        time.sleep(poll_s)
+    pytest.fail(f"timed out after {timeout_s} s waiting for {what}")
+
+
+class NodeProcess:
+    """One node in a process of its own, output to a log file, in its own session."""
+
+    def __init__(self, name: str, argv: list[str], log_path: Path, env: dict[str, str] | None = None):
+        self.name = name
+        self.argv = argv
+        self.log_path = log_path
+        self._log = open(log_path, "wb")  # noqa: SIM115 - closed in stop()
+        self.proc = subprocess.Popen(
+            argv, stdout=self._log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+            env=env or os.environ.copy(), start_new_session=True,
+        )
+
+    @property
+    def pid(self) -> int:
+        return self.proc.pid
+
+    def alive(self) -> bool:
+        return self.proc.poll() is None
+
+    def output(self) -> str:
+        self._log.flush()
+        return self.log_path.read_text(errors="replace")
+
+    def send(self, sig: int) -> None:
+        if self.alive():
+            self.proc.send_signal(sig)
+
+    def stop(self, timeout_s: float = 10.0) -> int:
+        """SIGINT, then SIGKILL after timeout_s; returns the exit code."""
+        if self.alive():
+            self.proc.send_signal(signal.SIGINT)
+            try:
+                self.proc.wait(timeout_s)
+            except subprocess.TimeoutExpired:
+                os.killpg(self.proc.pid, signal.SIGKILL)
+                self.proc.wait(5)
+        self._log.close()
+        return self.proc.returncode
+
+
+@pytest.fixture
+def launch(tmp_path: Path) -> Iterator[Callable[..., NodeProcess]]:
+    """Factory: launch(package, executable, *args, params_file=..., params={...}) -> NodeProcess."""
+    started: list[NodeProcess] = []
+
+    def _launch(package: str, executable: str, *args: str, params_file: str | Path | None = None,
+                params: dict[str, object] | None = None, name: str | None = None,
+                env: dict[str, str] | None = None) -> NodeProcess:
+        argv = [str(ros_executable(package, executable)), *args]
+        ros_args: list[str] = []
+        if params_file is not None:
+            ros_args += ["--params-file", str(params_file)]
+        for key, value in (params or {}).items():
+            text = str(value).lower() if isinstance(value, bool) else str(value)
+            ros_args += ["-p", f"{key}:={text}"]
+        if ros_args:
+            argv += ["--ros-args", *ros_args]
+        label = name or executable
+        node = NodeProcess(label, argv, tmp_path / f"{label}-{len(started)}.log", env)
+        started.append(node)
+        return node
+
+    yield _launch
+    for node in reversed(started):
+        node.stop()
+
+
+@pytest.fixture
+def ros_node() -> Iterator[object]:
+    """A test-side rclpy node spinning in a background thread (own context)."""
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    node = rclpy.create_node(f"test_probe_{os.getpid()}", context=context)
+    executor = SingleThreadedExecutor(context=context)
+    executor.add_node(node)
+    thread = threading.Thread(target=executor.spin, daemon=True)
+    thread.start()
+    try:
+        yield node
+    finally:
+        executor.shutdown()
+        node.destroy_node()
+        rclpy.try_shutdown(context=context)
+        thread.join(5)
