@@ -14,6 +14,9 @@ ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 VENV="$ROOT/.venv"
 REQ="$ROOT/requirements"
 cd "$ROOT"
+mkdir -p "$ROOT/log"
+exec 9>"$ROOT/log/.bootstrap.lock"
+flock 9
 
 say() { printf 'bootstrap: %s\n' "$*"; }
 die() { printf 'bootstrap: error: %s\n' "$*" >&2; exit 1; }
@@ -76,15 +79,18 @@ if [ "$MODE" = wheels ]; then
 else
   export PATH="$VENV/bin:$PATH" VIRTUAL_ENV="$VENV"
 fi
-SRC_HASH="$(find src config colcon.meta tools/venv_underlay.py -type f ! -path '*/__pycache__/*' ! -name '*.pyc' -print0 \
-  | sort -z | xargs -0 sha256sum | sha256sum | cut -c1-16)"
+# --symlink-install: Python sources and config files are linked, so only what changes the
+# build itself (manifests, setup files, interfaces, the list of config files) asks for a rebuild.
+SRC_HASH="$( { find src -type f \( -name package.xml -o -name setup.py -o -name setup.cfg -o -name CMakeLists.txt \
+      -o -name '*.msg' -o -name '*.srv' -o -path '*/resource/*' \) -print0 | sort -z | xargs -0 sha256sum;
+    ls config; sha256sum colcon.meta tools/venv_underlay.py; } | sha256sum | cut -c1-16)"
 BUILD_STAMP="$ROOT/install/.sea-build"
 if [ "$(cat "$BUILD_STAMP" 2>/dev/null || true)" != "$SRC_HASH-$WANT" ]; then
   T0=$(date +%s)
   say "colcon build"
   rm -f "$BUILD_STAMP"
   mkdir -p "$ROOT/log"
-  if ! "$VENV/bin/python" -m colcon build --base-paths src --event-handlers console_cohesion- summary+ \
+  if ! "$VENV/bin/python" -m colcon build --symlink-install --base-paths src --event-handlers console_cohesion- summary+ \
         >"$ROOT/log/.colcon-build.out" 2>&1 </dev/null; then
     tail -n 40 "$ROOT/log/.colcon-build.out" >&2 || true
     die "colcon build failed (full output: log/.colcon-build.out and log/latest_build/)"
