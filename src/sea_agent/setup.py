@@ -25,6 +25,7 @@ setup(
             'evaluate = sea_agent.evaluate_node:main',
             'pid = sea_agent.pid_node:main',
             'analyze = sea_agent.analyze:main',
+            'recorder = sea_agent.recorder_node:main',
         ],
     },
 )
