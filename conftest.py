@@ -30,7 +30,7 @@ from pathlib import Path  # noqa: E402
 WORKSPACE = Path(__file__).resolve().parent
 
 
-def ros_executable(package: str, executable: str) -> Path:
+def find_executable(package: str, executable: str) -> Path:
     """Path of an installed executable, as `ros2 run PACKAGE EXECUTABLE` would find it."""
     for prefix in os.environ.get("AMENT_PREFIX_PATH", "").split(os.pathsep):
         candidate = Path(prefix) / "lib" / package / executable
@@ -39,7 +39,7 @@ def ros_executable(package: str, executable: str) -> Path:
     raise FileNotFoundError(f"{package}/{executable} not installed: run `make test` (it builds first)")
 
 
-def wait_for(predicate: Callable[[], object], timeout_s: float, what: str, poll_s: float = 0.01) -> object:
+def wait_until(predicate: Callable[[], object], timeout_s: float, what: str, poll_s: float = 0.01) -> object:
     """Poll until predicate() is truthy; fail the test naming `what` on timeout."""
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
@@ -92,6 +92,18 @@ class NodeProcess:
 
 
 @pytest.fixture
+def wait_for() -> Callable[..., object]:
+    """wait_for(predicate, timeout_s, what): poll until truthy, else fail naming `what`."""
+    return wait_until
+
+
+@pytest.fixture(name="ros_executable")
+def ros_executable_fixture() -> Callable[[str, str], Path]:
+    """ros_executable(package, executable) -> installed path."""
+    return find_executable
+
+
+@pytest.fixture
 def launch(tmp_path: Path) -> Iterator[Callable[..., NodeProcess]]:
     """Factory: launch(package, executable, *args, params_file=..., params={...}) -> NodeProcess."""
     started: list[NodeProcess] = []
@@ -99,7 +111,7 @@ def launch(tmp_path: Path) -> Iterator[Callable[..., NodeProcess]]:
     def _launch(package: str, executable: str, *args: str, params_file: str | Path | None = None,
                 params: dict[str, object] | None = None, name: str | None = None,
                 env: dict[str, str] | None = None) -> NodeProcess:
-        argv = [str(ros_executable(package, executable)), *args]
+        argv = [str(find_executable(package, executable)), *args]
         ros_args: list[str] = []
         if params_file is not None:
             ros_args += ["--params-file", str(params_file)]

@@ -98,3 +98,14 @@ if [ "$(cat "$BUILD_STAMP" 2>/dev/null || true)" != "$SRC_HASH-$WANT" ]; then
   echo "$SRC_HASH-$WANT" >"$BUILD_STAMP"
   say "built in $(( $(date +%s) - T0 )) s; in a new shell: source install/setup.bash"
 fi
+
+# ---- the `ros2` verbs on a wheel install ---------------------------------------
+# The wheels ship no ros2cli: install our stand-in, and only where no real `ros2` exists.
+if [ "$MODE" = wheels ] && [ ! -e "$VENV/bin/ros2" ]; then
+  cat >"$VENV/bin/ros2" <<SHIM
+#!/usr/bin/env bash
+# sea-ros2-shim: the ros2 verbs this project uses, for installs without ros2cli (see docs/cli.md).
+exec "$VENV/bin/python" -m sea_agent.ros2cli "\$@"
+SHIM
+  chmod +x "$VENV/bin/ros2"
+fi
