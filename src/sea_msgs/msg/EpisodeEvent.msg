@@ -1,9 +1,12 @@
-# An episode's start, pause, resume or end, with its summary at the end.
+# An episode's start, pause, resume or end (tracking summary), and the update on its batch
+# (learner metrics). The update of episode k runs while episode k+1 is collected, so its
+# EVENT_UPDATE comes after episode k+1's EVENT_START.
 uint8 EVENT_START=0      # episode started
 uint8 EVENT_END=1        # episode finished (terminated or truncated); summary fields filled
 uint8 EVENT_PAUSE=2      # safety took over (SHUTOFF, ESTOP, STALE): episode no longer counted
 uint8 EVENT_RESUME=3     # supervisor re-armed: learning continues
 uint8 EVENT_ABORT=4      # episode dropped (not used for learning)
+uint8 EVENT_UPDATE=5     # the PPO update on this episode's batch finished: learner fields filled
 
 std_msgs/Header header
 string run_id                 # run folder name
