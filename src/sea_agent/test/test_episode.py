@@ -1,0 +1,91 @@
+"""EpisodeController: episode boundaries, pauses on safety take-over, resume after re-arm."""
+
+from hypothesis import given
+from hypothesis import strategies as st
+
+from sea_agent.episode import EpisodeController, Outcome, Phase
+from sea_msgs.msg import SafetyStatus as S
+
+
+def run_ticks(ctrl: EpisodeController, n: int):
+    return [ctrl.on_tick() for _ in range(n)]
+
+
+def test_nothing_happens_until_armed() -> None:
+    ctrl = EpisodeController(steps_per_episode=5)
+    assert not any(d.act for d in run_ticks(ctrl, 10))
+    assert ctrl.phase is Phase.WAITING
+
+
+def test_back_to_back_episodes_share_the_boundary_tick() -> None:
+    ctrl = EpisodeController(steps_per_episode=5, episodes=2)
+    ctrl.on_safety_state(S.STATE_ARMED)
+    decisions = run_ticks(ctrl, 12)
+    assert decisions[0].start and decisions[0].act
+    assert sum(d.act for d in decisions[:5]) == 5
+    assert decisions[5].end is Outcome.TRUNCATED and decisions[5].start
+    assert decisions[10].end is Outcome.TRUNCATED and not decisions[10].act
+    assert ctrl.phase is Phase.DONE and ctrl.completed == 2
+    assert not decisions[11].act
+
+
+def test_settle_ticks_between_episodes() -> None:
+    ctrl = EpisodeController(steps_per_episode=3, settle_steps=2)
+    ctrl.on_safety_state(S.STATE_ARMED)
+    acts = [d.act for d in run_ticks(ctrl, 10)]
+    # settle(2) + run 3 + end/settle 2 + run 3
+    assert acts == [False, False, True, True, True, False, False, True, True, True]
+
+
+def test_shutoff_aborts_then_rearm_resumes_with_a_fresh_episode() -> None:
+    ctrl = EpisodeController(steps_per_episode=100)
+    ctrl.on_safety_state(S.STATE_ARMED)
+    run_ticks(ctrl, 10)
+    assert ctrl.on_safety_state(S.STATE_SHUTOFF) is Outcome.ABORTED
+    assert not any(d.act for d in run_ticks(ctrl, 5))
+    assert ctrl.on_safety_state(S.STATE_ARMED) is None
+    d = ctrl.on_tick()
+    assert d.resume and d.start and d.act
+    assert ctrl.completed == 0 and ctrl.aborted == 1
+
+
+def test_estop_terminates_and_counts_unless_configured_to_abort() -> None:
+    ctrl = EpisodeController(steps_per_episode=100)
+    ctrl.on_safety_state(S.STATE_ARMED)
+    run_ticks(ctrl, 3)
+    assert ctrl.on_safety_state(S.STATE_ESTOP) is Outcome.TERMINATED
+    ctrl = EpisodeController(steps_per_episode=100, learn_from_estop=False)
+    ctrl.on_safety_state(S.STATE_ARMED)
+    run_ticks(ctrl, 3)
+    assert ctrl.on_safety_state(S.STATE_ESTOP) is Outcome.ABORTED
+
+
+def test_boundary_override_does_not_pause() -> None:
+    ctrl = EpisodeController(steps_per_episode=100)
+    ctrl.on_safety_state(S.STATE_ARMED)
+    run_ticks(ctrl, 3)
+    assert ctrl.on_safety_state(S.STATE_BOUNDARY) is None
+    assert ctrl.on_tick().act
+
+
+STATES = st.sampled_from([S.STATE_ARMED, S.STATE_BOUNDARY, S.STATE_ESTOP, S.STATE_SHUTOFF, S.STATE_STALE,
+                          S.STATE_DISARMED])
+
+
+@given(st.lists(st.one_of(st.just("tick"), STATES), max_size=400), st.integers(2, 20))
+def test_never_acts_unless_supervisor_runs_and_episodes_have_bounded_length(events, steps) -> None:
+    ctrl = EpisodeController(steps_per_episode=steps)
+    state = S.STATE_DISARMED
+    run_length = 0
+    for event in events:
+        if event == "tick":
+            d = ctrl.on_tick()
+            if d.act:
+                assert state in (S.STATE_ARMED, S.STATE_BOUNDARY)
+            run_length = 1 if d.start else run_length + int(d.act)
+            assert run_length <= steps
+        else:
+            state = event
+            ctrl.on_safety_state(state)
+            if state not in (S.STATE_ARMED, S.STATE_BOUNDARY):
+                run_length = 0
