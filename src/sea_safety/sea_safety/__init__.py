@@ -1,1 +1,1 @@
-"""Safety supervisor: the only publisher of /current_cmd; saturation, learning boundary, e-stop, current clamp, staleness, remote shutoff."""
+"""Safety supervisor: the only publisher of /current_cmd, gating what the agent asks for."""

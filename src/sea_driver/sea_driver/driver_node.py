@@ -1,0 +1,288 @@
+"""The sea_driver node: LLC UDP protocol on one side, the 100 Hz sensor topics and /current_cmd on the other.
+
+Threads, and why: the state datagrams are received by a dedicated thread that blocks in
+``recv`` and publishes the three sensor topics straight from there. The receive path is what
+paces the whole graph in simulated time (sea_sim waits for the answer to each tick), so it
+must not queue behind the executor's wait set, timers or services; a blocking socket read
+releases the GIL, costs nothing while idle, and wakes within microseconds. The executor
+thread only runs the /current_cmd subscription (which sends the command datagram at once on
+the same socket) and the 1 Hz diagnostics timer. The two threads share ``DriverCore``, which
+holds one lock for the few microseconds each call takes.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import socket
+import sys
+import threading
+
+import rclpy
+from builtin_interfaces.msg import Time
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from rclpy.clock import Clock, ClockType
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.node import Node
+from sensor_msgs.msg import JointState
+
+from sea_driver.driver_core import DriverConfig, DriverCore, LatencyStats, TickSample
+from sea_driver.llc_protocol import CommandDatagram
+from sea_driver.node_params import ParameterError, ParamSpec, declare_parameters
+from sea_driver.qos import COMMAND_QOS, SENSOR_QOS
+from sea_msgs.msg import CurrentCommand, ForceStamped, JointDerivatives
+
+NODE_NAME = "sea_driver"
+# A datagram larger than this is oversized (counted malformed); the protocol's are 64 bytes.
+_RECV_BUFFER = 2048
+# How often the receive thread looks up from a silent socket to see whether it should stop [s].
+_RECV_POLL_S = 0.1
+
+PARAMS = [
+    ParamSpec("llc_host", "127.0.0.1", "Address of the LLC (or sea_sim) that receives command datagrams"),
+    ParamSpec("llc_port", 47200, "UDP port the LLC receives command datagrams on", low=1, high=65535),
+    ParamSpec("local_host", "127.0.0.1", "Local address the driver receives state datagrams on"),
+    ParamSpec("local_port", 47201, "UDP port the driver receives state datagrams on", low=1, high=65535),
+    ParamSpec("joint_name", "sea_joint", "Joint name in /joint_states"),
+    ParamSpec("cmd_timeout_s", 0.05, "Watchdog: zero current when the newest /current_cmd answers a state "
+              "older than this, in LLC time", unit="s", low=0.01, high=1.0),
+    ParamSpec("max_current_a", 1.5, "Commands beyond this are clamped before they go out", unit="A",
+              low=0.0, high=1.5),
+    ParamSpec("derivative_max_gap_s", 0.1, "Ticks further apart than this restart the Euler derivatives",
+              unit="s", low=0.01, high=10.0),
+    ParamSpec("rearm_retry_s", 0.1, "A re-arm rides on the commands until the LLC applied one, at most this "
+              "long in LLC time", unit="s", low=0.0, high=1.0),
+    ParamSpec("stamp_source", "auto", "Sensor stamps: auto (llc_time with use_sim_time, else ros_time), "
+              "llc_time (the LLC clock), ros_time (ROS time at arrival)",
+              choices=["auto", "llc_time", "ros_time"]),
+    ParamSpec("diagnostics_period_s", 1.0, "Period of /diagnostics, steady clock", unit="s",
+              low=0.1, high=60.0),
+    ParamSpec("link_timeout_s", 0.5, "No state datagram for this long (steady clock) reports the link down",
+              unit="s", low=0.01, high=60.0),
+    ParamSpec("executor", "single_threaded", "rclpy executor for the command path: single_threaded, or "
+              "events (rclpy.experimental.EventsExecutor)", choices=["single_threaded", "events"]),
+    ParamSpec("rx_thread_priority", 0, "SCHED_FIFO priority of the receive thread (0: normal scheduling; "
+              "needs CAP_SYS_NICE, falls back with a warning)", low=0, high=99),
+]
+
+
+def stamp_from_seconds(t_s: float) -> Time:
+    """A builtin_interfaces/Time from seconds (rounded to the nanosecond; negative clamps to 0)."""
+    ns = max(0, round(t_s * 1e9))
+    return Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
+
+
+class DriverNode(Node):
+    """Publishes the LLC's ticks, forwards /current_cmd, reports the link on /diagnostics."""
+
+    def __init__(self) -> None:
+        super().__init__(NODE_NAME)
+        p = declare_parameters(self, PARAMS)
+        self._params = p
+        self._core = DriverCore(DriverConfig(
+            cmd_timeout_s=p["cmd_timeout_s"], max_current_a=p["max_current_a"],
+            derivative_max_gap_s=p["derivative_max_gap_s"], rearm_retry_s=p["rearm_retry_s"],
+        ))
+        use_sim_time = bool(self.get_parameter("use_sim_time").value)
+        source = p["stamp_source"]
+        self._stamp_llc = source == "llc_time" or (source == "auto" and use_sim_time)
+        self._llc_address = (p["llc_host"], p["llc_port"])
+        self._window_latency = LatencyStats()
+        self._last_counters: dict[str, int] = {}
+
+        self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        try:
+            self._sock.bind((p["local_host"], p["local_port"]))
+        except OSError as exc:
+            self._sock.close()
+            raise ParameterError(
+                f"parameter 'local_port': cannot bind {p['local_host']}:{p['local_port']} ({exc.strerror})"
+            ) from exc
+        self._sock.settimeout(_RECV_POLL_S)
+
+        self._pub_joint = self.create_publisher(JointState, "/joint_states", SENSOR_QOS)
+        self._pub_force = self.create_publisher(ForceStamped, "/sea/force", SENSOR_QOS)
+        self._pub_deriv = self.create_publisher(JointDerivatives, "/sea/joint_derivatives", SENSOR_QOS)
+        self._pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
+        self.create_subscription(CurrentCommand, "/current_cmd", self.on_current_cmd, COMMAND_QOS)
+        # Diagnostics on the steady clock: they must keep coming when simulated time stands still.
+        self.create_timer(p["diagnostics_period_s"], self.on_diagnostics_timer,
+                          clock=Clock(clock_type=ClockType.STEADY_TIME))
+
+        # Messages reused by the receive thread (its own; publish() serializes at once).
+        self._msg_joint = JointState(name=[p["joint_name"]], position=[0.0], velocity=[0.0])
+        self._msg_force = ForceStamped()
+        self._msg_deriv = JointDerivatives()
+
+        self._stop = threading.Event()
+        self._rx_thread = threading.Thread(target=self._receive_loop, name="llc_rx", daemon=True)
+        self._rx_thread.start()
+        self.get_logger().info(
+            f"LLC at {p['llc_host']}:{p['llc_port']}, states on {p['local_host']}:{p['local_port']}, "
+            f"stamps from {'the LLC clock' if self._stamp_llc else 'ROS time at arrival'}, "
+            f"watchdog {p['cmd_timeout_s'] * 1e3:.0f} ms"
+        )
+
+    @property
+    def executor_kind(self) -> str:
+        return str(self._params["executor"])
+
+    # ---- receive path (own thread) -------------------------------------------------------------
+    def _receive_loop(self) -> None:
+        priority = self._params["rx_thread_priority"]
+        if priority > 0:
+            try:
+                os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+            except (PermissionError, OSError) as exc:
+                self.get_logger().warning(f"rx_thread_priority {priority}: SCHED_FIFO refused ({exc}); "
+                                          "running with normal scheduling")
+        buffer = bytearray(_RECV_BUFFER)
+        view = memoryview(buffer)
+        while not self._stop.is_set():
+            try:
+                n = self._sock.recv_into(buffer)
+            except TimeoutError:
+                continue
+            except OSError:
+                if self._stop.is_set():
+                    return
+                continue
+            # A datagram that fills the buffer was truncated by the kernel: its length still tells it apart.
+            result = self._core.on_state(bytes(view[:n]))
+            if result.tick is not None:
+                self._publish_tick(result.tick)
+            if result.command is not None:
+                self._send(result.command)
+
+    def _publish_tick(self, tick: TickSample) -> None:
+        stamp = stamp_from_seconds(tick.llc_time_s) if self._stamp_llc else self.get_clock().now().to_msg()
+        joint = self._msg_joint
+        joint.header.stamp = stamp
+        joint.position[0] = tick.q_rad
+        joint.velocity[0] = tick.q_dot_rad_s
+        force = self._msg_force
+        force.header.stamp = stamp
+        force.llc_seq = tick.seq
+        force.force_n = tick.force_n
+        deriv = self._msg_deriv
+        deriv.header.stamp = stamp
+        deriv.llc_seq = tick.seq
+        deriv.q_dot_rad_s = tick.q_dot_rad_s
+        deriv.q_ddot_rad_s2 = tick.q_ddot_rad_s2
+        self._pub_joint.publish(joint)
+        self._pub_force.publish(force)
+        self._pub_deriv.publish(deriv)
+
+    def _send(self, command: CommandDatagram) -> None:
+        try:
+            self._sock.sendto(command.pack(), self._llc_address)
+        except OSError as exc:
+            # The LLC being unreachable must not stop the receive path; it shows on /diagnostics.
+            self.get_logger().warning(f"command datagram not sent: {exc}", throttle_duration_sec=5.0)
+
+    # ---- command path (executor thread) ----------------------------------------------------------
+    def on_current_cmd(self, msg: CurrentCommand) -> None:
+        """Forward the supervisor's command as a datagram answering ``msg.llc_seq``."""
+        stop_rearm = msg.limit in (CurrentCommand.LIMIT_ESTOP, CurrentCommand.LIMIT_SHUTOFF)
+        command = self._core.on_command(msg.llc_seq, msg.current_a, msg.motor_enable, msg.llc_rearm,
+                                        stop_rearm=stop_rearm)
+        if command is not None:
+            self._send(command)
+
+    # ---- diagnostics (executor thread, steady clock) ---------------------------------------------
+    def on_diagnostics_timer(self) -> None:
+        snap = self._core.snapshot()
+        counters: dict[str, int] = snap["counters"]  # type: ignore[assignment]
+        latency: dict[str, float] = snap["latency"]  # type: ignore[assignment]
+        flags: dict[str, bool] = snap["flags"]  # type: ignore[assignment]
+        now = self._core.clock.monotonic()
+        last_arrival = snap["last_arrival_s"]
+        silent_s = now - last_arrival if isinstance(last_arrival, float) and math.isfinite(last_arrival) \
+            else math.inf
+        grew = [k for k in ("lost", "malformed", "late", "duplicates", "tick_overruns", "watchdog_zeros",
+                            "commands_stale", "commands_unknown", "commands_invalid")
+                if counters[k] > self._last_counters.get(k, 0)]
+        self._last_counters = dict(counters)
+
+        link = DiagnosticStatus(name=f"{NODE_NAME}: LLC link",
+                                hardware_id=f"llc {self._llc_address[0]}:{self._llc_address[1]}")
+        if silent_s > self._params["link_timeout_s"]:
+            link.level = DiagnosticStatus.ERROR
+            link.message = "no state datagrams" if math.isinf(silent_s) else \
+                f"no state datagram for {silent_s:.1f} s"
+        elif snap["watchdog_active"]:
+            link.level = DiagnosticStatus.WARN
+            link.message = "watchdog: no fresh /current_cmd, sending zero current"
+        elif grew:
+            link.level = DiagnosticStatus.WARN
+            link.message = "since last report: " + ", ".join(grew)
+        else:
+            link.level = DiagnosticStatus.OK
+            link.message = "ok"
+        link.values = [KeyValue(key=k, value=str(v)) for k, v in counters.items()]
+        link.values += [KeyValue(key=f"latency_{k}", value=f"{v:.3f}") for k, v in latency.items()]
+        link.values.append(KeyValue(key="watchdog_active", value=str(snap["watchdog_active"])))
+        link.values.append(KeyValue(key="rearm_pending", value=str(snap["rearm_pending"])))
+
+        llc = DiagnosticStatus(name=f"{NODE_NAME}: LLC status", hardware_id=link.hardware_id)
+        raised = [k for k in ("estop_latched", "llc_watchdog", "power_switch_off") if flags[k]]
+        if raised:
+            llc.level, llc.message = DiagnosticStatus.ERROR, ", ".join(raised)
+        elif flags["current_limit"]:
+            llc.level, llc.message = DiagnosticStatus.WARN, "current limit active"
+        else:
+            llc.level, llc.message = DiagnosticStatus.OK, "motor enabled" if flags["motor_enabled"] else \
+                "motor disabled"
+        llc.values = [KeyValue(key=k, value=str(v)) for k, v in flags.items()]
+        llc.values += [KeyValue(key="status_flags", value=f"0x{snap['status_flags']:08x}"),
+                       KeyValue(key="ack_cmd_seq", value=str(snap["ack_cmd_seq"])),
+                       KeyValue(key="llc_time_s", value=f"{snap['llc_time_s']:.4f}")]
+
+        array = DiagnosticArray(status=[link, llc])
+        array.header.stamp = self.get_clock().now().to_msg()
+        self._pub_diag.publish(array)
+
+    # ---- shutdown -----------------------------------------------------------------------------------
+    def destroy_node(self) -> None:
+        """Stop receiving, leave the LLC with zero current and the motor disabled, close the socket."""
+        self._stop.set()
+        self._rx_thread.join(timeout=2 * _RECV_POLL_S + 1.0)
+        last = self._core.shutdown_command()
+        if last is not None:
+            self._send(last)
+        self._sock.close()
+        super().destroy_node()
+
+
+def make_executor(kind: str) -> rclpy.executors.Executor:
+    """The executor named by the ``executor`` parameter."""
+    if kind == "events":
+        from rclpy.experimental import EventsExecutor
+
+        return EventsExecutor()
+    return SingleThreadedExecutor()
+
+
+def main(args: list[str] | None = None) -> None:
+    """Entry point of ``ros2 run sea_driver driver``."""
+    rclpy.init(args=args)
+    try:
+        node = DriverNode()
+    except ParameterError as exc:
+        print(f"{NODE_NAME}: {exc}", file=sys.stderr)
+        rclpy.try_shutdown()
+        sys.exit(2)
+    executor = make_executor(node.executor_kind)
+    executor.add_node(node)
+    try:
+        executor.spin()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        node.destroy_node()
+        executor.shutdown()
+        rclpy.try_shutdown()
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,619 @@
+"""The safety supervisor's decision logic: a plain, ROS-free state machine that gates the agent's current.
+
+The node (``supervisor_node``) feeds it sensor ticks, agent requests, timer checks and service calls,
+and publishes what it returns. Everything here is deterministic in the times it is given, so the
+hypothesis tests drive it directly.
+
+States, by priority (the first that applies wins)::
+
+    SHUTOFF   remote shutoff latched: zero current, motor disabled      (leave: re-arm)
+    ESTOP     |q| or |F| beyond the e-stop limits, latched: zero current (leave: re-arm)
+    DISARMED  no sensor tick yet: zero current
+    STALE     sensors older than sensor_timeout_s or a non-finite sensor value: zero current
+    DISARMED  no agent command yet: zero current
+    BOUNDARY  |q| beyond the learning boundary (hysteresis on the way back): restoring
+              current of sign -q, whatever the agent asks (also while the agent is stale)
+    STALE     the agent's newest command is non-finite or older than agent_timeout_s: zero
+    ARMED     the agent's request passes, saturated to +-agent_limit_a
+
+Whatever the state, a non-finite output is replaced by 0 and the current monitor clamps
+the output to +-current_limit_a (never above the supply's 1.5 A).
+
+The tick contract (docs/architecture.md): at most one command per LLC sequence number; in
+ARMED the supervisor waits for the agent's answer to tick k, in every other state it answers
+tick k itself as soon as the sensors of tick k are in.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import OrderedDict
+from collections.abc import Mapping
+from dataclasses import dataclass, field, replace
+from enum import IntEnum
+from typing import Any
+
+# The supply's current limit [A]: no configuration may command more than this.
+SUPPLY_LIMIT_A = 1.5
+# The LLC's sequence numbers wrap at 2**32; compare them on the ring (RFC 1982).
+_SEQ_MOD = 1 << 32
+# A tick this far behind the newest one means the LLC restarted: forget the old sequence.
+_RESYNC_SEQ = 4000
+# Tick stamps kept to age agent answers (64 ticks = 0.64 s of LLC time at 100 Hz).
+_STAMP_RING = 64
+# Float slack when comparing an age with a timeout made of whole ticks (e.g. 3 x 0.01 s).
+_TIME_EPS_S = 1e-9
+
+
+class State(IntEnum):
+    """Supervisor states; the values are sea_msgs/SafetyStatus.STATE_*."""
+
+    DISARMED = 0
+    ARMED = 1
+    BOUNDARY = 2
+    ESTOP = 3
+    SHUTOFF = 4
+    STALE = 5
+
+
+class Limit(IntEnum):
+    """What acted on the output; the values are sea_msgs/CurrentCommand.LIMIT_*."""
+
+    NONE = 0
+    SATURATION = 1
+    BOUNDARY = 2
+    ESTOP = 3
+    SHUTOFF = 4
+    STALE = 5
+    INVALID = 6
+    CLAMP = 7
+    DISARMED = 8
+
+
+class ConfigError(ValueError):
+    """The supervisor's configuration is inconsistent; the message names the parameter."""
+
+
+@dataclass(frozen=True)
+class SafetyConfig:
+    """Limits and switches of the six mechanisms (config/safety.yaml, node sea_safety)."""
+
+    saturation_enabled: bool = True
+    """Mechanism 1: saturate the agent's request."""
+    agent_limit_a: float = 0.75
+    """Agent saturation [A] (paper: +-0.75 A)."""
+    boundary_enabled: bool = True
+    """Mechanism 2: learning boundary with restoring current."""
+    boundary_rad: float = 0.25
+    """Learning boundary on |q| [rad] (paper: 0.25 rad)."""
+    boundary_hysteresis_rad: float = 0.05
+    """The agent gets control back only once |q| < boundary_rad - this [rad]."""
+    restoring_current_a: float = 0.2
+    """Magnitude of the constant restoring current [A]; its sign is that of -q."""
+    estop_enabled: bool = True
+    """Mechanism 3: software mirror of the LLC's e-stop limits, latched."""
+    estop_q_rad: float = 0.35
+    """E-stop limit on |q| [rad] (paper: 0.35 rad)."""
+    estop_force_n: float = 1700.0
+    """E-stop limit on |F| [N] (paper: 1700 N)."""
+    current_monitor_enabled: bool = True
+    """Mechanism 4: hard clamp on every output, whatever the state."""
+    current_limit_a: float = 1.5
+    """Hard clamp [A] (the supply's limit, 1.5 A)."""
+    stale_enabled: bool = True
+    """Mechanism 5: stale or non-finite inputs give zero current."""
+    sensor_timeout_s: float = 0.04
+    """Sensor ticks older than this (ROS time) are stale [s] (4 ticks)."""
+    agent_timeout_s: float = 0.03
+    """An agent whose newest command answers a tick older than this (LLC time) is stale [s].
+    Shorter than the driver's 50 ms, so the supervisor acts before the driver's watchdog."""
+    shutoff_enabled: bool = True
+    """Mechanism 6: /remote_shutoff latches SHUTOFF and disables the motor."""
+
+    def __post_init__(self) -> None:
+        checks = [
+            ("agent_limit_a", 0.0 <= self.agent_limit_a <= SUPPLY_LIMIT_A, f"within [0, {SUPPLY_LIMIT_A}] A"),
+            ("current_limit_a", 0.0 <= self.current_limit_a <= SUPPLY_LIMIT_A,
+             f"within [0, {SUPPLY_LIMIT_A}] A"),
+            ("restoring_current_a", 0.0 <= self.restoring_current_a <= SUPPLY_LIMIT_A,
+             f"within [0, {SUPPLY_LIMIT_A}] A"),
+            ("boundary_rad", self.boundary_rad > 0.0, "positive"),
+            ("boundary_hysteresis_rad", 0.0 <= self.boundary_hysteresis_rad < self.boundary_rad,
+             "in [0, boundary_rad)"),
+            ("estop_q_rad", self.estop_q_rad > 0.0, "positive"),
+            ("estop_force_n", self.estop_force_n > 0.0, "positive"),
+            ("sensor_timeout_s", self.sensor_timeout_s > 0.0, "positive"),
+            ("agent_timeout_s", self.agent_timeout_s > 0.0, "positive"),
+        ]
+        for name, ok, what in checks:
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and ok):
+                raise ConfigError(f"parameter '{name}': {value!r} must be {what}")
+        if self.boundary_enabled and self.estop_enabled and self.boundary_rad >= self.estop_q_rad:
+            raise ConfigError(
+                f"parameter 'boundary_rad': {self.boundary_rad} must lie inside estop_q_rad "
+                f"({self.estop_q_rad}), or the restoring current never gets a chance"
+            )
+
+    @classmethod
+    def from_mapping(cls, values: Mapping[str, Any]) -> SafetyConfig:
+        """Build from parameter values by name; unknown names are ignored (they belong to the node)."""
+        names = set(cls.__dataclass_fields__)
+        return cls(**{k: v for k, v in values.items() if k in names})
+
+
+@dataclass(frozen=True, slots=True)
+class SensorTick:
+    """The sensors of one control tick, as the driver published them (one stamp, one LLC seq)."""
+
+    llc_seq: int
+    stamp_s: float
+    q_rad: float
+    force_n: float
+    q_dot_rad_s: float = 0.0
+    q_ddot_rad_s2: float = 0.0
+
+    def first_non_finite(self) -> str | None:
+        """Name and value of the first non-finite field, or None if all are finite."""
+        for name in ("q_rad", "force_n", "q_dot_rad_s", "q_ddot_rad_s2", "stamp_s"):
+            value = getattr(self, name)
+            if not math.isfinite(value):
+                return f"{name}={value!r}"
+        return None
+
+
+@dataclass(frozen=True, slots=True)
+class Command:
+    """What the supervisor publishes on /current_cmd for one tick."""
+
+    llc_seq: int
+    current_a: float
+    requested_a: float
+    limit: Limit
+    motor_enable: bool
+    llc_rearm: bool
+    state: State
+
+
+@dataclass(frozen=True, slots=True)
+class Transition:
+    """One state change, to be logged once."""
+
+    time_s: float
+    from_state: State
+    to_state: State
+    mechanism: Limit
+    reason: str
+
+
+@dataclass(frozen=True, slots=True)
+class RearmResult:
+    """Answer to a re-arm request."""
+
+    success: bool
+    message: str
+    state: State
+
+
+@dataclass
+class Counters:
+    """Event counters since start (reported on /safety/status)."""
+
+    transitions: int = 0
+    estop: int = 0
+    shutoff: int = 0
+    boundary: int = 0
+    stale: int = 0
+    saturation: int = 0
+    clamp: int = 0
+    rearm: int = 0
+    rearm_refused: int = 0
+    ticks: int = 0
+    commands: int = 0
+    agent_commands: int = 0
+    agent_late: int = 0
+    resyncs: int = 0
+
+
+@dataclass(frozen=True)
+class Status:
+    """A snapshot for /safety/status."""
+
+    state: State
+    mechanism: Limit
+    reason: str
+    last_change_s: float
+    counters: Counters
+    motor_enabled: bool
+    q_rad: float
+    force_n: float
+
+
+@dataclass
+class _AgentRequest:
+    llc_seq: int
+    current_a: float
+
+
+@dataclass
+class _Latch:
+    active: bool = False
+    reason: str = ""
+
+
+def _seq_diff(seq: int, than: int) -> int:
+    """Signed distance from ``than`` to ``seq`` on the 2**32 ring."""
+    diff = (seq - than) % _SEQ_MOD
+    return diff - _SEQ_MOD if diff >= _SEQ_MOD // 2 else diff
+
+
+def _fmt(value: float) -> str:
+    return f"{value:.4g}" if math.isfinite(value) else repr(value)
+
+
+@dataclass
+class Supervisor:
+    """The state machine. Times are ROS time [s] (simulated time in the simulated clock modes)."""
+
+    config: SafetyConfig = field(default_factory=SafetyConfig)
+
+    def __post_init__(self) -> None:
+        self.counters = Counters()
+        self._state = State.DISARMED
+        self._mechanism = Limit.DISARMED
+        self._reason = "start-up: no sensor data yet"
+        self._last_change_s = 0.0
+        self._transitions: list[Transition] = []
+        self._shutoff = _Latch()
+        self._estop = _Latch()
+        self._rearm_pending = False
+        self._in_boundary = False
+        # Sensors.
+        self._tick: SensorTick | None = None
+        self._tick_rx_s = 0.0
+        self._sensors_stale = False
+        self._stamps: OrderedDict[int, float] = OrderedDict()
+        self._answered_seq: int | None = None
+        # Agent.
+        self._agent: _AgentRequest | None = None  # newest request by llc_seq
+        self._agent_for_tick: _AgentRequest | None = None  # request for a tick not yet seen here
+        self._agent_invalid: str | None = None
+
+    # ---- inputs -------------------------------------------------------------------------------------
+    def on_tick(self, tick: SensorTick, now_s: float) -> Command | None:
+        """The sensors of a tick are in. Returns the command for it now, unless the agent is awaited."""
+        if self._tick is not None:
+            step = _seq_diff(tick.llc_seq, self._tick.llc_seq)
+            if step <= 0 and step > -_RESYNC_SEQ:
+                return None  # a repeat or an older tick: already dealt with
+            if step <= -_RESYNC_SEQ:
+                self._resync()
+        self.counters.ticks += 1
+        self._tick = tick
+        self._tick_rx_s = now_s
+        self._sensors_stale = False
+        self._stamps[tick.llc_seq] = tick.stamp_s
+        while len(self._stamps) > _STAMP_RING:
+            self._stamps.popitem(last=False)
+        self._update(now_s, new_tick=True)
+        held = self._agent_for_tick
+        if held is not None and held.llc_seq == tick.llc_seq:
+            self._agent_for_tick = None
+            return self._answer(tick.llc_seq, held.current_a)
+        if held is not None and _seq_diff(held.llc_seq, tick.llc_seq) < 0:
+            self._agent_for_tick = None  # it answers a tick that never reached us
+        if self._state == State.ARMED:
+            return None  # wait for the agent's answer to this tick
+        return self._answer(tick.llc_seq, self._agent_request_for(tick.llc_seq))
+
+    def on_agent_command(self, llc_seq: int, current_a: float, now_s: float) -> Command | None:
+        """The agent's request for tick ``llc_seq``. Returns the command if it answers the open tick."""
+        self.counters.agent_commands += 1
+        request = _AgentRequest(llc_seq, current_a)
+        if self._agent is None or _seq_diff(llc_seq, self._agent.llc_seq) > 0 or (
+            _seq_diff(llc_seq, self._agent.llc_seq) <= -_RESYNC_SEQ
+        ):
+            self._agent = request
+        if math.isfinite(current_a):
+            self._agent_invalid = None
+        else:
+            self._agent_invalid = f"agent command for tick {llc_seq} is not finite ({current_a!r})"
+        tick = self._tick
+        if tick is None or _seq_diff(llc_seq, tick.llc_seq) > 0:
+            # The agent saw this tick before we did: hold the request until its sensors arrive.
+            self._agent_for_tick = request
+            self._update(now_s)
+            return None
+        self._update(now_s)
+        if tick is not None and llc_seq == tick.llc_seq and self._unanswered(llc_seq):
+            return self._answer(llc_seq, current_a)
+        if tick is not None and llc_seq != tick.llc_seq:
+            self.counters.agent_late += 1  # answers a tick that is no longer the newest: dropped
+        return None
+
+    def check_timeouts(self, now_s: float) -> None:
+        """Called by a timer on the ROS clock: sensors that stopped coming make the state STALE."""
+        if self._tick is None:
+            return
+        age_s = now_s - self._tick_rx_s
+        stale = age_s > self.config.sensor_timeout_s + _TIME_EPS_S
+        if stale != self._sensors_stale:
+            self._sensors_stale = stale
+            self._update(now_s)
+
+    def remote_shutoff(self, now_s: float) -> tuple[bool, str, Command | None]:
+        """Latch SHUTOFF at once. Returns (accepted, message, command for the open tick if any)."""
+        if not self.config.shutoff_enabled:
+            return False, "remote shutoff is disabled (parameter shutoff_enabled is false)", None
+        if self._shutoff.active:
+            return True, "already in SHUTOFF: zero current, motor disabled", None
+        self._shutoff = _Latch(True, f"remote shutoff at t={now_s:.3f} s")
+        self.counters.shutoff += 1
+        self._rearm_pending = False  # a re-arm not yet sent must never follow a shutoff
+        self._update(now_s)
+        command = None
+        if self._tick is not None and self._unanswered(self._tick.llc_seq):
+            command = self._answer(self._tick.llc_seq, self._agent_request_for(self._tick.llc_seq))
+        return True, "SHUTOFF latched: zero current, motor disabled until /safety/rearm", command
+
+    def rearm(self, area_clear: bool, encoder_recalibrated: bool, note: str, now_s: float) -> RearmResult:
+        """Leave SHUTOFF or ESTOP if the operator confirmed what is needed and no limit is violated.
+
+        In any other state a successful call only sends the LLC re-arm (it may have latched an
+        e-stop between two ticks that the supervisor never saw).
+        """
+        refusal = self._rearm_refusal(area_clear, encoder_recalibrated)
+        if refusal is not None:
+            self.counters.rearm_refused += 1
+            return RearmResult(False, refusal, self._state)
+        was = self._state
+        latched = self._shutoff.active or self._estop.active
+        self._shutoff = _Latch()
+        self._estop = _Latch()
+        self._in_boundary = False
+        self.counters.rearm += 1
+        self._rearm_pending = True
+        self._update(now_s, reason_prefix=f"re-armed ({note})" if note else "re-armed")
+        if latched:
+            message = (f"re-armed from {was.name}: now {self._state.name}; "
+                       "LLC re-arm goes with the next command")
+        else:
+            message = f"nothing latched here ({was.name}); LLC re-arm goes with the next command"
+        return RearmResult(True, message, self._state)
+
+    # ---- outputs ------------------------------------------------------------------------------------
+    @property
+    def state(self) -> State:
+        return self._state
+
+    def status(self) -> Status:
+        """A snapshot of state, reason and counters."""
+        tick = self._tick
+        return Status(
+            state=self._state,
+            mechanism=self._mechanism,
+            reason=self._reason,
+            last_change_s=self._last_change_s,
+            counters=replace(self.counters),
+            motor_enabled=not self._shutoff.active,
+            q_rad=tick.q_rad if tick else math.nan,
+            force_n=tick.force_n if tick else math.nan,
+        )
+
+    def pop_transitions(self) -> list[Transition]:
+        """State changes since the last call, oldest first (each is to be logged once)."""
+        out, self._transitions = self._transitions, []
+        return out
+
+    # ---- internals ----------------------------------------------------------------------------------
+    def _resync(self) -> None:
+        """The LLC restarted (its sequence jumped far back): forget sequence-bound memory."""
+        self.counters.resyncs += 1
+        self._stamps.clear()
+        self._answered_seq = None
+        self._agent = None
+        self._agent_for_tick = None
+
+    def _unanswered(self, seq: int) -> bool:
+        return self._answered_seq is None or _seq_diff(seq, self._answered_seq) > 0
+
+    def _agent_request_for(self, seq: int) -> float:
+        agent = self._agent
+        return agent.current_a if agent is not None and agent.llc_seq == seq else 0.0
+
+    def _agent_age_s(self) -> float:
+        """LLC time from the tick the agent's newest command answers to the newest tick."""
+        agent, tick = self._agent, self._tick
+        if agent is None or tick is None:
+            return math.inf
+        if _seq_diff(agent.llc_seq, tick.llc_seq) >= 0:
+            return 0.0
+        stamp = self._stamps.get(agent.llc_seq)
+        return math.inf if stamp is None else tick.stamp_s - stamp
+
+    def _limit_violation(self, tick: SensorTick) -> str | None:
+        cfg = self.config
+        if abs(tick.q_rad) > cfg.estop_q_rad:
+            return f"|q| = {_fmt(abs(tick.q_rad))} rad beyond the e-stop limit {cfg.estop_q_rad} rad"
+        if abs(tick.force_n) > cfg.estop_force_n:
+            return f"|F| = {_fmt(abs(tick.force_n))} N beyond the e-stop limit {cfg.estop_force_n} N"
+        return None
+
+    def _rearm_refusal(self, area_clear: bool, encoder_recalibrated: bool) -> str | None:
+        if not area_clear:
+            return "refused: confirm area_clear (the stand is clear of people and obstacles)"
+        if self._shutoff.active and not encoder_recalibrated:
+            return ("refused: after a remote shutoff, recalibrate the joint encoder "
+                    "and confirm encoder_recalibrated")
+        tick = self._tick
+        if tick is None:
+            return "refused: no sensor data yet, the limits cannot be checked"
+        if self._sensors_stale:
+            return "refused: sensor data is stale, the limits cannot be checked"
+        bad = tick.first_non_finite()
+        if bad is not None:
+            return f"refused: the newest sensor tick is not finite ({bad}), the limits cannot be checked"
+        violation = self._limit_violation(tick)
+        if violation is not None:
+            return f"refused: {violation}"
+        return None
+
+    def _update(self, now_s: float, new_tick: bool = False, reason_prefix: str = "") -> None:
+        """Work out the state from the latches and the newest inputs; record a change once."""
+        cfg = self.config
+        tick = self._tick
+        state, mechanism, reason = State.ARMED, Limit.NONE, "agent commands pass"
+        bad_sensor = tick.first_non_finite() if tick is not None else None
+        check_estop = cfg.estop_enabled and not self._estop.active
+        if new_tick and check_estop and tick is not None and bad_sensor is None:
+            violation = self._limit_violation(tick)
+            if violation is not None:
+                self._estop = _Latch(True, violation)
+                self.counters.estop += 1
+                self._rearm_pending = False
+        if self._shutoff.active:
+            state, mechanism, reason = State.SHUTOFF, Limit.SHUTOFF, self._shutoff.reason
+        elif self._estop.active:
+            state, mechanism, reason = State.ESTOP, Limit.ESTOP, self._estop.reason
+        elif tick is None:
+            state, mechanism, reason = State.DISARMED, Limit.DISARMED, "start-up: no sensor data yet"
+        elif cfg.stale_enabled and bad_sensor is not None:
+            state, mechanism, reason = State.STALE, Limit.INVALID, f"sensor value not finite: {bad_sensor}"
+        elif cfg.stale_enabled and self._sensors_stale:
+            state, mechanism, reason = (State.STALE, Limit.STALE,
+                                        f"no sensor tick for more than {cfg.sensor_timeout_s} s")
+        elif self._agent is None:
+            # Before the first agent command nothing is armed, not even the restoring current.
+            state, mechanism, reason = State.DISARMED, Limit.DISARMED, "waiting for the first agent command"
+        elif cfg.boundary_enabled and self._boundary(tick):
+            state, mechanism, reason = (State.BOUNDARY, Limit.BOUNDARY,
+                                        f"|q| beyond the learning boundary {cfg.boundary_rad} rad: restoring")
+        elif cfg.stale_enabled and self._agent_invalid is not None:
+            state, mechanism, reason = State.STALE, Limit.INVALID, self._agent_invalid
+        elif cfg.stale_enabled and self._agent_age_s() > cfg.agent_timeout_s + _TIME_EPS_S:
+            state, mechanism, reason = (State.STALE, Limit.STALE,
+                                        f"agent command older than {cfg.agent_timeout_s} s")
+        if reason_prefix:
+            reason = f"{reason_prefix}; {reason}"
+        self._set(state, mechanism, reason, now_s)
+
+    def _boundary(self, tick: SensorTick) -> bool:
+        """Learning boundary with hysteresis: enter beyond boundary_rad, leave inside it minus hysteresis."""
+        cfg = self.config
+        q = abs(tick.q_rad)
+        if self._in_boundary:
+            self._in_boundary = q >= cfg.boundary_rad - cfg.boundary_hysteresis_rad
+        else:
+            self._in_boundary = q > cfg.boundary_rad
+        return self._in_boundary
+
+    def _set(self, state: State, mechanism: Limit, reason: str, now_s: float) -> None:
+        if state == self._state and mechanism == self._mechanism:
+            return
+        if state != self._state:
+            self.counters.transitions += 1
+            if state == State.BOUNDARY:
+                self.counters.boundary += 1
+            elif state == State.STALE:
+                self.counters.stale += 1
+            self._transitions.append(Transition(now_s, self._state, state, mechanism, reason))
+        self._state, self._mechanism, self._reason = state, mechanism, reason
+        self._last_change_s = now_s
+
+    def _answer(self, seq: int, requested_a: float) -> Command:
+        """The command for tick ``seq`` in the present state, through the current monitor."""
+        cfg = self.config
+        state = self._state
+        if state == State.ARMED:
+            current, limit = requested_a, Limit.NONE
+            if not math.isfinite(current):
+                current, limit = 0.0, Limit.INVALID  # stale_enabled false: still never pass it on
+            elif cfg.saturation_enabled and abs(current) > cfg.agent_limit_a:
+                current, limit = math.copysign(cfg.agent_limit_a, current), Limit.SATURATION
+                self.counters.saturation += 1
+        elif state == State.BOUNDARY and self._tick is not None:
+            # Positive current pushes toward q > 0, so the restoring current has the sign of -q.
+            current = -math.copysign(cfg.restoring_current_a, self._tick.q_rad)
+            limit = Limit.BOUNDARY
+        else:
+            current, limit = 0.0, self._mechanism if self._mechanism != Limit.NONE else Limit.DISARMED
+        if cfg.current_monitor_enabled and abs(current) > cfg.current_limit_a:
+            current, limit = math.copysign(cfg.current_limit_a, current), Limit.CLAMP
+            self.counters.clamp += 1
+        if not math.isfinite(current):
+            current, limit = 0.0, Limit.INVALID
+        if current == 0.0:
+            current = 0.0  # never -0.0: "exactly zero" on the wire
+        rearm, self._rearm_pending = self._rearm_pending, False
+        self._answered_seq = seq
+        self.counters.commands += 1
+        return Command(seq, current, requested_a, limit, not self._shutoff.active, rearm, state)
+
+
+@dataclass
+class _PartialTick:
+    q_rad: float | None = None
+    force: tuple[int, float] | None = None  # llc_seq, force_n
+    derivatives: tuple[int, float, float] | None = None  # llc_seq, q_dot_rad_s, q_ddot_rad_s2
+
+
+class TickAssembler:
+    """Joins /joint_states, the force and the derivatives topics of one tick by their common stamp.
+
+    A tick is emitted once, when its three parts are in. Parts of ticks older than the newest
+    emitted one can no longer complete and are dropped, and at most ``max_pending`` ticks wait,
+    so a lost message costs one tick, never a stall or unbounded memory.
+    """
+
+    def __init__(self, max_pending: int = 8) -> None:
+        self._pending: dict[int, _PartialTick] = {}
+        self._max_pending = max_pending
+        self._newest_ns: int | None = None
+        self.dropped = 0
+
+    def add_joint_state(self, stamp_ns: int, q_rad: float) -> SensorTick | None:
+        part = self._part(stamp_ns)
+        if part is not None:
+            part.q_rad = q_rad
+        return self._complete(stamp_ns, part)
+
+    def add_force(self, stamp_ns: int, llc_seq: int, force_n: float) -> SensorTick | None:
+        part = self._part(stamp_ns)
+        if part is not None:
+            part.force = (llc_seq, force_n)
+        return self._complete(stamp_ns, part)
+
+    def add_derivatives(self, stamp_ns: int, llc_seq: int, q_dot_rad_s: float,
+                        q_ddot_rad_s2: float) -> SensorTick | None:
+        part = self._part(stamp_ns)
+        if part is not None:
+            part.derivatives = (llc_seq, q_dot_rad_s, q_ddot_rad_s2)
+        return self._complete(stamp_ns, part)
+
+    def _part(self, stamp_ns: int) -> _PartialTick | None:
+        if self._newest_ns is not None and stamp_ns <= self._newest_ns:
+            if stamp_ns < self._newest_ns - 10**9:
+                # Time jumped back by more than a second: the LLC or the clock restarted.
+                self._pending.clear()
+                self._newest_ns = None
+            else:
+                self.dropped += 1
+                return None
+        part = self._pending.get(stamp_ns)
+        if part is None:
+            if len(self._pending) >= self._max_pending:
+                del self._pending[min(self._pending)]
+                self.dropped += 1
+            part = self._pending[stamp_ns] = _PartialTick()
+        return part
+
+    def _complete(self, stamp_ns: int, part: _PartialTick | None) -> SensorTick | None:
+        if part is None or part.q_rad is None or part.force is None or part.derivatives is None:
+            return None
+        del self._pending[stamp_ns]
+        self._newest_ns = stamp_ns
+        for older in [s for s in self._pending if s < stamp_ns]:
+            del self._pending[older]
+            self.dropped += 1
+        seq, force_n = part.force
+        return SensorTick(seq, stamp_ns * 1e-9, part.q_rad, force_n, part.derivatives[1], part.derivatives[2])

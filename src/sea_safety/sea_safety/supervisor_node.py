@@ -1,0 +1,284 @@
+"""The sea_safety node: a thin ROS shell around ``supervisor.Supervisor``, the only publisher of /current_cmd.
+
+It joins the three sensor topics of each tick, hands them and the agent's requests to the state
+machine, publishes what it returns on /current_cmd, keeps /safety/status latched and fresh, and
+serves /remote_shutoff and /safety/rearm. Its timers run on the ROS clock, so in the simulated
+clock modes staleness is judged in simulated time. It does not depend on the agent: every tick
+that the agent does not answer in time is answered here.
+
+Single-threaded executor (or rclpy's EventsExecutor, by parameter): every callback is short and
+touches the one state machine, so running them one at a time is both the simplest and the
+correct choice; no callback group may run concurrently with another.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+
+import rclpy
+from builtin_interfaces.msg import Time
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.node import Node
+from sensor_msgs.msg import JointState
+from std_srvs.srv import Trigger
+
+from sea_driver.node_params import ParameterError, ParamSpec, declare_parameters
+from sea_driver.qos import COMMAND_QOS, SENSOR_QOS, STATUS_QOS
+from sea_msgs.msg import CurrentCommand, ForceStamped, JointDerivatives, SafetyStatus
+from sea_msgs.srv import Rearm
+from sea_safety.supervisor import (
+    SUPPLY_LIMIT_A,
+    Command,
+    ConfigError,
+    SafetyConfig,
+    SensorTick,
+    State,
+    Supervisor,
+    TickAssembler,
+    Transition,
+)
+
+NODE_NAME = "sea_safety"
+
+PARAMS = [
+    ParamSpec("joint_name", "sea_joint", "Joint to read q from in /joint_states"),
+    ParamSpec("saturation_enabled", True, "Mechanism 1: saturate the agent's request to +-agent_limit_a"),
+    ParamSpec("agent_limit_a", 0.75, "Agent saturation (paper: 0.75 A)", unit="A",
+              low=0.0, high=SUPPLY_LIMIT_A),
+    ParamSpec("boundary_enabled", True, "Mechanism 2: learning boundary with restoring current"),
+    ParamSpec("boundary_rad", 0.25, "Learning boundary on |q| (paper: 0.25 rad)", unit="rad",
+              low=0.01, high=0.35),
+    ParamSpec("boundary_hysteresis_rad", 0.05, "The agent gets control back once |q| < boundary_rad minus "
+              "this", unit="rad", low=0.0, high=0.2),
+    ParamSpec("restoring_current_a", 0.2, "Constant restoring current beyond the boundary; its sign is "
+              "that of -q", unit="A", low=0.0, high=SUPPLY_LIMIT_A),
+    ParamSpec("estop_enabled", True, "Mechanism 3: software mirror of the LLC's e-stop limits, latched"),
+    ParamSpec("estop_q_rad", 0.35, "E-stop limit on |q| (paper: 0.35 rad)", unit="rad", low=0.01, high=1.0),
+    ParamSpec("estop_force_n", 1700.0, "E-stop limit on |F| (paper: 1700 N)", unit="N", low=1.0, high=5000.0),
+    ParamSpec("current_monitor_enabled", True, "Mechanism 4: hard clamp on every output, whatever the state"),
+    ParamSpec("current_limit_a", 1.5, "Hard clamp (the supply's limit)", unit="A",
+              low=0.0, high=SUPPLY_LIMIT_A),
+    ParamSpec("stale_enabled", True, "Mechanism 5: stale or non-finite inputs give zero current"),
+    ParamSpec("sensor_timeout_s", 0.04, "Sensor ticks older than this (ROS clock) are stale", unit="s",
+              low=0.005, high=1.0),
+    ParamSpec("agent_timeout_s", 0.03, "The agent is stale when its newest command answers a tick older "
+              "than this (LLC time); keep it below the driver's cmd_timeout_s", unit="s",
+              low=0.005, high=1.0),
+    ParamSpec("shutoff_enabled", True, "Mechanism 6: /remote_shutoff latches SHUTOFF and disables the motor"),
+    ParamSpec("check_period_s", 0.02, "Period of the staleness check (ROS clock)", unit="s",
+              low=0.001, high=0.5),
+    ParamSpec("status_period_s", 0.1, "Liveness period of /safety/status (ROS clock); it is also "
+              "published on every change", unit="s", low=0.01, high=10.0),
+    ParamSpec("executor", "single_threaded", "rclpy executor: single_threaded, or events "
+              "(rclpy.experimental.EventsExecutor)", choices=["single_threaded", "events"]),
+]
+
+
+class SupervisorNode(Node):
+    """Feeds the state machine, publishes its decisions and its status."""
+
+    def __init__(self) -> None:
+        super().__init__(NODE_NAME)
+        p = declare_parameters(self, PARAMS)
+        self._executor_kind = str(p["executor"])
+        try:
+            config = SafetyConfig.from_mapping(p)
+        except ConfigError as exc:
+            raise ParameterError(str(exc)) from exc
+        self._sup = Supervisor(config)
+        self._ticks = TickAssembler()
+        self._joint_name = str(p["joint_name"])
+        self._agent_policy: tuple[int, int] = (-1, 0)  # llc_seq, policy_version of the newest request
+        self._published: tuple[int, int] | None = None  # state, mechanism last put on /safety/status
+        self._status_period_s = float(p["status_period_s"])
+        self._last_status_s = -math.inf
+
+        self._pub_cmd = self.create_publisher(CurrentCommand, "/current_cmd", COMMAND_QOS)
+        self._pub_status = self.create_publisher(SafetyStatus, "/safety/status", STATUS_QOS)
+        self.create_subscription(JointState, "/joint_states", self.on_joint_states, SENSOR_QOS)
+        self.create_subscription(ForceStamped, "/sea/force", self.on_force, SENSOR_QOS)
+        self.create_subscription(JointDerivatives, "/sea/joint_derivatives", self.on_derivatives, SENSOR_QOS)
+        self.create_subscription(CurrentCommand, "/agent/current_cmd", self.on_agent_cmd, COMMAND_QOS)
+        self.create_service(Trigger, "/remote_shutoff", self.on_remote_shutoff)
+        self.create_service(Rearm, "/safety/rearm", self.on_rearm)
+        # On the ROS clock: simulated time in the simulated modes, so a paused graph is not "stale".
+        self.create_timer(float(p["check_period_s"]), self.on_check_timer)
+
+        disabled = [name for name in ("saturation_enabled", "boundary_enabled", "estop_enabled",
+                                      "current_monitor_enabled", "stale_enabled", "shutoff_enabled")
+                    if not p[name]]
+        if disabled:
+            self.get_logger().warning("safety mechanisms DISABLED by parameter: " + ", ".join(disabled))
+        self.get_logger().info(
+            f"agent limit {config.agent_limit_a} A, boundary {config.boundary_rad} rad "
+            f"(-{config.boundary_hysteresis_rad}) with {config.restoring_current_a} A, e-stop "
+            f"{config.estop_q_rad} rad / {config.estop_force_n} N, clamp {config.current_limit_a} A, "
+            f"timeouts sensor {config.sensor_timeout_s} s / agent {config.agent_timeout_s} s"
+        )
+        self._publish_status(self._now_s())
+
+    @property
+    def executor_kind(self) -> str:
+        return self._executor_kind
+
+    def _now_s(self) -> float:
+        return self.get_clock().now().nanoseconds * 1e-9
+
+    # ---- sensors ------------------------------------------------------------------------------------
+    def on_joint_states(self, msg: JointState) -> None:
+        index = 0
+        if msg.name:
+            try:
+                index = list(msg.name).index(self._joint_name)
+            except ValueError:
+                index = -1
+        q_rad = float(msg.position[index]) if 0 <= index < len(msg.position) else math.nan
+        self._tick_part(self._ticks.add_joint_state(_stamp_ns(msg.header.stamp), q_rad))
+
+    def on_force(self, msg: ForceStamped) -> None:
+        self._tick_part(self._ticks.add_force(_stamp_ns(msg.header.stamp), msg.llc_seq, msg.force_n))
+
+    def on_derivatives(self, msg: JointDerivatives) -> None:
+        self._tick_part(self._ticks.add_derivatives(_stamp_ns(msg.header.stamp), msg.llc_seq,
+                                                    msg.q_dot_rad_s, msg.q_ddot_rad_s2))
+
+    def _tick_part(self, tick: SensorTick | None) -> None:
+        if tick is None:
+            return
+        now_s = self._now_s()
+        self._emit(self._sup.on_tick(tick, now_s), now_s)
+
+    # ---- agent --------------------------------------------------------------------------------------
+    def on_agent_cmd(self, msg: CurrentCommand) -> None:
+        self._agent_policy = (msg.llc_seq, msg.policy_version)
+        now_s = self._now_s()
+        self._emit(self._sup.on_agent_command(msg.llc_seq, msg.current_a, now_s), now_s)
+
+    # ---- timer and services -------------------------------------------------------------------------
+    def on_check_timer(self) -> None:
+        now_s = self._now_s()
+        self._sup.check_timeouts(now_s)
+        self._emit(None, now_s)
+
+    def on_remote_shutoff(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
+        now_s = self._now_s()
+        ok, message, command = self._sup.remote_shutoff(now_s)
+        self._emit(command, now_s)
+        response.success, response.message = ok, message
+        return response
+
+    def on_rearm(self, request: Rearm.Request, response: Rearm.Response) -> Rearm.Response:
+        now_s = self._now_s()
+        result = self._sup.rearm(request.area_clear, request.encoder_recalibrated, request.operator_note,
+                                 now_s)
+        note = f" (operator: {request.operator_note!r})" if request.operator_note else ""
+        if result.success:
+            self.get_logger().warning(f"re-arm accepted{note}: {result.message}")
+        else:
+            self.get_logger().error(f"re-arm refused{note}: {result.message}")
+        self._emit(None, now_s)
+        response.success, response.message, response.state = result.success, result.message, int(result.state)
+        return response
+
+    # ---- outputs ------------------------------------------------------------------------------------
+    def _emit(self, command: Command | None, now_s: float) -> None:
+        """Publish the command (if any), log transitions once, publish status on change or when due."""
+        if command is not None:
+            self._pub_cmd.publish(self._command_msg(command, now_s))
+        for transition in self._sup.pop_transitions():
+            self._log_transition(transition)
+        status = self._sup.status()
+        key = (int(status.state), int(status.mechanism))
+        if key != self._published or now_s - self._last_status_s >= self._status_period_s or now_s < \
+                self._last_status_s:
+            self._publish_status(now_s)
+
+    def _command_msg(self, command: Command, now_s: float) -> CurrentCommand:
+        msg = CurrentCommand()
+        msg.header.stamp = _stamp(now_s)
+        msg.llc_seq = command.llc_seq
+        msg.source = CurrentCommand.SOURCE_SAFETY
+        msg.current_a = command.current_a
+        msg.requested_a = command.requested_a
+        msg.limit = int(command.limit)
+        msg.motor_enable = command.motor_enable
+        msg.llc_rearm = command.llc_rearm
+        seq, version = self._agent_policy
+        msg.policy_version = version if seq == command.llc_seq else 0
+        return msg
+
+    def _publish_status(self, now_s: float) -> None:
+        status = self._sup.status()
+        c = status.counters
+        msg = SafetyStatus()
+        msg.header.stamp = _stamp(now_s)
+        msg.state = int(status.state)
+        msg.state_name = status.state.name
+        msg.mechanism = int(status.mechanism)
+        msg.reason = status.reason
+        msg.last_change = _stamp(status.last_change_s)
+        msg.transitions = c.transitions
+        msg.estop_count = c.estop
+        msg.shutoff_count = c.shutoff
+        msg.boundary_count = c.boundary
+        msg.stale_count = c.stale
+        msg.saturation_count = c.saturation
+        msg.clamp_count = c.clamp
+        msg.rearm_count = c.rearm
+        msg.rearm_refused_count = c.rearm_refused
+        msg.motor_enabled = status.motor_enabled
+        msg.q_rad = status.q_rad
+        msg.force_n = status.force_n
+        self._pub_status.publish(msg)
+        self._published = (int(status.state), int(status.mechanism))
+        self._last_status_s = now_s
+
+    def _log_transition(self, t: Transition) -> None:
+        text = f"{t.from_state.name} -> {t.to_state.name}: {t.reason}"
+        logger = self.get_logger()
+        if t.to_state in (State.ESTOP, State.SHUTOFF):
+            logger.error(text)
+        elif t.to_state in (State.STALE, State.BOUNDARY):
+            logger.warning(text)
+        else:
+            logger.info(text)
+
+
+def _stamp_ns(stamp: Time) -> int:
+    return stamp.sec * 1_000_000_000 + stamp.nanosec
+
+
+def _stamp(t_s: float) -> Time:
+    ns = max(0, round(t_s * 1e9)) if math.isfinite(t_s) else 0
+    return Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
+
+
+def main(args: list[str] | None = None) -> None:
+    """Entry point of ``ros2 run sea_safety supervisor``."""
+    rclpy.init(args=args)
+    try:
+        node = SupervisorNode()
+    except ParameterError as exc:
+        print(f"{NODE_NAME}: {exc}", file=sys.stderr)
+        rclpy.try_shutdown()
+        sys.exit(2)
+    if node.executor_kind == "events":
+        from rclpy.experimental import EventsExecutor
+
+        executor: rclpy.executors.Executor = EventsExecutor()
+    else:
+        executor = SingleThreadedExecutor()
+    executor.add_node(node)
+    try:
+        executor.spin()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        node.destroy_node()
+        executor.shutdown()
+        rclpy.try_shutdown()
+
+
+if __name__ == "__main__":
+    main()
