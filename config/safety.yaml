@@ -1,1 +1,37 @@
-# placeholder
+# sea_safety: the supervisor, the only publisher of /current_cmd (docs/safety.md).
+# Every value here is also the parameter's default (src/sea_safety/sea_safety/supervisor_node.py PARAMS,
+# with type, unit and range); test_safety_config.py checks that the two agree.
+# Each of the six mechanisms has its own switch; switching one off is logged as a warning at start.
+sea_safety:
+  ros__parameters:
+    joint_name: "sea_joint"
+    # 1. Agent saturation [A] (paper: +-0.75 A).
+    saturation_enabled: true
+    agent_limit_a: 0.75
+    # 2. Learning boundary [rad] (paper: 0.25 rad): beyond it a constant restoring current of sign -q
+    #    replaces the agent's request; the agent gets control back below boundary - hysteresis, so the
+    #    pendulum's overshoot back through the boundary does not chatter between the two.
+    boundary_enabled: true
+    boundary_rad: 0.25
+    boundary_hysteresis_rad: 0.05
+    restoring_current_a: 0.2
+    # 3. E-stop limits, the software mirror of the LLC's (paper: 0.35 rad, 1700 N); latched until re-armed.
+    estop_enabled: true
+    estop_q_rad: 0.35
+    estop_force_n: 1700.0
+    # 4. Current monitor: hard clamp on every output [A] (the supply's 1.5 A).
+    current_monitor_enabled: true
+    current_limit_a: 1.5
+    # 5. Stale or non-finite inputs -> zero current. Sensors: ROS clock since the last tick arrived
+    #    (4 ticks). Agent: LLC time from the tick its newest command answers (3 ticks; below the
+    #    driver's 50 ms watchdog so the supervisor acts first).
+    stale_enabled: true
+    sensor_timeout_s: 0.04
+    agent_timeout_s: 0.03
+    # 6. Remote shutoff: /remote_shutoff latches SHUTOFF and disables the motor at the LLC.
+    shutoff_enabled: true
+    # Timers on the ROS clock [s]: staleness check; /safety/status liveness (also sent on every change).
+    check_period_s: 0.02
+    status_period_s: 0.1
+    # single_threaded or events; see bench/bench_graph.py for what each measured.
+    executor: "single_threaded"
