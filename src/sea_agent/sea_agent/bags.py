@@ -469,7 +469,7 @@ class EpisodeRecorder:
             raise BagError(f"compression must be 'zstd' or 'none', got {config.compression!r}")
         self.config = config
         self.typestore = typestore or default_typestore()
-        self._report = on_report or (lambda level, message: None)
+        self._on_report = on_report
         self._clock_ns = clock_ns
         self._queue: queue.Queue[_Item] = queue.Queue(maxsize=config.queue_size)
         self._counts = {topic: TopicCounts() for topic in config.topics}
@@ -491,6 +491,13 @@ class EpisodeRecorder:
         self._last_disk_check = 0.0
         self._thread = threading.Thread(target=self._run, name="bag-writer", daemon=True)
         self.closed_bags: list[Path] = []
+
+    def _report(self, level: str, message: str) -> None:
+        if self._on_report is None:
+            return
+        # A failing log sink (the node shutting down) must not stop the writer.
+        with contextlib.suppress(Exception):
+            self._on_report(level, message)
 
     # -- called from any thread -------------------------------------------------------
 

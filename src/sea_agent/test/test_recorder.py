@@ -1,0 +1,230 @@
+"""The recorder node in a real graph: bag per episode, counts equal to what was published, SIGKILL/SIGTERM."""
+
+from __future__ import annotations
+
+import itertools
+import os
+import signal
+from collections import Counter
+from pathlib import Path
+from typing import Any
+
+import pytest
+from mcap.reader import make_reader
+from mcap_ros2.decoder import DecoderFactory
+from rclpy.duration import Duration
+
+from sea_agent.bags import EPISODE_TOPIC, bag_info, read_messages
+
+pytestmark = pytest.mark.graph
+
+DATA_TOPICS = ("/joint_states", "/sea/force", "/sea/joint_derivatives", "/agent/desired_force",
+               "/agent/current_cmd", "/current_cmd", "/sea_sim/ground_truth")
+TIMEOUT_S = 60.0
+
+
+class StandPublisher:
+    """Publishes what the graph publishes per tick, with the graph's QoS, from the test-side node."""
+
+    def __init__(self, node: Any) -> None:
+        from diagnostic_msgs.msg import DiagnosticArray
+        from sensor_msgs.msg import JointState
+
+        from sea_driver.qos import COMMAND_QOS, EVENT_QOS, SENSOR_QOS, STATUS_QOS
+        from sea_msgs.msg import (
+            CurrentCommand,
+            EpisodeEvent,
+            ForceStamped,
+            JointDerivatives,
+            PlantTruth,
+            SafetyStatus,
+        )
+
+        self.types = {t.__name__: t for t in (JointState, ForceStamped, JointDerivatives, CurrentCommand,
+                                              PlantTruth, EpisodeEvent, SafetyStatus)}
+        self.pubs = {
+            "/joint_states": node.create_publisher(JointState, "/joint_states", SENSOR_QOS),
+            "/sea/force": node.create_publisher(ForceStamped, "/sea/force", SENSOR_QOS),
+            "/sea/joint_derivatives": node.create_publisher(JointDerivatives, "/sea/joint_derivatives",
+                                                            SENSOR_QOS),
+            "/agent/desired_force": node.create_publisher(ForceStamped, "/agent/desired_force", SENSOR_QOS),
+            "/agent/current_cmd": node.create_publisher(CurrentCommand, "/agent/current_cmd", COMMAND_QOS),
+            "/current_cmd": node.create_publisher(CurrentCommand, "/current_cmd", COMMAND_QOS),
+            "/sea_sim/ground_truth": node.create_publisher(PlantTruth, "/sea_sim/ground_truth", SENSOR_QOS),
+            "/safety/status": node.create_publisher(SafetyStatus, "/safety/status", STATUS_QOS),
+            EPISODE_TOPIC: node.create_publisher(EpisodeEvent, EPISODE_TOPIC, EVENT_QOS),
+        }
+        self.published: Counter[str] = Counter()
+        self.received: dict[str, int] = {}
+        self.tick = 0
+        node.create_subscription(DiagnosticArray, "/diagnostics", self._on_diagnostics, 10)
+
+    def _on_diagnostics(self, msg: Any) -> None:
+        for status in msg.status:
+            if status.hardware_id != "recorder":
+                continue
+            for kv in status.values:
+                if kv.key.endswith(" received/written/skipped/dropped"):
+                    self.received[kv.key.split(" ")[0]] = int(kv.value.split("/")[0])
+
+    def matched(self) -> bool:
+        return all(p.get_subscription_count() > 0 for p in self.pubs.values())
+
+    def all_received(self) -> bool:
+        return all(self.received.get(t, 0) == n for t, n in self.published.items())
+
+    def __repr__(self) -> str:
+        return f"published {dict(self.published)}, recorder received {self.received}"
+
+    @staticmethod
+    def _stamp(msg: Any, ns: int) -> None:
+        msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(ns, 1_000_000_000)
+
+    def publish_ticks(self, n: int) -> None:
+        t = self.types
+        for _ in range(n):
+            self.tick += 1
+            seq, ns = 4 * self.tick, 1_000_000_000_000 + self.tick * 10_000_000
+            msgs = {
+                "/joint_states": t["JointState"](name=["sea_joint"], position=[0.001 * self.tick],
+                                                 velocity=[0.0]),
+                "/sea/force": t["ForceStamped"](llc_seq=seq, force_n=float(self.tick)),
+                "/sea/joint_derivatives": t["JointDerivatives"](llc_seq=seq, q_dot_rad_s=0.1,
+                                                                q_ddot_rad_s2=0.2),
+                "/agent/desired_force": t["ForceStamped"](llc_seq=seq, force_n=50.0),
+                "/agent/current_cmd": t["CurrentCommand"](llc_seq=seq, source=0, current_a=0.1,
+                                                          requested_a=0.1),
+                "/current_cmd": t["CurrentCommand"](llc_seq=seq, source=2, current_a=0.1, requested_a=0.1),
+                "/sea_sim/ground_truth": t["PlantTruth"](force_true_n=float(self.tick)),
+            }
+            for topic, msg in msgs.items():
+                self._stamp(msg, ns)
+                self.pubs[topic].publish(msg)
+                self.published[topic] += 1
+            # COMMAND_QOS keeps one sample: a second command before the first is acknowledged
+            # replaces it. In the graph one tick's command follows the last tick's round trip.
+            for topic in ("/agent/current_cmd", "/current_cmd"):
+                assert self.pubs[topic].wait_for_all_acked(Duration(seconds=10)), f"{topic} not acknowledged"
+
+    def publish_event(self, episode: int, event: int) -> None:
+        msg = self.types["EpisodeEvent"](run_id="graph-test", episode=episode, event=event,
+                                         trajectory="sine 0.10 Hz", frequency_hz=0.1, seed=100 + episode,
+                                         policy_version=episode, used_for_learning=True)
+        self._stamp(msg, 1_000_000_000_000 + self.tick * 10_000_000 + 5_000_000)
+        self.pubs[EPISODE_TOPIC].publish(msg)
+        self.published[EPISODE_TOPIC] += 1
+
+    def publish_status(self, state: int) -> None:
+        msg = self.types["SafetyStatus"](state=state, state_name="ARMED")
+        self._stamp(msg, 1_000_000_000_000 + self.tick * 10_000_000 + 1)
+        self.pubs["/safety/status"].publish(msg)
+        self.published["/safety/status"] += 1
+
+
+def mcap_counts(bag: Path) -> Counter[str]:
+    (path,) = bag.glob("*.mcap")
+    with path.open("rb") as f:
+        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        return Counter(ch.topic for _, ch, _, _ in reader.iter_decoded_messages())
+
+
+def rosbags_counts(bag: Path) -> Counter[str]:
+    return Counter(topic for topic, _, _ in read_messages(bag))
+
+
+def start_recorder(launch: Any, run_dir: Path) -> Any:
+    return launch("sea_agent", "recorder", params={"run_dir": str(run_dir), "diagnostics_period_s": 0.1})
+
+
+def record_episode(stand: StandPublisher, bags: Path, episode: int, ticks: int, wait_for: Any,
+                   end: bool = True) -> None:
+    from sea_msgs.msg import EpisodeEvent
+
+    stand.publish_event(episode, EpisodeEvent.EVENT_START)
+    bag = bags / f"episode_{episode:05d}"
+    wait_for(bag.is_dir, TIMEOUT_S, f"bag of episode {episode} opened")
+    stand.publish_ticks(ticks)
+    wait_for(stand.all_received, TIMEOUT_S, f"recorder received episode {episode}'s messages")
+    if end:
+        stand.publish_event(episode, EpisodeEvent.EVENT_END)
+        wait_for((bag / "metadata.yaml").is_file, TIMEOUT_S, f"bag of episode {episode} closed")
+
+
+def test_bags_hold_every_published_message_and_survive_sigkill(launch: Any, ros_node: Any, wait_for: Any,
+                                                               tmp_path: Path) -> None:
+    run = tmp_path / "run"
+    bags = run / "bags"
+    recorder = start_recorder(launch, run)
+    stand = StandPublisher(ros_node)
+    wait_for(stand.matched, TIMEOUT_S, "recorder subscriptions on every topic")
+    stand.publish_status(1)
+    stand.publish_ticks(5)  # before the first episode: a between bag
+    wait_for(stand.all_received, TIMEOUT_S, "pre-episode messages received")
+
+    before = Counter(stand.published)
+    record_episode(stand, bags, 0, 40, wait_for)
+    after0 = Counter(stand.published)
+    stand.publish_ticks(7)  # the PPO update: between episodes
+    wait_for(stand.all_received, TIMEOUT_S, "between-episode messages received")
+    after_gap = Counter(stand.published)
+    record_episode(stand, bags, 1, 30, wait_for)
+    after1 = Counter(stand.published)
+    record_episode(stand, bags, 2, 25, wait_for, end=False)
+
+    os.killpg(recorder.pid, signal.SIGKILL)
+    recorder.proc.wait(10)
+    assert recorder.proc.returncode == -signal.SIGKILL
+
+    expected = {
+        "between_00000": before,
+        "episode_00000": after0 - before,
+        "between_00001": after_gap - after0,
+        "episode_00001": after1 - after_gap,
+    }
+    assert expected["episode_00000"]["/sea/force"] == 40 and expected["episode_00000"][EPISODE_TOPIC] == 2
+    for name, counts in expected.items():
+        info = bag_info(bags / name)
+        assert info.complete, f"{name}: {info.problem}"
+        assert info.counts == dict(counts), name
+        assert rosbags_counts(bags / name) == counts, name
+        assert mcap_counts(bags / name) == counts, name
+    killed = bag_info(bags / "episode_00002")
+    assert not killed.complete and "never closed" in killed.problem
+
+    meta = bag_info(bags / "episode_00001").custom_data
+    assert (meta["episode"], meta["seed"], meta["policy_version"]) == ("1", "101", "1")
+    assert meta["run_id"] == "graph-test"
+    assert meta["complete"] == "true" and meta["git_revision"] and meta["config_hash"]
+    # Bag timestamps are the header stamps the publisher set: the ticks' 10 ms spacing.
+    stamps = [s for t, s, _ in read_messages(bags / "episode_00000", ["/sea/force"])]
+    assert {b - a for a, b in itertools.pairwise(stamps)} == {10_000_000}
+    forces = [m.force_n for _, _, m in read_messages(bags / "episode_00000", ["/sea/force"])]
+    assert forces == [float(k) for k in range(6, 46)]  # exactly the ticks published inside the episode
+
+
+@pytest.mark.parametrize("stop_signal", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
+def test_stop_signal_finalizes_the_bag_in_progress(launch: Any, ros_node: Any, wait_for: Any, tmp_path: Path,
+                                                   stop_signal: int) -> None:
+    bags = tmp_path / "run" / "bags"
+    recorder = start_recorder(launch, tmp_path / "run")
+    stand = StandPublisher(ros_node)
+    wait_for(stand.matched, TIMEOUT_S, "recorder subscriptions on every topic")
+    record_episode(stand, bags, 3, 20, wait_for, end=False)
+    recorder.send(stop_signal)
+    recorder.proc.wait(TIMEOUT_S)
+    assert recorder.proc.returncode == 0, recorder.output()
+    info = bag_info(bags / "episode_00003")
+    assert info.complete, info.problem
+    assert info.custom_data["closed_by"] == "recorder stopped" and info.custom_data["complete"] == "false"
+    assert info.counts == dict(stand.published)
+    assert mcap_counts(bags / "episode_00003") == stand.published
+    assert "recorder stopped: 1 bags" in recorder.output()
+
+
+@pytest.mark.parametrize(("param", "value"), [("stamp_source", "sometimes"), ("between_split_s", "0.0"),
+                                              ("queue_size", "1.5")])
+def test_bad_parameter_exits_2_naming_it(launch: Any, tmp_path: Path, param: str, value: str) -> None:
+    recorder = launch("sea_agent", "recorder", params={"run_dir": str(tmp_path), param: value})
+    recorder.proc.wait(TIMEOUT_S)
+    assert recorder.proc.returncode == 2
+    assert f"parameter '{param}'" in recorder.output()
