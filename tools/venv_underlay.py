@@ -23,7 +23,10 @@ SETUP_SH = """\
 _sea_venv="{venv}"
 _sea_prepend() {{  # _sea_prepend VAR VALUE: put VALUE first in the :-list VAR, once
   eval "_sea_cur=\\${{$1:-}}"
-  case ":$_sea_cur:" in *":$2:"*) ;; *) if [ -n "$_sea_cur" ]; then eval "export $1=\\"$2:$_sea_cur\\""; else eval "export $1=\\"$2\\""; fi ;; esac
+  case ":$_sea_cur:" in
+    *":$2:"*) ;;
+    *) if [ -n "$_sea_cur" ]; then eval "export $1=\\"$2:$_sea_cur\\""; else eval "export $1=\\"$2\\""; fi ;;
+  esac
 }}
 export VIRTUAL_ENV="$_sea_venv"
 _sea_prepend PATH "$_sea_venv/bin"

@@ -17,7 +17,10 @@ setup(
     zip_safe=True,
     maintainer='SEA RL maintainers',
     maintainer_email='maintainers@sea-rl.org',
-    description='TorchRL PPO agent that learns SEA force tracking through the graph; evaluation, PID baseline and analysis.',
+    description=(
+        'TorchRL PPO agent that learns SEA force tracking through the graph; evaluation, PID baseline and ana'
+        'lysis.'
+    ),
     license='Apache-2.0',
     entry_points={
         'console_scripts': [

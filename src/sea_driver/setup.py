@@ -17,7 +17,10 @@ setup(
     zip_safe=True,
     maintainer='SEA RL maintainers',
     maintainer_email='maintainers@sea-rl.org',
-    description='Driver for the SEA Low-Level Controller: speaks its UDP protocol, publishes the 100 Hz sensor topics.',
+    description=(
+        'Driver for the SEA Low-Level Controller: speaks its UDP protocol, publishes the 100 Hz sensor topics'
+        '.'
+    ),
     license='Apache-2.0',
     entry_points={
         'console_scripts': [

@@ -17,7 +17,10 @@ setup(
     zip_safe=True,
     maintainer='SEA RL maintainers',
     maintainer_email='maintainers@sea-rl.org',
-    description='Safety supervisor: the only publisher of /current_cmd; saturation, learning boundary, e-stop, current clamp, staleness, remote shutoff.',
+    description=(
+        'Safety supervisor: the only publisher of /current_cmd; saturation, learning boundary, e-stop, curren'
+        't clamp, staleness, remote shutoff.'
+    ),
     license='Apache-2.0',
     entry_points={
         'console_scripts': [

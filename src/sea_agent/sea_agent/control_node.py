@@ -1,0 +1,307 @@
+"""The 100 Hz control loop shared by the trainer, evaluate and pid nodes: sensors in, a command out.
+
+The stand runs at its own pace and asks for actions (as RLlib's ExternalEnv): every complete
+sensor sample from the driver is one tick. A subclass says what to command (`compute_command`)
+and what to do with finished episodes; this base handles the topics, matching the three sensor
+topics by stamp, the episode boundaries, the desired-force trajectory, what the safety supervisor
+did to each command, the episode events and the per-episode metrics.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import rclpy
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from sensor_msgs.msg import JointState
+
+from sea_agent.config import AgentConfig, from_ros_parameters, param_specs, preset_spec
+from sea_agent.episode import EpisodeController, Outcome
+from sea_agent.observation import ObservationAssembler, SensorSample
+from sea_agent.reward import MetricsAccumulator
+from sea_agent.trajectory import ChirpTrajectory, SineTrajectory
+from sea_driver.node_params import ParamSpec, declare_parameters
+from sea_driver.qos import COMMAND_QOS, EVENT_QOS, SENSOR_QOS, STATUS_QOS
+from sea_msgs.msg import CurrentCommand, EpisodeEvent, ForceStamped, JointDerivatives, SafetyStatus
+
+Trajectory = SineTrajectory | ChirpTrajectory
+
+LOOP_SPECS: list[ParamSpec] = [
+    ParamSpec("settle_seconds", 0.0, "Zero-command pause between episodes (lets the pendulum settle)", "s",
+              low=0.0, high=60.0),
+    ParamSpec("learn_from_estop", True, "An e-stop ends the episode as terminated and it is learned from "
+              "(false: it is aborted like a shutoff and not learned from)"),
+]
+
+
+def stamp_ns(stamp: Any) -> int:
+    return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
+
+
+@dataclass
+class StepRecord:
+    """One acting tick: what was observed, asked for, and (later) applied."""
+
+    sample: SensorSample
+    desired_force_n: float
+    requested_a: float
+    obs: list[float]
+    extra: Any = None  # the subclass's per-step data (e.g. the policy output)
+
+
+@dataclass
+class EpisodeData:
+    """An episode in progress or just finished."""
+
+    index: int
+    trajectory: Trajectory
+    seed: int
+    policy_version: int
+    started_wall_s: float
+    started_stamp_ns: int
+    steps: list[StepRecord] = field(default_factory=list)
+    applied: dict[int, tuple[float, int]] = field(default_factory=dict)  # llc_seq -> (current_a, limit)
+    safety_events: int = 0
+    final_sample: SensorSample | None = None
+    final_desired_n: float = math.nan
+    outcome: Outcome | None = None
+    end_reason: str = ""
+
+    def applied_for(self, record: StepRecord) -> tuple[float, int]:
+        """(current that reached the motor [A], CurrentCommand.LIMIT_*) for a step; unknown -> request."""
+        return self.applied.get(record.sample.llc_seq, (record.requested_a, CurrentCommand.LIMIT_NONE))
+
+    def overridden(self, record: StepRecord) -> bool:
+        current, limit = self.applied_for(record)
+        return limit not in (CurrentCommand.LIMIT_NONE,) or abs(current - record.requested_a) > 1e-9
+
+
+class ControlLoopNode(Node):
+    """Base node: subscribe sensors and safety, publish commands, desired force and episode events."""
+
+    source: int = CurrentCommand.SOURCE_AGENT
+
+    def __init__(self, node_name: str, extra_specs: Sequence[ParamSpec] = (), episodes: int = 0,
+                 episode_seconds: float | None = None) -> None:
+        super().__init__(node_name)
+        preset = declare_parameters(self, [preset_spec()])
+        specs = [s for s in param_specs(preset["ppo.preset"]) if s.name != "ppo.preset"]
+        values = declare_parameters(self, [*specs, *LOOP_SPECS, *extra_specs])
+        values.update(preset)
+        if episode_seconds is not None:
+            values["formulation.episode_seconds"] = float(episode_seconds)
+        self.cfg: AgentConfig = from_ros_parameters(values)
+        self.values = values
+        form = self.cfg.formulation
+        self.rate_hz = form.control_rate_hz
+        self.steps_per_episode = max(2, round(form.episode_seconds * self.rate_hz))
+        self.episodes = EpisodeController(self.steps_per_episode, round(values["settle_seconds"] * self.rate_hz),
+                                          episodes, values["learn_from_estop"])
+        self.assembler = ObservationAssembler()
+        self.metrics = MetricsAccumulator(form.force_amplitude_n, form.reward_divisor)
+        self.episode: EpisodeData | None = None
+        self.next_episode_index = 0
+        self.last_status: SafetyStatus | None = None
+        self.run_id = ""
+        self.ticks = 0
+
+        self.cmd_pub = self.create_publisher(CurrentCommand, "/agent/current_cmd", COMMAND_QOS)
+        self.desired_pub = self.create_publisher(ForceStamped, "/agent/desired_force", SENSOR_QOS)
+        self.event_pub = self.create_publisher(EpisodeEvent, "/agent/episode", EVENT_QOS)
+        self.create_subscription(JointState, "/joint_states", self.on_joint_state, SENSOR_QOS)
+        self.create_subscription(ForceStamped, "/sea/force", self.on_force, SENSOR_QOS)
+        self.create_subscription(JointDerivatives, "/sea/joint_derivatives", self.on_derivatives, SENSOR_QOS)
+        self.create_subscription(SafetyStatus, "/safety/status", self.on_safety_status, STATUS_QOS)
+        # What actually went to the motor: depth 10 so a busy tick does not lose one.
+        self.create_subscription(CurrentCommand, "/current_cmd", self.on_applied_command, SENSOR_QOS)
+
+    # ---- subclass interface --------------------------------------------------------
+    def choose_trajectory(self, index: int) -> tuple[Trajectory, int]:
+        """The F_d of episode `index` and the seed it was drawn from."""
+        raise NotImplementedError
+
+    def compute_command(self, obs: list[float]) -> tuple[float, Any, int]:
+        """(current to request [A], per-step data, policy version) for the observation (5 values)."""
+        raise NotImplementedError
+
+    def on_transition(self, episode: EpisodeData, step: StepRecord, next_obs: list[float] | None,
+                      reward: float | None) -> None:
+        """Step `step` is complete: its next observation and reward are known (None: the episode was
+        cut by the safety supervisor before a next tick came)."""
+
+    def on_episode_start(self, episode: EpisodeData) -> None:
+        """Called before the first command of an episode (swap weights here)."""
+
+    def on_episode_end(self, episode: EpisodeData, summary: EpisodeEvent) -> None:
+        """Called with every finished episode (ended, terminated or aborted) and its END/ABORT event."""
+
+    def shutdown(self) -> None:
+        """Called once on the way out (Ctrl-C, SIGTERM): finish files, stop helpers."""
+
+    # ---- sensors -> ticks --------------------------------------------------------------
+    def on_joint_state(self, msg: JointState) -> None:
+        if not msg.position or not msg.velocity:
+            return
+        self._maybe_tick(self.assembler.add_joint_state(stamp_ns(msg.header.stamp), msg.position[0],
+                                                        msg.velocity[0]))
+
+    def on_force(self, msg: ForceStamped) -> None:
+        self._maybe_tick(self.assembler.add_force(stamp_ns(msg.header.stamp), msg.llc_seq, msg.force_n))
+
+    def on_derivatives(self, msg: JointDerivatives) -> None:
+        self._maybe_tick(self.assembler.add_derivatives(stamp_ns(msg.header.stamp), msg.llc_seq,
+                                                        msg.q_ddot_rad_s2))
+
+    def on_applied_command(self, msg: CurrentCommand) -> None:
+        if self.episode is not None:
+            self.episode.applied[msg.llc_seq] = (msg.current_a, msg.limit)
+
+    def on_safety_status(self, msg: SafetyStatus) -> None:
+        previous = self.last_status.state if self.last_status is not None else None
+        self.last_status = msg
+        outcome = self.episodes.on_safety_state(msg.state)
+        if self.episode is not None and msg.state != previous and msg.state == SafetyStatus.STATE_BOUNDARY:
+            self.episode.safety_events += 1
+        if outcome is not None:
+            self._finish(outcome, None, f"{msg.state_name}: {msg.reason}")
+        if msg.state != previous and msg.state not in (SafetyStatus.STATE_ARMED, SafetyStatus.STATE_BOUNDARY):
+            if previous is not None:
+                self._event(EpisodeEvent.EVENT_PAUSE, self.next_episode_index, end_reason=msg.reason)
+            self.get_logger().warning(f"safety took over ({msg.state_name}: {msg.reason}); waiting for re-arm")
+
+    def _maybe_tick(self, sample: SensorSample | None) -> None:
+        if sample is None:
+            return
+        self.ticks += 1
+        decision = self.episodes.on_tick()
+        if decision.end is not None:
+            self._finish(decision.end, sample, "time limit")
+        if decision.resume:
+            self.get_logger().info("supervisor re-armed: resuming")
+            self._event(EpisodeEvent.EVENT_RESUME, self.next_episode_index)
+        if decision.start:
+            self._start(sample)
+        if decision.act and self.episode is not None:
+            self._act(sample)
+
+    # ---- episodes --------------------------------------------------------------------
+    def _start(self, sample: SensorSample) -> None:
+        index = self.next_episode_index
+        trajectory, seed = self.choose_trajectory(index)
+        self.episode = EpisodeData(index, trajectory, seed, 0, time.monotonic(), sample.stamp_ns)
+        self.on_episode_start(self.episode)
+        self.metrics.reset()
+        self._event(EpisodeEvent.EVENT_START, index)
+
+    def _act(self, sample: SensorSample) -> None:
+        episode = self.episode
+        assert episode is not None
+        t_s = len(episode.steps) / self.rate_hz
+        desired_n = float(episode.trajectory.force_n(t_s))
+        obs = [sample.q_rad, sample.q_dot_rad_s, sample.q_ddot_rad_s2, sample.force_n, desired_n]
+        if episode.steps and sample.is_finite():
+            # Step t is scored on tick t+1: the first measurement its action can have changed.
+            reward = self.metrics.add(desired_n, sample.force_n)
+            self.on_transition(episode, episode.steps[-1], obs, reward)
+        if not sample.is_finite():
+            self.get_logger().error("non-finite sensor sample: commanding zero", throttle_duration_sec=1.0)
+            requested, extra, version = 0.0, None, episode.policy_version
+        else:
+            requested, extra, version = self.compute_command(obs)
+        episode.policy_version = version
+        episode.steps.append(StepRecord(sample, desired_n, requested, obs, extra))
+        self._publish_command(sample, requested, version)
+        desired = ForceStamped(llc_seq=sample.llc_seq, force_n=desired_n)
+        desired.header.stamp.sec, desired.header.stamp.nanosec = divmod(sample.stamp_ns, 1_000_000_000)
+        self.desired_pub.publish(desired)
+
+    def _publish_command(self, sample: SensorSample, current_a: float, version: int) -> None:
+        msg = CurrentCommand(llc_seq=sample.llc_seq, source=self.source, current_a=float(current_a),
+                             requested_a=float(current_a), limit=CurrentCommand.LIMIT_NONE, motor_enable=True,
+                             llc_rearm=False, policy_version=version)
+        msg.header.stamp = self.get_clock().now().to_msg()
+        self.cmd_pub.publish(msg)
+
+    def _finish(self, outcome: Outcome, final: SensorSample | None, reason: str) -> None:
+        episode = self.episode
+        if episode is None:
+            return
+        self.episode = None
+        episode.outcome = outcome
+        episode.end_reason = outcome.value if outcome is not Outcome.ABORTED else f"aborted: {reason}"
+        if outcome is Outcome.TERMINATED:
+            episode.end_reason = f"terminated: {reason}"
+        if final is not None and final.is_finite() and episode.steps:
+            episode.final_sample = final
+            episode.final_desired_n = float(episode.trajectory.force_n(len(episode.steps) / self.rate_hz))
+            reward = self.metrics.add(episode.final_desired_n, final.force_n)
+            next_obs = [final.q_rad, final.q_dot_rad_s, final.q_ddot_rad_s2, final.force_n, episode.final_desired_n]
+            self.on_transition(episode, episode.steps[-1], next_obs, reward)
+        elif episode.steps:
+            self.on_transition(episode, episode.steps[-1], None, None)
+        if outcome is not Outcome.TRUNCATED:
+            episode.safety_events += 1  # the take-over that ended it
+        m = self.metrics.result()
+        kind = EpisodeEvent.EVENT_ABORT if outcome is Outcome.ABORTED else EpisodeEvent.EVENT_END
+        summary = self._event(
+            kind, episode.index, end_reason=episode.end_reason, used=outcome is not Outcome.ABORTED,
+            steps=len(episode.steps), episode_reward=m.reward_sum, mae_n=m.mae_n,
+            max_overshoot_pct=m.max_overshoot_pct, safety_events=episode.safety_events,
+            overridden_steps=sum(1 for r in episode.steps if episode.overridden(r)),
+            wall_time_s=time.monotonic() - episode.started_wall_s,
+            sim_time_s=((final.stamp_ns if final else episode.steps[-1].sample.stamp_ns if episode.steps
+                         else episode.started_stamp_ns) - episode.started_stamp_ns) / 1e9,
+            episode=episode)
+        if outcome is not Outcome.ABORTED:
+            self.next_episode_index += 1
+        self.on_episode_end(episode, summary)
+
+    def _event(self, kind: int, index: int, end_reason: str = "", used: bool = False,
+               episode: EpisodeData | None = None, **fields: float) -> EpisodeEvent:
+        ep = episode or self.episode
+        msg = EpisodeEvent(run_id=self.run_id, episode=index, event=kind, end_reason=end_reason,
+                           used_for_learning=used)
+        if ep is not None:
+            msg.trajectory = ep.trajectory.label
+            msg.frequency_hz = float(ep.trajectory.start_frequency_hz)
+            msg.seed = ep.seed
+            msg.policy_version = ep.policy_version
+        for key, value in fields.items():
+            setattr(msg, key, type(getattr(msg, key))(value))
+        msg.header.stamp = self.get_clock().now().to_msg()
+        self.event_pub.publish(msg)
+        return msg
+
+
+def run_node(factory: Callable[[], ControlLoopNode], args: list[str] | None = None, name: str = "node") -> int:
+    """Jazzy's start/stop for our nodes.
+
+    Anything that fails while the node is being built is a set-up error (a bad parameter, a missing
+    checkpoint, an unusable run folder): one line naming the cause, exit status 2. Errors while
+    running propagate with their traceback, after shutdown() has saved what it can.
+    """
+    rclpy.init(args=args)
+    node = None
+    try:
+        try:
+            node = factory()
+        except (KeyboardInterrupt, ExternalShutdownException):
+            return 130
+        except Exception as exc:
+            print(f"[{name}] error: {exc}", file=sys.stderr, flush=True)
+            return 2
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            node.shutdown()
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return 0

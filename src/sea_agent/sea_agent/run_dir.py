@@ -1,0 +1,143 @@
+"""A run's folder (config used, checkpoints, metrics, bags), config-file lookup, sim-clock detection."""
+
+from __future__ import annotations
+
+import csv
+import hashlib
+import os
+import subprocess
+import time
+from collections.abc import Mapping
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+
+class RunFolderError(RuntimeError):
+    """A run folder cannot be created or opened; the message says which and why."""
+
+
+def git_revision(start: Path | None = None) -> str:
+    """The workspace's git revision (with -dirty), or 'unknown' outside a checkout."""
+    here = start or Path(__file__).resolve().parent
+    try:
+        rev = subprocess.run(["git", "describe", "--always", "--dirty", "--abbrev=12"], cwd=here,
+                             capture_output=True, text=True, timeout=5, check=True).stdout.strip()
+        return rev or "unknown"
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+
+
+def find_config_file(name: str) -> Path:
+    """A parameter file: $SEA_CONFIG_DIR, else the installed share folder of sea_agent/sea_* packages."""
+    env = os.environ.get("SEA_CONFIG_DIR")
+    if env and (Path(env) / name).is_file():
+        return Path(env) / name
+    from ament_index_python.packages import PackageNotFoundError, get_package_share_directory
+
+    for package in ("sea_agent", "sea_sim", "sea_driver", "sea_safety"):
+        try:
+            candidate = Path(get_package_share_directory(package)) / "config" / name
+        except PackageNotFoundError:
+            continue
+        if candidate.is_file():
+            return candidate
+    raise FileNotFoundError(f"parameter file {name} not found: set SEA_CONFIG_DIR or rebuild (make setup)")
+
+
+def wait_for_sim_clock(ros_args: list[str], timeout_s: float = 3.0) -> bool:
+    """True if something publishes /clock (a simulated stand): the trainer then follows simulated time."""
+    import rclpy
+
+    context = rclpy.Context()
+    rclpy.init(args=ros_args, context=context)
+    try:
+        node = rclpy.create_node("sea_clock_probe", context=context, start_parameter_services=False)
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            if node.count_publishers("/clock") > 0:
+                return True
+            time.sleep(0.05)
+        return False
+    finally:
+        rclpy.try_shutdown(context=context)
+
+
+class RunFolder:
+    """runs/<run-id>/: config.yaml, checkpoints/, episodes.csv, updates.csv, logs/, bags/, report/."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+        self.run_id = path.name
+        self.checkpoints = path / "checkpoints"
+        self.bags = path / "bags"
+        self.checkpoints.mkdir(parents=True, exist_ok=True)
+
+    @classmethod
+    def create(cls, run_dir: Path | None, run_root: Path) -> RunFolder:
+        if run_dir is None:
+            stamp = datetime.now(UTC).strftime("%Y%m%d-%H%M%S")
+            run_dir = run_root / stamp
+            n = 1
+            while run_dir.exists():
+                n += 1
+                run_dir = run_root / f"{stamp}-{n}"
+        if (run_dir / "checkpoints").is_dir() and any((run_dir / "checkpoints").iterdir()):
+            raise RunFolderError(f"{run_dir} already holds a run: continue it with --resume {run_dir}, or "
+                                 "choose another --run-dir")
+        try:
+            run_dir.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise RunFolderError(f"cannot create run folder {run_dir}: {exc}") from exc
+        return cls(run_dir.resolve())
+
+    @classmethod
+    def open_existing(cls, run_dir: Path) -> RunFolder:
+        if not run_dir.is_dir():
+            raise RunFolderError(f"run folder {run_dir} does not exist")
+        return cls(run_dir.resolve())
+
+    def write_config(self, agent_yaml: Mapping[str, Any], parameters: Mapping[str, Any],
+                     options: Mapping[str, Any]) -> str:
+        """Write the exact config of this start (config.yaml; earlier starts kept as config.N.yaml)."""
+        record = {"agent": dict(agent_yaml), "parameters": dict(sorted(parameters.items())),
+                  "options": {k: (str(v) if isinstance(v, Path) else v) for k, v in options.items()},
+                  "git_revision": git_revision(), "started_utc": datetime.now(UTC).isoformat()}
+        text = yaml.safe_dump(record, sort_keys=False)
+        target = self.path / "config.yaml"
+        if target.exists():
+            n = 1
+            while (self.path / f"config.{n}.yaml").exists():
+                n += 1
+            target.rename(self.path / f"config.{n}.yaml")
+        target.write_text(text)
+        return self.config_hash(agent_yaml)
+
+    @staticmethod
+    def config_hash(agent_yaml: Mapping[str, Any]) -> str:
+        return hashlib.sha256(yaml.safe_dump(dict(agent_yaml), sort_keys=True).encode()).hexdigest()[:12]
+
+    def append_row(self, name: str, row: Mapping[str, Any]) -> None:
+        """Append a row to a CSV in the run folder (header written once; flushed: survives a crash)."""
+        path = self.path / name
+        new = not path.exists()
+        with path.open("a", newline="") as f:
+            writer = csv.DictWriter(f, fieldnames=list(row))
+            if new:
+                writer.writeheader()
+            writer.writerow(row)
+
+    def make_logger(self, kind: str) -> Any:
+        """TorchRL's logger: CSV by default (logs/<run-id>/scalars/*.csv), TensorBoard when asked."""
+        if kind == "tensorboard":
+            try:
+                from torchrl.record.loggers.tensorboard import TensorboardLogger
+                return TensorboardLogger(self.run_id, log_dir=str(self.path / "logs"))
+            except ImportError as exc:
+                raise RunFolderError("logger 'tensorboard' needs the tensorboard package: pip install "
+                                     "tensorboard, or use logger:=csv") from exc
+        from torchrl.record.loggers.csv import CSVLogger
+
+        return CSVLogger(self.run_id, log_dir=str(self.path / "logs"))

@@ -1,0 +1,261 @@
+"""`ros2 run sea_agent trainer`: PPO learns force tracking on whatever stand the graph is connected to.
+
+The stand sets the pace (RLlib ExternalEnv style): each sensor tick asks the policy for an action
+(bare network, well under a millisecond). Each finished episode goes to the learner process; its
+update runs while the next episode is collected, and the new weights are swapped in at the next
+episode boundary. Safety take-overs abort the episode (not learned from) and the trainer waits
+for the re-arm, then resumes by itself.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+import time
+from collections import deque
+from pathlib import Path
+from typing import Any
+
+from rclpy.utilities import remove_ros_args
+from tensordict import TensorDict
+
+from sea_agent import checkpoint as ckpt
+from sea_agent.buffer import BufferError as EpisodeBufferError
+from sea_agent.buffer import EpisodeBuffer
+from sea_agent.config import to_yaml_dict
+from sea_agent.control_node import ControlLoopNode, EpisodeData, StepRecord, run_node
+from sea_agent.episode import Outcome
+from sea_agent.learner import AsyncLearner, LearnerError, UpdateResult
+from sea_agent.policy import FastPolicy, configure_torch_threads
+from sea_agent.run_dir import RunFolder, find_config_file, wait_for_sim_clock
+from sea_agent.trajectory import training_trajectory
+from sea_driver.node_params import ParamSpec
+from sea_msgs.msg import CurrentCommand, EpisodeEvent
+
+TRAINER_SPECS = [
+    ParamSpec("episodes", 2048, "Learning episodes to run (paper: the lr schedule ends at 2048)", low=1,
+              high=10_000_000),
+    ParamSpec("run_root", "runs", "Folder under which each run gets its own folder (relative: to the "
+              "current directory)"),
+    ParamSpec("checkpoint_every", 10, "Write a checkpoint every N learning episodes (and on shutdown)",
+              low=1, high=100_000),
+    ParamSpec("logger", "csv", "TorchRL logger for the per-episode metrics", choices=("csv", "tensorboard")),
+    ParamSpec("learner_timeout_s", 600.0, "Longest wait for the learner process (checkpoint, shutdown)", "s",
+              low=1.0, high=86_400.0),
+]
+
+
+def parse_options(argv: list[str]) -> argparse.Namespace:
+    parser = argparse.ArgumentParser(prog="ros2 run sea_agent trainer", description=__doc__.splitlines()[0])
+    parser.add_argument("--episodes", type=int, help="learning episodes to run (default: parameter episodes)")
+    parser.add_argument("--episode-seconds", type=float, help="episode length [s] (default 60)")
+    parser.add_argument("--run-dir", type=Path, help="this run's folder (default: RUN_ROOT/<date-time>)")
+    parser.add_argument("--resume", type=Path, metavar="RUN", help="continue a run exactly from its latest "
+                        "checkpoint (a run folder or a checkpoint file)")
+    parser.add_argument("--init-from", type=Path, metavar="CHECKPOINT", help="start a new run from learned "
+                        "weights (fresh counters, optimiser and schedule): re-training after recalibration")
+    parser.add_argument("--realtime", action="store_true", help="use the wall clock even if /clock is published")
+    opts = parser.parse_args(argv)
+    if opts.episodes is not None and opts.episodes < 1:
+        parser.error("--episodes must be >= 1")
+    if opts.episode_seconds is not None and not (0.05 <= opts.episode_seconds <= 3600):
+        parser.error("--episode-seconds must be within [0.05, 3600]")
+    if opts.resume and opts.init_from:
+        parser.error("--resume and --init-from exclude each other")
+    return opts
+
+
+class Trainer(ControlLoopNode):
+    """The PPO trainer node (node name `trainer`)."""
+
+    node_name = "trainer"
+    source = CurrentCommand.SOURCE_AGENT
+
+    def __init__(self, opts: argparse.Namespace) -> None:
+        resume_state = ckpt.load(ckpt.resolve(opts.resume)) if opts.resume else None
+        super().__init__("trainer", TRAINER_SPECS, episode_seconds=opts.episode_seconds)
+        self.opts = opts
+        total = opts.episodes if opts.episodes is not None else self.values["episodes"]
+        self.episodes.episodes = total
+        configure_torch_threads(1)
+
+        # ---- run folder ------------------------------------------------------------------
+        if resume_state is not None:
+            self.run = RunFolder.open_existing(ckpt.run_folder_of(opts.resume))
+        else:
+            self.run = RunFolder.create(opts.run_dir, Path(self.values["run_root"]))
+        self.run_id = self.run.run_id
+        self.run.write_config(to_yaml_dict(self.cfg), self.values, vars(opts))
+
+        # ---- models and the learner process ----------------------------------------------------
+        self.policy = FastPolicy(self.cfg, seed=self.cfg.formulation.seed)
+        learner_state, weights_only = None, False
+        if resume_state is not None:
+            learner_state = resume_state.learner
+            self.next_episode_index = resume_state.next_episode
+            self.episodes.completed = resume_state.completed
+            self.policy.set_rng_state(resume_state.policy_rng)
+        elif opts.init_from:
+            learner_state, weights_only = ckpt.load(ckpt.resolve(opts.init_from)).learner, True
+        self.learner = AsyncLearner(self.cfg, state=learner_state, weights_only=weights_only)
+        self.policy.load(self.learner.initial_weights)
+        self.pending: UpdateResult | None = None
+        self.batches: deque[TensorDict] = deque()  # finished episodes waiting for the learner
+        self.buffer = EpisodeBuffer(self.steps_per_episode + 1)
+        self.logger = self.run.make_logger(self.values["logger"])
+        self.last_update: dict[str, float] = {}
+        self.since_checkpoint = 0
+        self.started_wall = time.monotonic()
+        self.started_ros_ns = self.get_clock().now().nanoseconds
+        self.create_timer(0.1, self.on_poll_learner)
+        what = "resumed" if resume_state is not None else "started"
+        self.get_logger().info(f"run {self.run_id} {what} in {self.run.path}: episode {self.next_episode_index}, "
+                               f"{total} learning episodes of {self.steps_per_episode} steps")
+
+    # ---- the loop --------------------------------------------------------------------------
+    def choose_trajectory(self, index: int):
+        return training_trajectory(self.cfg.formulation, index)
+
+    def compute_command(self, obs: list[float]) -> tuple[float, Any, int]:
+        out = self.policy.act(obs)
+        return out.current_a, out, out.policy_version
+
+    def on_transition(self, episode: EpisodeData, step: StepRecord, next_obs: list[float] | None,
+                      reward: float | None) -> None:
+        if step.extra is None or not episode.steps:
+            return
+        if next_obs is None:  # cut by the supervisor: the terminal step's own measurement
+            next_obs = step.obs
+            reward = -((step.desired_force_n - step.sample.force_n) ** 2) / self.cfg.formulation.reward_divisor
+        applied_a, limit = episode.applied_for(step)
+        try:
+            self.buffer.add(step.obs, step.extra, float(reward), next_obs, applied_a, limit)
+        except EpisodeBufferError as exc:
+            self.get_logger().error(f"episode {episode.index}: step dropped from learning: {exc}")
+
+    def on_episode_start(self, episode: EpisodeData) -> None:
+        self.buffer.clear()
+        if self.pending is not None:  # new weights only at an episode boundary
+            self.policy.load(self.pending.weights)
+            self.pending = None
+        episode.policy_version = self.policy.version
+
+    def on_episode_end(self, episode: EpisodeData, summary: EpisodeEvent) -> None:
+        used = episode.outcome is not Outcome.ABORTED and len(self.buffer) > 0
+        if used:
+            try:
+                self.buffer.finish(terminated=episode.outcome is Outcome.TERMINATED,
+                                   truncated=episode.outcome is Outcome.TRUNCATED)
+                self.batches.append(self.buffer.to_tensordict())
+                self._feed_learner()
+            except (EpisodeBufferError, LearnerError) as exc:
+                self.get_logger().error(f"episode {episode.index} not learned from: {exc}")
+                used = False
+        self._log_episode(episode, summary, used)
+        if used:
+            self.since_checkpoint += 1
+            if self.since_checkpoint >= self.values["checkpoint_every"]:
+                self.save_checkpoint()
+        if self.episodes.phase.name == "DONE":
+            self.get_logger().info(f"all {self.episodes.episodes} episodes done")
+            self._finish_run()
+
+    def _feed_learner(self) -> None:
+        # One update in flight at a time; if episodes come faster than updates, they wait here (the
+        # stored behaviour log-probs keep the importance ratio right despite the lag).
+        if self.batches and not self.learner.busy:
+            self.learner.submit(self.batches.popleft())
+
+    def on_poll_learner(self) -> None:
+        try:
+            result = self.learner.poll()
+            if result is None:
+                self._feed_learner()
+        except LearnerError as exc:
+            self.get_logger().fatal(f"learner failed: {exc}; stopping (checkpoint of the last good weights kept)")
+            raise SystemExit(1) from exc
+        if result is None:
+            return
+        self.pending = result
+        m = result.metrics
+        self.last_update = m.as_dict()
+        index = m.episodes_seen - 1
+        self._event(EpisodeEvent.EVENT_UPDATE, index, used=True, entropy=m.entropy, approx_kl=m.kl,
+                    clip_fraction=m.clip_fraction, explained_variance=m.explained_variance, lr=m.lr,
+                    loss_policy=m.loss_policy, loss_value=m.loss_value, kl_coeff=m.kl_coeff)
+        for key, value in m.as_dict().items():
+            self.logger.log_scalar(f"losses/{key}" if key.startswith("loss") else f"train/{key}", float(value),
+                                   step=index)
+        self.run.append_row("updates.csv", {"episode": index, **m.as_dict()})
+        self._feed_learner()
+
+    # ---- records -----------------------------------------------------------------------------
+    def _log_episode(self, episode: EpisodeData, summary: EpisodeEvent, used: bool) -> None:
+        sim_s = summary.sim_time_s
+        speed = sim_s / summary.wall_time_s if summary.wall_time_s > 0 else math.nan
+        row = {"episode": episode.index, "used_for_learning": used, "end_reason": summary.end_reason,
+               "trajectory": summary.trajectory, "frequency_hz": summary.frequency_hz, "seed": summary.seed,
+               "policy_version": summary.policy_version, "steps": summary.steps,
+               "episode_reward": summary.episode_reward, "mae_n": summary.mae_n,
+               "max_overshoot_pct": summary.max_overshoot_pct, "safety_events": summary.safety_events,
+               "overridden_steps": summary.overridden_steps, "wall_time_s": summary.wall_time_s,
+               "sim_time_s": sim_s, "speed_x_realtime": speed}
+        self.run.append_row("episodes.csv", row)
+        if used:
+            for key in ("episode_reward", "mae_n", "max_overshoot_pct", "safety_events", "overridden_steps"):
+                self.logger.log_scalar(f"train/{key}", float(row[key]), step=episode.index)
+        u = self.last_update
+        note = "" if used else "(not learned) "
+        kl, entropy = u.get("kl", math.nan), u.get("entropy", math.nan)
+        print(f"[trainer] ep {episode.index:5d} {note}| reward {summary.episode_reward:8.3f}"
+              f" | MAE {summary.mae_n:6.1f} N | overshoot {summary.max_overshoot_pct:6.1f} %"
+              f" | {summary.trajectory:>16s} | KL {kl:.4f} | entropy {entropy:.3f}"
+              f" | lr {u.get('lr', math.nan):.2e} | {speed:5.1f}x real time | safety {summary.safety_events}"
+              f" | {summary.end_reason}", flush=True)
+
+    def save_checkpoint(self) -> Path | None:
+        try:
+            state = self.learner.state_dict(self.values["learner_timeout_s"])
+        except LearnerError as exc:
+            self.get_logger().error(f"checkpoint skipped: {exc}")
+            return None
+        path = ckpt.save(self.run.checkpoints, ckpt.TrainerState(
+            learner=state, next_episode=self.next_episode_index, completed=self.episodes.completed,
+            policy_rng=self.policy.rng_state(), run_id=self.run_id))
+        self.since_checkpoint = 0
+        self.get_logger().info(f"checkpoint {path}")
+        return path
+
+    def _finish_run(self) -> None:
+        raise SystemExit(0)
+
+    def shutdown(self) -> None:
+        if getattr(self, "learner", None) is None:
+            return
+        try:
+            if self.learner.alive():
+                self.save_checkpoint()
+        finally:
+            self.learner.close()
+            wall = time.monotonic() - self.started_wall
+            print(f"[trainer] run {self.run_id}: {self.episodes.completed} learning episodes, {self.episodes.aborted} "
+                  f"aborted, {wall / 60:.1f} min wall; folder {self.run.path}", flush=True)
+
+
+def main(args: list[str] | None = None) -> int:
+    argv = sys.argv if args is None else args
+    try:
+        opts = parse_options(remove_ros_args(argv)[1:])
+    except SystemExit as exc:
+        return int(exc.code or 0)
+    ros_args = list(argv)
+    if "--params-file" not in ros_args:
+        ros_args = [*ros_args, "--ros-args", "--params-file", str(find_config_file("agent.yaml"))]
+    if not opts.realtime and wait_for_sim_clock(ros_args):
+        ros_args = [*ros_args, "--ros-args", "-p", "use_sim_time:=true"]
+    return run_node(lambda: Trainer(opts), ros_args, "trainer")
+
+
+if __name__ == "__main__":
+    sys.exit(main())
