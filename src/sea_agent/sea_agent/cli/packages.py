@@ -1,0 +1,76 @@
+"""Installed packages on AMENT_PREFIX_PATH: executables (`ros2 run`), shared files, interface hashes."""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+
+
+class PackageError(LookupError):
+    """A package, executable or file that is not installed; the message says which."""
+
+
+def prefixes() -> list[Path]:
+    """The install prefixes, in AMENT_PREFIX_PATH order (first wins, as in ament_index)."""
+    return [Path(p) for p in os.environ.get("AMENT_PREFIX_PATH", "").split(os.pathsep) if p]
+
+
+def package_prefix(package: str) -> Path:
+    """The prefix that holds `package`, by its ament resource index marker.
+
+    Raises:
+        PackageError: No prefix on AMENT_PREFIX_PATH has the package.
+    """
+    for prefix in prefixes():
+        if (prefix / "share" / "ament_index" / "resource_index" / "packages" / package).is_file():
+            return prefix
+    raise PackageError(f"Package '{package}' not found")
+
+
+def find_executable(package: str, executable: str) -> Path:
+    """<prefix>/lib/<package>/<executable>, as `ros2 run` finds it.
+
+    Raises:
+        PackageError: Unknown package, or no such executable in it (the message lists those it has).
+    """
+    lib = package_prefix(package) / "lib" / package
+    candidate = lib / executable
+    if candidate.is_file() and os.access(candidate, os.X_OK):
+        return candidate
+    have = sorted(p.name for p in lib.iterdir() if p.is_file() and os.access(p, os.X_OK)) \
+        if lib.is_dir() else []
+    listing = f" (it has: {', '.join(have)})" if have else ""
+    raise PackageError(f"No executable found: '{executable}' in package '{package}'{listing}")
+
+
+def share_file(package: str, relative: str) -> Path:
+    """<prefix>/share/<package>/<relative>.
+
+    Raises:
+        PackageError: The package or the file is not installed.
+    """
+    path = package_prefix(package) / "share" / package / relative
+    if not path.is_file():
+        raise PackageError(f"{relative} is not installed in package '{package}' ({path} missing)")
+    return path
+
+
+def installed_type_hash(type_name: str) -> str | None:
+    """RIHS01 hash of an installed interface type ('pkg/msg/Name'), from its generated .json.
+
+    Returns None where the package or the description file is not found.
+    """
+    parts = type_name.split("/")
+    if len(parts) != 3:
+        return None
+    package, kind, name = parts
+    try:
+        path = share_file(package, f"{kind}/{name}.json")
+        hashes = json.loads(path.read_text())["type_hashes"]
+    except (PackageError, OSError, ValueError, KeyError, TypeError):
+        return None
+    for entry in hashes:
+        if isinstance(entry, dict) and entry.get("type_name") == type_name:
+            return str(entry.get("hash_string")) or None
+    return None
