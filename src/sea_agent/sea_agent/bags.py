@@ -946,6 +946,25 @@ def list_bags(root: Path | str) -> list[BagInfo]:
     return [bag_info(p) for p in find_bag_dirs([root])]
 
 
+@contextlib.contextmanager
+def open_bag(path: Path | str, typestore: Typestore | None = None) -> Iterator[AnyReader]:
+    """An open rosbags AnyReader of one bag (embedded definitions first, typestore as fallback).
+
+    Raises:
+        BagError: the bag cannot be opened (incomplete or not a rosbag2 folder).
+    """
+    path = Path(path)
+    try:
+        reader = AnyReader([path], default_typestore=typestore or default_typestore())
+        reader.open()
+    except Exception as exc:
+        raise BagError(f"cannot read bag {path}: {exc}") from exc
+    try:
+        yield reader
+    finally:
+        reader.close()
+
+
 def read_messages(path: Path | str, topics: Iterable[str] | None = None,
                   typestore: Typestore | None = None) -> Iterator[tuple[str, int, Any]]:
     """Yield (topic, timestamp_ns, message) of a bag with rosbags' AnyReader, in timestamp order.
