@@ -259,6 +259,8 @@ class Supervisor:
 
     Every node runs in a process group of its own (a Ctrl-C at the terminal reaches only the
     supervisor, which then stops the nodes in order) and gets SIGINT if the supervisor is killed.
+    Stopping: SIGINT to the node, SIGTERM then SIGKILL to its process group, and SIGKILL to
+    whatever the node left behind in its group.
     """
 
     def __init__(self, plan: GraphPlan, out: IO[str] | None = None, env: dict[str, str] | None = None,
@@ -507,7 +509,10 @@ class Supervisor:
         stage: dict[str, int] = {}
         for child in running:
             child.stopping = True
-            _signal_group(child.proc.pid, signal.SIGINT)
+            # SIGINT to the node only (as ros2 launch does): it stops its own helpers (the
+            # trainer's learner process) in its own way; SIGTERM and SIGKILL go to the group.
+            with contextlib.suppress(ProcessLookupError):
+                os.kill(child.proc.pid, signal.SIGINT)
             stage[child.spec.name] = 0
             deadline[child.spec.name] = now + child.spec.stop_grace_s
             self.say(f"stopping {child.spec.name} (SIGINT; up to {child.spec.stop_grace_s:g} s)")

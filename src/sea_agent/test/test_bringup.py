@@ -467,7 +467,9 @@ def test_real_stand_without_simulator_starts_and_stops(real_stand_config: Path, 
         assert not any(line.startswith("[sea_sim]") for line in run.lines)
         run.proc.send_signal(signal.SIGINT)
         assert run.wait() == bringup.EXIT_OK, "\n".join(run.lines)
-        assert "sea_safety=0" in run.lines[-1] and "sea_driver=0" in run.lines[-1]
+        codes = dict(re.findall(r"(sea_\w+)=(-?\d+)", run.lines[-1]))
+        assert set(codes) == {"sea_safety", "sea_driver"}
+        assert all(int(c) in bringup.CLEAN_EXIT_CODES for c in codes.values()), run.lines[-1]
         assert_nothing_left(run, wait_for)
     finally:
         run.kill()

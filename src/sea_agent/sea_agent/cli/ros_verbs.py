@@ -435,8 +435,8 @@ def bag_play(bag: Path, *, rate: float, loop: bool, clock_hz: float | None, topi
         plan = play_logic.plan_playback(reader.connections, topics, skip=["/clock"] if clock_hz else [])
         for entry in plan.topics.values():
             if entry.mode != "raw" and entry.note:
-                level = "WARN" if entry.mode == "convert" else "WARN] [skipped"
-                print(f"[{level}] [rosbag2_player]: {entry.topic}: {entry.note}", file=sys.stderr)
+                what = "skipped: " if entry.mode == "skip" else ""
+                print(f"[WARN] [rosbag2_player]: {entry.topic}: {what}{entry.note}", file=sys.stderr)
         active = plan.active()
         if not active:
             raise CliError(f"nothing to play in {bag}: no topic can be published on this install")
