@@ -208,7 +208,9 @@ def _row(info: BagInfo, events: list[tuple[int, Any]], status: list[tuple[int, A
     trajectory = str(first.trajectory) if first is not None else meta.get("trajectory", "")
     frequency = _nan(first.frequency_hz) if first is not None else _nan(meta.get("frequency_hz"))
     policy = int(first.policy_version) if first is not None else int(meta.get("policy_version", "0") or 0)
-    learning = bool(first.used_for_learning) if first is not None else meta.get("used_for_learning") == "true"
+    # END decides: the trainer's START cannot know yet whether the episode will be learned from.
+    decider = end or start
+    learning = bool(decider.used_for_learning) if decider is not None else meta.get("used_for_learning") == "true"
     start_ns = next((s for s, m in events if m.event == EVENT_START), info.start_ns)
     transitions, previous = 0, None
     for _, msg in status:

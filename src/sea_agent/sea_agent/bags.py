@@ -430,6 +430,9 @@ class RecorderConfig:
     pending_limit: int = 100_000  # messages held while the run folder is not yet known
     min_free_mb: float = 200.0  # below this free space the recorder closes its bag and stops
     compression: str = "zstd"
+    # Metadata read from the run folder when a bag is opened (the trainer's config hash and git
+    # revision, say); it overrides base_metadata.
+    run_metadata: Callable[[Path], Mapping[str, str]] | None = None
 
 
 _Item = tuple[str, bytes, int]
@@ -727,6 +730,11 @@ class EpisodeRecorder:
         self._check_disk(force=True)
         if self._state is RecorderState.FAILED:
             raise _StoppedError
+        if self.config.run_metadata is not None:
+            try:
+                metadata = {**metadata, **self.config.run_metadata(self._bags_dir.parent)}
+            except Exception as exc:  # provenance is worth a warning, never the episode's bag
+                self._report("warn", f"run metadata not read from {self._bags_dir.parent}: {exc}")
         bag = EpisodeBagWriter(self._bags_dir / name, typestore=self.typestore, topics=self._topics,
                                custom_data=metadata, compression=self.config.compression)
         bag.open()
@@ -736,6 +744,8 @@ class EpisodeRecorder:
         assert self._bag is not None
         summary = {name: _plain(getattr(event, name)) for name in _SUMMARY_FIELDS}
         self._bag.set_custom_data("end_event", EVENT_NAMES.get(event.event, str(event.event)))
+        # The END event carries the final word on learning (a START cannot know how it ends).
+        self._bag.set_custom_data("used_for_learning", str(bool(event.used_for_learning)).lower())
         self._bag.set_custom_data("end_reason", event.end_reason)
         self._bag.set_custom_data("summary", json.dumps(summary, sort_keys=True))
         self._bag.set_custom_data("complete", "true")
@@ -1100,7 +1110,9 @@ def synthetic_episode_messages(
     def event(ns: int, kind_: int, **summary: Any) -> Any:
         fields: dict[str, Any] = {name: 0 for name in _EVENT_COUNT_FIELDS}
         fields.update({name: 0.0 for name in _SUMMARY_FIELDS if name not in _EVENT_COUNT_FIELDS})
-        fields.update(end_reason="", policy_version=policy_version, used_for_learning=used_for_learning)
+        # Like the trainer: a START does not know yet whether the episode will be learned from.
+        fields.update(end_reason="", policy_version=policy_version,
+                      used_for_learning=used_for_learning and kind_ != EVENT_START)
         fields.update(summary)
         return Event(header=header(ns), run_id=run_id, episode=episode, event=kind_, trajectory=trajectory,
                      frequency_hz=f0_hz, seed=seed, **fields)

@@ -74,6 +74,28 @@ def installed_config_files() -> list[Path]:
     return list({p.name: p for p in files}.values())
 
 
+def trainer_provenance(run_dir: Path) -> dict[str, str]:
+    """The trainer's config hash and git revision of this run, from <run_dir>/config.yaml ({} if absent).
+
+    The same values as the trainer's own records (checkpoints, episodes.csv), so a bag can be
+    matched to the exact configuration that produced it.
+    """
+    import yaml
+
+    from sea_agent.run_dir import RunFolder
+
+    path = run_dir / "config.yaml"
+    if not path.is_file():
+        return {}
+    record = yaml.safe_load(path.read_text()) or {}
+    out: dict[str, str] = {}
+    if isinstance(record.get("agent"), dict):
+        out["config_hash"] = RunFolder.config_hash(record["agent"])
+    if record.get("git_revision"):
+        out["git_revision"] = str(record["git_revision"])
+    return out
+
+
 def message_class(msgtype: str) -> Any:
     """The generated Python class of 'pkg/msg/Name'."""
     package, kind, name = msgtype.split("/")
@@ -105,10 +127,16 @@ class RecorderNode(Node):
         self._undiscovered = [t for t in topics if t not in KNOWN_TOPICS]
 
         run_dir = self.params["run_dir"]
+        # Given values win; else the trainer's (from the run folder, once it exists), else our own.
         metadata = {
             "config_hash": self.params["config_hash"] or config_hash(installed_config_files()),
             "git_revision": self.params["git_revision"] or git_revision(),
         }
+        given = {k for k in ("config_hash", "git_revision") if self.params[k]}
+
+        def run_metadata(path: Path) -> dict[str, str]:
+            return {k: v for k, v in trainer_provenance(path).items() if k not in given}
+
         self._clock = self.get_clock()
         config = RecorderConfig(
             bags_dir=Path(run_dir) / "bags" if run_dir else None,
@@ -121,6 +149,7 @@ class RecorderNode(Node):
             queue_size=self.params["queue_size"],
             min_free_mb=self.params["min_free_mb"],
             compression=self.params["compression"],
+            run_metadata=run_metadata,
         )
         self.recorder = EpisodeRecorder(config, typestore=self._typestore, on_report=self.on_report,
                                         clock_ns=lambda: self._clock.now().nanoseconds)

@@ -309,6 +309,7 @@ def test_recorder_writes_one_bag_per_episode_with_metadata(tmp_path: Path) -> No
     assert float(e0.custom_data["frequency_hz"]) == pytest.approx(0.1)
     assert e0.custom_data["config_hash"] == "c0ffee" and e0.custom_data["git_revision"] == "rev1"
     assert e0.custom_data["end_event"] == "END" and e0.custom_data["end_reason"] == "truncated"
+    assert e0.custom_data["used_for_learning"] == "true"  # from END: the START says false
     summary = json.loads(e0.custom_data["summary"])
     assert summary["approx_kl"] == 0.01 and summary["lr"] == 5e-5 and summary["steps"] == 50
     assert e1.custom_data["trajectory"] == "chirp 0.05-0.35 Hz"
@@ -614,3 +615,25 @@ def test_read_topics_groups_by_topic(tmp_path: Path) -> None:
     assert sorted(grouped) == ["/agent/desired_force", "/sea/force"]
     assert np.allclose([m.force_n for _, m in grouped["/sea/force"]],
                        [m.force_n for t, _, m in ep if t == "/sea/force"])
+
+
+def test_run_metadata_overrides_and_a_failing_reader_only_warns(tmp_path: Path) -> None:
+    seen: list[Path] = []
+
+    def provenance(run: Path) -> dict[str, str]:
+        seen.append(run)
+        if len(seen) > 1:
+            raise OSError("config.yaml unreadable")
+        return {"config_hash": "from-trainer"}
+
+    reports: list[tuple[str, str]] = []
+    recorder = make_recorder(tmp_path / "run" / "bags", reports, run_metadata=provenance)
+    recorder.start()
+    feed(recorder, synthetic_episode_messages(0, seconds=0.05))
+    feed(recorder, synthetic_episode_messages(1, seconds=0.05, start_ns=2_000_000_000_000))
+    recorder.stop()
+    assert seen[0] == tmp_path / "run"
+    assert bag_info(tmp_path / "run" / "bags" / "episode_00000").custom_data["config_hash"] == "from-trainer"
+    second = bag_info(tmp_path / "run" / "bags" / "episode_00001")
+    assert second.complete and second.custom_data["config_hash"] == "c0ffee"
+    assert any(level == "warn" and "unreadable" in msg for level, msg in reports)

@@ -10,13 +10,14 @@ from pathlib import Path
 from typing import Any
 
 import pytest
+import yaml
 from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
 from rclpy.duration import Duration
 
 from sea_agent.bags import EPISODE_TOPIC, bag_info, read_messages
-
-pytestmark = pytest.mark.graph
+from sea_agent.recorder_node import trainer_provenance
+from sea_agent.run_dir import RunFolder
 
 DATA_TOPICS = ("/joint_states", "/sea/force", "/sea/joint_derivatives", "/agent/desired_force",
                "/agent/current_cmd", "/current_cmd", "/sea_sim/ground_truth")
@@ -150,10 +151,14 @@ def record_episode(stand: StandPublisher, bags: Path, episode: int, ticks: int, 
         wait_for((bag / "metadata.yaml").is_file, TIMEOUT_S, f"bag of episode {episode} closed")
 
 
+@pytest.mark.graph
 def test_bags_hold_every_published_message_and_survive_sigkill(launch: Any, ros_node: Any, wait_for: Any,
                                                                tmp_path: Path) -> None:
     run = tmp_path / "run"
     bags = run / "bags"
+    run.mkdir()
+    agent = {"ppo": {"lr_start": 5e-05, "hidden": [256, 256]}, "episode_seconds": 60.0}
+    (run / "config.yaml").write_text(yaml.safe_dump({"agent": agent, "git_revision": "abc123-dirty"}))
     recorder = start_recorder(launch, run)
     stand = StandPublisher(ros_node)
     wait_for(stand.matched, TIMEOUT_S, "recorder subscriptions on every topic")
@@ -194,7 +199,9 @@ def test_bags_hold_every_published_message_and_survive_sigkill(launch: Any, ros_
     meta = bag_info(bags / "episode_00001").custom_data
     assert (meta["episode"], meta["seed"], meta["policy_version"]) == ("1", "101", "1")
     assert meta["run_id"] == "graph-test"
-    assert meta["complete"] == "true" and meta["git_revision"] and meta["config_hash"]
+    assert meta["complete"] == "true"
+    # The trainer's provenance of the run (its config.yaml), not the recorder's own.
+    assert meta["config_hash"] == RunFolder.config_hash(agent) and meta["git_revision"] == "abc123-dirty"
     # Bag timestamps are the header stamps the publisher set: the ticks' 10 ms spacing.
     stamps = [s for t, s, _ in read_messages(bags / "episode_00000", ["/sea/force"])]
     assert {b - a for a, b in itertools.pairwise(stamps)} == {10_000_000}
@@ -202,6 +209,7 @@ def test_bags_hold_every_published_message_and_survive_sigkill(launch: Any, ros_
     assert forces == [float(k) for k in range(6, 46)]  # exactly the ticks published inside the episode
 
 
+@pytest.mark.graph
 @pytest.mark.parametrize("stop_signal", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
 def test_stop_signal_finalizes_the_bag_in_progress(launch: Any, ros_node: Any, wait_for: Any, tmp_path: Path,
                                                    stop_signal: int) -> None:
@@ -221,6 +229,7 @@ def test_stop_signal_finalizes_the_bag_in_progress(launch: Any, ros_node: Any, w
     assert "recorder stopped: 1 bags" in recorder.output()
 
 
+@pytest.mark.graph
 @pytest.mark.parametrize(("param", "value"), [("stamp_source", "sometimes"), ("between_split_s", "0.0"),
                                               ("queue_size", "1.5")])
 def test_bad_parameter_exits_2_naming_it(launch: Any, tmp_path: Path, param: str, value: str) -> None:
@@ -228,3 +237,10 @@ def test_bad_parameter_exits_2_naming_it(launch: Any, tmp_path: Path, param: str
     recorder.proc.wait(TIMEOUT_S)
     assert recorder.proc.returncode == 2
     assert f"parameter '{param}'" in recorder.output()
+
+
+def test_trainer_provenance_from_the_run_folder(tmp_path: Path) -> None:
+    assert trainer_provenance(tmp_path) == {}
+    agent = {"b": 1, "a": [0.5, 1e-7]}
+    (tmp_path / "config.yaml").write_text(yaml.safe_dump({"agent": agent, "git_revision": "r1"}))
+    assert trainer_provenance(tmp_path) == {"config_hash": RunFolder.config_hash(agent), "git_revision": "r1"}
