@@ -51,7 +51,7 @@ from torchrl.objectives.value import GAE
 
 from sea_agent.buffer import learn_mask
 from sea_agent.config import AgentConfig
-from sea_agent.losses import MASK_KEY, AdaptiveKLController, SeaPPOLoss, make_loss, masked_mean
+from sea_agent.losses import MASK_KEY, AdaptiveKLController, SeaPPOLoss, make_loss, standardize
 from sea_agent.models import ACTION_KEY, LOC_KEY, LOG_PROB_KEY, OBS_KEY, SCALE_KEY, make_actor_critic
 from sea_agent.policy import PolicyWeights
 from sea_agent.schedule import LrSchedule
@@ -163,11 +163,8 @@ class Learner:
     @torch.no_grad()
     def _advantages(self, td: TensorDict, mask: torch.Tensor) -> None:
         self.gae(td)
-        if self.cfg.ppo.advantage_norm == "batch":
-            adv = td.get("advantage")
-            mu = masked_mean(adv.squeeze(-1), mask)
-            sd = masked_mean((adv.squeeze(-1) - mu) ** 2, mask).sqrt().clamp_min(1e-4)
-            td.set("advantage", (adv - mu) / sd)
+        if self.cfg.ppo.advantage_norm == "batch":  # RLlib: standardize_fields(["advantages"])
+            td.set("advantage", standardize(td.get("advantage"), mask, unbiased=False, eps=1e-4))
 
     def update(self, batch: TensorDict, episodes: int = 1) -> UpdateMetrics:
         """One PPO update on complete episodes; see the module docstring."""
@@ -201,8 +198,8 @@ class Learner:
                     total = out["loss_objective"] + out["loss_critic"] + out["loss_kl"] + out["loss_entropy"]
                     if not _finite(total):
                         raise LearnerError(
-                            f"non-finite loss in epoch {epoch} (objective {float(out['loss_objective'])}, "
-                            f"value {float(out['loss_critic'])}, kl {float(out['kl'])})")
+                            f"non-finite loss in epoch {epoch} (objective {out['loss_objective'].item()}, "
+                            f"value {out['loss_critic'].item()}, kl {out['kl'].item()})")
                     self.optimizer.zero_grad(set_to_none=True)
                     total.backward()
                     if p.max_grad_norm > 0:
@@ -320,7 +317,7 @@ def _learner_main(cfg: AgentConfig, state: bytes | None, weights_only: bool, req
                 replies.put(("stopped", seq, b""))
                 return
             if kind == "update":
-                batch = TensorDict.from_dict(_unpack(msg[2]))
+                batch = _unpack(msg[2])
                 metrics = learner.update(batch, episodes=msg[3])
                 replies.put(("updated", seq, _pack((learner.policy_weights(), metrics))))
             elif kind == "state":
@@ -417,7 +414,7 @@ class AsyncLearner:
         if not self._proc.is_alive():
             raise self._died()
         self._seq += 1
-        self._requests.put(("update", self._seq, _pack(batch.to_dict()), int(episodes)))
+        self._requests.put(("update", self._seq, _pack(batch.detach().clone()), int(episodes)))
         self._pending = self._seq
         return self._seq
 

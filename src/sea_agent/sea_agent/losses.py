@@ -45,6 +45,22 @@ def masked_mean(x: torch.Tensor, mask: torch.Tensor | None) -> torch.Tensor:
     return torch.where(mask, x, torch.zeros_like(x)).sum() / mask.sum().clamp_min(1)
 
 
+def standardize(x: torch.Tensor, mask: torch.Tensor | None, unbiased: bool, eps: float) -> torch.Tensor:
+    """(x - mean) / max(std, eps) over the masked entries of x [B, 1] (all without a mask).
+
+    RLlib standardises a train batch with the population std and eps 1e-4
+    (``unbiased=False``); TorchRL's ClipPPOLoss a minibatch with the sample std and eps = float32
+    resolution (``unbiased=True``); both are reproduced exactly when the mask is all True.
+    """
+    flat = x.squeeze(-1)
+    m = torch.ones_like(flat, dtype=torch.bool) if mask is None else mask
+    n = m.sum().clamp_min(1)
+    mu = torch.where(m, flat, torch.zeros_like(flat)).sum() / n
+    sq = torch.where(m, (flat - mu) ** 2, torch.zeros_like(flat)).sum()
+    var = sq / (n - 1).clamp_min(1) if unbiased else sq / n
+    return (x - mu) / var.sqrt().clamp_min(eps)
+
+
 class AdaptiveKLController:
     """The KL coefficient, adapted once per update as RLlib's PPO does."""
 
@@ -102,10 +118,7 @@ class SeaPPOLoss(ClipPPOLoss):
         old = Independent(Normal(td.get(LOC_KEY), td.get(SCALE_KEY)), 1)
         advantage = td.get(self.tensor_keys.advantage)
         if self.minibatch_advantage_norm and advantage.numel() > 1:
-            m = mask if mask is not None else torch.ones(advantage.shape[:-1], dtype=torch.bool)
-            mu = masked_mean(advantage.squeeze(-1), m)
-            sd = masked_mean((advantage.squeeze(-1) - mu) ** 2, m).sqrt().clamp_min(1e-4)
-            advantage = (advantage - mu) / sd
+            advantage = standardize(advantage, mask, unbiased=True, eps=torch.finfo(torch.float).resolution)
 
         # -- clipped surrogate: TorchRL's log-weight and clip bounds --------------------------------
         log_weight, dist, kl_approx, _ = self._log_weight(td, adv_shape=advantage.shape[:-1])

@@ -148,6 +148,11 @@ class FastPolicy:
         with torch.inference_mode():
             x = self.prepare(obs)
             loc, scale = self._net(x)
+            loc_f = loc.item()
+            scale_f = scale.item()
+            if not (math.isfinite(loc_f) and math.isfinite(scale_f)):
+                raise PolicyError(f"policy v{self._version} produced a non-finite output (loc {loc_f}, "
+                                  f"scale {scale_f}): its weights are corrupt")
             if deterministic:
                 action = loc
             else:
@@ -158,11 +163,6 @@ class FastPolicy:
             lp = -((action - loc) ** 2) / (2 * var) - scale.log() - _LOG_SQRT_2PI
             a = action.item()
             log_prob = lp.item()
-            loc_f = loc.item()
-            scale_f = scale.item()
-        if not (math.isfinite(a) and math.isfinite(log_prob)):
-            raise PolicyError(f"policy v{self._version} produced a non-finite output (loc {loc_f}, scale "
-                              f"{scale_f}): its weights are corrupt")
         lim = self.current_limit_a
         current = lim if a > 1.0 else (-lim if a < -1.0 else a * lim)
         return PolicyOutput(current, a, log_prob, loc_f, scale_f, self._version, deterministic)
