@@ -1,0 +1,722 @@
+"""Batched physical model of the linear SEA driving a weighted pendulum (numpy + numba, no ROS).
+
+Drive train, from the power supply to the pendulum (docs/sea_sim.md derives every number)::
+
+    supply (current limit, bus voltage) -> current loop (first-order lag) -> motor rotor
+      -> timing belt (stiffness, backlash, tooth skip) -> ball screw + nut (stiction, Coulomb,
+      load-dependent and viscous friction) -> ball-nut play -> force sensor, push rod and
+      joint connection (stiff, lossy contact; joint play) -> pendulum (arm, end mass, gravity).
+    The SEA body (housing) rests on a cantilevered elastic beam: the series compliance.
+
+Degrees of freedom per batch element: pendulum angle, housing (beam deflection), rotor and nut
+(both in nut-equivalent linear coordinates relative to the housing), their velocities, and the motor
+current: ninth order. Integration is semi-implicit Euler with a fixed internal step; the nut's
+stick-slip is Karnopp's model, so stiction holds exactly and stays stable with the stiff springs.
+
+Every random event (sensor noise, encoder slip, belt tooth skip) comes from a per-element
+xorshift64* stream seeded from ``numpy.random.SeedSequence(seed, spawn_key=(b,))``: the same seed
+and the same commands give the same arrays bit for bit, whatever the batch size.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, field, fields
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numba import njit
+
+__all__ = [
+    "Measurement",
+    "PlantError",
+    "PlantParams",
+    "SeaPlant",
+    "Truth",
+    "default_config_path",
+    "load_plant_params",
+]
+
+
+class PlantError(ValueError):
+    """A plant parameter or call argument is invalid; the message names it."""
+
+
+def _param(default: float | bool, unit: str, doc: str, low: float | None = None,
+           high: float | None = None) -> Any:
+    """A PlantParams field with its unit, valid range and one-line description as metadata."""
+    return field(default=default, metadata={"unit": unit, "low": low, "high": high, "doc": doc})
+
+
+@dataclass(frozen=True)
+class PlantParams:
+    """Every physical parameter of the stand, with its unit in its name, and a switch per nonlinearity.
+
+    The defaults equal the values in config/sim.yaml (a test keeps them equal); where each value
+    comes from is written there and in docs/sea_sim.md.
+    """
+
+    # ---- pendulum -------------------------------------------------------------
+    pendulum_mass_kg: float = _param(22.6, "kg", "mass at the end of the arm", 0.1, 200.0)
+    pendulum_length_m: float = _param(0.3, "m", "pivot to the centre of the end mass", 0.05, 2.0)
+    pendulum_arm_mass_kg: float = _param(1.5, "kg", "arm and clamp, as a uniform bar", 0.0, 50.0)
+    lever_arm_m: float = _param(0.18, "m", "pivot to the actuator's rod-end joint on the arm", 0.02, 2.0)
+    pivot_damping_nm_s_per_rad: float = _param(
+        0.2, "N m s/rad", "viscous loss of the pivot bearings", 0.0, 100.0
+    )
+    gravity_m_s2: float = _param(9.81, "m/s^2", "gravitational acceleration", 0.0, 20.0)
+    # ---- motor and current loop ----------------------------------------------------
+    torque_constant_nm_per_a: float = _param(0.11, "N m/A", "motor torque constant", 1e-3, 2.0)
+    rotor_inertia_kgm2: float = _param(1.5e-5, "kg m^2", "rotor plus motor pulley", 1e-8, 1e-2)
+    rotor_damping_nm_s_per_rad: float = _param(
+        2.0e-6, "N m s/rad", "motor bearing and iron losses", 0.0, 1e-2
+    )
+    current_time_constant_s: float = _param(
+        5.0e-4, "s", "closed current loop as a first-order lag", 1e-5, 0.1
+    )
+    supply_current_limit_a: float = _param(
+        1.5, "A", "DC supply's current limit (safety mechanism 3)", 0.01, 20.0
+    )
+    supply_voltage_v: float = _param(60.0, "V", "DC bus voltage", 1.0, 400.0)
+    winding_resistance_ohm: float = _param(3.0, "ohm", "terminal resistance of the winding", 0.01, 100.0)
+    # ---- belt and gear transmission -------------------------------------------------
+    belt_ratio: float = _param(2.0, "1", "screw-to-motor speed reduction of the belt stage", 0.1, 50.0)
+    belt_stiffness_n_per_m: float = _param(2.0e7, "N/m", "belt stretch, nut-equivalent", 1e3, 1e8)
+    belt_damping_n_s_per_m: float = _param(5.0e3, "N s/m", "belt damping, nut-equivalent", 0.0, 1e6)
+    belt_backlash_rad: float = _param(0.03, "rad", "total belt/gear play at the motor shaft", 0.0, 1.0)
+    motor_pulley_teeth: float = _param(
+        20.0, "1", "teeth of the motor pulley (a tooth skip moves one pitch)", 4.0, 200.0
+    )
+    gear_slip_force_n: float = _param(
+        1100.0, "N", "belt load (nut-equivalent) above which a tooth may skip", 1.0, 1e5
+    )
+    gear_slip_rate_hz: float = _param(20.0, "1/s", "tooth-skip rate while the belt is overloaded", 0.0, 1e4)
+    # ---- ball screw and nut -----------------------------------------------------
+    screw_lead_m: float = _param(0.002, "m", "ball screw lead (travel per screw turn)", 1e-4, 0.1)
+    screw_inertia_kgm2: float = _param(4.0e-6, "kg m^2", "screw plus screw pulley", 1e-9, 1e-2)
+    nut_mass_kg: float = _param(0.4, "kg", "nut, push rod and half the force sensor", 0.0, 50.0)
+    screw_efficiency: float = _param(
+        0.9, "1", "forward efficiency: load-proportional friction 1/eta - 1", 0.3, 1.0
+    )
+    friction_coulomb_n: float = _param(40.0, "N", "preload Coulomb friction at the nut", 0.0, 1e4)
+    friction_stiction_n: float = _param(80.0, "N", "breakaway (static) friction at the nut", 0.0, 1e4)
+    friction_stribeck_velocity_m_s: float = _param(
+        0.002, "m/s", "Stribeck velocity of the friction curve", 1e-6, 1.0
+    )
+    friction_viscous_n_s_per_m: float = _param(800.0, "N s/m", "viscous friction at the nut", 0.0, 1e6)
+    stick_velocity_m_s: float = _param(
+        2.0e-5, "m/s", "Karnopp window: below it the nut can stick", 1e-9, 1e-2
+    )
+    nut_backlash_m: float = _param(5.0e-6, "m", "total axial play of the ball nut", 0.0, 0.01)
+    # ---- compliance and joint connection ------------------------------------------------
+    joint_backlash_m: float = _param(1.0e-5, "m", "total play of the rod-end/clevis at the arm", 0.0, 0.01)
+    chain_stiffness_n_per_m: float = _param(
+        3.0e7, "N/m", "force sensor, push rod and clevis in series", 1e4, 1e9
+    )
+    chain_damping_n_s_per_m: float = _param(
+        4000.0, "N s/m", "contact loss in the chain (impact restitution)", 0.0, 1e6
+    )
+    housing_mass_kg: float = _param(
+        3.0, "kg", "SEA body on the beam: motor, gear housing, screw, nut", 0.1, 100.0
+    )
+    beam_stiffness_n_per_m: float = _param(
+        4.0e6, "N/m", "cantilevered beam (the series elasticity)", 1e3, 1e9
+    )
+    beam_damping_n_s_per_m: float = _param(300.0, "N s/m", "structural damping of the beam", 0.0, 1e6)
+    # ---- sensors ----------------------------------------------------------------
+    force_noise_std_n: float = _param(1.5, "N", "force sensor and amplifier noise (1 sigma)", 0.0, 1e3)
+    vibration_gain_n_per_rad_s: float = _param(
+        0.02, "N s/rad", "motor vibration on the force signal per motor speed", 0.0, 10.0
+    )
+    vibration_order: float = _param(8.0, "1", "vibration cycles per motor revolution", 1.0, 100.0)
+    current_noise_std_a: float = _param(0.005, "A", "current measurement noise (1 sigma)", 0.0, 1.0)
+    joint_encoder_counts: float = _param(
+        16384.0, "1", "absolute joint encoder counts per turn (14 bit)", 16.0, 2.0**30
+    )
+    motor_encoder_counts: float = _param(4096.0, "1", "motor quadrature counts per turn", 4.0, 2.0**30)
+    encoder_slip_rate_hz: float = _param(2.0e-4, "1/s", "mean rate of joint-encoder slip events", 0.0, 100.0)
+    encoder_slip_max_step_rad: float = _param(
+        0.03, "rad", "largest offset change of one slip event", 0.0, 1.0
+    )
+    encoder_slip_max_offset_rad: float = _param(0.1, "rad", "largest accumulated encoder offset", 0.0, 1.0)
+    # ---- integration ---------------------------------------------------------------
+    integration_step_s: float = _param(
+        5.0e-5, "s", "fixed internal step (20 kHz: 50 per LLC cycle)", 1e-6, 1e-3
+    )
+    # ---- switches, one per nonlinearity ------------------------------------------------
+    stiction_enabled: bool = _param(True, "", "breakaway friction above Coulomb (start-stop motion)")
+    coulomb_friction_enabled: bool = _param(True, "", "Coulomb and load-dependent friction on the screw")
+    viscous_friction_enabled: bool = _param(True, "", "viscous friction on the screw")
+    nut_backlash_enabled: bool = _param(True, "", "ball-nut play")
+    joint_backlash_enabled: bool = _param(True, "", "joint-connection play")
+    belt_backlash_enabled: bool = _param(True, "", "belt/gear play")
+    gear_slip_enabled: bool = _param(True, "", "belt tooth skips under overload")
+    force_noise_enabled: bool = _param(True, "", "force sensor noise")
+    motor_vibration_enabled: bool = _param(True, "", "motor vibration on the force signal")
+    current_noise_enabled: bool = _param(True, "", "current measurement noise")
+    encoder_quantization_enabled: bool = _param(True, "", "quantization of both encoders")
+    encoder_slip_enabled: bool = _param(True, "", "random joint-encoder slip events")
+    back_emf_limit_enabled: bool = _param(True, "", "bus voltage limits the current at high motor speed")
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            value = getattr(self, f.name)
+            if isinstance(f.default, bool):
+                if not isinstance(value, (bool, np.bool_)):
+                    raise PlantError(f"plant parameter '{f.name}': expected true/false, got {value!r}")
+                object.__setattr__(self, f.name, bool(value))
+                continue
+            if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
+                raise PlantError(f"plant parameter '{f.name}': expected a number, got {value!r}")
+            value = float(value)
+            if not math.isfinite(value):
+                raise PlantError(f"plant parameter '{f.name}': must be finite, got {value!r}")
+            low, high, unit = f.metadata["low"], f.metadata["high"], f.metadata["unit"]
+            if (low is not None and value < low) or (high is not None and value > high):
+                raise PlantError(
+                    f"plant parameter '{f.name}': {value!r} {unit} is outside [{low}, {high}]"
+                )
+            object.__setattr__(self, f.name, value)
+        if self.friction_stiction_n < self.friction_coulomb_n:
+            raise PlantError(
+                "plant parameter 'friction_stiction_n': must be at least friction_coulomb_n "
+                f"({self.friction_stiction_n} < {self.friction_coulomb_n})"
+            )
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, float | bool]) -> PlantParams:
+        """Build from a mapping of field names (a ``plant.`` prefix is accepted); unknown keys are errors.
+
+        Raises:
+            PlantError (a ValueError) naming the first unknown or invalid key.
+        """
+        known = {f.name for f in fields(cls)}
+        values: dict[str, Any] = {}
+        for key, value in d.items():
+            name = key[len("plant."):] if key.startswith("plant.") else key
+            if name not in known:
+                raise PlantError(f"plant parameter '{key}': unknown (see PlantParams in sea_sim/plant.py)")
+            values[name] = value
+        return cls(**values)
+
+    @classmethod
+    def field_specs(cls) -> list[dict[str, Any]]:
+        """Name, default, unit, range and description of every field (the node declares them from it)."""
+        return [
+            {"name": f.name, "default": f.default, **f.metadata} for f in fields(cls)
+        ]
+
+
+# ---------------------------------------------------------------------------------------
+# Configuration file
+# ---------------------------------------------------------------------------------------
+
+
+def default_config_path() -> Path:
+    """config/sim.yaml of this checkout, or the installed copy in share/sea_sim/config."""
+    here = Path(__file__).resolve()
+    for parent in here.parents:
+        candidate = parent / "config" / "sim.yaml"
+        if candidate.is_file() and (parent / "src" / "sea_sim").is_dir():
+            return candidate
+    try:
+        from ament_index_python.packages import get_package_share_directory
+
+        candidate = Path(get_package_share_directory("sea_sim")) / "config" / "sim.yaml"
+        if candidate.is_file():
+            return candidate
+    except (ImportError, LookupError):
+        pass
+    raise FileNotFoundError("config/sim.yaml not found: pass its path, or build the workspace")
+
+
+def load_plant_params(path: str | Path | None = None) -> PlantParams:
+    """Read the ``plant.*`` keys under ``sea_sim: ros__parameters:`` of a parameter file.
+
+    Args:
+        path: the YAML file; None reads the repository's (or the installed) config/sim.yaml.
+
+    Raises:
+        PlantError: a key is unknown or a value invalid (the message names it).
+        FileNotFoundError: the file does not exist.
+    """
+    import yaml
+
+    file = Path(path) if path is not None else default_config_path()
+    data = yaml.safe_load(file.read_text()) or {}
+    try:
+        params = data["sea_sim"]["ros__parameters"]
+    except (KeyError, TypeError) as exc:
+        raise PlantError(f"{file}: no 'sea_sim: ros__parameters:' section") from exc
+    plant: dict[str, Any] = {}
+    nested = params.get("plant", {})
+    if not isinstance(nested, Mapping):
+        raise PlantError(f"{file}: 'plant' must be a mapping of plant parameters")
+    plant.update(nested)
+    plant.update({k[len("plant."):]: v for k, v in params.items() if k.startswith("plant.")})
+    return PlantParams.from_dict(plant)
+
+
+# ---------------------------------------------------------------------------------------
+# Derived constants, packed for the kernel (indices are compile-time constants for numba)
+# ---------------------------------------------------------------------------------------
+
+(P_DT, P_G, P_MR, P_MS, P_JP, P_TG, P_R, P_BP, P_KF, P_BR, P_ALPHA, P_ILIM, P_VBUS, P_RW, P_KE,
+ P_KBELT, P_CBELT, P_HBELT, P_PITCH, P_FSLIP, P_PSLIP, P_FC, P_FS, P_VS, P_BV, P_VSTICK, P_LOAD,
+ P_HLINK, P_KCH, P_CCH, P_MH, P_KBEAM, P_CBEAM, P_SIGF, P_VIB, P_VORD, P_SIGI, P_QQ, P_QM, P_PENC,
+ P_ENCSTEP, P_ENCMAX, P_BEMF, P_NP) = range(44)
+
+# State columns of one batch element.
+(S_Q, S_QD, S_XR, S_VR, S_XN, S_VN, S_XH, S_VH, S_I, S_BOFF, S_EOFF, S_NSLIP_GEAR, S_NSLIP_ENC,
+ S_F, S_IT, S_NS) = range(16)
+
+# Measurement columns.
+M_Q, M_QM, M_F, M_I, M_NM = range(5)
+
+
+def _pack(p: PlantParams) -> np.ndarray:
+    """Derived constants in the kernel's units (nut-equivalent linear coordinates for the drive)."""
+    dt = p.integration_step_s
+    g_rad_per_m = 2.0 * math.pi * p.belt_ratio / p.screw_lead_m  # motor angle per nut travel
+    screw_rad_per_m = 2.0 * math.pi / p.screw_lead_m
+    v = np.zeros(P_NP)
+    v[P_DT] = dt
+    v[P_G] = g_rad_per_m
+    v[P_MR] = p.rotor_inertia_kgm2 * g_rad_per_m**2
+    v[P_MS] = p.screw_inertia_kgm2 * screw_rad_per_m**2 + p.nut_mass_kg
+    # End mass as a point, arm as a uniform bar about the pivot.
+    v[P_JP] = (p.pendulum_mass_kg + p.pendulum_arm_mass_kg / 3.0) * p.pendulum_length_m**2
+    v[P_TG] = (p.pendulum_mass_kg + 0.5 * p.pendulum_arm_mass_kg) * p.gravity_m_s2 * p.pendulum_length_m
+    v[P_R] = p.lever_arm_m
+    v[P_BP] = p.pivot_damping_nm_s_per_rad
+    v[P_KF] = p.torque_constant_nm_per_a * g_rad_per_m
+    v[P_BR] = p.rotor_damping_nm_s_per_rad * g_rad_per_m**2
+    v[P_ALPHA] = 1.0 - math.exp(-dt / p.current_time_constant_s)
+    v[P_ILIM] = p.supply_current_limit_a
+    v[P_VBUS] = p.supply_voltage_v
+    v[P_RW] = p.winding_resistance_ohm
+    v[P_KE] = p.torque_constant_nm_per_a  # SI: back-EMF constant [V s/rad] equals k_t [N m/A]
+    v[P_KBELT] = p.belt_stiffness_n_per_m
+    v[P_CBELT] = p.belt_damping_n_s_per_m
+    v[P_HBELT] = 0.5 * p.belt_backlash_rad / g_rad_per_m if p.belt_backlash_enabled else 0.0
+    v[P_PITCH] = (2.0 * math.pi / p.motor_pulley_teeth) / g_rad_per_m
+    v[P_FSLIP] = p.gear_slip_force_n
+    v[P_PSLIP] = p.gear_slip_rate_hz * dt if p.gear_slip_enabled else 0.0
+    v[P_FC] = p.friction_coulomb_n if p.coulomb_friction_enabled else 0.0
+    stiction = p.friction_stiction_n if p.stiction_enabled else p.friction_coulomb_n
+    v[P_FS] = stiction if p.coulomb_friction_enabled else 0.0
+    v[P_VS] = p.friction_stribeck_velocity_m_s
+    v[P_BV] = p.friction_viscous_n_s_per_m if p.viscous_friction_enabled else 0.0
+    v[P_VSTICK] = p.stick_velocity_m_s
+    v[P_LOAD] = (1.0 / p.screw_efficiency - 1.0) if p.coulomb_friction_enabled else 0.0
+    half_gap = 0.0
+    if p.nut_backlash_enabled:
+        half_gap += 0.5 * p.nut_backlash_m
+    if p.joint_backlash_enabled:
+        half_gap += 0.5 * p.joint_backlash_m
+    v[P_HLINK] = half_gap
+    v[P_KCH] = p.chain_stiffness_n_per_m
+    v[P_CCH] = p.chain_damping_n_s_per_m
+    v[P_MH] = p.housing_mass_kg
+    v[P_KBEAM] = p.beam_stiffness_n_per_m
+    v[P_CBEAM] = p.beam_damping_n_s_per_m
+    v[P_SIGF] = p.force_noise_std_n if p.force_noise_enabled else 0.0
+    v[P_VIB] = p.vibration_gain_n_per_rad_s if p.motor_vibration_enabled else 0.0
+    v[P_VORD] = p.vibration_order
+    v[P_SIGI] = p.current_noise_std_a if p.current_noise_enabled else 0.0
+    v[P_QQ] = 2.0 * math.pi / p.joint_encoder_counts if p.encoder_quantization_enabled else 0.0
+    v[P_QM] = 2.0 * math.pi / p.motor_encoder_counts if p.encoder_quantization_enabled else 0.0
+    v[P_PENC] = p.encoder_slip_rate_hz * dt if p.encoder_slip_enabled else 0.0
+    v[P_ENCSTEP] = p.encoder_slip_max_step_rad
+    v[P_ENCMAX] = p.encoder_slip_max_offset_rad
+    v[P_BEMF] = 1.0 if p.back_emf_limit_enabled else 0.0
+    return v
+
+
+# ---------------------------------------------------------------------------------------
+# Kernel
+# ---------------------------------------------------------------------------------------
+
+_MASK64 = np.uint64(0xFFFFFFFFFFFFFFFF)
+
+
+@njit(cache=True)
+def _uniform(rng: np.ndarray, b: int) -> float:
+    """Next uniform [0, 1) of element b's xorshift64* stream (53 random bits)."""
+    x = rng[b]
+    x ^= x >> np.uint64(12)
+    x ^= x << np.uint64(25)
+    x ^= x >> np.uint64(27)
+    rng[b] = x
+    out = x * np.uint64(0x2545F4914F6CDD1D)
+    return float(out >> np.uint64(11)) * (1.0 / 9007199254740992.0)
+
+
+@njit(cache=True)
+def _normal(rng: np.ndarray, b: int) -> float:
+    """Standard normal by Box-Muller (one of the pair; simple and branch-free)."""
+    u1 = _uniform(rng, b)
+    u2 = _uniform(rng, b)
+    return math.sqrt(-2.0 * math.log(1.0 - u1)) * math.cos(2.0 * math.pi * u2)
+
+
+@njit(cache=True)
+def _contact(gap: float, gap_rate: float, half_gap: float, k: float, c: float) -> float:
+    """Spring-damper through a dead band of +-half_gap; never pulls across the gap (no sticky contact)."""
+    if half_gap <= 0.0:
+        return k * gap + c * gap_rate
+    if gap > half_gap:
+        f = k * (gap - half_gap) + c * gap_rate
+        return f if f > 0.0 else 0.0
+    if gap < -half_gap:
+        f = k * (gap + half_gap) + c * gap_rate
+        return f if f < 0.0 else 0.0
+    return 0.0
+
+
+@njit(cache=True)
+def _link_force(x: np.ndarray, b: int, p: np.ndarray) -> float:
+    """Force in the nut-sensor-joint chain [N], positive in compression (pushing the pendulum to +q)."""
+    q = x[b, S_Q]
+    xp = p[P_R] * math.sin(q)
+    vp = p[P_R] * math.cos(q) * x[b, S_QD]
+    gap = x[b, S_XH] + x[b, S_XN] - xp
+    gap_rate = x[b, S_VH] + x[b, S_VN] - vp
+    return _contact(gap, gap_rate, p[P_HLINK], p[P_KCH], p[P_CCH])
+
+
+@njit(cache=True)
+def _measure(x: np.ndarray, rng: np.ndarray, p: np.ndarray, meas: np.ndarray, b: int) -> None:
+    """Sample the sensors of element b into meas[b] (noise is drawn here, once per step call)."""
+    q_enc = x[b, S_Q] + x[b, S_EOFF]
+    if p[P_QQ] > 0.0:
+        q_enc = math.floor(q_enc / p[P_QQ] + 0.5) * p[P_QQ]
+    theta_m = x[b, S_XR] * p[P_G]
+    q_mot = theta_m
+    if p[P_QM] > 0.0:
+        q_mot = math.floor(q_mot / p[P_QM] + 0.5) * p[P_QM]
+    force = x[b, S_F]
+    if p[P_SIGF] > 0.0:
+        force += p[P_SIGF] * _normal(rng, b)
+    if p[P_VIB] > 0.0:
+        # Structure-borne vibration of the motor (torque ripple, commutation) reaching the sensor:
+        # amplitude grows with motor speed, frequency is vibration_order x the shaft rotation.
+        omega_m = x[b, S_VR] * p[P_G]
+        force += p[P_VIB] * abs(omega_m) * math.sin(p[P_VORD] * theta_m)
+    current = x[b, S_I]
+    if p[P_SIGI] > 0.0:
+        current += p[P_SIGI] * _normal(rng, b)
+    meas[b, M_Q] = q_enc
+    meas[b, M_QM] = q_mot
+    meas[b, M_F] = force
+    meas[b, M_I] = current
+
+
+@njit(cache=True)
+def _step_kernel(x: np.ndarray, rng: np.ndarray, p: np.ndarray, cmd_a: np.ndarray, enabled: np.ndarray,
+                 n_sub: int, meas: np.ndarray) -> None:
+    """Advance every element n_sub internal steps holding its setpoint, then sample its sensors."""
+    dt = p[P_DT]
+    G = p[P_G]
+    inv_mr = 1.0 / p[P_MR]
+    inv_ms = 1.0 / p[P_MS]
+    inv_jp = 1.0 / p[P_JP]
+    inv_mh = 1.0 / p[P_MH]
+    for b in range(x.shape[0]):
+        q = x[b, S_Q]
+        qd = x[b, S_QD]
+        xr = x[b, S_XR]
+        vr = x[b, S_VR]
+        xn = x[b, S_XN]
+        vn = x[b, S_VN]
+        xh = x[b, S_XH]
+        vh = x[b, S_VH]
+        i = x[b, S_I]
+        boff = x[b, S_BOFF]
+        eoff = x[b, S_EOFF]
+        f_link = 0.0
+        # The supply's current limit acts on the setpoint; the power stage off means no current.
+        i_set = 0.0
+        if enabled[b]:
+            i_set = min(max(cmd_a[b], -p[P_ILIM]), p[P_ILIM])
+        for _ in range(n_sub):
+            # -- current loop: first-order lag to the setpoint, bounded by the bus voltage
+            i_target = i_set
+            if p[P_BEMF] > 0.0 and enabled[b]:
+                emf = p[P_KE] * vr * G
+                i_hi = (p[P_VBUS] - emf) / p[P_RW]
+                i_lo = (-p[P_VBUS] - emf) / p[P_RW]
+                i_target = min(max(i_target, i_lo), i_hi)
+            i += p[P_ALPHA] * (i_target - i)
+            # -- forces at the present state
+            f_belt = _contact(xr - xn - boff, vr - vn, p[P_HBELT], p[P_KBELT], p[P_CBELT])
+            xp = p[P_R] * math.sin(q)
+            cq = math.cos(q)
+            vp = p[P_R] * cq * qd
+            f_link = _contact(xh + xn - xp, vh + vn - vp, p[P_HLINK], p[P_KCH], p[P_CCH])
+            # -- housing on the beam: the chain's reaction pushes it back against the beam
+            ah = (-p[P_KBEAM] * xh - p[P_CBEAM] * vh - f_link) * inv_mh
+            # -- rotor (nut-equivalent coordinates)
+            ar = (p[P_KF] * i - f_belt - p[P_BR] * vr) * inv_mr
+            # -- nut: Karnopp stick-slip with Stribeck, Coulomb, load-dependent and viscous friction
+            f_ext = f_belt - f_link
+            load = p[P_LOAD] * abs(f_link)
+            fc = p[P_FC] + load
+            fs = p[P_FS] + load
+            if abs(vn) < p[P_VSTICK]:
+                if abs(f_ext) <= fs:
+                    an = 0.0
+                    vn = 0.0
+                else:
+                    an = (f_ext - math.copysign(fs, f_ext)) * inv_ms
+            else:
+                s = vn / p[P_VS]
+                f_fric = math.copysign(fc + (fs - fc) * math.exp(-s * s), vn) + p[P_BV] * vn
+                an = (f_ext - f_fric) * inv_ms
+            # -- pendulum: actuator torque, gravity, pivot damping
+            aq = (f_link * p[P_R] * cq - p[P_TG] * math.sin(q) - p[P_BP] * qd) * inv_jp
+            # -- semi-implicit Euler: velocities first, positions with the new velocities
+            vr += ar * dt
+            vn_new = vn + an * dt
+            if vn != 0.0 and vn_new * vn < 0.0:
+                vn_new = 0.0  # friction stops the nut; it does not reverse it within a step
+            vn = vn_new
+            qd += aq * dt
+            vh += ah * dt
+            xr += vr * dt
+            xn += vn * dt
+            xh += vh * dt
+            q += qd * dt
+            # -- belt tooth skip: an overloaded belt jumps one tooth, relieving its stretch
+            if p[P_PSLIP] > 0.0 and abs(f_belt) > p[P_FSLIP] and _uniform(rng, b) < p[P_PSLIP]:
+                boff += math.copysign(p[P_PITCH], f_belt)
+                x[b, S_NSLIP_GEAR] += 1.0
+            # -- joint encoder slip: the reading jumps, the true angle does not
+            if p[P_PENC] > 0.0 and _uniform(rng, b) < p[P_PENC]:
+                step = (2.0 * _uniform(rng, b) - 1.0) * p[P_ENCSTEP]
+                eoff = min(max(eoff + step, -p[P_ENCMAX]), p[P_ENCMAX])
+                x[b, S_NSLIP_ENC] += 1.0
+        x[b, S_Q] = q
+        x[b, S_QD] = qd
+        x[b, S_XR] = xr
+        x[b, S_VR] = vr
+        x[b, S_XN] = xn
+        x[b, S_VN] = vn
+        x[b, S_XH] = xh
+        x[b, S_VH] = vh
+        x[b, S_I] = i
+        x[b, S_BOFF] = boff
+        x[b, S_EOFF] = eoff
+        x[b, S_F] = _link_force(x, b, p)
+        x[b, S_IT] = i_set
+        _measure(x, rng, p, meas, b)
+
+
+@njit(cache=True)
+def _reset_kernel(x: np.ndarray, rng: np.ndarray, p: np.ndarray, mask: np.ndarray, q0: np.ndarray,
+                  clear_offset: bool, meas: np.ndarray) -> None:
+    """Put masked elements at rest at q0 with a relaxed chain and belt, zero current."""
+    for b in range(x.shape[0]):
+        if not mask[b]:
+            continue
+        xp = p[P_R] * math.sin(q0[b])
+        x[b, S_Q] = q0[b]
+        x[b, S_QD] = 0.0
+        x[b, S_XR] = xp
+        x[b, S_VR] = 0.0
+        x[b, S_XN] = xp
+        x[b, S_VN] = 0.0
+        x[b, S_XH] = 0.0
+        x[b, S_VH] = 0.0
+        x[b, S_I] = 0.0
+        x[b, S_BOFF] = 0.0
+        x[b, S_NSLIP_GEAR] = 0.0
+        if clear_offset:
+            x[b, S_EOFF] = 0.0
+            x[b, S_NSLIP_ENC] = 0.0
+        x[b, S_IT] = 0.0
+        x[b, S_F] = _link_force(x, b, p)
+        _measure(x, rng, p, meas, b)
+
+
+# ---------------------------------------------------------------------------------------
+# Public interface
+# ---------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Measurement:
+    """What the LLC's sensors report, arrays of shape (B,)."""
+
+    q_joint_rad: np.ndarray  # absolute joint encoder: quantized, plus the accumulated slip offset
+    q_motor_rad: np.ndarray  # motor encoder (relative, zero at reset), quantized
+    force_n: np.ndarray  # inline force sensor: true force + noise + motor vibration
+    current_a: np.ndarray  # measured motor current
+
+
+@dataclass(frozen=True)
+class Truth:
+    """The plant's true state, arrays of shape (B,) (for tests and analysis only)."""
+
+    q_true_rad: np.ndarray
+    q_dot_true_rad_s: np.ndarray
+    force_true_n: np.ndarray  # force in the chain at the sensor, without noise
+    motor_current_a: np.ndarray  # current flowing in the winding
+    motor_pos_rad: np.ndarray  # rotor angle
+    encoder_offset_rad: np.ndarray  # accumulated joint-encoder slip
+    motor_vel_rad_s: np.ndarray
+    nut_pos_m: np.ndarray  # nut travel from its position at q = 0
+    current_setpoint_a: np.ndarray  # setpoint after the supply's limit (0 while disabled)
+    gear_slips: np.ndarray  # belt tooth skips since the last reset
+    encoder_slips: np.ndarray  # encoder slip events since the last offset clearing
+
+
+class SeaPlant:
+    """A batch of independent SEA + pendulum plants advanced together with a fixed internal step.
+
+    Args:
+        params: the physical parameters (shared by every element).
+        batch_size: number of independent plants B.
+        seed: seeds every element's random stream (element b uses spawn key (b,)).
+    """
+
+    def __init__(self, params: PlantParams, batch_size: int = 1, seed: int = 0) -> None:
+        if not isinstance(batch_size, (int, np.integer)) or batch_size < 1:
+            raise PlantError(f"batch_size must be a positive integer, got {batch_size!r}")
+        self._params = params
+        self._p = _pack(params)
+        self._b = int(batch_size)
+        self._x = np.zeros((self._b, S_NS))
+        self._meas = np.zeros((self._b, M_NM))
+        self._rng = np.empty(self._b, dtype=np.uint64)
+        for b in range(self._b):
+            word = np.random.SeedSequence(int(seed), spawn_key=(b,)).generate_state(1, dtype=np.uint64)[0]
+            self._rng[b] = word if word != 0 else np.uint64(0x9E3779B97F4A7C15)  # xorshift needs non-zero
+        self._cmd = np.zeros(self._b)
+        self._enabled = np.ones(self._b, dtype=np.bool_)
+        self._all = np.ones(self._b, dtype=np.bool_)
+        self._q0 = np.zeros(self._b)
+        self._time_s = 0.0
+        self._dt = params.integration_step_s
+        self.reset()
+
+    @property
+    def params(self) -> PlantParams:
+        return self._params
+
+    @property
+    def batch_size(self) -> int:
+        return self._b
+
+    @property
+    def time_s(self) -> float:
+        """Simulated time since construction [s] (resets do not rewind it)."""
+        return self._time_s
+
+    @property
+    def integration_step_s(self) -> float:
+        return self._dt
+
+    def reset(self, mask: np.ndarray | None = None, q0_rad: float | np.ndarray = 0.0,
+              clear_encoder_offset: bool = True) -> None:
+        """Put the masked elements (all if None) at rest at q0_rad with zero current.
+
+        Args:
+            mask: bool array (B,), True = reset this element.
+            q0_rad: true initial joint angle, scalar or (B,).
+            clear_encoder_offset: False keeps the accumulated encoder slip (a reset is not a
+                recalibration).
+        """
+        m = self._all if mask is None else np.asarray(mask, dtype=np.bool_).reshape(-1)
+        if m.shape != (self._b,):
+            raise PlantError(f"reset mask must have shape ({self._b},), got {np.shape(mask)}")
+        q0 = np.broadcast_to(np.asarray(q0_rad, dtype=np.float64), (self._b,)).copy()
+        if not np.all(np.isfinite(q0)) or np.any(np.abs(q0) > 1.5):
+            raise PlantError(f"q0_rad must be finite and within +-1.5 rad, got {q0_rad!r}")
+        _reset_kernel(self._x, self._rng, self._p, m, q0, bool(clear_encoder_offset), self._meas)
+        self._cmd[m] = 0.0
+
+    def recalibrate_encoder(self, mask: np.ndarray | None = None) -> None:
+        """Zero the joint encoder's slip offset (the operator's recalibration)."""
+        m = self._all if mask is None else np.asarray(mask, dtype=np.bool_).reshape(-1)
+        self._x[m, S_EOFF] = 0.0
+        self._x[m, S_NSLIP_ENC] = 0.0
+
+    def step(self, current_cmd_a: np.ndarray | float, duration_s: float,
+             motor_enabled: np.ndarray | bool = True) -> None:
+        """Hold the current setpoint for duration_s (a whole number of internal steps), then sample.
+
+        Args:
+            current_cmd_a: current setpoint [A], scalar or (B,); the supply clips it to its limit.
+            duration_s: how long to hold it; must be a multiple of integration_step_s.
+            motor_enabled: power stage on, scalar or (B,); off means no current (the lag decays it).
+
+        Raises:
+            PlantError: a non-finite setpoint, or a duration that is not a whole number of steps.
+        """
+        n_float = duration_s / self._dt if math.isfinite(duration_s) else -1.0
+        n_sub = round(n_float)
+        if not (n_sub >= 0 and abs(n_float - n_sub) < 1e-6):
+            raise PlantError(
+                f"duration_s={duration_s!r} is not a non-negative multiple of the "
+                f"{self._dt} s integration step"
+            )
+        if isinstance(current_cmd_a, float | int):
+            if not math.isfinite(current_cmd_a):
+                raise PlantError(f"current_cmd_a must be finite, got {current_cmd_a!r}")
+            self._cmd.fill(current_cmd_a)
+        else:
+            cmd = np.asarray(current_cmd_a, dtype=np.float64)
+            if not np.all(np.isfinite(cmd)):
+                raise PlantError("current_cmd_a must be finite")
+            self._cmd[:] = cmd
+        if isinstance(motor_enabled, bool | np.bool_):
+            self._enabled.fill(bool(motor_enabled))
+        else:
+            self._enabled[:] = np.asarray(motor_enabled, dtype=np.bool_)
+        if n_sub == 0:
+            return
+        _step_kernel(self._x, self._rng, self._p, self._cmd, self._enabled, n_sub, self._meas)
+        self._time_s += n_sub * self._dt
+
+    def measure(self) -> Measurement:
+        """The sensor sample taken at the end of the last step (or reset); copies."""
+        m = self._meas
+        return Measurement(m[:, M_Q].copy(), m[:, M_QM].copy(), m[:, M_F].copy(), m[:, M_I].copy())
+
+    def sample(self, b: int = 0) -> tuple[float, float, float, float]:
+        """Element b's sensors as floats (q_joint_rad, q_motor_rad, force_n, current_a): the LLC's fast path."""
+        row = self._meas[b]
+        return float(row[M_Q]), float(row[M_QM]), float(row[M_F]), float(row[M_I])
+
+    def force_true_n(self) -> np.ndarray:
+        """The true chain force [N], (B,): a cheap subset of truth()."""
+        return self._x[:, S_F].copy()
+
+    def truth(self) -> Truth:
+        """The true state now; copies."""
+        x = self._x
+        g = self._p[P_G]
+        return Truth(
+            q_true_rad=x[:, S_Q].copy(),
+            q_dot_true_rad_s=x[:, S_QD].copy(),
+            force_true_n=x[:, S_F].copy(),
+            motor_current_a=x[:, S_I].copy(),
+            motor_pos_rad=x[:, S_XR] * g,
+            encoder_offset_rad=x[:, S_EOFF].copy(),
+            motor_vel_rad_s=x[:, S_VR] * g,
+            nut_pos_m=x[:, S_XN].copy(),
+            current_setpoint_a=x[:, S_IT].copy(),
+            gear_slips=x[:, S_NSLIP_GEAR].astype(np.int64),
+            encoder_slips=x[:, S_NSLIP_ENC].astype(np.int64),
+        )
+
+    def state_array(self) -> np.ndarray:
+        """A copy of the raw state (B, n) for checkpointing or determinism checks."""
+        return self._x.copy()
+
+    def rng_state(self) -> np.ndarray:
+        """A copy of the per-element random stream states."""
+        return self._rng.copy()
