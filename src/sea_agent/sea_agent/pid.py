@@ -1,0 +1,105 @@
+"""The paper's PID baseline on the force error (Section IV-B): plain Python, no ROS.
+
+u = Kp e_f + Ki integral(e_f) + Kd d(e_f)/dt, where e_f is the force error F_d - F after a
+first-order low-pass filter (1 Hz in the paper: it "improved the stability"; higher cut-offs
+oscillated). The output is saturated at +-0.75 A, the agent's own limit. Anti-windup by conditional
+integration: while the output is saturated, the integral only moves back toward the unsaturated
+region (the paper's integral term otherwise wound up against the ball screw's stiction).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+__all__ = ["PidController", "PidError", "PidGains"]
+
+
+class PidError(ValueError):
+    """An invalid PID setting; the message names it."""
+
+
+@dataclass(frozen=True)
+class PidGains:
+    """PID settings; the defaults are the paper's."""
+
+    kp_a_per_n: float = 0.02  # proportional gain [A/N]
+    ki_a_per_n_s: float = 0.002  # integral gain [A/(N s)]
+    kd_a_s_per_n: float = 0.0  # derivative gain [A s/N]
+    error_filter_hz: float = 1.0  # cut-off of the first-order low-pass on the error [Hz]; 0 = no filter
+    output_limit_a: float = 0.75  # output saturation [A]
+    dt_s: float = 0.01  # control period [s] (100 Hz)
+
+    def __post_init__(self) -> None:
+        for name in ("kp_a_per_n", "ki_a_per_n_s", "kd_a_s_per_n", "error_filter_hz", "output_limit_a", "dt_s"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+                raise PidError(f"PID setting '{name}': expected a finite number, got {value!r}")
+            if value < 0.0:
+                raise PidError(f"PID setting '{name}': must not be negative, got {value!r}")
+        if self.dt_s <= 0.0:
+            raise PidError(f"PID setting 'dt_s': must be positive, got {self.dt_s!r}")
+        if self.output_limit_a <= 0.0:
+            raise PidError(f"PID setting 'output_limit_a': must be positive, got {self.output_limit_a!r}")
+
+
+class PidController:
+    """Discrete PID on the low-pass-filtered force error, saturated, with anti-windup.
+
+    Call ``step`` once per control period with the desired and the measured force.
+    """
+
+    def __init__(self, gains: PidGains | None = None) -> None:
+        self.gains = gains if gains is not None else PidGains()
+        g = self.gains
+        # Exact discretisation of the first-order filter: e_f += alpha (e - e_f).
+        self._alpha = 1.0 - math.exp(-2.0 * math.pi * g.error_filter_hz * g.dt_s) if g.error_filter_hz > 0 else 1.0
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the filter, integral and derivative state (a new episode)."""
+        self._error_f = 0.0
+        self._integral = 0.0
+        self._prev_error_f: float | None = None
+        self._output = 0.0
+        self.saturated = False
+
+    @property
+    def filtered_error_n(self) -> float:
+        return self._error_f
+
+    @property
+    def integral_n_s(self) -> float:
+        return self._integral
+
+    @property
+    def output_a(self) -> float:
+        """The last output [A]."""
+        return self._output
+
+    def step(self, force_desired_n: float, force_measured_n: float) -> float:
+        """One control period: the current command [A] within +-output_limit_a.
+
+        A non-finite input gives 0 A and leaves the state untouched (a safe output, not a crash).
+        """
+        if not (math.isfinite(force_desired_n) and math.isfinite(force_measured_n)):
+            self._output = 0.0
+            self.saturated = False
+            return 0.0
+        g = self.gains
+        error = force_desired_n - force_measured_n
+        self._error_f += self._alpha * (error - self._error_f)
+        derivative = 0.0
+        if self._prev_error_f is not None and g.kd_a_s_per_n > 0.0:
+            derivative = (self._error_f - self._prev_error_f) / g.dt_s
+        self._prev_error_f = self._error_f
+        candidate = self._integral + self._error_f * g.dt_s
+        unsat = g.kp_a_per_n * self._error_f + g.ki_a_per_n_s * candidate + g.kd_a_s_per_n * derivative
+        limit = g.output_limit_a
+        if abs(unsat) <= limit or (unsat > limit and self._error_f < 0.0) or (unsat < -limit and self._error_f > 0.0):
+            # Integrate only while unsaturated, or when integrating drives the output back inside.
+            self._integral = candidate
+        out = g.kp_a_per_n * self._error_f + g.ki_a_per_n_s * self._integral + g.kd_a_s_per_n * derivative
+        self.saturated = abs(out) > limit
+        self._output = min(max(out, -limit), limit)
+        return self._output
