@@ -184,7 +184,7 @@ def plan_graph(mode: str, *, realtime: bool = False, no_sim: bool = False, llc_h
         clock_mode = "lockstep" if simulated else "realtime"
         nodes.append(node("sea_sim", "sea_sim", "sim", "sim.yaml", stop_rank=4, stop_grace_s=5.0,
                           motor_path=True, params=["-p", f"clock_mode:={clock_mode}"]))
-    call_timeout = str(SAFE_STATE_TIMEOUT_S - 1)
+    call_timeout = str(SAFE_STATE_TIMEOUT_S - 2)  # the call reports its own timeout before we kill it
     safe_state = [
         # Cut the motor, latched, as an operator would from anywhere (safety mechanism 6).
         SafeStateAction("remote_shutoff", _ros2cli("service", "call", "/remote_shutoff",
@@ -251,6 +251,7 @@ class _Child:
     started_s: float
     returncode: int | None = None
     stopping: bool = False
+    stop_sent_s: float = 0.0
     forced: bool = False
 
 
@@ -373,6 +374,8 @@ class Supervisor:
         if child.returncode is not None:
             return
         child.returncode = code
+        if child.stopping:
+            self.say(f"{name} stopped in {time.monotonic() - child.stop_sent_s:.1f} s (exit code {code})")
         if self._shutting_down and code not in CLEAN_EXIT_CODES and not child.forced:
             when = "while stopping" if child.stopping else "during the shutdown"
             self.say(f"{name} exited with code {code} {when}")
@@ -434,10 +437,10 @@ class Supervisor:
                      "putting the graph in a safe state and stopping it")
             return "died"
 
-    def _safe_state(self) -> list[tuple[str, subprocess.Popen[bytes]]]:
+    def _safe_state(self) -> list[tuple[SafeStateAction, subprocess.Popen[bytes]]]:
         assert self._died is not None
         alive = self.alive()
-        started: list[tuple[str, subprocess.Popen[bytes]]] = []
+        started: list[tuple[SafeStateAction, subprocess.Popen[bytes]]] = []
         for action in self.plan.safe_state:
             if not action.applies(self._died, alive):
                 continue
@@ -451,18 +454,27 @@ class Supervisor:
                 continue
             assert proc.stdout is not None
             self._start_thread(self._reader, action.name, proc.stdout, name=f"out-{action.name}")
-            started.append((action.name, proc))
+            started.append((action, proc))
         return started
 
-    def _wait_actions(self, actions: list[tuple[str, subprocess.Popen[bytes]]]) -> None:
+    def _wait_actions(self, actions: list[tuple[SafeStateAction, subprocess.Popen[bytes]]]) -> None:
+        """Wait for the safe-state calls (bounded); one whose node went away meanwhile is cut short."""
         deadline = time.monotonic() + SAFE_STATE_TIMEOUT_S
-        for name, proc in actions:
-            try:
-                code = proc.wait(max(0.0, deadline - time.monotonic()))
-            except subprocess.TimeoutExpired:
-                _signal_group(proc.pid, signal.SIGKILL)
-                code = proc.wait()
-            self.say(f"safe state: {name} {'done' if code == 0 else f'FAILED (exit code {code})'}")
+        pending = list(actions)
+        while pending:
+            for action, proc in list(pending):
+                code = proc.poll()
+                gone = [n for n in action.needs_alive if n not in self.alive()]
+                if code is None and (gone or time.monotonic() >= deadline):
+                    _signal_group(proc.pid, signal.SIGKILL)
+                    code = proc.wait()
+                    why = f"{', '.join(gone)} exited meanwhile" if gone else f"no answer in {SAFE_STATE_TIMEOUT_S:g} s"
+                    self.say(f"safe state: {action.name} FAILED ({why})")
+                elif code is not None:
+                    self.say(f"safe state: {action.name} {'done' if code == 0 else f'FAILED (exit code {code})'}")
+                if code is not None:
+                    pending.remove((action, proc))
+            time.sleep(0.02)
 
     def _shutdown(self, outcome: str) -> int:
         self._shutting_down = True
@@ -508,7 +520,7 @@ class Supervisor:
         deadline: dict[str, float] = {}
         stage: dict[str, int] = {}
         for child in running:
-            child.stopping = True
+            child.stopping, child.stop_sent_s = True, now
             # SIGINT to the node only (as ros2 launch does): it stops its own helpers (the
             # trainer's learner process) in its own way; SIGTERM and SIGKILL go to the group.
             with contextlib.suppress(ProcessLookupError):

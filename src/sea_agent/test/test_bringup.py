@@ -138,7 +138,7 @@ def test_safe_state_actions_apply_by_what_died_and_what_is_alive(config_dir: Pat
     assert not actions["estop_switch"].applies("trainer", everyone - {"trainer"})
     assert not actions["estop_switch"].applies("sea_driver", {"trainer"})
     assert actions["remote_shutoff"].argv[-4:] == ["/remote_shutoff", "std_srvs/srv/Trigger", "--timeout",
-                                                   str(bringup.SAFE_STATE_TIMEOUT_S - 1)]
+                                                   str(bringup.SAFE_STATE_TIMEOUT_S - 2)]
 
 
 # ---- the supervisor with real processes --------------------------------------------------------
@@ -370,6 +370,26 @@ def test_a_node_that_dies_is_reported_and_the_graph_goes_safe(scripted: Any, tmp
     assert run.index(r"SHUTOFF REQUESTED") < run.index(r"stopping sea_safety")
     assert "[trainer] trainer finalized" in out and "[sea_safety] sea_safety finalized" in out
     assert "sea_driver died" in run.lines[-1] and "sea_driver=3" in run.lines[-1]
+    assert_nothing_left(run, wait_for)
+
+
+@pytest.mark.graph
+def test_a_safe_state_call_is_cut_short_when_its_node_goes_away(scripted: Any, tmp_path: Path,
+                                                                 wait_for: Any) -> None:
+    first, second = tmp_path / "first", tmp_path / "second"
+    hang = f"import pathlib, time; pathlib.Path({str(second)!r}).touch(); time.sleep(120)"
+    run = scripted([
+        {"name": "sim", "behaviour": ["die_on_file", str(second), "1"], "stop_rank": 3, "motor_path": True},
+        {"name": "driver", "behaviour": ["die_on_file", str(first), "1"], "stop_rank": 2, "motor_path": True},
+    ], safe_state=[{"name": "estop_switch", "argv": [sys.executable, "-c", hang], "needs_alive": ["sim"]}])
+    run.wait_line(r"^\[sim\] sim ready$")
+    run.wait_line(r"^\[driver\] driver ready$")
+    run.snapshot_tree()
+    first.touch()  # the driver dies; the call to the simulator starts, and then the simulator dies too
+    run.wait_line(r"^\[bringup\] driver DIED", 30)
+    run.snapshot_tree()
+    assert run.wait(60) == bringup.EXIT_NODE_DIED, "\n".join(run.lines)
+    run.wait_line(r"^\[bringup\] safe state: estop_switch FAILED \(sim exited meanwhile\)$", 1)
     assert_nothing_left(run, wait_for)
 
 
