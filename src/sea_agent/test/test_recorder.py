@@ -244,3 +244,38 @@ def test_trainer_provenance_from_the_run_folder(tmp_path: Path) -> None:
     agent = {"b": 1, "a": [0.5, 1e-7]}
     (tmp_path / "config.yaml").write_text(yaml.safe_dump({"agent": agent, "git_revision": "r1"}))
     assert trainer_provenance(tmp_path) == {"config_hash": RunFolder.config_hash(agent), "git_revision": "r1"}
+
+
+@pytest.mark.graph
+def test_a_topic_outside_the_table_is_recorded_once_discovered(launch: Any, ros_node: Any, wait_for: Any,
+                                                               tmp_path: Path) -> None:
+    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+    from std_msgs.msg import String
+
+    from sea_driver.qos import EVENT_QOS
+    from sea_msgs.msg import EpisodeEvent
+
+    bags = tmp_path / "run" / "bags"
+    recorder = launch("sea_agent", "recorder", params={
+        "run_dir": str(tmp_path / "run"), "topics": "[/agent/episode, /extra/chatter]",
+        "discovery_period_s": 0.2, "record_between": False})
+    events = ros_node.create_publisher(EpisodeEvent, EPISODE_TOPIC, EVENT_QOS)
+    latched = QoSProfile(depth=5, reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
+    chatter = ros_node.create_publisher(String, "/extra/chatter", latched)
+    wait_for(lambda: events.get_subscription_count() > 0 and chatter.get_subscription_count() > 0, TIMEOUT_S,
+             "recorder subscribed the discovered topic")
+    start = EpisodeEvent(run_id="x", episode=0, event=EpisodeEvent.EVENT_START)
+    events.publish(start)
+    wait_for((bags / "episode_00000").is_dir, TIMEOUT_S, "episode bag opened")
+    for k in range(10):
+        chatter.publish(String(data=f"hello {k}"))
+    assert chatter.wait_for_all_acked(Duration(seconds=10))
+    events.publish(EpisodeEvent(run_id="x", episode=0, event=EpisodeEvent.EVENT_END))
+    wait_for((bags / "episode_00000" / "metadata.yaml").is_file, TIMEOUT_S, "episode bag closed")
+    info = bag_info(bags / "episode_00000")
+    assert info.counts == {EPISODE_TOPIC: 2, "/extra/chatter": 10}
+    assert info.types["/extra/chatter"] == "std_msgs/msg/String"
+    texts = [m.data for _, _, m in read_messages(bags / "episode_00000", ["/extra/chatter"])]
+    assert texts == [f"hello {k}" for k in range(10)]
+    assert "recording /extra/chatter (std_msgs/msg/String)" in recorder.output()
