@@ -270,7 +270,7 @@ def load_plant_params(path: str | Path | None = None) -> PlantParams:
 
 # State columns of one batch element.
 (S_Q, S_QD, S_XR, S_VR, S_XN, S_VN, S_XH, S_VH, S_I, S_BOFF, S_EOFF, S_NSLIP_GEAR, S_NSLIP_ENC,
- S_F, S_IT, S_NS) = range(16)
+ S_F, S_IT, S_ENC_NEXT, S_NS) = range(17)
 
 # Measurement columns.
 M_Q, M_QM, M_F, M_I, M_NM = range(5)
@@ -415,68 +415,71 @@ def _measure(x: np.ndarray, rng: np.ndarray, p: np.ndarray, meas: np.ndarray, b:
 
 
 @njit(cache=True)
+def _next_slip_steps(rng: np.ndarray, b: int, p_per_step: float) -> float:
+    """Internal steps until the next encoder slip: exponential inter-arrival of a Poisson process."""
+    if p_per_step <= 0.0:
+        return math.inf
+    return -math.log(1.0 - _uniform(rng, b)) / p_per_step
+
+
+@njit(cache=True)
 def _step_kernel(x: np.ndarray, rng: np.ndarray, p: np.ndarray, cmd_a: np.ndarray, enabled: np.ndarray,
                  n_sub: int, meas: np.ndarray) -> None:
     """Advance every element n_sub internal steps holding its setpoint, then sample its sensors."""
-    dt = p[P_DT]
-    G = p[P_G]
-    inv_mr = 1.0 / p[P_MR]
-    inv_ms = 1.0 / p[P_MS]
-    inv_jp = 1.0 / p[P_JP]
-    inv_mh = 1.0 / p[P_MH]
+    # Constants into locals once: inside the loop LLVM cannot prove p does not alias x.
+    dt, G = p[P_DT], p[P_G]
+    inv_mr, inv_ms, inv_jp, inv_mh = 1.0 / p[P_MR], 1.0 / p[P_MS], 1.0 / p[P_JP], 1.0 / p[P_MH]
+    r, tg, bp, kf, br = p[P_R], p[P_TG], p[P_BP], p[P_KF], p[P_BR]
+    alpha, ilim, vbus, rw, ke, bemf = p[P_ALPHA], p[P_ILIM], p[P_VBUS], p[P_RW], p[P_KE], p[P_BEMF] > 0.0
+    kbelt, cbelt, hbelt, pitch, fslip, pslip = p[P_KBELT], p[P_CBELT], p[P_HBELT], p[P_PITCH], p[P_FSLIP], p[P_PSLIP]
+    fc0, fs0, vs, bv, vstick, kload = p[P_FC], p[P_FS], p[P_VS], p[P_BV], p[P_VSTICK], p[P_LOAD]
+    hlink, kch, cch, kbeam, cbeam = p[P_HLINK], p[P_KCH], p[P_CCH], p[P_KBEAM], p[P_CBEAM]
+    penc, encstep, encmax = p[P_PENC], p[P_ENCSTEP], p[P_ENCMAX]
     for b in range(x.shape[0]):
-        q = x[b, S_Q]
-        qd = x[b, S_QD]
-        xr = x[b, S_XR]
-        vr = x[b, S_VR]
-        xn = x[b, S_XN]
-        vn = x[b, S_VN]
-        xh = x[b, S_XH]
-        vh = x[b, S_VH]
+        q, qd = x[b, S_Q], x[b, S_QD]
+        xr, vr = x[b, S_XR], x[b, S_VR]
+        xn, vn = x[b, S_XN], x[b, S_VN]
+        xh, vh = x[b, S_XH], x[b, S_VH]
         i = x[b, S_I]
-        boff = x[b, S_BOFF]
-        eoff = x[b, S_EOFF]
-        f_link = 0.0
+        boff, eoff = x[b, S_BOFF], x[b, S_EOFF]
+        enc_next = x[b, S_ENC_NEXT]
+        gear_slips, enc_slips = x[b, S_NSLIP_GEAR], x[b, S_NSLIP_ENC]
+        en = enabled[b]
         # The supply's current limit acts on the setpoint; the power stage off means no current.
-        i_set = 0.0
-        if enabled[b]:
-            i_set = min(max(cmd_a[b], -p[P_ILIM]), p[P_ILIM])
+        i_set = min(max(cmd_a[b], -ilim), ilim) if en else 0.0
         for _ in range(n_sub):
             # -- current loop: first-order lag to the setpoint, bounded by the bus voltage
             i_target = i_set
-            if p[P_BEMF] > 0.0 and enabled[b]:
-                emf = p[P_KE] * vr * G
-                i_hi = (p[P_VBUS] - emf) / p[P_RW]
-                i_lo = (-p[P_VBUS] - emf) / p[P_RW]
-                i_target = min(max(i_target, i_lo), i_hi)
-            i += p[P_ALPHA] * (i_target - i)
+            if bemf and en:
+                emf = ke * vr * G
+                i_target = min(max(i_target, (-vbus - emf) / rw), (vbus - emf) / rw)
+            i += alpha * (i_target - i)
             # -- forces at the present state
-            f_belt = _contact(xr - xn - boff, vr - vn, p[P_HBELT], p[P_KBELT], p[P_CBELT])
-            xp = p[P_R] * math.sin(q)
+            f_belt = _contact(xr - xn - boff, vr - vn, hbelt, kbelt, cbelt)
+            sq = math.sin(q)
             cq = math.cos(q)
-            vp = p[P_R] * cq * qd
-            f_link = _contact(xh + xn - xp, vh + vn - vp, p[P_HLINK], p[P_KCH], p[P_CCH])
+            f_link = _contact(xh + xn - r * sq, vh + vn - r * cq * qd, hlink, kch, cch)
             # -- housing on the beam: the chain's reaction pushes it back against the beam
-            ah = (-p[P_KBEAM] * xh - p[P_CBEAM] * vh - f_link) * inv_mh
+            ah = (-kbeam * xh - cbeam * vh - f_link) * inv_mh
             # -- rotor (nut-equivalent coordinates)
-            ar = (p[P_KF] * i - f_belt - p[P_BR] * vr) * inv_mr
+            ar = (kf * i - f_belt - br * vr) * inv_mr
             # -- nut: Karnopp stick-slip with Stribeck, Coulomb, load-dependent and viscous friction
             f_ext = f_belt - f_link
-            load = p[P_LOAD] * abs(f_link)
-            fc = p[P_FC] + load
-            fs = p[P_FS] + load
-            if abs(vn) < p[P_VSTICK]:
+            load = kload * abs(f_link)
+            fc = fc0 + load
+            fs = fs0 + load
+            if abs(vn) < vstick:
                 if abs(f_ext) <= fs:
                     an = 0.0
                     vn = 0.0
                 else:
                     an = (f_ext - math.copysign(fs, f_ext)) * inv_ms
             else:
-                s = vn / p[P_VS]
-                f_fric = math.copysign(fc + (fs - fc) * math.exp(-s * s), vn) + p[P_BV] * vn
+                sv = vn / vs
+                f_fric = math.copysign(fc + (fs - fc) * math.exp(-sv * sv), vn) + bv * vn
                 an = (f_ext - f_fric) * inv_ms
             # -- pendulum: actuator torque, gravity, pivot damping
-            aq = (f_link * p[P_R] * cq - p[P_TG] * math.sin(q) - p[P_BP] * qd) * inv_jp
+            aq = (f_link * r * cq - tg * sq - bp * qd) * inv_jp
             # -- semi-implicit Euler: velocities first, positions with the new velocities
             vr += ar * dt
             vn_new = vn + an * dt
@@ -490,25 +493,23 @@ def _step_kernel(x: np.ndarray, rng: np.ndarray, p: np.ndarray, cmd_a: np.ndarra
             xh += vh * dt
             q += qd * dt
             # -- belt tooth skip: an overloaded belt jumps one tooth, relieving its stretch
-            if p[P_PSLIP] > 0.0 and abs(f_belt) > p[P_FSLIP] and _uniform(rng, b) < p[P_PSLIP]:
-                boff += math.copysign(p[P_PITCH], f_belt)
-                x[b, S_NSLIP_GEAR] += 1.0
+            if pslip > 0.0 and abs(f_belt) > fslip and _uniform(rng, b) < pslip:
+                boff += math.copysign(pitch, f_belt)
+                gear_slips += 1.0
             # -- joint encoder slip: the reading jumps, the true angle does not
-            if p[P_PENC] > 0.0 and _uniform(rng, b) < p[P_PENC]:
-                step = (2.0 * _uniform(rng, b) - 1.0) * p[P_ENCSTEP]
-                eoff = min(max(eoff + step, -p[P_ENCMAX]), p[P_ENCMAX])
-                x[b, S_NSLIP_ENC] += 1.0
-        x[b, S_Q] = q
-        x[b, S_QD] = qd
-        x[b, S_XR] = xr
-        x[b, S_VR] = vr
-        x[b, S_XN] = xn
-        x[b, S_VN] = vn
-        x[b, S_XH] = xh
-        x[b, S_VH] = vh
+            enc_next -= 1.0
+            if enc_next <= 0.0:
+                eoff = min(max(eoff + (2.0 * _uniform(rng, b) - 1.0) * encstep, -encmax), encmax)
+                enc_slips += 1.0
+                enc_next = _next_slip_steps(rng, b, penc)
+        x[b, S_Q], x[b, S_QD] = q, qd
+        x[b, S_XR], x[b, S_VR] = xr, vr
+        x[b, S_XN], x[b, S_VN] = xn, vn
+        x[b, S_XH], x[b, S_VH] = xh, vh
         x[b, S_I] = i
-        x[b, S_BOFF] = boff
-        x[b, S_EOFF] = eoff
+        x[b, S_BOFF], x[b, S_EOFF] = boff, eoff
+        x[b, S_ENC_NEXT] = enc_next
+        x[b, S_NSLIP_GEAR], x[b, S_NSLIP_ENC] = gear_slips, enc_slips
         x[b, S_F] = _link_force(x, b, p)
         x[b, S_IT] = i_set
         _measure(x, rng, p, meas, b)
@@ -536,6 +537,7 @@ def _reset_kernel(x: np.ndarray, rng: np.ndarray, p: np.ndarray, mask: np.ndarra
         if clear_offset:
             x[b, S_EOFF] = 0.0
             x[b, S_NSLIP_ENC] = 0.0
+        x[b, S_ENC_NEXT] = _next_slip_steps(rng, b, p[P_PENC])
         x[b, S_IT] = 0.0
         x[b, S_F] = _link_force(x, b, p)
         _measure(x, rng, p, meas, b)
