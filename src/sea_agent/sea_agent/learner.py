@@ -40,6 +40,7 @@ import math
 import multiprocessing as mp
 import os
 import queue
+import signal
 import time
 import traceback
 from dataclasses import asdict, dataclass
@@ -298,6 +299,9 @@ def _unpack(data: bytes) -> Any:
 def _learner_main(cfg: AgentConfig, state: bytes | None, weights_only: bool, requests: mp.Queue,
                   replies: mp.Queue) -> None:
     """Learner process: one thread of torch, lower priority than the 100 Hz graph."""
+    # Ctrl-C goes to the whole process group: the parent decides when we stop (after the final
+    # checkpoint has fetched our state), so the learner must not die of the same SIGINT.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     try:
         torch.set_num_threads(cfg.ppo.learner_num_threads)
         if cfg.ppo.learner_nice:
