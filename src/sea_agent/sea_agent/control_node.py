@@ -189,6 +189,11 @@ class ControlLoopNode(Node):
             self._start(sample)
         if decision.act and self.episode is not None:
             self._act(sample)
+        else:
+            # Not acting (waiting, settling, paused): still answer every tick with a zero request.
+            # The supervisor arms, and leaves STALE, only on fresh agent commands; it gates
+            # whatever we send, so a zero request is always safe.
+            self._publish_command(sample, 0.0, 0)
 
     # ---- episodes --------------------------------------------------------------------
     def _start(self, sample: SensorSample) -> None:
