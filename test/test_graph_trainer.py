@@ -1,0 +1,113 @@
+"""The trainer against the real stand (sea_sim + sea_driver + sea_safety) in simulated time.
+
+Short episodes; learns between them; survives a remote shutoff and re-arm in the middle of the run
+without a restart; `--resume` continues from the checkpoint.
+"""
+
+from __future__ import annotations
+
+import csv
+import threading
+from pathlib import Path
+
+import pytest
+
+from sea_msgs.msg import EpisodeEvent, SafetyStatus
+from sea_msgs.srv import Rearm
+
+pytestmark = pytest.mark.graph
+CONFIG = Path(__file__).resolve().parent.parent / "config"
+EPISODE_S = 2.0
+
+
+def start_stand(launch):
+    sim = launch("sea_sim", "sim", params_file=CONFIG / "sim.yaml",
+                 params={"clock_mode": "lockstep", "use_sim_time": True})
+    driver = launch("sea_driver", "driver", params_file=CONFIG / "driver.yaml", params={"use_sim_time": True})
+    safety = launch("sea_safety", "supervisor", params_file=CONFIG / "safety.yaml", params={"use_sim_time": True})
+    return sim, driver, safety
+
+
+class EventLog:
+    def __init__(self, node) -> None:
+        from sea_driver.qos import EVENT_QOS, STATUS_QOS
+
+        self.events: list[EpisodeEvent] = []
+        self.status: SafetyStatus | None = None
+        self.lock = threading.Lock()
+        node.create_subscription(EpisodeEvent, "/agent/episode", self._on_event, EVENT_QOS)
+        node.create_subscription(SafetyStatus, "/safety/status", self._on_status, STATUS_QOS)
+
+    def _on_event(self, msg: EpisodeEvent) -> None:
+        with self.lock:
+            self.events.append(msg)
+
+    def _on_status(self, msg: SafetyStatus) -> None:
+        self.status = msg
+
+    def of(self, kind: int) -> list[EpisodeEvent]:
+        with self.lock:
+            return [e for e in self.events if e.event == kind]
+
+
+def call(node, srv_type, name, request, wait_for):
+    client = node.create_client(srv_type, name)
+    assert client.wait_for_service(timeout_sec=30), f"{name} not offered"
+    future = client.call_async(request)
+    wait_for(future.done, 30, f"response of {name}")
+    return future.result()
+
+
+def test_trainer_learns_survives_shutoff_and_resumes(launch, ros_node, wait_for, tmp_path) -> None:
+    from std_srvs.srv import Trigger
+
+    run = tmp_path / "run"
+    log = EventLog(ros_node)
+    start_stand(launch)
+    trainer = launch("sea_agent", "trainer", "--episodes", "3", "--episode-seconds", str(EPISODE_S),
+                     "--run-dir", str(run))
+    steps = round(EPISODE_S * 100)
+
+    wait_for(lambda: log.of(EpisodeEvent.EVENT_END), 180, f"the first episode's end\n{trainer.output()[-3000:]}")
+    wait_for(lambda: any(e.episode == 1 for e in log.of(EpisodeEvent.EVENT_START)), 60, "episode 1 start")
+    # ---- remote shutoff in the middle of an episode, then re-arm ----------------------------
+    assert call(ros_node, Trigger, "/remote_shutoff", Trigger.Request(), wait_for).success
+    wait_for(lambda: log.status is not None and log.status.state == SafetyStatus.STATE_SHUTOFF, 30, "SHUTOFF")
+    aborted = wait_for(lambda: log.of(EpisodeEvent.EVENT_ABORT), 30, "the interrupted episode's ABORT")
+    assert aborted[0].episode == 1 and not aborted[0].used_for_learning
+    refused = call(ros_node, Rearm, "/safety/rearm", Rearm.Request(area_clear=True, encoder_recalibrated=False),
+                   wait_for)
+    assert not refused.success, "re-arm after a shutoff must require the encoder recalibration"
+    rearmed = call(ros_node, Rearm, "/safety/rearm", Rearm.Request(area_clear=True, encoder_recalibrated=True,
+                                                                   operator_note="test"), wait_for)
+    assert rearmed.success, rearmed.message
+    wait_for(lambda: log.of(EpisodeEvent.EVENT_RESUME), 60, "RESUME after re-arm")
+
+    # ---- the run finishes by itself: 3 learned episodes, updates, a checkpoint ----------------
+    wait_for(lambda: not trainer.alive(), 240, f"the trainer to finish\n{trainer.output()[-3000:]}")
+    assert trainer.proc.returncode == 0, trainer.output()[-3000:]
+    ends = log.of(EpisodeEvent.EVENT_END)
+    assert [e.episode for e in ends] == [0, 1, 2]  # the aborted index is run again
+    for e in ends:
+        assert e.steps == steps, "every tick of the episode was answered"
+        assert e.used_for_learning and e.end_reason == "truncated"
+        assert e.sim_time_s == pytest.approx(EPISODE_S, abs=0.05)
+    updates = log.of(EpisodeEvent.EVENT_UPDATE)
+    assert len(updates) >= 2 and all(u.lr > 0 and u.entropy == u.entropy for u in updates)
+    assert len({e.policy_version for e in ends}) >= 2, "new weights were swapped in between episodes"
+    rows = list(csv.DictReader((run / "episodes.csv").open()))
+    assert [r["used_for_learning"] for r in rows] == ["True", "False", "True", "True"]
+    checkpoints = sorted((run / "checkpoints").glob("ckpt_*.pt"))
+    assert checkpoints and checkpoints[-1].name == "ckpt_000003.pt"
+
+    # ---- --resume continues the same run from its checkpoint -----------------------------------
+    n_before = len(log.events)
+    resumed = launch("sea_agent", "trainer", "--resume", str(run), "--episodes", "4", "--episode-seconds",
+                     str(EPISODE_S), name="trainer-resumed")
+    wait_for(lambda: not resumed.alive(), 240, f"the resumed trainer to finish\n{resumed.output()[-3000:]}")
+    assert resumed.proc.returncode == 0, resumed.output()[-3000:]
+    with log.lock:
+        new = log.events[n_before:]
+    starts = [e.episode for e in new if e.event == EpisodeEvent.EVENT_START]
+    assert starts and starts[0] == 3, f"resume must continue at episode 3, started {starts}"
+    assert (run / "checkpoints" / "ckpt_000004.pt").is_file()
