@@ -86,6 +86,8 @@ trainer:
     ppo.activation: tanh
     # Weight init: normc (RLlib: normc 1.0 hidden, 0.01 outputs) or orthogonal (TorchRL sota)
     ppo.init: normc
+    # Initial log-std (bias of the log-std output); RLlib: 0 (zero bias, normc 0.01 weights: std ~ 1 = one full current limit)
+    ppo.init_log_std: 0.0
     # Lower bound of the state-dependent log-std (ours: numerical safety; RLlib leaves it unbounded)
     ppo.log_std_min: -10.0
     # Upper bound of the state-dependent log-std (ours, see log_std_min)

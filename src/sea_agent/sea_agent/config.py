@@ -136,6 +136,8 @@ class PPOConfig:
                          choices=("tanh", "relu", "elu"))
     init: str = _p("normc", "Weight init: normc (RLlib: normc 1.0 hidden, 0.01 outputs) or orthogonal "
                    "(TorchRL sota)", "", choices=("normc", "orthogonal"))
+    init_log_std: float = _p(0.0, "Initial log-std (bias of the log-std output); RLlib: 0 (zero bias, normc "
+                             "0.01 weights: std ~ 1 = one full current limit)", "", -10.0, 2.0)
     log_std_min: float = _p(-10.0, "Lower bound of the state-dependent log-std (ours: numerical safety; "
                             "RLlib leaves it unbounded)", "", -30.0, 5.0)
     log_std_max: float = _p(2.0, "Upper bound of the state-dependent log-std (ours, see log_std_min)", "",

@@ -7,6 +7,9 @@ API:
   ``FastPolicy.act`` on the raw observation, the supervisor's decision, ``EpisodeBuffer.add`` with
   what was applied, ``MetricsAccumulator.add`` on the new measurement; e-stop -> terminated,
   time limit -> truncated.
+- ``run_controller_episode(core, controller, keep_trace=False)``: the same loop for any
+  ``controller(obs) -> current_a`` (e.g. the PID baseline: ``pid_controller(PidController())``), so
+  PPO and PID are scored by the same code on the same plant, safety layer and trajectory.
 - ``InProcessTrainer(cfg, env_cfg=None, asynchronous=False)``: ``train_episode()``, ``train(n)``,
   ``evaluate(trajectory)``, ``close()``; ``learner`` (a ``Learner``, sync mode) or ``async_learner``.
   The update runs after each complete train batch (``ppo.train_batch_size`` steps in complete
@@ -27,6 +30,7 @@ from sea_agent.buffer import EpisodeBuffer, concat_episodes
 from sea_agent.config import AgentConfig
 from sea_agent.env import EnvConfig, SeaEnvCore, Trajectory
 from sea_agent.learner import AsyncLearner, Learner, UpdateMetrics
+from sea_agent.pid import PidController
 from sea_agent.policy import FastPolicy
 from sea_agent.reward import EpisodeMetrics, MetricsAccumulator
 
@@ -91,6 +95,47 @@ def run_episode(core: SeaEnvCore, policy: FastPolicy, buffer: EpisodeBuffer | No
         batch=buffer.to_tensordict() if buffer is not None else None,
         desired_n=arr[:, 0] if arr is not None else None, force_n=arr[:, 1] if arr is not None else None,
         current_a=arr[:, 2] if arr is not None else None)
+
+
+def run_controller_episode(core: SeaEnvCore, controller: Callable[[np.ndarray], float],
+                           keep_trace: bool = False) -> EpisodeRecord:
+    """One episode of a fixed controller (obs -> current [A]) through the same safety layer."""
+    if core.b != 1:
+        raise ValueError(f"run_controller_episode drives a batch-1 core, got batch size {core.b}")
+    t0 = time.perf_counter()
+    form = core.cfg.formulation
+    obs = core.reset()[0]
+    traj = core.trajectories[0]
+    acc = MetricsAccumulator(form.force_amplitude_n, form.reward_divisor)
+    trace: list[tuple[float, float, float]] = []
+    overridden = 0
+    while True:
+        current_a = float(controller(obs))
+        s = core.step(np.array([current_a / form.current_limit_a]))
+        acc.add(float(s.desired_force_n[0]), float(s.force_n[0]))
+        overridden += int(s.overridden[0])
+        if keep_trace:
+            trace.append((float(s.desired_force_n[0]), float(s.force_n[0]), float(s.applied_current_a[0])))
+        obs = s.obs[0]
+        if s.terminated[0] or s.truncated[0]:
+            break
+    arr = np.asarray(trace) if keep_trace else None
+    return EpisodeRecord(
+        episode=int(core.episode_ids[0]), seed=int(core.episode_seeds[0]), trajectory=traj.label,
+        frequency_hz=float(traj.start_frequency_hz), policy_version=0, metrics=acc.result(),
+        terminated=bool(s.terminated[0]), overridden_steps=overridden, wall_time_s=time.perf_counter() - t0,
+        desired_n=arr[:, 0] if arr is not None else None, force_n=arr[:, 1] if arr is not None else None,
+        current_a=arr[:, 2] if arr is not None else None)
+
+
+def pid_controller(pid: PidController) -> Callable[[np.ndarray], float]:
+    """Adapt a ``sea_agent.pid.PidController`` (``step(desired_n, measured_n)``) to obs -> current."""
+    pid.reset()
+
+    def control(obs: np.ndarray) -> float:
+        return pid.step(float(obs[4]), float(obs[3]))
+
+    return control
 
 
 class InProcessTrainer:

@@ -214,6 +214,8 @@ def make_actor_critic(cfg: AgentConfig, seed: int | None = None) -> ActorCritic:
     # value output 0.01.
     _init_mlp(policy_body, p.init, 0.01 if p.init == "normc" else 1.0, gen)
     _init_mlp(value_body, p.init, 0.01, gen)
+    with torch.no_grad():  # the log-std output unit's bias sets the initial exploration
+        [m for m in policy_body.modules() if isinstance(m, nn.Linear)][-1].bias[ACTION_DIM:] = p.init_log_std
     policy_net = PolicyNet(obs_norm, policy_body, GaussianHead(p.log_std_min, p.log_std_max))
     value_net = ValueNet(obs_norm, value_body)
 
