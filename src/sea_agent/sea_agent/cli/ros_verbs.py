@@ -490,7 +490,7 @@ class _Player:
         self.clock = play_logic.PlaybackClock(rate)
         self.lateness = play_logic.LatenessStats()
         self.published = 0
-        self.elapsed_s = 0.0
+        self._first_start_s: float | None = None
         self._connections = [c for e in plan.active() for c in e.connections]
         self._by_id = {(c.topic, c.id): e for e in plan.active() for c in e.connections}
 
@@ -512,6 +512,9 @@ class _Player:
 
     def _sleep_until(self, due_s: float, next_clock_s: float | None) -> float | None:
         while True:
+            if not self.node.context.ok():
+                # SIGTERM (rclpy's handler shut the context down): stop like on Ctrl-C.
+                raise ExternalShutdownException()
             now = time.monotonic()
             if next_clock_s is not None and next_clock_s <= now:
                 self._publish_clock(now)
@@ -520,7 +523,7 @@ class _Player:
             if now >= due_s:
                 return next_clock_s
             wake = due_s if next_clock_s is None else min(due_s, next_clock_s)
-            time.sleep(max(0.0, wake - now))
+            time.sleep(min(0.1, max(0.0, wake - now)))  # a sparse bag still notices a stop
 
     def play_once(self, delay_s: float) -> None:
         """Play the bag once from its first message."""
@@ -533,7 +536,8 @@ class _Player:
                 raise CliError(f"cannot read {self.reader.path}: {first}")
             return
         self.clock.start(first[1], delay_s)
-        start_wall = self.clock.start_s
+        if self._first_start_s is None:
+            self._first_start_s = self.clock.start_s
         next_clock_s = self.clock.start_s if self.clock_pub is not None else None
         item = first
         while item is not None:
@@ -551,4 +555,8 @@ class _Player:
             self.lateness.add(time.monotonic() - due)
             self.published += 1
             item = pending.get()
-        self.elapsed_s += time.monotonic() - start_wall
+
+    @property
+    def elapsed_s(self) -> float:
+        """Wall time since the first message was due (0 before)."""
+        return 0.0 if self._first_start_s is None else max(0.0, time.monotonic() - self._first_start_s)
