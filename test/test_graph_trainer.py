@@ -22,7 +22,8 @@ EPISODE_S = 2.0
 
 def start_stand(launch):
     sim = launch("sea_sim", "sim", params_file=CONFIG / "sim.yaml",
-                 params={"clock_mode": "lockstep", "use_sim_time": True})
+                 params={"clock_mode": "lockstep", "use_sim_time": True,
+                         "command_loss_prob": 0.0, "state_loss_prob": 0.0})
     driver = launch("sea_driver", "driver", params_file=CONFIG / "driver.yaml", params={"use_sim_time": True})
     safety = launch("sea_safety", "supervisor", params_file=CONFIG / "safety.yaml", params={"use_sim_time": True})
     return sim, driver, safety
