@@ -20,11 +20,26 @@ CONFIG = Path(__file__).resolve().parent.parent / "config"
 EPISODE_S = 2.0
 
 
+def free_udp_ports(n: int) -> list[int]:
+    import socket
+
+    socks = [socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(n)]
+    for s in socks:
+        s.bind(("127.0.0.1", 0))
+    ports = [s.getsockname()[1] for s in socks]
+    for s in socks:
+        s.close()
+    return ports
+
+
 def start_stand(launch):
+    # Ports of our own: another stand (a user's, a concurrent test) may hold the default ones.
+    llc_port, driver_port = free_udp_ports(2)
     sim = launch("sea_sim", "sim", params_file=CONFIG / "sim.yaml",
-                 params={"clock_mode": "lockstep", "use_sim_time": True,
-                         "command_loss_prob": 0.0, "state_loss_prob": 0.0})
-    driver = launch("sea_driver", "driver", params_file=CONFIG / "driver.yaml", params={"use_sim_time": True})
+                 params={"clock_mode": "lockstep", "use_sim_time": True, "port": llc_port,
+                         "driver_port": driver_port, "command_loss_prob": 0.0, "state_loss_prob": 0.0})
+    driver = launch("sea_driver", "driver", params_file=CONFIG / "driver.yaml",
+                    params={"use_sim_time": True, "llc_port": llc_port, "local_port": driver_port})
     safety = launch("sea_safety", "supervisor", params_file=CONFIG / "safety.yaml", params={"use_sim_time": True})
     return sim, driver, safety
 

@@ -252,8 +252,11 @@ def main(args: list[str] | None = None) -> int:
     ros_args = list(argv)
     if "--params-file" not in ros_args:
         ros_args = [*ros_args, "--ros-args", "--params-file", str(find_config_file("agent.yaml"))]
-    if not opts.realtime and wait_for_sim_clock(ros_args):
-        ros_args = [*ros_args, "--ros-args", "-p", "use_sim_time:=true"]
+    try:
+        if not opts.realtime and wait_for_sim_clock(ros_args):
+            ros_args = [*ros_args, "--ros-args", "-p", "use_sim_time:=true"]
+    except KeyboardInterrupt:
+        return 130
     return run_node(lambda: Trainer(opts), ros_args, "trainer")
 
 

@@ -1,0 +1,99 @@
+"""Graph speed in simulated time: the trainer on sea_sim + driver + safety (+ recorder), as x real time.
+
+Starts the stand in lockstep, runs the trainer for a few episodes and reads the run's episodes.csv
+(simulated seconds / wall seconds per episode) and updates.csv (update time per episode).
+
+    python bench/bench_train_speed.py --episodes 4 --episode-seconds 20 [--recorder]
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import os
+import random
+import signal
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+CONFIG = ROOT / "config"
+
+
+def exe(package: str, name: str) -> str:
+    for prefix in os.environ.get("AMENT_PREFIX_PATH", "").split(os.pathsep):
+        path = Path(prefix) / "lib" / package / name
+        if path.is_file():
+            return str(path)
+    sys.exit(f"{package}/{name} not installed: run `make setup` and `source install/setup.bash`")
+
+
+def start(argv: list[str], log: Path, env: dict[str, str]) -> subprocess.Popen:
+    return subprocess.Popen(argv, stdout=log.open("wb"), stderr=subprocess.STDOUT, start_new_session=True, env=env)
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--episodes", type=int, default=4)
+    ap.add_argument("--episode-seconds", type=float, default=20.0)
+    ap.add_argument("--recorder", action="store_true", help="also run the recorder (bags)")
+    ap.add_argument("--json", type=Path)
+    args = ap.parse_args()
+
+    env = dict(os.environ, ROS_DOMAIN_ID=str(random.randint(120, 200)), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
+    work = Path(tempfile.mkdtemp(prefix="sea-speed-"))
+    run = work / "run"
+    sim_params = ["-p", "clock_mode:=lockstep", "-p", "use_sim_time:=true"]
+    stand = [
+        start([exe("sea_sim", "sim"), "--ros-args", "--params-file", str(CONFIG / "sim.yaml"), *sim_params],
+              work / "sim.log", env),
+        start([exe("sea_driver", "driver"), "--ros-args", "--params-file", str(CONFIG / "driver.yaml"), "-p",
+               "use_sim_time:=true"], work / "driver.log", env),
+        start([exe("sea_safety", "supervisor"), "--ros-args", "--params-file", str(CONFIG / "safety.yaml"), "-p",
+               "use_sim_time:=true"], work / "safety.log", env),
+    ]
+    if args.recorder:
+        stand.append(start([exe("sea_agent", "recorder"), "--ros-args", "--params-file",
+                            str(CONFIG / "recorder.yaml"), "-p", "use_sim_time:=true", "-p", f"run_dir:={run}"],
+                           work / "recorder.log", env))
+    t0 = time.monotonic()
+    trainer = subprocess.run([exe("sea_agent", "trainer"), "--episodes", str(args.episodes), "--episode-seconds",
+                              str(args.episode_seconds), "--run-dir", str(run)], env=env, capture_output=True,
+                             text=True, timeout=3600)
+    wall = time.monotonic() - t0
+    for p in stand:
+        os.killpg(p.pid, signal.SIGINT)
+    for p in stand:
+        try:
+            p.wait(20)
+        except subprocess.TimeoutExpired:
+            os.killpg(p.pid, signal.SIGKILL)
+    if trainer.returncode != 0:
+        print(trainer.stdout[-3000:], trainer.stderr[-3000:])
+        return 1
+    episodes = list(csv.DictReader((run / "episodes.csv").open()))
+    updates = list(csv.DictReader((run / "updates.csv").open())) if (run / "updates.csv").exists() else []
+    speeds = [float(r["speed_x_realtime"]) for r in episodes]
+    result = {
+        "episodes": len(episodes), "episode_seconds": args.episode_seconds, "recorder": args.recorder,
+        "speed_x_realtime_median": statistics.median(speeds), "speed_x_realtime_min": min(speeds),
+        "speed_x_realtime_max": max(speeds), "steps_per_episode": [int(r["steps"]) for r in episodes],
+        "update_time_s_median": statistics.median(float(u["update_time_s"]) for u in updates) if updates else None,
+        "trainer_wall_s_including_start": wall,
+    }
+    print(f"graph speed (lockstep, {'with' if args.recorder else 'without'} recorder): median "
+          f"{result['speed_x_realtime_median']:.2f}x real time (min {min(speeds):.2f}, max {max(speeds):.2f}) over "
+          f"{len(episodes)} episodes of {args.episode_seconds:.0f} s; update "
+          f"{result['update_time_s_median'] or float('nan'):.1f} s per episode")
+    if args.json:
+        args.json.write_text(json.dumps(result, indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
