@@ -20,6 +20,8 @@ recorder:
     # Messages outside episodes (settling, the PPO update) go to between_<NNNNN> bags.
     record_between: true
     between_split_s: 300.0        # [s] wall time; a between bag is closed and a new one begun
+    boundary_grace_s: 0.3         # [s] wall time the previous bag stays open after START/END, for
+                                  # messages stamped before the event that arrive after it
     stamp_source: "header"        # header: the tick's stamp (arrival time if unset); receive: arrival time
     compression: "zstd"           # MCAP chunk compression: zstd or none
     queue_size: 200000            # messages buffered between the callbacks and the writer thread

@@ -430,6 +430,9 @@ class RecorderConfig:
     pending_limit: int = 100_000  # messages held while the run folder is not yet known
     min_free_mb: float = 200.0  # below this free space the recorder closes its bag and stops
     compression: str = "zstd"
+    # After an episode boundary the previous bag stays open this long (wall time) for messages
+    # stamped before the boundary that arrive after the event (other topics, other processes).
+    boundary_grace_s: float = 0.3
     # Metadata read from the run folder when a bag is opened (the trainer's config hash and git
     # revision, say); it overrides base_metadata.
     run_metadata: Callable[[Path], Mapping[str, str]] | None = None
@@ -486,6 +489,9 @@ class EpisodeRecorder:
         self._bag_kind = ""
         self._bag_opened_mono = 0.0
         self._bag_episode: tuple[str, int] | None = None
+        self._closing: list[_ClosingBag] = []  # retired bags in their grace period, oldest first
+        # Messages held for boundary_grace_s: (topic, data, stamp_ns, route_ns, arrival monotonic).
+        self._delayed: collections.deque[tuple[str, bytes, int, int | None, float]] = collections.deque()
         self._bags_closed = 0
         self._last_episode: int | None = None
         self._between_seq = 0
@@ -559,7 +565,7 @@ class EpisodeRecorder:
         bag = self._bag
         return RecorderStats(
             state=self._state, error=self._error, current_bag=bag.path.name if bag else "",
-            bags_closed=self._bags_closed, queue_depth=self._queue.qsize(),
+            bags_closed=self._bags_closed, queue_depth=self._queue.qsize() + len(self._delayed),
             counts={t: TopicCounts(c.received, c.written, c.skipped, c.dropped)
                     for t, c in list(self._counts.items())},
         )
@@ -569,7 +575,7 @@ class EpisodeRecorder:
     def _run(self) -> None:
         while True:
             try:
-                item: _Item | None = self._queue.get(timeout=0.5)
+                item: _Item | None = self._queue.get(timeout=0.1)
             except queue.Empty:
                 item = None
             if item is _STOP:
@@ -586,6 +592,8 @@ class EpisodeRecorder:
         if self._state is not RecorderState.FAILED:
             try:
                 self._flush_pending_unbound()
+                self._flush_delayed()
+                self._close_retired(force=True)
                 self._close("recorder stopped")
             except Exception as exc:
                 self._fail(exc, "")
@@ -595,12 +603,16 @@ class EpisodeRecorder:
             if item is not None:
                 self._count_drop(item[0])
             return
+        counts = self._counts.get(item[0]) if item is not None else None
+        written_before = counts.written if counts is not None else 0
         try:
             if item is not None:
                 self._handle(*item)
             self._housekeeping()
         except Exception as exc:  # the recorder must never take the graph down
-            self._fail(exc, item[0] if item else "")
+            # The message at hand is lost unless it was written before the failure.
+            lost = item is not None and (counts is None or counts.written == written_before)
+            self._fail(exc, item[0] if item is not None and lost else "")
 
     def _stamp(self, topic: str, data: bytes, recv_ns: int) -> int:
         if self.config.stamp_source == "header" and self._stamped.get(topic):
@@ -619,11 +631,44 @@ class EpisodeRecorder:
             self._bind(self.config.runs_root / run_id / BAGS_SUBDIR)
             pending, self._pending = self._pending, collections.deque()
             for held in pending:
-                self._write(held[0], held[1], self._stamp(*held))
+                self._write(held[0], held[1], self._stamp(*held), self._route(held[0], held[1]))
         stamp_ns = self._stamp(topic, data, recv_ns)
         if event is not None and self._on_event(event, data, stamp_ns):
             return
-        self._write(topic, data, stamp_ns)
+        if self.config.boundary_grace_s <= 0:
+            self._write(topic, data, stamp_ns)
+            return
+        # Held for the grace period: an episode event that arrives meanwhile, stamped before this
+        # message, moves it to the bag after the boundary (see _flush_delayed).
+        self._delayed.append((topic, data, stamp_ns, self._route(topic, data), time.monotonic()))
+
+    def _route(self, topic: str, data: bytes) -> int | None:
+        """The header stamp that decides which side of an episode boundary a message is on."""
+        return header_stamp_ns(data) if self._stamped.get(topic) else None
+
+    def _flush_delayed(self, due_only: bool = False) -> None:
+        """Write held messages in arrival order: all, or those held for the grace period."""
+        deadline = time.monotonic() - self.config.boundary_grace_s
+        while self._delayed and (not due_only or self._delayed[0][4] <= deadline):
+            topic, data, stamp_ns, route_ns, _ = self._delayed[0]
+            self._write(topic, data, stamp_ns, route_ns)
+            self._delayed.popleft()  # only once written: a failed write is counted as dropped
+
+    def _flush_delayed_before(self, boundary_ns: int | None) -> None:
+        """At a boundary: write the held messages that belong before it (stamped earlier, or unstamped:
+        they arrived before the event); those stamped at or after it stay held for the next bag."""
+        keep: collections.deque[tuple[str, bytes, int, int | None, float]] = collections.deque()
+        try:
+            while self._delayed:
+                item = self._delayed[0]
+                if boundary_ns is None or item[3] is None or item[3] < boundary_ns:
+                    self._write(item[0], item[1], item[2], item[3])
+                else:
+                    keep.append(item)
+                self._delayed.popleft()
+        finally:
+            keep.extend(self._delayed)
+            self._delayed = keep
 
     def _hold(self, topic: str, data: bytes, recv_ns: int) -> None:
         if len(self._pending) >= self.config.pending_limit:
@@ -647,15 +692,22 @@ class EpisodeRecorder:
         self._recorded_starts = self._scan_recorded_starts()
         self._report("info", f"recording to {bags_dir}")
 
-    def _write(self, topic: str, data: bytes, stamp_ns: int) -> None:
+    def _write(self, topic: str, data: bytes, stamp_ns: int, route_ns: int | None = None) -> None:
         counts = self._counts[topic]
+        spec = self._topics.get(topic)
+        if route_ns is not None:
+            # Stamped before a boundary that has passed: it belongs to the bag before it.
+            for retired in self._closing:
+                if route_ns < retired.boundary_ns:
+                    retired.bag.write_raw(topic, stamp_ns, data, spec.msgtype if spec else None)
+                    counts.written += 1
+                    return
         if self._bag is None:
             if not self.config.record_between:
                 counts.skipped += 1
                 return
             self._open_between()
         assert self._bag is not None
-        spec = self._topics.get(topic)
         self._bag.write_raw(topic, stamp_ns, data, spec.msgtype if spec else None)
         counts.written += 1
         if self._state is RecorderState.WAITING:
@@ -671,9 +723,9 @@ class EpisodeRecorder:
     def _on_event(self, event: Any, data: bytes, stamp_ns: int) -> bool:
         """Act on an episode event; returns True if it was consumed (written here or ignored)."""
         key = (event.run_id, int(event.episode))
-        start_ns = header_stamp_ns(data)
+        event_ns = header_stamp_ns(data)
         if event.event == EVENT_START:
-            if (event.run_id, int(event.episode), start_ns) in self._recorded_starts:
+            if (event.run_id, int(event.episode), event_ns) in self._recorded_starts:
                 # Replayed by EVENT_QOS's transient-local history after a recorder restart:
                 # that episode's bag is complete on disk already.
                 self._replayed = key
@@ -681,8 +733,9 @@ class EpisodeRecorder:
                                      "ignoring its replayed events")
                 return True
             self._replayed = None
-            self._close("next episode started" if self._bag_kind == "episode" else "episode started")
-            self._open_episode(event, start_ns)
+            self._flush_delayed_before(event_ns)
+            self._retire("next episode started" if self._bag_kind == "episode" else "episode started", event_ns)
+            self._open_episode(event, event_ns)
             self._write(EPISODE_TOPIC, data, stamp_ns)
             return True
         if self._replayed == key:
@@ -692,7 +745,8 @@ class EpisodeRecorder:
         ends = event.event in (EVENT_END, EVENT_ABORT)
         if ends and self._bag_kind == "episode" and self._bag_episode == key:
             self._write(EPISODE_TOPIC, data, stamp_ns)
-            self._finish_episode(event)
+            self._flush_delayed_before(event_ns)
+            self._finish_episode(event, event_ns)
             return True
         return False
 
@@ -740,7 +794,7 @@ class EpisodeRecorder:
         bag.open()
         self._bag, self._bag_kind, self._bag_opened_mono = bag, kind, time.monotonic()
 
-    def _finish_episode(self, event: Any) -> None:
+    def _finish_episode(self, event: Any, end_ns: int | None) -> None:
         assert self._bag is not None
         summary = {name: _plain(getattr(event, name)) for name in _SUMMARY_FIELDS}
         self._bag.set_custom_data("end_event", EVENT_NAMES.get(event.event, str(event.event)))
@@ -749,13 +803,34 @@ class EpisodeRecorder:
         self._bag.set_custom_data("end_reason", event.end_reason)
         self._bag.set_custom_data("summary", json.dumps(summary, sort_keys=True))
         self._bag.set_custom_data("complete", "true")
-        self._close(f"episode {EVENT_NAMES.get(event.event)}")
+        self._retire(f"episode {EVENT_NAMES.get(event.event)}", end_ns)
+
+    def _retire(self, why: str, boundary_ns: int | None) -> None:
+        """End the current bag at a boundary: closed after the grace period, or now if unstamped."""
+        if self._bag is None:
+            return
+        if boundary_ns is None or self.config.boundary_grace_s <= 0:
+            self._close(why)
+            return
+        # Twice the grace: a late message is held for one grace period before it is written.
+        self._closing.append(_ClosingBag(self._bag, self._bag_kind, why, boundary_ns,
+                                         time.monotonic() + 2 * self.config.boundary_grace_s + 0.05))
+        self._closing.sort(key=lambda c: c.boundary_ns)
+        self._bag, self._bag_kind, self._bag_episode = None, "", None
+
+    def _close_retired(self, force: bool) -> None:
+        now = time.monotonic()
+        for retired in [c for c in self._closing if force or c.deadline_mono <= now]:
+            self._closing.remove(retired)
+            self._finalize(retired.bag, retired.kind, retired.why)
 
     def _close(self, why: str) -> None:
         bag, self._bag = self._bag, None
         kind, self._bag_kind, self._bag_episode = self._bag_kind, "", None
-        if bag is None:
-            return
+        if bag is not None:
+            self._finalize(bag, kind, why)
+
+    def _finalize(self, bag: EpisodeBagWriter, kind: str, why: str) -> None:
         bag.set_custom_data("closed_by", why)
         bag.set_custom_data("recorded_counts", json.dumps(bag.counts, sort_keys=True))
         try:
@@ -769,6 +844,10 @@ class EpisodeRecorder:
             self._report("warn", f"{bag.path.name} closed without an END event ({why})")
 
     def _housekeeping(self) -> None:
+        if self._delayed:
+            self._flush_delayed(due_only=True)
+        if self._closing:
+            self._close_retired(force=False)
         if (self._bag is not None and self._bag_kind == "between"
                 and time.monotonic() - self._bag_opened_mono > self.config.between_split_s):
             self._close("split")
@@ -786,6 +865,11 @@ class EpisodeRecorder:
                        f"(min_free_mb {self.config.min_free_mb:g}); recording stopped: free some space and "
                        "restart the recorder")
             self._state, self._error = RecorderState.FAILED, message
+            for topic, *_ in self._delayed:
+                self._count_drop(topic)
+            self._delayed.clear()
+            with contextlib.suppress(Exception):
+                self._close_retired(force=True)
             with contextlib.suppress(Exception):
                 self._close("disk almost full")
             self._report("error", message)
@@ -802,8 +886,12 @@ class EpisodeRecorder:
         else:
             message = f"recording stopped after an internal error: {type(exc).__name__}: {exc}"
         self._state, self._error = RecorderState.FAILED, message
-        bag, self._bag, self._bag_kind = self._bag, None, ""
-        if bag is not None:
+        for held_topic, *_ in self._delayed:
+            self._count_drop(held_topic)
+        self._delayed.clear()
+        bags = [c.bag for c in self._closing] + ([self._bag] if self._bag is not None else [])
+        self._closing, self._bag, self._bag_kind = [], None, ""
+        for bag in bags:
             try:
                 bag.close()  # may still work (when opening the next bag failed, say)
                 self._bags_closed += 1
@@ -841,6 +929,17 @@ class EpisodeRecorder:
                 stamp = int(data.get("start_stamp_ns", "0")) or None
                 starts.add((data.get("run_id", ""), int(data.get("episode", "-1")), stamp))
         return starts
+
+
+@dataclass
+class _ClosingBag:
+    """A bag past its episode boundary, still taking late messages stamped before it."""
+
+    bag: EpisodeBagWriter
+    kind: str
+    why: str
+    boundary_ns: int
+    deadline_mono: float
 
 
 class _StoppedError(Exception):

@@ -38,6 +38,8 @@ PARAMS = (
     ParamSpec("record_between", True, "Record messages outside episodes into between_<NNNNN> bags"),
     ParamSpec("between_split_s", 300.0, "Wall time after which a between-episodes bag is closed and a new "
               "one begun", unit="s", low=1.0, high=86400.0),
+    ParamSpec("boundary_grace_s", 0.3, "After an episode starts or ends, the previous bag stays open this "
+              "long for late messages stamped before the event", unit="s", low=0.0, high=10.0),
     ParamSpec("stamp_source", "header", "Bag timestamp: the message's header stamp (ROS time of the tick; "
               "arrival time if unset) or its arrival time", choices=("header", "receive")),
     ParamSpec("compression", "zstd", "MCAP chunk compression", choices=("zstd", "none")),
@@ -145,6 +147,7 @@ class RecorderNode(Node):
             base_metadata=metadata,
             record_between=self.params["record_between"],
             between_split_s=self.params["between_split_s"],
+            boundary_grace_s=self.params["boundary_grace_s"],
             stamp_source=self.params["stamp_source"],
             queue_size=self.params["queue_size"],
             min_free_mb=self.params["min_free_mb"],

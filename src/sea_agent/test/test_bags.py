@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import copy
 import errno
 import json
 import shutil
@@ -10,6 +11,7 @@ import tempfile
 import threading
 from collections import Counter
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -359,8 +361,9 @@ def test_pause_resume_and_abort_stay_in_the_episode_bag(tmp_path: Path) -> None:
     recorder.start()
     ep = synthetic_episode_messages(2, seconds=0.3)
     start, *ticks, end = ep
-    pause = TS.types["sea_msgs/msg/EpisodeEvent"](**{**end[2].__dict__, "event": EVENT_PAUSE})
-    pause.__dict__.pop("__msgtype__", None)
+    pause = copy.deepcopy(end[2])
+    pause.event = EVENT_PAUSE
+    _restamp(pause, ticks[50][1])  # stamped when it happened, mid-episode
     abort = end[2]
     abort.event, abort.end_reason = EVENT_ABORT, "aborted: remote shutoff"
     feed(recorder, [start, *ticks[:50], (EPISODE_TOPIC, 0, pause), *ticks[50:], (EPISODE_TOPIC, 0, abort)])
@@ -377,7 +380,8 @@ def test_record_between_off_skips_messages_outside_episodes(tmp_path: Path) -> N
     recorder.start()
     gap = data_only(synthetic_episode_messages(0, seconds=0.1))
     ep = synthetic_episode_messages(0, seconds=0.1, start_ns=2_000_000_000_000)
-    feed(recorder, gap + ep + gap)
+    gap_after = data_only(synthetic_episode_messages(0, seconds=0.1, start_ns=3_000_000_000_000))
+    feed(recorder, gap + ep + gap_after)
     recorder.stop()
     assert [p.name for p in tmp_path.iterdir()] == ["episode_00000"]
     stats = recorder.stats()
@@ -556,13 +560,13 @@ def wait_until(predicate: object, timeout_s: float = 5.0) -> None:
 EVENT_STREAM = st.lists(st.one_of(
     st.tuples(st.just("start"), st.integers(0, 3)),
     st.tuples(st.just("end"), st.integers(0, 3)),
-    st.tuples(st.just("data"), st.integers(1, 5)),
+    st.tuples(st.just("data"), st.integers(1, 5), st.integers(0, 40)),  # count, stamp offset [s]
 ), max_size=25)
 
 
 @settings(max_examples=30, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(stream=EVENT_STREAM, record_between=st.booleans())
-def test_recorder_conserves_messages_for_any_event_order(stream: list[tuple[str, int]],
+def test_recorder_conserves_messages_for_any_event_order(stream: list[tuple[Any, ...]],
                                                          record_between: bool) -> None:
     template = synthetic_episode_messages(0, seconds=0.05)
     force = next(m for t, _, m in template if t == "/sea/force")
@@ -573,9 +577,11 @@ def test_recorder_conserves_messages_for_any_event_order(stream: list[tuple[str,
         recorder.start()
         sent_data = 0
         stamp = 1
-        for kind, value in stream:
+        for kind, value, *offset in stream:
             stamp += 1
             if kind == "data":
+                # Stamped anywhere around the events: before, at or after the boundaries.
+                _restamp(force, (stamp - 20 + offset[0]) * 1_000_000_000)
                 for _ in range(value):
                     recorder.put("/sea/force", cdr(force), stamp)
                 sent_data += value
@@ -637,3 +643,33 @@ def test_run_metadata_overrides_and_a_failing_reader_only_warns(tmp_path: Path) 
     second = bag_info(tmp_path / "run" / "bags" / "episode_00001")
     assert second.complete and second.custom_data["config_hash"] == "c0ffee"
     assert any(level == "warn" and "unreadable" in msg for level, msg in reports)
+
+
+def _restamp(msg: object, ns: int) -> object:
+    msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(ns, 1_000_000_000)  # type: ignore[attr-defined]
+    return msg
+
+
+@pytest.mark.parametrize("grace_s", [5.0, 0.0], ids=["by-stamp", "by-arrival"])
+def test_late_messages_go_to_the_side_of_the_boundary_they_are_stamped(tmp_path: Path, grace_s: float) -> None:
+    # The last tick of episode 0 and the first of the gap, reaching the recorder in the wrong order
+    # around the END event (other topics, other processes), as a busy executor may deliver them.
+    recorder = make_recorder(tmp_path, boundary_grace_s=grace_s)
+    recorder.start()
+    start, *ticks, end = synthetic_episode_messages(0, seconds=0.2)
+    forces = [m for t, _, m in ticks if t == "/sea/force"]
+    late_inside, early_after = forces[-1], copy.deepcopy(forces[0])
+    end_ns = header_stamp_ns(cdr(end[2]))
+    assert end_ns is not None
+    _restamp(early_after, end_ns + 10_000_000)
+    stream = [start, *[x for x in ticks if x[2] is not late_inside], ("/sea/force", 0, early_after), end,
+              ("/sea/force", 0, late_inside)]
+    feed(recorder, stream)
+    recorder.stop()
+    episode, between = bag_info(tmp_path / "episode_00000"), bag_info(tmp_path / "between_00000")
+    if grace_s:
+        assert episode.counts["/sea/force"] == len(forces) and between.counts == {"/sea/force": 1}
+        assert [m.force_n for _, _, m in read_messages(tmp_path / "between_00000")] == [early_after.force_n]
+    else:  # arrival order: both land on the wrong side, and still each in exactly one bag
+        assert episode.counts["/sea/force"] == len(forces) and between.counts == {"/sea/force": 1}
+        assert [m.force_n for _, _, m in read_messages(tmp_path / "between_00000")] == [late_inside.force_n]

@@ -249,6 +249,7 @@ def test_trainer_provenance_from_the_run_folder(tmp_path: Path) -> None:
 @pytest.mark.graph
 def test_a_topic_outside_the_table_is_recorded_once_discovered(launch: Any, ros_node: Any, wait_for: Any,
                                                                tmp_path: Path) -> None:
+    from diagnostic_msgs.msg import DiagnosticArray
     from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
     from std_msgs.msg import String
 
@@ -258,7 +259,7 @@ def test_a_topic_outside_the_table_is_recorded_once_discovered(launch: Any, ros_
     bags = tmp_path / "run" / "bags"
     recorder = launch("sea_agent", "recorder", params={
         "run_dir": str(tmp_path / "run"), "topics": "[/agent/episode, /extra/chatter]",
-        "discovery_period_s": 0.2, "record_between": False})
+        "discovery_period_s": 0.2, "record_between": False, "diagnostics_period_s": 0.1})
     events = ros_node.create_publisher(EpisodeEvent, EPISODE_TOPIC, EVENT_QOS)
     latched = QoSProfile(depth=5, reliability=ReliabilityPolicy.RELIABLE,
                          durability=DurabilityPolicy.TRANSIENT_LOCAL)
@@ -270,7 +271,17 @@ def test_a_topic_outside_the_table_is_recorded_once_discovered(launch: Any, ros_
     wait_for((bags / "episode_00000").is_dir, TIMEOUT_S, "episode bag opened")
     for k in range(10):
         chatter.publish(String(data=f"hello {k}"))
-    assert chatter.wait_for_all_acked(Duration(seconds=10))
+    # Unstamped messages are placed by arrival: wait until the recorder has them all.
+    received: dict[str, int] = {}
+
+    def on_diagnostics(msg: Any) -> None:
+        for status in msg.status:
+            for kv in status.values if status.hardware_id == "recorder" else ():
+                if kv.key.endswith(" received/written/skipped/dropped"):
+                    received[kv.key.split(" ")[0]] = int(kv.value.split("/")[0])
+
+    ros_node.create_subscription(DiagnosticArray, "/diagnostics", on_diagnostics, 10)
+    wait_for(lambda: received.get("/extra/chatter") == 10, TIMEOUT_S, "recorder received the chatter")
     events.publish(EpisodeEvent(run_id="x", episode=0, event=EpisodeEvent.EVENT_END))
     wait_for((bags / "episode_00000" / "metadata.yaml").is_file, TIMEOUT_S, "episode bag closed")
     info = bag_info(bags / "episode_00000")
