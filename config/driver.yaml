@@ -26,7 +26,5 @@ sea_driver:
     diagnostics_period_s: 1.0
     # Steady clock [s]: no state datagram for this long reports the link as down on /diagnostics.
     link_timeout_s: 0.5
-    # single_threaded or events; see bench/bench_graph.py for what each measured.
-    executor: "single_threaded"
     # SCHED_FIFO priority of the receive thread, 0 = normal (needs CAP_SYS_NICE on a real stand).
     rx_thread_priority: 0

@@ -33,5 +33,3 @@ sea_safety:
     # Timers on the ROS clock [s]: staleness check; /safety/status liveness (also sent on every change).
     check_period_s: 0.02
     status_period_s: 0.1
-    # single_threaded or events; see bench/bench_graph.py for what each measured.
-    executor: "single_threaded"

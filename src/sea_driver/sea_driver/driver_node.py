@@ -59,8 +59,6 @@ PARAMS = [
               low=0.1, high=60.0),
     ParamSpec("link_timeout_s", 0.5, "No state datagram for this long (steady clock) reports the link down",
               unit="s", low=0.01, high=60.0),
-    ParamSpec("executor", "single_threaded", "rclpy executor for the command path: single_threaded, or "
-              "events (rclpy.experimental.EventsExecutor)", choices=["single_threaded", "events"]),
     ParamSpec("rx_thread_priority", 0, "SCHED_FIFO priority of the receive thread (0: normal scheduling; "
               "needs CAP_SYS_NICE, falls back with a warning)", low=0, high=99),
 ]
@@ -122,10 +120,6 @@ class DriverNode(Node):
             f"stamps from {'the LLC clock' if self._stamp_llc else 'ROS time at arrival'}, "
             f"watchdog {p['cmd_timeout_s'] * 1e3:.0f} ms"
         )
-
-    @property
-    def executor_kind(self) -> str:
-        return str(self._params["executor"])
 
     # ---- receive path (own thread) -------------------------------------------------------------
     def _receive_loop(self) -> None:
@@ -254,15 +248,6 @@ class DriverNode(Node):
         super().destroy_node()
 
 
-def make_executor(kind: str) -> rclpy.executors.Executor:
-    """The executor named by the ``executor`` parameter."""
-    if kind == "events":
-        from rclpy.experimental import EventsExecutor
-
-        return EventsExecutor()
-    return SingleThreadedExecutor()
-
-
 def main(args: list[str] | None = None) -> None:
     """Entry point of ``ros2 run sea_driver driver``."""
     rclpy.init(args=args)
@@ -272,7 +257,9 @@ def main(args: list[str] | None = None) -> None:
         print(f"{NODE_NAME}: {exc}", file=sys.stderr)
         rclpy.try_shutdown()
         sys.exit(2)
-    executor = make_executor(node.executor_kind)
+    # Single-threaded: the executor runs only the /current_cmd callback and the diagnostics timer.
+    # (rclpy.experimental.EventsExecutor was tried: on this install it spins a core and delivers nothing.)
+    executor = SingleThreadedExecutor()
     executor.add_node(node)
     try:
         executor.spin()

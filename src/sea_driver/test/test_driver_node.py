@@ -221,7 +221,7 @@ def test_garbage_is_counted_on_diagnostics_and_never_stops_the_driver(driver_and
 
 @pytest.mark.parametrize("bad, fragment", [
     ({"cmd_timeout_s": 5.0}, "cmd_timeout_s"),
-    ({"executor": "turbo"}, "executor"),
+    ({"stamp_source": "turbo"}, "stamp_source"),
     ({"llc_port": 0}, "llc_port"),
 ])
 def test_bad_parameter_exits_2_naming_it(launch: Callable, bad: dict, fragment: str, wait_for) -> None:

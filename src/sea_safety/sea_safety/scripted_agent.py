@@ -30,8 +30,6 @@ PARAMS = [
               low=0.0, high=10.0),
     ParamSpec("sine_frequency_hz", 0.1, "Frequency of the added sinusoid, in LLC time", unit="Hz",
               low=0.0, high=50.0),
-    ParamSpec("executor", "single_threaded", "rclpy executor: single_threaded or events",
-              choices=["single_threaded", "events"]),
 ]
 
 
@@ -41,7 +39,6 @@ class ScriptedAgent(Node):
     def __init__(self) -> None:
         super().__init__(NODE_NAME)
         p = declare_parameters(self, PARAMS)
-        self.executor_kind = str(p["executor"])
         self._current_a = float(p["current_a"])
         self._amplitude_a = float(p["sine_amplitude_a"])
         self._frequency_hz = float(p["sine_frequency_hz"])
@@ -77,12 +74,7 @@ def main(args: list[str] | None = None) -> None:
         print(f"{NODE_NAME}: {exc}", file=sys.stderr)
         rclpy.try_shutdown()
         sys.exit(2)
-    if node.executor_kind == "events":
-        from rclpy.experimental import EventsExecutor
-
-        executor: rclpy.executors.Executor = EventsExecutor()
-    else:
-        executor = SingleThreadedExecutor()
+    executor = SingleThreadedExecutor()
     executor.add_node(node)
     try:
         executor.spin()

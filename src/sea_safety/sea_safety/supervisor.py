@@ -13,7 +13,7 @@ States, by priority (the first that applies wins)::
     DISARMED  no agent command yet: zero current
     BOUNDARY  |q| beyond the learning boundary (hysteresis on the way back): restoring
               current of sign -q, whatever the agent asks (also while the agent is stale)
-    STALE     the agent's newest command is non-finite or older than agent_timeout_s: zero
+    STALE     the agent is silent or not keeping up (below), or sent a non-finite value: zero
     ARMED     the agent's request passes, saturated to +-agent_limit_a
 
 Whatever the state, a non-finite output is replaced by 0 and the current monitor clamps
@@ -22,6 +22,18 @@ the output to +-current_limit_a (never above the supply's 1.5 A).
 The tick contract (docs/architecture.md): at most one command per LLC sequence number; in
 ARMED the supervisor waits for the agent's answer to tick k, in every other state it answers
 tick k itself as soon as the sensors of tick k are in.
+
+The agent is judged by the ticks, in LLC time: it is stale when the supervisor has waited for its
+answer on ticks spanning ``agent_timeout_s`` (from the first tick it waited on, unanswered, to the
+newest), and it is armed again only by a command that arrives after that. Not by the time since
+its last message: while the supervisor answers the ticks itself (BOUNDARY, STALE, ...) a lockstep
+graph no longer waits for the agent, so simulated time then measures the graph's speed, not the
+agent's liveness, and a live agent's answers are for ticks already past.
+
+Sensors are judged on the ROS clock by ``check_timeouts`` (a timer): stale when two consecutive
+checks, with no tick between them, find the newest tick older than ``sensor_timeout_s``. The
+second check is there because rclpy's executor runs ready timers before ready subscriptions: the
+first finding may concern a tick that is already waiting in the queue.
 """
 
 from __future__ import annotations
@@ -103,10 +115,10 @@ class SafetyConfig:
     stale_enabled: bool = True
     """Mechanism 5: stale or non-finite inputs give zero current."""
     sensor_timeout_s: float = 0.04
-    """Sensor ticks older than this (ROS time) are stale [s] (4 ticks)."""
+    """Sensor ticks older than this (ROS time, on two consecutive checks) are stale [s] (4 ticks)."""
     agent_timeout_s: float = 0.03
-    """An agent whose newest command answers a tick older than this (LLC time) is stale [s].
-    Shorter than the driver's 50 ms, so the supervisor acts before the driver's watchdog."""
+    """The agent is stale when the ticks it is awaited on span this long unanswered (LLC time) [s].
+    Shorter than the driver's 50 ms watchdog, so the supervisor acts first."""
     shutoff_enabled: bool = True
     """Mechanism 6: /remote_shutoff latches SHUTOFF and disables the motor."""
 
@@ -272,12 +284,15 @@ class Supervisor:
         self._tick: SensorTick | None = None
         self._tick_rx_s = 0.0
         self._sensors_stale = False
+        self._stale_suspect = False  # the last timer check found the newest tick too old
         self._stamps: OrderedDict[int, float] = OrderedDict()
         self._answered_seq: int | None = None
+        self._wait_since_s: float | None = None  # LLC stamp of the first tick awaiting the agent, unanswered
         # Agent.
         self._agent: _AgentRequest | None = None  # newest request by llc_seq
         self._agent_for_tick: _AgentRequest | None = None  # request for a tick not yet seen here
         self._agent_invalid: str | None = None
+        self._agent_heard = False  # a command came since the agent was last judged stale
 
     # ---- inputs -------------------------------------------------------------------------------------
     def on_tick(self, tick: SensorTick, now_s: float) -> Command | None:
@@ -291,7 +306,7 @@ class Supervisor:
         self.counters.ticks += 1
         self._tick = tick
         self._tick_rx_s = now_s
-        self._sensors_stale = False
+        self._sensors_stale = self._stale_suspect = False
         self._stamps[tick.llc_seq] = tick.stamp_s
         while len(self._stamps) > _STAMP_RING:
             self._stamps.popitem(last=False)
@@ -303,12 +318,15 @@ class Supervisor:
         if held is not None and _seq_diff(held.llc_seq, tick.llc_seq) < 0:
             self._agent_for_tick = None  # it answers a tick that never reached us
         if self._state == State.ARMED:
+            if self._wait_since_s is None:
+                self._wait_since_s = tick.stamp_s
             return None  # wait for the agent's answer to this tick
         return self._answer(tick.llc_seq, self._agent_request_for(tick.llc_seq))
 
     def on_agent_command(self, llc_seq: int, current_a: float, now_s: float) -> Command | None:
         """The agent's request for tick ``llc_seq``. Returns the command if it answers the open tick."""
         self.counters.agent_commands += 1
+        self._agent_heard = True
         request = _AgentRequest(llc_seq, current_a)
         if self._agent is None or _seq_diff(llc_seq, self._agent.llc_seq) > 0 or (
             _seq_diff(llc_seq, self._agent.llc_seq) <= -_RESYNC_SEQ
@@ -332,11 +350,16 @@ class Supervisor:
         return None
 
     def check_timeouts(self, now_s: float) -> None:
-        """Called by a timer on the ROS clock: sensors that stopped coming make the state STALE."""
+        """Called by a timer on the ROS clock: sensors that stopped coming make the state STALE.
+
+        Declared on the second consecutive call that finds the newest tick too old (see the module
+        docstring); a tick in between clears the suspicion.
+        """
         if self._tick is None:
             return
-        age_s = now_s - self._tick_rx_s
-        stale = age_s > self.config.sensor_timeout_s + _TIME_EPS_S
+        too_old = now_s - self._tick_rx_s > self.config.sensor_timeout_s + _TIME_EPS_S
+        stale = too_old and self._stale_suspect
+        self._stale_suspect = too_old
         if stale != self._sensors_stale:
             self._sensors_stale = stale
             self._update(now_s)
@@ -411,6 +434,7 @@ class Supervisor:
         self.counters.resyncs += 1
         self._stamps.clear()
         self._answered_seq = None
+        self._wait_since_s = None
         self._agent = None
         self._agent_for_tick = None
 
@@ -421,15 +445,16 @@ class Supervisor:
         agent = self._agent
         return agent.current_a if agent is not None and agent.llc_seq == seq else 0.0
 
-    def _agent_age_s(self) -> float:
-        """LLC time from the tick the agent's newest command answers to the newest tick."""
-        agent, tick = self._agent, self._tick
-        if agent is None or tick is None:
-            return math.inf
-        if _seq_diff(agent.llc_seq, tick.llc_seq) >= 0:
-            return 0.0
-        stamp = self._stamps.get(agent.llc_seq)
-        return math.inf if stamp is None else tick.stamp_s - stamp
+    def _agent_stale(self) -> str | None:
+        """Why the agent counts as stale, or None (see the module docstring)."""
+        if not self._agent_heard:
+            return "agent stale: waiting for a new agent command"
+        timeout = self.config.agent_timeout_s
+        tick, since = self._tick, self._wait_since_s
+        if tick is not None and since is not None and tick.stamp_s - since >= timeout - _TIME_EPS_S:
+            self._agent_heard = False  # armed again only by a command that comes after this
+            return f"agent has not answered the ticks of the last {timeout} s"
+        return None
 
     def _limit_violation(self, tick: SensorTick) -> str | None:
         cfg = self.config
@@ -490,9 +515,8 @@ class Supervisor:
                                         f"|q| beyond the learning boundary {cfg.boundary_rad} rad: restoring")
         elif cfg.stale_enabled and self._agent_invalid is not None:
             state, mechanism, reason = State.STALE, Limit.INVALID, self._agent_invalid
-        elif cfg.stale_enabled and self._agent_age_s() > cfg.agent_timeout_s + _TIME_EPS_S:
-            state, mechanism, reason = (State.STALE, Limit.STALE,
-                                        f"agent command older than {cfg.agent_timeout_s} s")
+        elif cfg.stale_enabled and (why := self._agent_stale()) is not None:
+            state, mechanism, reason = State.STALE, Limit.STALE, why
         if reason_prefix:
             reason = f"{reason_prefix}; {reason}"
         self._set(state, mechanism, reason, now_s)
@@ -546,6 +570,7 @@ class Supervisor:
             current = 0.0  # never -0.0: "exactly zero" on the wire
         rearm, self._rearm_pending = self._rearm_pending, False
         self._answered_seq = seq
+        self._wait_since_s = None
         self.counters.commands += 1
         return Command(seq, current, requested_a, limit, not self._shutoff.active, rearm, state)
 

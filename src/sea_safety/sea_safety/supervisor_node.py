@@ -6,9 +6,9 @@ serves /remote_shutoff and /safety/rearm. Its timers run on the ROS clock, so in
 clock modes staleness is judged in simulated time. It does not depend on the agent: every tick
 that the agent does not answer in time is answered here.
 
-Single-threaded executor (or rclpy's EventsExecutor, by parameter): every callback is short and
-touches the one state machine, so running them one at a time is both the simplest and the
-correct choice; no callback group may run concurrently with another.
+Single-threaded executor: every callback is short and touches the one state machine, so running
+them one at a time is both the simplest and the correct choice (no two callbacks may interleave).
+rclpy.experimental.EventsExecutor was tried: on this install it spins a core and delivers nothing.
 """
 
 from __future__ import annotations
@@ -70,8 +70,6 @@ PARAMS = [
               low=0.001, high=0.5),
     ParamSpec("status_period_s", 0.1, "Liveness period of /safety/status (ROS clock); it is also "
               "published on every change", unit="s", low=0.01, high=10.0),
-    ParamSpec("executor", "single_threaded", "rclpy executor: single_threaded, or events "
-              "(rclpy.experimental.EventsExecutor)", choices=["single_threaded", "events"]),
 ]
 
 
@@ -81,7 +79,6 @@ class SupervisorNode(Node):
     def __init__(self) -> None:
         super().__init__(NODE_NAME)
         p = declare_parameters(self, PARAMS)
-        self._executor_kind = str(p["executor"])
         try:
             config = SafetyConfig.from_mapping(p)
         except ConfigError as exc:
@@ -117,10 +114,6 @@ class SupervisorNode(Node):
             f"timeouts sensor {config.sensor_timeout_s} s / agent {config.agent_timeout_s} s"
         )
         self._publish_status(self._now_s())
-
-    @property
-    def executor_kind(self) -> str:
-        return self._executor_kind
 
     def _now_s(self) -> float:
         return self.get_clock().now().nanoseconds * 1e-9
@@ -263,12 +256,7 @@ def main(args: list[str] | None = None) -> None:
         print(f"{NODE_NAME}: {exc}", file=sys.stderr)
         rclpy.try_shutdown()
         sys.exit(2)
-    if node.executor_kind == "events":
-        from rclpy.experimental import EventsExecutor
-
-        executor: rclpy.executors.Executor = EventsExecutor()
-    else:
-        executor = SingleThreadedExecutor()
+    executor = SingleThreadedExecutor()
     executor.add_node(node)
     try:
         executor.spin()

@@ -242,7 +242,8 @@ def test_rearm_refused_without_fresh_sensors() -> None:
     d.arm()
     d.sup.remote_shutoff(d.t_s)
     d.sup.check_timeouts(d.t_s + 1.0)
-    result = d.sup.rearm(True, True, "", d.t_s + 1.0)
+    d.sup.check_timeouts(d.t_s + 1.02)
+    result = d.sup.rearm(True, True, "", d.t_s + 1.02)
     assert not result.success and "stale" in result.message
 
 
@@ -255,13 +256,16 @@ def test_rearm_while_armed_sends_the_llc_rearm_only() -> None:
 
 
 def test_stale_sensors_on_the_timer_then_recovery() -> None:
-    d = Driver(sensor_timeout_s=0.04)
+    d = Driver(sensor_timeout_s=0.04, agent_timeout_s=0.1)
     d.arm()
     d.step(0.2)
     d.sup.check_timeouts(d.t_s + 0.04)
     assert d.sup.state == State.ARMED  # exactly the timeout is not yet stale
     d.sup.check_timeouts(d.t_s + 0.0401)
+    assert d.sup.state == State.ARMED  # too old once: the tick may be waiting in the executor's queue
+    d.sup.check_timeouts(d.t_s + 0.06)
     assert d.sup.state == State.STALE and d.sup.status().mechanism == Limit.STALE
+    assert "sensor" in d.sup.status().reason
     own = d.tick()
     assert d.sup.state == State.ARMED and own is None  # a fresh tick and a fresh agent: armed again
 
@@ -286,6 +290,57 @@ def test_dead_agent_goes_stale_within_the_timeout_and_the_supervisor_answers() -
     assert answers[:3] == [None, None, None]
     assert answers[3] is not None and answers[3].current_a == 0.0 and answers[3].limit == Limit.STALE
     assert d.sup.state == State.STALE and d.sup.counters.stale == 1
+
+
+def test_a_live_agent_that_fell_behind_while_the_supervisor_answered_is_not_stale() -> None:
+    """Lockstep runs ahead of the agent in BOUNDARY; its answers then are for past ticks."""
+    d = Driver(agent_timeout_s=0.03)
+    d.arm()
+    for _ in range(10):
+        d.tick(q_rad=0.3)
+        d.agent(0.1, seq=d.seq - 24)  # alive, six ticks behind
+    assert d.sup.state == State.BOUNDARY
+    d.tick(q_rad=0.1)  # back inside: the agent is awaited, not declared stale
+    assert d.sup.state == State.ARMED
+    assert d.agent(0.1) is not None  # it caught up
+
+
+def test_an_agent_that_never_answers_the_open_tick_goes_stale() -> None:
+    d = Driver(agent_timeout_s=0.03)
+    d.arm()
+    d.step(0.1)
+    states, answers = [], []
+    for _ in range(4):
+        answers.append(d.tick())
+        states.append((d.sup.state, d.sup.status().reason))
+        d.agent(0.1, seq=d.seq - 8)  # alive but always two ticks late
+    assert [s for s, _ in states[:3]] == [State.ARMED] * 3 and answers[:3] == [None] * 3
+    assert states[3][0] == State.STALE and "not answered" in states[3][1]
+    assert answers[3] is not None and answers[3].current_a == 0.0
+
+
+def test_a_tick_between_two_timer_checks_clears_the_suspicion() -> None:
+    d = Driver(sensor_timeout_s=0.04)
+    d.arm()
+    d.sup.check_timeouts(d.t_s + 0.05)
+    d.t_s += 0.04
+    d.step(0.1)  # the tick that was waiting in the queue
+    d.sup.check_timeouts(d.t_s + 0.01)
+    assert d.sup.state == State.ARMED
+
+
+def test_stale_agent_is_armed_again_only_by_a_new_command() -> None:
+    d = Driver(agent_timeout_s=0.03)
+    d.arm()
+    d.step(0.2)
+    answers = [d.tick() for _ in range(4)]
+    assert answers[3] is not None and d.sup.state == State.STALE
+    for _ in range(20):  # the supervisor answers every tick itself, whatever the time
+        cmd = d.tick()
+        assert cmd is not None and cmd.current_a == 0.0 and d.sup.state == State.STALE
+    d.agent(0.2)  # a late answer, but proof of life
+    assert d.sup.state == State.ARMED
+    assert d.step(0.2).current_a == 0.2
 
 
 def test_late_agent_answers_are_dropped() -> None:

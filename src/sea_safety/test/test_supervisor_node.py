@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import time
 from collections.abc import Callable
 
 import pytest
@@ -47,6 +48,20 @@ class Bench:
         msg = Clock()
         msg.clock.sec, msg.clock.nanosec = divmod(self.t_ns, 10**9)
         self.pub_clock.publish(msg)
+
+    def clock_until(self, predicate, step_ns: int = 10_000_000, limit: int = 200) -> int:
+        """Be a clock: advance 10 ms every 20 ms of wall time until predicate() holds.
+
+        Returns the simulated time that took [ns]. The pacing is that of a clock source, not a
+        wait for a result: a supervisor that falls behind sees a coarser clock, never a wrong one.
+        """
+        start = self.t_ns
+        for _ in range(limit):
+            if predicate():
+                return self.t_ns - start
+            self.clock(step_ns)
+            time.sleep(0.02)
+        raise AssertionError(f"not reached within {limit} clock steps")
 
     def tick(self, seq: int, q: float = 0.0, force: float = 0.0) -> None:
         """10 ms of simulated time, then the three sensor messages of tick ``seq``."""
@@ -147,8 +162,10 @@ def test_supervisor_node_gates_the_agent_and_serves_shutoff_and_rearm(launch: Ca
     assert cmd.current_a == -0.2 and cmd.limit == CurrentCommand.LIMIT_BOUNDARY
     bench.state_is("BOUNDARY")
 
-    for _ in range(6):  # simulated time passes, no sensor ticks: stale on the ROS clock
-        bench.clock(10_000_000)
+    # Simulated time passes without sensor ticks, 10 ms at a time, until the ROS-clock timer's two
+    # checks declare the sensors stale (a clock that jumps once would trigger it once only).
+    stale_after_ns = bench.clock_until(lambda: bench.status[-1].state_name == "STALE")
+    assert stale_after_ns > 40_000_000  # not before the 40 ms timeout (and then two 20 ms checks)
     status = bench.state_is("STALE")
     assert status.mechanism == CurrentCommand.LIMIT_STALE and "sensor" in status.reason
     assert proc.alive()
@@ -157,7 +174,7 @@ def test_supervisor_node_gates_the_agent_and_serves_shutoff_and_rearm(launch: Ca
 @pytest.mark.parametrize("bad, fragment", [
     ({"boundary_rad": 0.35}, "boundary_rad"),  # not inside the e-stop limit
     ({"agent_limit_a": 2.0}, "agent_limit_a"),
-    ({"executor": "turbo"}, "executor"),
+    ({"sensor_timeout_s": -1.0}, "sensor_timeout_s"),
 ])
 def test_bad_parameter_exits_2_naming_it(launch: Callable, bad: dict, fragment: str, wait_for) -> None:
     proc = launch("sea_safety", "supervisor", params=bad)

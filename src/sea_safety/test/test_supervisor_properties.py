@@ -51,7 +51,9 @@ class SupervisorMachine(RuleBasedStateMachine):
         self.rearm_owed = False  # a successful re-arm whose llc_rearm has not gone out yet
         self.commands = 0
         self.stamps: dict[int, float] = {}  # tick seq -> LLC stamp, for the agent's age
-        self.agent_seq: int | None = None  # newest tick the agent answered
+        self.agent_heard = False  # a command came since the agent was last judged stale
+        self.suspect = False  # the last timer check found the newest tick too old
+        self.wait_since_s: float | None = None  # first tick awaiting the agent with nothing answered since
 
     # ---- the world ----------------------------------------------------------------------------------
     @rule(q=angles, force=forces, skipped=st.integers(0, 3))
@@ -69,26 +71,31 @@ class SupervisorMachine(RuleBasedStateMachine):
         if not finite:
             assert self.sup.state in LATCHED | {State.STALE}, f"non-finite sensor but {self.sup.state.name}"
         if self.sup.state == State.ARMED:
-            # Armed means: the agent answered a tick no older than agent_timeout_s of LLC time.
-            assert self.agent_seq is not None
-            answered_s = self.stamps.get(self.agent_seq, self.t_s if self.agent_seq > self.seq else -math.inf)
-            assert self.t_s - answered_s <= self.cfg.agent_timeout_s + 1e-9, "armed with a stale agent"
+            # Armed means: the agent spoke since it was last judged stale, and the ticks it is
+            # awaited on (nothing answered since the first of them) span less than agent_timeout_s.
+            assert self.agent_heard, "armed without a command since the agent went stale"
+            if cmd is None and self.wait_since_s is None:
+                self.wait_since_s = self.t_s
+            assert self.wait_since_s is None or self.t_s - self.wait_since_s < self.cfg.agent_timeout_s - 1e-9
+        elif self.sup.state == State.STALE and "agent" in self.sup.status().reason:
+            self.agent_heard = False
+        self.suspect = False
         self._check(cmd)
 
     @rule(current=currents, offset=st.sampled_from([0, 0, 0, -4, 4, -40]))
     def agent(self, current: float, offset: int) -> None:
-        seq = self.seq + offset
-        if self.agent_seq is None or seq > self.agent_seq:
-            self.agent_seq = seq
-        self._check(self.sup.on_agent_command(seq, current, self.t_s))
+        self.agent_heard = True
+        self._check(self.sup.on_agent_command(self.seq + offset, current, self.t_s))
 
     @rule(dt=st.floats(0.0, 0.2))
     def time_passes(self, dt: float) -> None:
         self.t_s += dt
         self.sup.check_timeouts(self.t_s)
         last_tick_s = self.stamps.get(self.seq)
-        if last_tick_s is not None and self.t_s - last_tick_s > self.cfg.sensor_timeout_s + 1e-9:
+        too_old = last_tick_s is not None and self.t_s - last_tick_s > self.cfg.sensor_timeout_s + 1e-9
+        if too_old and self.suspect:  # two checks in a row, no tick between
             assert self.sup.state in LATCHED | {State.STALE}, "sensors stale but " + self.sup.state.name
+        self.suspect = too_old
 
     @rule()
     def remote_shutoff(self) -> None:
@@ -121,6 +128,7 @@ class SupervisorMachine(RuleBasedStateMachine):
         if cmd is None:
             return
         self.commands += 1
+        self.wait_since_s = None
         c = cmd.current_a
         assert math.isfinite(c) and abs(c) <= 1.5, cmd
         if self.last_seq is not None:
