@@ -109,8 +109,9 @@ def test_trainer_learns_survives_shutoff_and_resumes(launch, ros_node, wait_for,
         assert e.used_for_learning and e.end_reason == "truncated"
         assert e.sim_time_s == pytest.approx(EPISODE_S, abs=0.05)
     updates = log.of(EpisodeEvent.EVENT_UPDATE)
-    assert len(updates) >= 2 and all(u.lr > 0 and u.entropy == u.entropy for u in updates)
-    assert len({e.policy_version for e in ends}) >= 2, "new weights were swapped in between episodes"
+    assert [u.episode for u in updates] == [0, 1, 2], "each learned episode's batch was updated on"
+    assert all(u.lr > 0 and u.entropy == u.entropy and u.approx_kl >= 0 for u in updates)
+    assert [e.policy_version for e in ends] == sorted(e.policy_version for e in ends), "versions only grow"
     rows = list(csv.DictReader((run / "episodes.csv").open()))
     assert [r["used_for_learning"] for r in rows] == ["True", "False", "True", "True"]
     checkpoints = sorted((run / "checkpoints").glob("ckpt_*.pt"))
@@ -124,6 +125,7 @@ def test_trainer_learns_survives_shutoff_and_resumes(launch, ros_node, wait_for,
     assert resumed.proc.returncode == 0, resumed.output()[-3000:]
     with log.lock:
         new = log.events[n_before:]
-    starts = [e.episode for e in new if e.event == EpisodeEvent.EVENT_START]
-    assert starts and starts[0] == 3, f"resume must continue at episode 3, started {starts}"
+    starts = [e for e in new if e.event == EpisodeEvent.EVENT_START]
+    assert starts and starts[0].episode == 3, f"resume must continue at episode 3, started {starts}"
+    assert starts[0].policy_version == 3, "resumed with the weights of the three updates"
     assert (run / "checkpoints" / "ckpt_000004.pt").is_file()

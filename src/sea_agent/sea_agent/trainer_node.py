@@ -172,11 +172,20 @@ class Trainer(ControlLoopNode):
             result = self.learner.poll()
             if result is None:
                 self._feed_learner()
+                return
         except LearnerError as exc:
             self.get_logger().fatal(f"learner failed: {exc}; stopping (checkpoint of the last good weights kept)")
             raise SystemExit(1) from exc
-        if result is None:
-            return
+        self._handle_update(result)
+
+    def _drain_learner(self) -> None:
+        """Learn from every finished episode still queued (end of the run, shutdown), publishing each update."""
+        timeout_s = self.values["learner_timeout_s"]
+        while self.batches or self.learner.busy:
+            self._feed_learner()
+            self._handle_update(self.learner.wait(timeout_s))
+
+    def _handle_update(self, result: UpdateResult) -> None:
         self.pending = result
         m = result.metrics
         self.last_update = m.as_dict()
@@ -188,6 +197,8 @@ class Trainer(ControlLoopNode):
             self.logger.log_scalar(f"losses/{key}" if key.startswith("loss") else f"train/{key}", float(value),
                                    step=index)
         self.run.append_row("updates.csv", {"episode": index, **m.as_dict()})
+        self.get_logger().info(f"update on episode {index} -> policy v{m.policy_version} (KL {m.kl:.4f}, "
+                               f"entropy {m.entropy:.3f}, {m.update_time_s:.1f} s)")
         self._feed_learner()
 
     # ---- records -----------------------------------------------------------------------------
@@ -228,6 +239,7 @@ class Trainer(ControlLoopNode):
         return path
 
     def _finish_run(self) -> None:
+        self._drain_learner()
         raise SystemExit(0)
 
     def shutdown(self) -> None:
@@ -235,6 +247,10 @@ class Trainer(ControlLoopNode):
             return
         try:
             if self.learner.alive():
+                try:
+                    self._drain_learner()
+                except (LearnerError, TimeoutError) as exc:
+                    self.get_logger().error(f"queued episodes not learned from: {exc}")
                 self.save_checkpoint()
         finally:
             self.learner.close()
