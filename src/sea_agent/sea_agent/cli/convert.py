@@ -181,6 +181,19 @@ def _represent_ordereddict(dumper: yaml.SafeDumper, data: OrderedDict[str, Any])
 _OrderedDumper.add_representer(OrderedDict, _represent_ordereddict)
 _OrderedDumper.add_representer(tuple, lambda d, v: d.represent_list(list(v)))
 
+# PyYAML with allow_unicode writes NEL and the Unicode line/paragraph separators raw inside
+# quoted scalars, where a reader folds them to spaces: such strings go double-quoted (escaped).
+_YAML_BREAKS = frozenset("\x85\u2028\u2029")
+
+
+def _represent_str(dumper: yaml.Dumper, value: str) -> yaml.Node:
+    if _YAML_BREAKS.intersection(value):
+        return dumper.represent_scalar("tag:yaml.org,2002:str", value, style='"')
+    return dumper.represent_str(value)
+
+
+_OrderedDumper.add_representer(str, _represent_str)
+
 
 def message_to_yaml(msg: Any, *, truncate_length: int | None = None, no_arr: bool = False,
                     no_str: bool = False, flow_style: bool = False) -> str:
