@@ -27,6 +27,7 @@ from sea_agent.config import to_yaml_dict
 from sea_agent.control_node import ControlLoopNode, EpisodeData, StepRecord, run_node
 from sea_agent.episode import Outcome
 from sea_agent.learner import AsyncLearner, LearnerError, UpdateResult
+from sea_agent.metrics import PruningMonitor
 from sea_agent.policy import FastPolicy, configure_torch_threads
 from sea_agent.run_dir import RunFolder, find_config_file, wait_for_sim_clock
 from sea_agent.trajectory import training_trajectory
@@ -106,6 +107,15 @@ class Trainer(ControlLoopNode):
         self.logger = self.run.make_logger(self.values["logger"])
         self.last_update: dict[str, float] = {}
         self.since_checkpoint = 0
+        # The paper's pruning heuristic judges the first minutes of *training* (stand time of
+        # learning episodes: simulated seconds on the simulator, real seconds on the stand).
+        self.prune = PruningMonitor(self.cfg.prune)
+        self.training_s = 0.0
+        if resume_state is not None and resume_state.extra:
+            self.training_s = float(resume_state.extra.get("training_s", 0.0))
+            if "prune" in resume_state.extra:
+                self.prune.load_state_dict(resume_state.extra["prune"])
+        self.stopping = False  # set on the way out: no new stops raised from update handling
         self.started_wall = time.monotonic()
         self.started_ros_ns = self.get_clock().now().nanoseconds
         self.create_timer(0.1, self.on_poll_learner)
@@ -154,6 +164,7 @@ class Trainer(ControlLoopNode):
                 used = False
         self._log_episode(episode, summary, used)
         if used:
+            self.training_s += summary.sim_time_s
             self.since_checkpoint += 1
             if self.since_checkpoint >= self.values["checkpoint_every"]:
                 self.save_checkpoint()
@@ -200,6 +211,14 @@ class Trainer(ControlLoopNode):
         self.get_logger().info(f"update on episode {index} -> policy v{m.policy_version} (KL {m.kl:.4f}, "
                                f"entropy {m.entropy:.3f}, {m.update_time_s:.1f} s)")
         self._feed_learner()
+        verdict = self.prune.observe(self.training_s / 60.0, m.kl, m.entropy)
+        if verdict.prune:
+            if self.cfg.prune.enabled and not self.stopping:
+                self.get_logger().error(f"pruning heuristic: {verdict.reason}; stopping the run")
+                (self.run.path / "PRUNED").write_text(verdict.reason + "\n")
+                raise SystemExit(0)
+            self.get_logger().warning(f"pruning heuristic tripped ({verdict.reason}); prune.enabled is false: "
+                                      "going on", throttle_duration_sec=600.0)
 
     # ---- records -----------------------------------------------------------------------------
     def _log_episode(self, episode: EpisodeData, summary: EpisodeEvent, used: bool) -> None:
@@ -233,18 +252,21 @@ class Trainer(ControlLoopNode):
             return None
         path = ckpt.save(self.run.checkpoints, ckpt.TrainerState(
             learner=state, next_episode=self.next_episode_index, completed=self.episodes.completed,
-            policy_rng=self.policy.rng_state(), run_id=self.run_id))
+            policy_rng=self.policy.rng_state(), run_id=self.run_id,
+            extra={"training_s": self.training_s, "prune": self.prune.state_dict()}))
         self.since_checkpoint = 0
         self.get_logger().info(f"checkpoint {path}")
         return path
 
     def _finish_run(self) -> None:
+        self.stopping = True
         self._drain_learner()
         raise SystemExit(0)
 
     def shutdown(self) -> None:
         if getattr(self, "learner", None) is None:
             return
+        self.stopping = True
         try:
             if self.learner.alive():
                 try:
