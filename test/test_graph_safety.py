@@ -1,0 +1,318 @@
+"""The safety path as real processes: sea_sim (lockstep) + sea_driver + sea_safety + a scripted agent.
+
+Simulated time throughout (sea_sim clock_mode lockstep, use_sim_time true), so what is asserted is
+what happens in the stand's time, whatever the load on the machine. Plant-side facts come from
+sea_sim's /sea_sim/ground_truth, which no node of the control path reads.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+import os
+import signal
+import socket
+import subprocess
+import sys
+from collections.abc import Callable, Iterator
+from pathlib import Path
+
+import pytest
+
+from sea_driver.llc_protocol import STATUS_WATCHDOG
+
+pytestmark = pytest.mark.graph
+
+WAIT_S = 60.0  # wall-clock patience for anything on this shared, noisy machine
+TICK_S = 0.01
+
+
+def probe_qos(latched: bool = False):
+    """The probe keeps everything it is sent: its executor may lag behind the graph on a busy machine."""
+    from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=2000, reliability=ReliabilityPolicy.RELIABLE,
+                      durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE)
+
+
+def free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def stamp_s(msg) -> float:
+    return msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
+
+
+@pytest.fixture
+def spawn(tmp_path: Path) -> Iterator[Callable[..., subprocess.Popen]]:
+    """Start ``python -m MODULE ...`` in a session of its own (the scripted agent has no entry point)."""
+    started: list[tuple[subprocess.Popen, object]] = []
+
+    def _spawn(name: str, *argv: str) -> subprocess.Popen:
+        log = open(tmp_path / f"{name}-{len(started)}.log", "wb")  # noqa: SIM115 - closed below
+        proc = subprocess.Popen([sys.executable, *argv], stdout=log, stderr=subprocess.STDOUT,
+                                stdin=subprocess.DEVNULL, start_new_session=True)
+        proc.log_path = log.name  # type: ignore[attr-defined]
+        started.append((proc, log))
+        return proc
+
+    yield _spawn
+    for proc, log in reversed(started):
+        if proc.poll() is None:
+            proc.send_signal(signal.SIGINT)
+            try:
+                proc.wait(10)
+            except subprocess.TimeoutExpired:
+                os.killpg(proc.pid, signal.SIGKILL)
+                proc.wait(5)
+        log.close()  # type: ignore[attr-defined]
+
+
+class Stand:
+    """The four processes and a probe node that watches the plant, the supervisor and its commands."""
+
+    def __init__(self, launch: Callable, spawn: Callable, node, wait_for: Callable, *,
+                 agent_a: float, safety: dict | None = None) -> None:
+        from sea_msgs.msg import CurrentCommand, PlantTruth, SafetyStatus
+
+        self._launch, self._spawn, self.node, self._wait_for = launch, spawn, node, wait_for
+        self.safety_params = {"use_sim_time": True, **(safety or {})}
+        self.truth: list = []
+        self.status: list = []
+        self.commands: list = []
+        node.create_subscription(PlantTruth, "/sea_sim/ground_truth", self.truth.append, probe_qos())
+        node.create_subscription(SafetyStatus, "/safety/status", self.status.append, probe_qos(latched=True))
+        node.create_subscription(CurrentCommand, "/current_cmd", self.commands.append, probe_qos())
+        llc_port, driver_port = free_port(), free_port()
+        self.procs: dict[str, object] = {}
+        self.procs["sim"] = launch("sea_sim", "sim", params={
+            "clock_mode": "lockstep", "port": llc_port, "driver_port": driver_port,
+            # No simulated packet loss and no encoder slips: every assertion below is exact.
+            "command_loss_prob": 0.0, "state_loss_prob": 0.0, "plant.encoder_slip_enabled": False})
+        self.procs["driver"] = launch("sea_driver", "driver", params={
+            "use_sim_time": True, "llc_port": llc_port, "local_port": driver_port})
+        self.start_safety()
+        # The agent last, once the probe sees the plant and the supervisor: it watches all it does.
+        self.wait(lambda: self.truth and self.status, "ground truth and /safety/status at the probe")
+        self.start_agent(agent_a)
+
+    # ---- processes ------------------------------------------------------------------------------
+    def start_safety(self) -> None:
+        self.procs["safety"] = self._launch("sea_safety", "supervisor", params=self.safety_params)
+
+    def start_agent(self, current_a: float) -> None:
+        self.procs["agent"] = self._spawn("agent", "-m", "sea_safety.scripted_agent", "--ros-args",
+                                          "-p", "use_sim_time:=true", "-p", f"current_a:={current_a}")
+
+    def kill(self, name: str) -> float:
+        """SIGKILL one process; returns the newest simulated time seen at that moment."""
+        t_s = self.sim_time_s()
+        proc = self.procs[name]
+        if isinstance(proc, subprocess.Popen):
+            proc.send_signal(signal.SIGKILL)
+            proc.wait(10)
+        else:
+            proc.send(signal.SIGKILL)  # type: ignore[attr-defined]
+            proc.proc.wait(10)  # type: ignore[attr-defined]
+        return t_s
+
+    def set_agent_current(self, current_a: float) -> None:
+        from std_msgs.msg import Float64
+
+        pub = self.node.create_publisher(Float64, "/scripted_agent/current_a", 10)
+        self.wait(lambda: pub.get_subscription_count() > 0, "the agent's setpoint topic")
+        pub.publish(Float64(data=current_a))
+
+    # ---- observations ---------------------------------------------------------------------------
+    def sim_time_s(self) -> float:
+        return stamp_s(self.truth[-1]) if self.truth else 0.0
+
+    def wait(self, predicate: Callable[[], object], what: str, timeout_s: float = WAIT_S) -> object:
+        try:
+            return self._wait_for(predicate, timeout_s, what)
+        except pytest.fail.Exception:
+            for name, proc in self.procs.items():
+                path = getattr(proc, "log_path", None)
+                text = Path(path).read_text(errors="replace") if path else proc.output()  # type: ignore
+                print(f"---- {name} (last lines) ----\n" + "\n".join(text.splitlines()[-15:]))
+            raise
+
+    def plant(self, predicate: Callable, what: str, after_s: float = -math.inf):
+        """Wait for a ground-truth sample (newer than after_s) that satisfies predicate; returns it."""
+        def find():
+            for msg in reversed(self.truth[-50:]):
+                if stamp_s(msg) <= after_s:
+                    return None
+                if predicate(msg):
+                    return msg
+            return None
+        return self.wait(find, f"the plant: {what}")
+
+    def first_plant(self, predicate: Callable, after_s: float):
+        """The earliest ground-truth sample after after_s that satisfies predicate (already received)."""
+        return next(m for m in self.truth if stamp_s(m) > after_s and predicate(m))
+
+    def state(self, name: str):
+        return self.wait(lambda: self.status[-1] if self.status and self.status[-1].state_name == name
+                         else None, f"sea_safety in {name}")
+
+    def call(self, client, request):
+        future = client.call_async(request)
+        self.wait(future.done, f"the answer of {client.srv_name}")
+        return future.result()
+
+
+def applying(current_a: float) -> Callable:
+    """The plant's motor carries current_a, as commanded, with the power stage on."""
+    return lambda m: (m.motor_enabled and abs(m.commanded_current_a - current_a) < 1e-9
+                      and abs(m.motor_current_a - current_a) < 0.02)
+
+
+def motor_at_zero(m) -> bool:
+    return abs(m.motor_current_a) < 0.005
+
+
+def test_sensor_topics_command_path_remote_shutoff_and_rearm(launch, spawn, ros_node, wait_for) -> None:
+    from sensor_msgs.msg import JointState
+    from std_srvs.srv import Trigger
+
+    from sea_msgs.msg import ForceStamped, JointDerivatives, SafetyStatus
+    from sea_msgs.srv import Rearm
+
+    stand = Stand(launch, spawn, ros_node, wait_for, agent_a=0.1)
+    got: dict[str, list] = {"joint": [], "force": [], "deriv": []}
+    ros_node.create_subscription(JointState, "/joint_states", got["joint"].append, probe_qos())
+    ros_node.create_subscription(ForceStamped, "/sea/force", got["force"].append, probe_qos())
+    ros_node.create_subscription(JointDerivatives, "/sea/joint_derivatives", got["deriv"].append, probe_qos())
+    stand.state("ARMED")
+
+    # The three sensor topics at 100 Hz of simulated time: one second, every tick, one stamp per tick.
+    stand.wait(lambda: all(got.values()), "all three sensor topics")
+    t0 = max(stamp_s(msgs[0]) for msgs in got.values()) + 0.1
+    stand.wait(lambda: all(stamp_s(msgs[-1]) > t0 + 1.05 for msgs in got.values()), "1 s of sensor ticks")
+    window = {k: [m for m in msgs if t0 <= stamp_s(m) < t0 + 1.0] for k, msgs in got.items()}
+    for name, msgs in window.items():
+        assert len(msgs) == 100, f"{name}: {len(msgs)} messages in 1 s of simulated time"
+        periods = [stamp_s(b) - stamp_s(a) for a, b in itertools.pairwise(msgs)]
+        assert max(abs(p - TICK_S) for p in periods) < 1e-6, name
+    stamps = {k: [m.header.stamp for m in msgs] for k, msgs in window.items()}
+    assert stamps["joint"] == stamps["force"] == stamps["deriv"]
+    seqs = [m.llc_seq for m in window["force"]]
+    assert all(b - a == 4 for a, b in itertools.pairwise(seqs)) and seqs[0] % 4 == 0
+    assert [m.llc_seq for m in window["deriv"]] == seqs
+
+    # The agent's request reaches the plant.
+    stand.plant(applying(0.1), "0.1 A applied")
+
+    # /remote_shutoff from another process: zero current, motor disabled, latched.
+    shutoff = ros_node.create_client(Trigger, "/remote_shutoff")
+    rearm = ros_node.create_client(Rearm, "/safety/rearm")
+    stand.wait(lambda: shutoff.service_is_ready() and rearm.service_is_ready(), "the services")
+    called_s = stand.sim_time_s()
+    assert stand.call(shutoff, Trigger.Request()).success
+    stand.plant(lambda m: motor_at_zero(m) and not m.motor_enabled and m.commanded_current_a == 0.0,
+                "zero current, motor disabled", after_s=called_s)
+    status = stand.state("SHUTOFF")
+    assert not status.motor_enabled and status.mechanism == 4 and status.shutoff_count == 1
+    held_s = stand.sim_time_s() + 0.2
+    stand.wait(lambda: stand.sim_time_s() > held_s, "0.2 s of simulated time")
+    assert all(motor_at_zero(m) for m in stand.truth if stamp_s(m) > held_s - 0.15), "latched"
+
+    # Re-arm: refused without the encoder confirmation, then accepted; the current comes back.
+    refused = stand.call(rearm, Rearm.Request(area_clear=True, encoder_recalibrated=False))
+    assert not refused.success and "encoder_recalibrated" in refused.message
+    assert refused.state == SafetyStatus.STATE_SHUTOFF
+    accepted = stand.call(rearm, Rearm.Request(area_clear=True, encoder_recalibrated=True,
+                                               operator_note="graph test"))
+    assert accepted.success, accepted.message
+    rearmed_s = stand.sim_time_s()
+    stand.state("ARMED")
+    stand.plant(applying(0.1), "0.1 A applied again after the re-arm", after_s=rearmed_s)
+    assert sum(c.llc_rearm for c in stand.commands) == 1  # the LLC re-arm went out exactly once
+
+
+def test_learning_boundary_crossing_gives_the_restoring_current(launch, spawn, ros_node, wait_for) -> None:
+    from sea_msgs.msg import CurrentCommand
+
+    # 0.3 A pushes the pendulum past 0.25 rad (it would settle near 0.27 rad).
+    stand = Stand(launch, spawn, ros_node, wait_for, agent_a=0.3)
+    stand.state("BOUNDARY")
+    entered_s = stand.sim_time_s()
+    # The plant gets the restoring current, of the sign of -q, while q is beyond the hysteresis band.
+    restoring = stand.plant(lambda m: m.commanded_current_a == -0.2 and m.q_measured_rad > 0.2
+                            and abs(m.motor_current_a + 0.2) < 0.02, "-0.2 A restoring current")
+    assert stamp_s(restoring) >= entered_s - 0.05
+    # ... until the pendulum is back inside: the agent's 0.3 A again.
+    back = stand.state("ARMED")
+    assert back.boundary_count >= 1
+    stand.plant(lambda m: m.commanded_current_a == 0.3 and abs(m.q_measured_rad) < 0.2, "back inside")
+    boundary_cmds = [c for c in stand.commands if c.limit == CurrentCommand.LIMIT_BOUNDARY]
+    assert boundary_cmds and all(c.current_a == -0.2 for c in boundary_cmds)
+    # No chatter and no e-stop: one boundary entry per excursion, and never beyond 0.35 rad.
+    assert not any(m.estop_latched for m in stand.truth)
+    assert max(m.q_true_rad for m in stand.truth) < 0.35
+    assert all(s.estop_count == 0 for s in stand.status)
+
+
+def test_driving_past_the_estop_limit_trips_both_layers(launch, spawn, ros_node, wait_for) -> None:
+    from sea_msgs.msg import SafetyStatus
+    from sea_msgs.srv import Rearm
+
+    # Boundary off, so 0.75 A drives the pendulum straight through 0.35 rad.
+    stand = Stand(launch, spawn, ros_node, wait_for, agent_a=0.75, safety={"boundary_enabled": False})
+    status = stand.state("ESTOP")
+    assert "0.35 rad" in status.reason and status.estop_count == 1
+    tripped = stand.plant(lambda m: m.estop_latched, "the LLC's e-stop latched")
+    stand.plant(lambda m: motor_at_zero(m) and not m.motor_enabled, "motor off", after_s=stamp_s(tripped))
+    assert max(abs(m.q_measured_rad) for m in stand.truth) > 0.35
+    # Both stay latched; re-arm (agent asking for nothing now) clears both layers.
+    stand.set_agent_current(0.0)
+    rearm = ros_node.create_client(Rearm, "/safety/rearm")
+    stand.wait(rearm.service_is_ready, "the re-arm service")
+    # The pendulum swings on freely (lightly damped); a re-arm while |q| > 0.35 rad would be refused.
+    # Wait until a whole swing period (about 1.1 s) stayed inside 0.3 rad.
+    def settled() -> bool:
+        now = stand.sim_time_s()
+        recent = [abs(m.q_measured_rad) for m in stand.truth if stamp_s(m) > now - 1.2]
+        return now - stamp_s(tripped) > 1.2 and max(recent) < 0.3
+
+    stand.wait(settled, "the swing to settle inside 0.3 rad")
+    answer = stand.call(rearm, Rearm.Request(area_clear=True))
+    assert answer.success and answer.state == SafetyStatus.STATE_ARMED, answer.message
+    stand.plant(lambda m: not m.estop_latched and m.motor_enabled, "the LLC re-armed by llc_rearm",
+                after_s=stand.sim_time_s())
+
+
+def test_sigkill_of_agent_supervisor_and_driver_each_leaves_the_motor_at_zero(launch, spawn, ros_node,
+                                                                              wait_for) -> None:
+    stand = Stand(launch, spawn, ros_node, wait_for, agent_a=0.1)
+    stand.plant(applying(0.1), "0.1 A applied")
+
+    # 1. The agent dies: the supervisor answers with zero once three ticks went unanswered.
+    killed_s = stand.kill("agent")
+    stand.plant(lambda m: motor_at_zero(m) and m.commanded_current_a == 0.0, "zero after the agent died",
+                after_s=killed_s)
+    zero = stand.first_plant(motor_at_zero, killed_s)
+    assert stamp_s(zero) - killed_s <= 0.1, "more than 100 ms of stand time at 0.1 A without an agent"
+    assert stand.state("STALE").mechanism == 5
+    stand.start_agent(0.1)
+    stand.state("ARMED")
+    stand.plant(applying(0.1), "0.1 A with a new agent", after_s=stand.sim_time_s())
+
+    # 2. The supervisor dies: the driver's watchdog sends zero with the motor disabled.
+    killed_s = stand.kill("safety")
+    stand.plant(lambda m: motor_at_zero(m) and not m.motor_enabled and m.commanded_current_a == 0.0,
+                "the driver's watchdog zero", after_s=killed_s)
+    zero = stand.first_plant(motor_at_zero, killed_s)
+    assert stamp_s(zero) - killed_s <= 0.12, "more than 120 ms of stand time at 0.1 A without sea_safety"
+    stand.start_safety()
+    stand.plant(applying(0.1), "0.1 A with a new supervisor", after_s=stand.sim_time_s())
+
+    # 3. The driver dies: the LLC's own watchdog switches the motor off.
+    killed_s = stand.kill("driver")
+    stand.plant(lambda m: motor_at_zero(m) and not m.motor_enabled and m.status_flags & STATUS_WATCHDOG,
+                "the LLC's watchdog", after_s=killed_s)
+    zero = stand.first_plant(motor_at_zero, killed_s)
+    assert stamp_s(zero) - killed_s <= 0.12, "more than 120 ms of stand time at 0.1 A without sea_driver"
