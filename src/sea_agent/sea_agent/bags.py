@@ -35,6 +35,7 @@ from rosbags.typesys.store import Typestore
 BAG_VERSION = 9
 EPISODE_EVENT_TYPE = "sea_msgs/msg/EpisodeEvent"
 EPISODE_TOPIC = "/agent/episode"
+TICK_TOPIC = "/sea/force"  # the driver's per-tick sample: its stamp is the tick's time
 METADATA_FILE = "metadata.yaml"
 BAGS_SUBDIR = "bags"
 
@@ -188,6 +189,32 @@ def stamp_first(msgtype: str, typestore: Typestore | None = None) -> bool:
     _, (kind, name) = fields[1][0]
     # rosbags: (Nodetype.NAME, "std_msgs/msg/Header") for a nested message field.
     return isinstance(name, str) and name in _STAMP_FIRST and int(kind) == 2
+
+
+def seq_after_header(msgtype: str, typestore: Typestore | None = None) -> bool:
+    """Whether the type is a Header followed by `uint32 llc_seq` (ForceStamped, CurrentCommand, ...)."""
+    store = typestore or default_typestore()
+    fields = store.fielddefs.get(msgtype)
+    if not fields or len(fields[1]) < 2 or not stamp_first(msgtype, store):
+        return False
+    name, (kind, detail) = fields[1][1]
+    return name == "llc_seq" and int(kind) == 1 and detail[0] == "uint32"
+
+
+def llc_seq_of(data: bytes | memoryview) -> int | None:
+    """llc_seq of a CDR message laid out as Header, uint32 llc_seq (see seq_after_header).
+
+    After the 4-byte encapsulation header: int32 sec, uint32 nanosec, the frame_id string
+    (uint32 length with its NUL, then the bytes), padding to 4, then llc_seq.
+    """
+    if len(data) < 16:
+        return None
+    fmt = "<I" if data[1] & 1 else ">I"
+    (length,) = struct.unpack_from(fmt, data, 12)
+    offset = 4 + ((12 + length + 3) & ~3)  # CDR aligns relative to the end of the encapsulation header
+    if offset + 4 > len(data):
+        return None
+    return int(struct.unpack_from(fmt, data, offset)[0])
 
 
 def header_stamp_ns(data: bytes | memoryview) -> int | None:
@@ -481,6 +508,9 @@ class EpisodeRecorder:
         self._counts = {topic: TopicCounts() for topic in config.topics}
         self._topics = dict(config.topics)
         self._stamped = {t: stamp_first(spec.msgtype, self.typestore) for t, spec in self._topics.items()}
+        self._sequenced = {t: seq_after_header(spec.msgtype, self.typestore) for t, spec in self._topics.items()}
+        # Tick stamps by llc_seq, learnt from the driver's force samples (the tick's own stamp).
+        self._tick_stamps: collections.OrderedDict[int, int] = collections.OrderedDict()
         self._state = RecorderState.WAITING
         self._error = ""
         self._bags_dir: Path | None = None
@@ -518,6 +548,7 @@ class EpisodeRecorder:
     def add_topic(self, topic: str, spec: TopicSpec) -> None:
         """Record one more topic (its type found later, by graph discovery)."""
         self._stamped[topic] = stamp_first(spec.msgtype, self.typestore)
+        self._sequenced[topic] = seq_after_header(spec.msgtype, self.typestore)
         self._counts.setdefault(topic, TopicCounts())
         self._topics[topic] = spec  # read by the writer thread; a dict store is atomic
 
@@ -643,8 +674,26 @@ class EpisodeRecorder:
         self._delayed.append((topic, data, stamp_ns, self._route(topic, data), time.monotonic()))
 
     def _route(self, topic: str, data: bytes) -> int | None:
-        """The header stamp that decides which side of an episode boundary a message is on."""
-        return header_stamp_ns(data) if self._stamped.get(topic) else None
+        """The stamp that decides which side of an episode boundary a message is on.
+
+        The stamp of the tick a message belongs to: its header stamp, except for messages that
+        answer a tick (CurrentCommand is stamped when it was made): the stamp of the tick whose
+        llc_seq they carry.
+        """
+        if not self._stamped.get(topic):
+            return None
+        stamp = header_stamp_ns(data)
+        if self._sequenced.get(topic):
+            seq = llc_seq_of(data)
+            if seq:
+                if topic == TICK_TOPIC:
+                    if stamp is not None:
+                        self._tick_stamps[seq] = stamp
+                        if len(self._tick_stamps) > 4096:
+                            self._tick_stamps.popitem(last=False)
+                else:
+                    return self._tick_stamps.get(seq, stamp)
+        return stamp
 
     def _flush_delayed(self, due_only: bool = False) -> None:
         """Write held messages in arrival order: all, or those held for the grace period."""

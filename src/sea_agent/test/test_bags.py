@@ -39,6 +39,7 @@ from sea_agent.bags import (
     find_bag_dirs,
     header_stamp_ns,
     list_bags,
+    llc_seq_of,
     make_typestore,
     read_messages,
     read_topics,
@@ -673,3 +674,35 @@ def test_late_messages_go_to_the_side_of_the_boundary_they_are_stamped(tmp_path:
     else:  # arrival order: both land on the wrong side, and still each in exactly one bag
         assert episode.counts["/sea/force"] == len(forces) and between.counts == {"/sea/force": 1}
         assert [m.force_n for _, _, m in read_messages(tmp_path / "between_00000")] == [late_inside.force_n]
+
+
+@given(frame_id=st.text(max_size=12), seq=st.integers(0, 2**32 - 1),
+       msgtype=st.sampled_from(["sea_msgs/msg/ForceStamped", "sea_msgs/msg/CurrentCommand",
+                                "sea_msgs/msg/JointDerivatives"]))
+def test_llc_seq_from_cdr_matches_the_message(frame_id: str, seq: int, msgtype: str) -> None:
+    types = TS.types
+    header = types["std_msgs/msg/Header"](stamp=types["builtin_interfaces/msg/Time"](sec=3, nanosec=4),
+                                          frame_id=frame_id)
+    template = synthetic_episode_messages(0, seconds=0.01)
+    msg = copy.deepcopy(next(m for _, _, m in template if m.__msgtype__ == msgtype))
+    msg.header, msg.llc_seq = header, seq
+    assert llc_seq_of(cdr(msg)) == seq
+    assert llc_seq_of(cdr(msg)[:12]) is None
+
+
+def test_commands_go_with_the_tick_they_answer(tmp_path: Path) -> None:
+    # The agent's command for the last tick is stamped when it was made, after END's stamp; it
+    # answers a tick of the episode (llc_seq), so it belongs to the episode's bag.
+    recorder = make_recorder(tmp_path)
+    recorder.start()
+    start, *ticks, end = synthetic_episode_messages(0, seconds=0.2)
+    end_ns = header_stamp_ns(cdr(end[2]))
+    assert end_ns is not None
+    last_cmd = next(m for t, _, m in reversed(ticks) if t == "/agent/current_cmd")
+    _restamp(last_cmd, end_ns + 50_000_000)
+    orphan = copy.deepcopy(last_cmd)
+    orphan.llc_seq = 12345  # answers no tick the recorder saw: placed by its own stamp
+    feed(recorder, [start, *ticks, end, ("/agent/current_cmd", 0, orphan)])
+    recorder.stop()
+    assert bag_info(tmp_path / "episode_00000").counts["/agent/current_cmd"] == 20
+    assert bag_info(tmp_path / "between_00000").counts == {"/agent/current_cmd": 1}
