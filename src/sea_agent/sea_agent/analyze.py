@@ -21,6 +21,8 @@ from sea_agent.bags import (
     EVENT_PAUSE,
     EVENT_RESUME,
     EVENT_START,
+    EVENT_UPDATE,
+    LEARNER_FIELDS,
     REWARD_SCALE_D,
     BagError,
     BagInfo,
@@ -88,6 +90,7 @@ class RunScan:
     t0_ns: int = 0
     end_ns: int = 0  # newest stamp seen (the end of the timeline)
     loaded: dict[str, EpisodeData | None] = field(default_factory=dict)  # full reads, by bag name
+    updates: dict[int, dict[str, float]] = field(default_factory=dict)  # EVENT_UPDATE learner fields
 
 
 def _light_read(info: BagInfo) -> tuple[list[tuple[int, Any]], list[tuple[int, Any]], str]:
@@ -169,6 +172,10 @@ def scan_run(paths: Sequence[Path | str], recompute: bool = False, log: Any = pr
             scan.events.append((stamp, int(msg.event), int(msg.episode)))
             if msg.event == EVENT_START:
                 starts.append(stamp)
+            elif msg.event == EVENT_UPDATE:
+                # Episode k's update arrives during episode k+1 (or after the last one, in a
+                # between bag): its learner fields belong to episode k's row.
+                scan.updates[int(msg.episode)] = {name: float(getattr(msg, name)) for name in LEARNER_FIELDS}
         # Episode bags, and plain bags (not the recorder's, `ros2 bag record` say) with ticks in them.
         if info.kind == "episode" or (info.kind == "" and (events or "/sea/force" in info.counts)):
             pending.append((info, events, status, source))
@@ -183,6 +190,10 @@ def scan_run(paths: Sequence[Path | str], recompute: bool = False, log: Any = pr
             continue
         scan.rows.append(row)
         scan.bag_paths[row.bag] = info.path
+    for row in scan.rows:
+        update = scan.updates.get(row.episode)
+        if update is not None and row.kind == "train":
+            row.entropy, row.approx_kl, row.lr = update["entropy"], update["approx_kl"], update["lr"]
     scan.rows.sort(key=lambda r: (r.start_min, r.episode))
     scan.safety.sort()
     scan.events.sort()
@@ -362,8 +373,8 @@ def plot_sine_tracking(scan: RunScan, out: Path, sine_hz: float = 0.1, tolerance
     fig, axes = plt.subplots(len(loaded), 1, figsize=(9, 2.4 * len(loaded) + 0.6), sharex=True, squeeze=False)
     for ax, (row, ep) in zip(axes[:, 0], loaded, strict=True):
         t = ep.t_s()
-        ax.plot(t, ep.ticks["desired_force_n"], "k--", lw=1, label="F_d")
         ax.plot(t, ep.ticks["force_n"], "tab:blue", lw=0.8, label="F")
+        ax.plot(t, ep.ticks["desired_force_n"], "k--", lw=1.2, label="F_d", zorder=3)
         ax.set_ylabel("force [N]")
         ax.set_title(f"episode {row.episode} after {row.start_min:.0f} min: {row.trajectory}, "
                      f"MAE {row.mae_n:.1f} N, overshoot {row.overshoot_pct:.0f} %", fontsize=9)
@@ -411,7 +422,7 @@ def plot_chirp(scan: RunScan, out: Path, log: Any = print) -> str:
     for label, (row, ep) in sorted(chirps.items()):
         t = ep.t_s()
         if first:
-            ax_f.plot(t, ep.ticks["desired_force_n"], "k--", lw=0.8, label="F_d")
+            ax_f.plot(t, ep.ticks["desired_force_n"], "k--", lw=1.0, label="F_d", zorder=3)
             first = False
         ax_f.plot(t, ep.ticks["force_n"], lw=0.8, label=f"F, {label} (episode {row.episode})")
         error = np.abs(ep.ticks["desired_force_n"] - ep.ticks["force_n"])

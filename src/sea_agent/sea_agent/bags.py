@@ -45,8 +45,11 @@ EVENT_END = 1
 EVENT_PAUSE = 2
 EVENT_RESUME = 3
 EVENT_ABORT = 4
+EVENT_UPDATE = 5  # the PPO update of an episode's batch: comes during the next episode
 EVENT_NAMES = {EVENT_START: "START", EVENT_END: "END", EVENT_PAUSE: "PAUSE", EVENT_RESUME: "RESUME",
-               EVENT_ABORT: "ABORT"}
+               EVENT_ABORT: "ABORT", EVENT_UPDATE: "UPDATE"}
+LEARNER_FIELDS = ("entropy", "approx_kl", "clip_fraction", "explained_variance", "lr", "loss_policy",
+                  "loss_value", "kl_coeff")
 
 
 class BagError(Exception):
@@ -1195,14 +1198,15 @@ def synthetic_episode_messages(
     start_ns: int = 1_000_000_000_000, lag_s: float = 0.2, gain: float = 1.0, noise_n: float = 1.0,
     source: str = "agent", policy_version: int = 0, seed: int = 0, learning: dict[str, float] | None = None,
     safety_states: Sequence[tuple[float, int]] = (), ground_truth: bool = True,
-    used_for_learning: bool = True, typestore: Typestore | None = None,
+    used_for_learning: bool = True, learning_event: bool = True, typestore: Typestore | None = None,
 ) -> list[tuple[str, int, Any]]:
     """Messages of one episode as the graph publishes them: (topic, stamp_ns, rosbags message).
 
     The "plant" is a first-order lag (lag_s) with a gain and Gaussian noise on the force, so
     tracking error is controlled by the arguments. START and END events bracket the ticks;
-    the END summary carries the reward and MAE computed from the ticks and the `learning`
-    entries (entropy, approx_kl, lr, ...).
+    the END summary carries the reward and MAE computed from the ticks. The `learning` entries
+    (entropy, approx_kl, lr, ...) come, as from the trainer, in an EVENT_UPDATE after END
+    (learning_event), or in the END summary itself.
 
     Args:
         episode: episode index.
@@ -1220,6 +1224,7 @@ def synthetic_episode_messages(
         safety_states: (time [s], SafetyStatus.STATE_*) transitions to publish on /safety/status.
         ground_truth: include /sea_sim/ground_truth.
         used_for_learning: EpisodeEvent.used_for_learning.
+        learning_event: put `learning` into a trailing EVENT_UPDATE instead of the END summary.
         typestore: default: default_typestore().
     """
     import numpy as np
@@ -1303,6 +1308,9 @@ def synthetic_episode_messages(
                "mae_n": float(np.mean(np.abs(error))),
                "max_overshoot_pct": float(max(0.0, (np.max(np.abs(force)) - amplitude) / amplitude * 100)),
                "end_reason": "truncated", "sim_time_s": steps * 0.01, "wall_time_s": steps * 0.01,
-               "safety_events": sum(1 for _, s in safety_states if s not in (0, 1)), **(learning or {})}
+               "safety_events": sum(1 for _, s in safety_states if s not in (0, 1)),
+               **({} if learning_event else learning or {})}
     out.append((EPISODE_TOPIC, end_ns, event(end_ns, EVENT_END, **summary)))
+    if learning_event and learning:
+        out.append((EPISODE_TOPIC, end_ns + 1, event(end_ns + 1, EVENT_UPDATE, **learning)))
     return out

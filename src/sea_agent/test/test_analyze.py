@@ -21,6 +21,7 @@ from sea_agent.bags import (
     EPISODE_TOPIC,
     EVENT_PAUSE,
     EVENT_RESUME,
+    EVENT_UPDATE,
     KNOWN_TOPICS,
     EpisodeBagWriter,
     EpisodeRecorder,
@@ -78,6 +79,11 @@ def run_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
                                                   start_ns=t_ns, lag_s=lag, source=source,
                                                   used_for_learning=False))
         t_ns += 10 * 10**9
+    # As the trainer does: episode k's EVENT_UPDATE comes during episode k+1, after its START.
+    for k in range(7):
+        update = streams[k].pop()
+        assert update[0] == EPISODE_TOPIC and update[2].event == EVENT_UPDATE
+        streams[k + 1].insert(1, update)
     record(run / "bags", streams)
     # A bag the recorder never closed (SIGKILL): reported and left out.
     killed = EpisodeBagWriter(run / "bags" / "episode_00200")
@@ -100,7 +106,9 @@ def test_report_of_a_run(run_dir: Path, capsys: pytest.CaptureFixture[str]) -> N
     assert [r["kind"] for r in rows] == ["train"] * 8 + ["eval"] * 2
     assert [r["source"] for r in rows] == ["AGENT"] * 9 + ["PID"]
     assert rows[4]["safety_transitions"] == "1" and rows[4]["safety_events"] == "1"
+    # Learner metrics come from the EVENT_UPDATEs (in the next episode's bag, the last in a between bag).
     assert rows[2]["approx_kl"] == "0.03" and rows[0]["lr"] == "5e-05"
+    assert float(rows[7]["lr"]) == pytest.approx(1.5e-05)
     assert all(r["end"] == "END" and r["steps"] == str(300 if i < 8 else 600) for i, r in enumerate(rows))
     rewards = [float(r["reward"]) for r in rows[:8]]
     assert rewards[-1] > rewards[0]  # the synthetic agent improves

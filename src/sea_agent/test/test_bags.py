@@ -293,7 +293,8 @@ def test_recorder_writes_one_bag_per_episode_with_metadata(tmp_path: Path) -> No
     recorder = make_recorder(bags_dir)
     recorder.start()
     ep0 = synthetic_episode_messages(0, seconds=0.5, seed=11, policy_version=1, trajectory="sine 0.10 Hz",
-                                     learning={"entropy": 1.2, "approx_kl": 0.01, "lr": 5e-5})
+                                     learning={"entropy": 1.2, "approx_kl": 0.01, "lr": 5e-5},
+                                     learning_event=False)
     gap = data_only(synthetic_episode_messages(0, seconds=0.2, start_ns=2_000_000_000_000))
     ep1 = synthetic_episode_messages(1, seconds=0.3, seed=12, policy_version=2,
                                      trajectory="chirp 0.05-0.35 Hz", start_ns=3_000_000_000_000)
