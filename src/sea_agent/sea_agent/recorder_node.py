@@ -209,8 +209,14 @@ class RecorderNode(Node):
 
     def on_report(self, level: str, message: str) -> None:
         """Writer-thread reports go to the log; errors are also put on /diagnostics at once."""
+        # One call site per severity: rclpy refuses a second severity from the same source line.
         logger = self.get_logger()
-        {"info": logger.info, "warn": logger.warning}.get(level, logger.error)(message)
+        if level == "info":
+            logger.info(message)
+        elif level == "warn":
+            logger.warning(message)
+        else:
+            logger.error(message)
         if level == "error" and self.context.ok():
             self.publish_diagnostics()
 

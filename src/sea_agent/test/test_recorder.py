@@ -290,3 +290,30 @@ def test_a_topic_outside_the_table_is_recorded_once_discovered(launch: Any, ros_
     texts = [m.data for _, _, m in read_messages(bags / "episode_00000", ["/extra/chatter"])]
     assert texts == [f"hello {k}" for k in range(10)]
     assert "recording /extra/chatter (std_msgs/msg/String)" in recorder.output()
+
+
+@pytest.mark.graph
+def test_full_disk_is_reported_on_diagnostics_and_the_node_keeps_running(launch: Any, ros_node: Any,
+                                                                         wait_for: Any, tmp_path: Path) -> None:
+    from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+
+    # Asking for 10 TB free makes any disk "almost full": the same path as a filling disk.
+    recorder = launch("sea_agent", "recorder", params={"run_dir": str(tmp_path / "run"), "min_free_mb": 1e7,
+                                                       "diagnostics_period_s": 0.1})
+    stand = StandPublisher(ros_node)
+    errors: list[str] = []
+
+    def on_diagnostics(msg: Any) -> None:
+        errors.extend(s.message for s in msg.status
+                      if s.hardware_id == "recorder" and s.level == DiagnosticStatus.ERROR)
+
+    ros_node.create_subscription(DiagnosticArray, "/diagnostics", on_diagnostics, 10)
+    wait_for(stand.matched, TIMEOUT_S, "recorder subscriptions on every topic")
+    stand.publish_event(0, 0)
+    stand.publish_ticks(3)
+    wait_for(lambda: errors, TIMEOUT_S, "an ERROR status from the recorder on /diagnostics")
+    assert "disk almost full" in errors[-1] and "recording stopped" in errors[-1]
+    stand.publish_ticks(3)  # still alive, still answering, dropping what it cannot write
+    wait_for(lambda: "disk almost full" in recorder.output(), TIMEOUT_S, "the error in the log")
+    assert recorder.alive()
+    assert recorder.stop() == 0
