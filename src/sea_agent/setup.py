@@ -11,7 +11,7 @@ setup(
         ('share/' + package_name, ['package.xml']),
         # The parameter files live at the workspace root (config/); each package
         # installs its own so that `ros2 run` finds them from any directory.
-        ('share/' + package_name + '/config', ['../../config/agent.yaml']),
+        ('share/' + package_name + '/config', ['../../config/agent.yaml', '../../config/recorder.yaml']),
     ],
     install_requires=['setuptools'],
     zip_safe=True,

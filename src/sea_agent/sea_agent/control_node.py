@@ -169,7 +169,7 @@ class ControlLoopNode(Node):
         if self.episode is not None and msg.state != previous and msg.state == SafetyStatus.STATE_BOUNDARY:
             self.episode.safety_events += 1
         if outcome is not None:
-            self._finish(outcome, None, f"{msg.state_name}: {msg.reason}")
+            self._finish(outcome, None, f"{msg.state_name}: {msg.reason}", stamp_ns(msg.header.stamp))
         if msg.state != previous and msg.state not in (SafetyStatus.STATE_ARMED, SafetyStatus.STATE_BOUNDARY):
             if previous is not None:
                 self._event(EpisodeEvent.EVENT_PAUSE, self.next_episode_index, end_reason=msg.reason)
@@ -202,7 +202,7 @@ class ControlLoopNode(Node):
         self.episode = EpisodeData(index, trajectory, seed, 0, time.monotonic(), sample.stamp_ns)
         self.on_episode_start(self.episode)
         self.metrics.reset()
-        self._event(EpisodeEvent.EVENT_START, index)
+        self._event(EpisodeEvent.EVENT_START, index, stamp_ns=sample.stamp_ns)
 
     def _act(self, sample: SensorSample) -> None:
         episode = self.episode
@@ -233,7 +233,8 @@ class ControlLoopNode(Node):
         msg.header.stamp = self.get_clock().now().to_msg()
         self.cmd_pub.publish(msg)
 
-    def _finish(self, outcome: Outcome, final: SensorSample | None, reason: str) -> None:
+    def _finish(self, outcome: Outcome, final: SensorSample | None, reason: str,
+                end_stamp_ns: int | None = None) -> None:
         episode = self.episode
         if episode is None:
             return
@@ -262,13 +263,13 @@ class ControlLoopNode(Node):
             wall_time_s=time.monotonic() - episode.started_wall_s,
             sim_time_s=((final.stamp_ns if final else episode.steps[-1].sample.stamp_ns if episode.steps
                          else episode.started_stamp_ns) - episode.started_stamp_ns) / 1e9,
-            episode=episode)
+            episode=episode, stamp_ns=final.stamp_ns if final is not None else end_stamp_ns)
         if outcome is not Outcome.ABORTED:
             self.next_episode_index += 1
         self.on_episode_end(episode, summary)
 
     def _event(self, kind: int, index: int, end_reason: str = "", used: bool = False,
-               episode: EpisodeData | None = None, **fields: float) -> EpisodeEvent:
+               episode: EpisodeData | None = None, stamp_ns: int | None = None, **fields: float) -> EpisodeEvent:
         ep = episode or self.episode
         msg = EpisodeEvent(run_id=self.run_id, episode=index, event=kind, end_reason=end_reason,
                            used_for_learning=used)
@@ -279,7 +280,10 @@ class ControlLoopNode(Node):
             msg.policy_version = ep.policy_version
         for key, value in fields.items():
             setattr(msg, key, type(getattr(msg, key))(value))
-        msg.header.stamp = self.get_clock().now().to_msg()
+        if stamp_ns:  # the tick it belongs to: the recorder splits bags by stamps
+            msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(stamp_ns, 1_000_000_000)
+        else:
+            msg.header.stamp = self.get_clock().now().to_msg()
         self.event_pub.publish(msg)
         return msg
 

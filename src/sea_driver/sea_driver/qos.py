@@ -17,11 +17,12 @@ SENSOR_QOS = QoSProfile(
     durability=DurabilityPolicy.VOLATILE,
 )
 
-# Current commands: only the newest matters; an old command must never be queued
-# behind a new one. Reliable so a command is not silently lost on loopback.
+# Current commands: reliable, and a short history: with depth 1 a writer may overwrite a command
+# a slower reader (the recorder, the trainer's record of what was applied) has not acknowledged
+# yet, and that command is lost to it. Readers act on the newest by its llc_seq.
 COMMAND_QOS = QoSProfile(
     history=HistoryPolicy.KEEP_LAST,
-    depth=1,
+    depth=10,
     reliability=ReliabilityPolicy.RELIABLE,
     durability=DurabilityPolicy.VOLATILE,
 )
