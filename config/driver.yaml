@@ -1,6 +1,7 @@
 # sea_driver: the LLC's UDP protocol <-> the 100 Hz sensor topics and /current_cmd.
 # Every value here is also the parameter's default (src/sea_driver/sea_driver/driver_node.py PARAMS,
-# with type, unit and range); test_driver_config.py checks that the two agree.
+# with type, unit and range), except realtime_priority (0 by default, for tests and ad-hoc runs on a
+# shared machine; the stand's 40 here); test_driver_config.py checks that.
 sea_driver:
   ros__parameters:
     # Where the LLC (a real stand's networking device, or sea_sim) listens for command datagrams.
@@ -26,5 +27,8 @@ sea_driver:
     diagnostics_period_s: 1.0
     # Steady clock [s]: no state datagram for this long reports the link as down on /diagnostics.
     link_timeout_s: 0.5
-    # SCHED_FIFO priority of the receive thread, 0 = normal (needs CAP_SYS_NICE on a real stand).
-    rx_thread_priority: 0
+    # SCHED_FIFO priority of every thread of the node (0: normal scheduling). Needs root or
+    # CAP_SYS_NICE, else a warning and normal scheduling. 40: below PREEMPT_RT's IRQ threads (50).
+    # Measured (bench/bench_graph.py, 2 cores, beside a torch learner): driver p99 2.3 ms with it,
+    # 10 ms without.
+    realtime_priority: 40

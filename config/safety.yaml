@@ -1,6 +1,7 @@
 # sea_safety: the supervisor, the only publisher of /current_cmd (docs/safety.md).
 # Every value here is also the parameter's default (src/sea_safety/sea_safety/supervisor_node.py PARAMS,
-# with type, unit and range); test_safety_config.py checks that the two agree.
+# with type, unit and range), except realtime_priority (0 by default, for tests and ad-hoc runs on a
+# shared machine; the stand's 40 here); test_safety_config.py checks that.
 # Each of the six mechanisms has its own switch; switching one off is logged as a warning at start.
 sea_safety:
   ros__parameters:
@@ -30,6 +31,8 @@ sea_safety:
     agent_timeout_s: 0.03
     # 6. Remote shutoff: /remote_shutoff latches SHUTOFF and disables the motor at the LLC.
     shutoff_enabled: true
+    # SCHED_FIFO priority of every thread of the node (0: normal scheduling); as in driver.yaml.
+    realtime_priority: 40
     # Timers on the ROS clock [s]: staleness check; /safety/status liveness (also sent on every change).
     check_period_s: 0.02
     status_period_s: 0.1

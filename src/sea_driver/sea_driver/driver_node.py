@@ -13,7 +13,6 @@ holds one lock for the few microseconds each call takes.
 from __future__ import annotations
 
 import math
-import os
 import socket
 import sys
 import threading
@@ -26,10 +25,11 @@ from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 
-from sea_driver.driver_core import DriverConfig, DriverCore, LatencyStats, TickSample
+from sea_driver.driver_core import DriverConfig, DriverCore, TickSample
 from sea_driver.llc_protocol import CommandDatagram
 from sea_driver.node_params import ParameterError, ParamSpec, declare_parameters
 from sea_driver.qos import COMMAND_QOS, SENSOR_QOS
+from sea_driver.realtime import DEFAULT_PRIORITY, apply_realtime_priority
 from sea_msgs.msg import CurrentCommand, ForceStamped, JointDerivatives
 
 NODE_NAME = "sea_driver"
@@ -59,8 +59,9 @@ PARAMS = [
               low=0.1, high=60.0),
     ParamSpec("link_timeout_s", 0.5, "No state datagram for this long (steady clock) reports the link down",
               unit="s", low=0.01, high=60.0),
-    ParamSpec("rx_thread_priority", 0, "SCHED_FIFO priority of the receive thread (0: normal scheduling; "
-              "needs CAP_SYS_NICE, falls back with a warning)", low=0, high=99),
+    # 0 here (tests, ad-hoc runs on a shared machine); config/driver.yaml, which the stand uses, sets 40.
+    ParamSpec("realtime_priority", 0, f"SCHED_FIFO priority of all the node's threads (0: normal scheduling; "
+              f"the stand uses {DEFAULT_PRIORITY}; needs root or CAP_SYS_NICE, else a warning)", low=0, high=99),
 ]
 
 
@@ -85,7 +86,6 @@ class DriverNode(Node):
         source = p["stamp_source"]
         self._stamp_llc = source == "llc_time" or (source == "auto" and use_sim_time)
         self._llc_address = (p["llc_host"], p["llc_port"])
-        self._window_latency = LatencyStats()
         self._last_counters: dict[str, int] = {}
 
         self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -115,6 +115,8 @@ class DriverNode(Node):
         self._stop = threading.Event()
         self._rx_thread = threading.Thread(target=self._receive_loop, name="llc_rx", daemon=True)
         self._rx_thread.start()
+        # After every thread exists (DDS's, the receive thread): all of them, see sea_driver.realtime.
+        apply_realtime_priority(p["realtime_priority"], self.get_logger())
         self.get_logger().info(
             f"LLC at {p['llc_host']}:{p['llc_port']}, states on {p['local_host']}:{p['local_port']}, "
             f"stamps from {'the LLC clock' if self._stamp_llc else 'ROS time at arrival'}, "
@@ -123,13 +125,6 @@ class DriverNode(Node):
 
     # ---- receive path (own thread) -------------------------------------------------------------
     def _receive_loop(self) -> None:
-        priority = self._params["rx_thread_priority"]
-        if priority > 0:
-            try:
-                os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
-            except (PermissionError, OSError) as exc:
-                self.get_logger().warning(f"rx_thread_priority {priority}: SCHED_FIFO refused ({exc}); "
-                                          "running with normal scheduling")
         buffer = bytearray(_RECV_BUFFER)
         view = memoryview(buffer)
         while not self._stop.is_set():
@@ -143,8 +138,14 @@ class DriverNode(Node):
                 continue
             # A datagram that fills the buffer was truncated by the kernel: its length still tells it apart.
             result = self._core.on_state(bytes(view[:n]))
-            if result.tick is not None:
-                self._publish_tick(result.tick)
+            try:
+                if result.tick is not None:
+                    self._publish_tick(result.tick)
+            except Exception as exc:  # the receive path must outlive any one bad publish
+                if self._stop.is_set() or not self.context.ok():
+                    return  # shutting down: the publishers go away under this thread
+                self.get_logger().error(f"publishing tick {result.tick.seq} failed: {exc!r}",
+                                        throttle_duration_sec=5.0)
             if result.command is not None:
                 self._send(result.command)
 

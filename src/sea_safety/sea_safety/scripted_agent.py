@@ -19,6 +19,7 @@ from std_msgs.msg import Float64
 
 from sea_driver.node_params import ParameterError, ParamSpec, declare_parameters
 from sea_driver.qos import COMMAND_QOS, SENSOR_QOS
+from sea_driver.realtime import apply_realtime_priority
 from sea_msgs.msg import CurrentCommand, JointDerivatives
 
 NODE_NAME = "scripted_agent"
@@ -26,6 +27,8 @@ NODE_NAME = "scripted_agent"
 PARAMS = [
     ParamSpec("current_a", 0.0, "Current requested on every tick (may be anything, also beyond the limits)",
               unit="A", low=-1e308, high=1e308),
+    ParamSpec("realtime_priority", 0, "SCHED_FIFO priority of all the node's threads (0: normal scheduling)",
+              low=0, high=99),
     ParamSpec("sine_amplitude_a", 0.0, "Added sinusoid amplitude (0: constant current)", unit="A",
               low=0.0, high=10.0),
     ParamSpec("sine_frequency_hz", 0.1, "Frequency of the added sinusoid, in LLC time", unit="Hz",
@@ -47,6 +50,7 @@ class ScriptedAgent(Node):
         self.create_subscription(Float64, "/scripted_agent/current_a", self.on_setpoint, 10)
         self._msg = CurrentCommand(source=CurrentCommand.SOURCE_SCRIPT, motor_enable=True)
         self.get_logger().info(f"answering every tick with {self._current_a} A")
+        apply_realtime_priority(p["realtime_priority"], self.get_logger())
 
     def on_setpoint(self, msg: Float64) -> None:
         self._current_a = msg.data

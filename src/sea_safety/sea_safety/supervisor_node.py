@@ -25,6 +25,7 @@ from std_srvs.srv import Trigger
 
 from sea_driver.node_params import ParameterError, ParamSpec, declare_parameters
 from sea_driver.qos import COMMAND_QOS, SENSOR_QOS, STATUS_QOS
+from sea_driver.realtime import DEFAULT_PRIORITY, apply_realtime_priority
 from sea_msgs.msg import CurrentCommand, ForceStamped, JointDerivatives, SafetyStatus
 from sea_msgs.srv import Rearm
 from sea_safety.supervisor import (
@@ -66,6 +67,10 @@ PARAMS = [
               "than this (LLC time); keep it below the driver's cmd_timeout_s", unit="s",
               low=0.005, high=1.0),
     ParamSpec("shutoff_enabled", True, "Mechanism 6: /remote_shutoff latches SHUTOFF and disables the motor"),
+    # 0 here (tests, ad-hoc runs on a shared machine); config/safety.yaml, which the stand uses, sets 40.
+    ParamSpec("realtime_priority", 0, f"SCHED_FIFO priority of all the node's threads (0: normal "
+              f"scheduling; the stand uses {DEFAULT_PRIORITY}; needs root or CAP_SYS_NICE, else a warning)",
+              low=0, high=99),
     ParamSpec("check_period_s", 0.02, "Period of the staleness check (ROS clock)", unit="s",
               low=0.001, high=0.5),
     ParamSpec("status_period_s", 0.1, "Liveness period of /safety/status (ROS clock); it is also "
@@ -114,6 +119,7 @@ class SupervisorNode(Node):
             f"timeouts sensor {config.sensor_timeout_s} s / agent {config.agent_timeout_s} s"
         )
         self._publish_status(self._now_s())
+        apply_realtime_priority(p["realtime_priority"], self.get_logger())
 
     def _now_s(self) -> float:
         return self.get_clock().now().nanoseconds * 1e-9
