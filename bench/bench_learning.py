@@ -12,8 +12,8 @@ their frequency uniformly from [0.05, 0.35] Hz (the paper's formulation). Every 
 episodes the deterministic policy (the Gaussian's mean) runs the 0.1 Hz, 50 N sine on its own plant
 seed; at the end it runs the 0.1 Hz sine and the 50 N linear chirp 0.05 -> 0.35 Hz, and so does the
 paper's PID (Kp 0.02, Ki 0.002, Kd 0, 1 Hz error filter, +-0.75 A) through the same safety layer.
-Writes the learning curve to docs/img/learning_curve.png, the figures to --json and the final
-checkpoint to --run-dir.
+Writes the learning curve to docs/img/learning_curve.png and the figures to --json after every
+evaluation (a run stopped early still leaves its curve), and the final checkpoint to --run-dir.
 """
 
 from __future__ import annotations
@@ -74,7 +74,9 @@ def plot(path: Path, curve: dict, final: dict, traces: dict, chirp, bins: np.nda
     a.plot(ep, curve["mae_n"], color="0.8", lw=0.8, label="training episodes (stochastic policy)")
     a.plot(curve["eval_episode"], curve["eval_mae_n"], "o-", color="C0", label="PPO, deterministic, 0.1 Hz")
     a.axhline(final["pid"]["sine_0.1"]["mae_n"], color="C3", ls="--", label="PID (paper gains), 0.1 Hz")
-    a.set(xlabel="training episode", ylabel="MAE [N]", title="Tracking error of the 50 N, 0.1 Hz sine")
+    a.plot(curve["eval_episode"], curve["eval_chirp_mae_n"], "^-", color="C2", label="PPO, deterministic, chirp")
+    a.axhline(final["pid"]["chirp"]["mae_n"], color="C1", ls=":", label="PID, chirp")
+    a.set(xlabel="training episode", ylabel="MAE [N]", title="Tracking error: 50 N, 0.1 Hz sine and chirp")
     a.set_ylim(bottom=0)
     a.legend()
     a = ax[1, 0]
@@ -92,7 +94,7 @@ def plot(path: Path, curve: dict, final: dict, traces: dict, chirp, bins: np.nda
     a.set_ylim(bottom=0)
     a.legend()
     fig.suptitle(f"sea_agent PPO ({curve['preset']} preset) on the simulated SEA: {len(ep)} episodes of "
-                 f"{curve['episode_seconds']:g} s")
+                 f"{curve['episode_seconds']:g} s" + ("" if final["complete"] else " (run in progress)"))
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=110)
@@ -141,13 +143,45 @@ def main(argv: list[str] | None = None) -> int:
     curve: dict[str, list] = {"episode": [], "reward": [], "mae_n": [], "max_overshoot_pct": [], "kl": [],
                               "entropy": [], "lr": [], "update_time_s": [], "wall_time_s": [],
                               "frequency_hz": [], "eval_episode": [], "eval_mae_n": [],
-                              "eval_overshoot_pct": [], "preset": cfg.ppo.preset,
+                              "eval_overshoot_pct": [], "eval_chirp_mae_n": [], "preset": cfg.ppo.preset,
                               "episode_seconds": form.episode_seconds}
     untrained = trainer.evaluate(sine, seed=EVAL_SEED, episode_seconds=60.0)
+    untrained_chirp = trainer.evaluate(chirp, seed=EVAL_SEED, episode_seconds=60.0)
     curve["eval_episode"].append(0)
     curve["eval_mae_n"].append(untrained.metrics.mae_n)
     curve["eval_overshoot_pct"].append(untrained.metrics.max_overshoot_pct)
+    curve["eval_chirp_mae_n"].append(untrained_chirp.metrics.mae_n)
     print(f"untrained PPO (deterministic): 0.1 Hz MAE {untrained.metrics.mae_n:.1f} N", flush=True)
+    def report(done: int, train_s: float) -> dict:
+        """Evaluate the current policy, write the figures and the plot (after every eval point)."""
+        ppo_sine = trainer.evaluate(sine, seed=EVAL_SEED, episode_seconds=60.0)
+        ppo_chirp = trainer.evaluate(chirp, seed=EVAL_SEED, episode_seconds=60.0)
+        curve["eval_episode"].append(done)
+        curve["eval_mae_n"].append(ppo_sine.metrics.mae_n)
+        curve["eval_overshoot_pct"].append(ppo_sine.metrics.max_overshoot_pct)
+        curve["eval_chirp_mae_n"].append(ppo_chirp.metrics.mae_n)
+        final = {
+            "ppo": {"sine_0.1": summary(ppo_sine), "chirp": summary(ppo_chirp),
+                    "chirp_error_by_frequency_n": error_by_frequency(ppo_chirp, chirp, bins)},
+            "pid": {"sine_0.1": summary(pid_sine), "chirp": summary(pid_chirp),
+                    "chirp_error_by_frequency_n": error_by_frequency(pid_chirp, chirp, bins)},
+            "untrained_ppo": {"sine_0.1": summary(untrained)},
+            "frequency_bins_hz": bins.tolist(),
+            "episodes_done": done, "episodes": args.episodes, "complete": done == args.episodes,
+            "episode_seconds": form.episode_seconds, "preset": cfg.ppo.preset,
+            "asynchronous": not args.no_async, "training_wall_s": train_s,
+            "mean_update_time_s": (float(np.mean([u.update_time_s for u in trainer.updates]))
+                                   if trainer.updates else float("nan")),
+            "updates": len(trainer.updates),
+        }
+        print(f"after {done} episodes ({train_s / 60:.1f} min): 0.1 Hz MAE PPO {ppo_sine.metrics.mae_n:.1f} N "
+              f"vs PID {pid_sine.metrics.mae_n:.1f} N (untrained {untrained.metrics.mae_n:.1f} N); chirp MAE "
+              f"PPO {ppo_chirp.metrics.mae_n:.1f} N vs PID {pid_chirp.metrics.mae_n:.1f} N", flush=True)
+        plot(args.plot, curve, final, {"ppo": ppo_chirp, "pid": pid_chirp}, chirp, bins)
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps({"final": final, "curve": curve, "config": to_flat_dict(cfg)}, indent=1))
+        return final
+
     t_start = time.perf_counter()
     for i in range(1, args.episodes + 1):
         rec = trainer.train_episode()
@@ -164,38 +198,9 @@ def main(argv: list[str] | None = None) -> int:
               flush=True)
         if i % args.eval_every == 0 or i == args.episodes:
             if i == args.episodes:
-                trainer.finish()
-            ev = trainer.evaluate(sine, seed=EVAL_SEED, episode_seconds=60.0)
-            curve["eval_episode"].append(i)
-            curve["eval_mae_n"].append(ev.metrics.mae_n)
-            curve["eval_overshoot_pct"].append(ev.metrics.max_overshoot_pct)
-            print(f"  eval after {i} episodes: 0.1 Hz MAE {ev.metrics.mae_n:.1f} N, overshoot "
-                  f"{ev.metrics.max_overshoot_pct:.0f} %", flush=True)
-    train_s = time.perf_counter() - t_start
-    trainer.finish()
+                trainer.finish()  # the last episode's update too
+            report(i, time.perf_counter() - t_start)
 
-    # ---- final evaluation ----------------------------------------------------------------------
-    ppo_sine = trainer.evaluate(sine, seed=EVAL_SEED, episode_seconds=60.0)
-    ppo_chirp = trainer.evaluate(chirp, seed=EVAL_SEED, episode_seconds=60.0)
-    final = {
-        "ppo": {"sine_0.1": summary(ppo_sine), "chirp": summary(ppo_chirp),
-                "chirp_error_by_frequency_n": error_by_frequency(ppo_chirp, chirp, bins)},
-        "pid": {"sine_0.1": summary(pid_sine), "chirp": summary(pid_chirp),
-                "chirp_error_by_frequency_n": error_by_frequency(pid_chirp, chirp, bins)},
-        "untrained_ppo": {"sine_0.1": summary(untrained)},
-        "frequency_bins_hz": bins.tolist(),
-        "episodes": args.episodes, "episode_seconds": form.episode_seconds, "preset": cfg.ppo.preset,
-        "asynchronous": not args.no_async, "training_wall_s": train_s,
-        "mean_update_time_s": float(np.nanmean(curve["update_time_s"])) if trainer.updates else float("nan"),
-        "updates": len(trainer.updates),
-    }
-    print(f"after {args.episodes} episodes ({train_s / 60:.1f} min): 0.1 Hz MAE PPO {ppo_sine.metrics.mae_n:.1f} N "
-          f"vs PID {pid_sine.metrics.mae_n:.1f} N (untrained {untrained.metrics.mae_n:.1f} N); chirp MAE PPO "
-          f"{ppo_chirp.metrics.mae_n:.1f} N vs PID {pid_chirp.metrics.mae_n:.1f} N", flush=True)
-
-    plot(args.plot, curve, final, {"ppo": ppo_chirp, "pid": pid_chirp}, chirp, bins)
-    args.json.parent.mkdir(parents=True, exist_ok=True)
-    args.json.write_text(json.dumps({"final": final, "curve": curve, "config": to_flat_dict(cfg)}, indent=1))
     if trainer.async_learner is not None:
         state = trainer.async_learner.state_dict()
     else:

@@ -218,15 +218,20 @@ class InProcessTrainer:
         return out
 
     def evaluate(self, trajectory: Trajectory, seed: int = 12345, keep_trace: bool = True,
-                 episode_seconds: float | None = None) -> EpisodeRecord:
-        """Deterministic policy (the mean) on a fixed trajectory, no learning, own plant seed."""
+                 episode_seconds: float | None = None, deterministic: bool = True) -> EpisodeRecord:
+        """The current policy on a fixed trajectory, no learning, its own plant (and sampling) seed.
+
+        ``deterministic``: the Gaussian's mean (evaluation proper); else sampled as in training, from
+        a generator of its own so that the training run's samples are not disturbed.
+        """
         cfg = self.cfg
         if episode_seconds is not None:
             cfg = cfg.replace(formulation={"episode_seconds": episode_seconds})
         env_cfg = EnvConfig(batch_size=1, plant=self.core.plant_params, safety=self.core.safety_config,
                             command_latency_s=self.core.env_cfg.command_latency_s, seed=seed)
         core = SeaEnvCore(cfg, env_cfg, trajectory)
-        return run_episode(core, self.policy, None, deterministic=True, keep_trace=keep_trace)
+        policy = FastPolicy(self.cfg, self.policy.weights(), seed=seed)
+        return run_episode(core, policy, None, deterministic=deterministic, keep_trace=keep_trace)
 
     def close(self) -> None:
         if self.async_learner is not None:

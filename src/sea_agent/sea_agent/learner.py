@@ -24,7 +24,8 @@ API:
     - ``state_dict(timeout_s)`` (after the pending update) for checkpoints, ``close()``;
     - a learner that died (crash, OOM kill) raises ``LearnerDied`` with its exit code from
       ``poll``/``wait``/``submit``; an exception inside it comes back as ``LearnerError`` with its
-      traceback. Nothing blocks forever: every wait has a timeout.
+      traceback. Nothing blocks forever: every wait has a timeout, and an orphaned learner process
+      (its trainer SIGKILLed) exits by itself within a second.
 
 Data lag in async mode: the batch of episode k+1 was sampled by the weights of update k-1 while the
 learner already holds update k; PPO's ratio is against the stored behaviour log-probs, so this
@@ -58,6 +59,7 @@ from sea_agent.policy import PolicyWeights
 from sea_agent.schedule import LrSchedule
 
 STATE_FORMAT = 1
+_PARENT_CHECK_S = 1.0  # how often an idle learner process checks that its parent is alive
 _REQUIRED_KEYS = (OBS_KEY, ACTION_KEY, LOG_PROB_KEY, LOC_KEY, SCALE_KEY, "overridden", "policy_version",
                   ("next", OBS_KEY), ("next", "reward"), ("next", "done"), ("next", "terminated"))
 
@@ -297,8 +299,11 @@ def _unpack(data: bytes) -> Any:
 
 
 def _learner_main(cfg: AgentConfig, state: bytes | None, weights_only: bool, requests: mp.Queue,
-                  replies: mp.Queue) -> None:
-    """Learner process: one thread of torch, lower priority than the 100 Hz graph."""
+                  replies: mp.Queue, parent_pid: int) -> None:
+    """Learner process: one thread of torch, lower priority than the 100 Hz graph.
+
+    It exits by itself when its parent is gone (a SIGKILLed trainer must not leave it behind).
+    """
     # Ctrl-C goes to the whole process group: the parent decides when we stop (after the final
     # checkpoint has fetched our state), so the learner must not die of the same SIGINT.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
@@ -314,7 +319,13 @@ def _learner_main(cfg: AgentConfig, state: bytes | None, weights_only: bool, req
         replies.put(("error", 0, traceback.format_exc()))
         return
     while True:
-        msg = requests.get()
+        try:
+            msg = requests.get(timeout=_PARENT_CHECK_S)
+        except queue.Empty:
+            if os.getppid() != parent_pid:  # orphaned: the trainer died without closing us
+                replies.cancel_join_thread()  # nobody reads the pipe any more: do not wait on it
+                return
+            continue
         kind, seq = msg[0], msg[1]
         try:
             if kind == "stop":
@@ -351,7 +362,7 @@ class AsyncLearner:
         self._proc = ctx.Process(
             target=_learner_main,
             args=(cfg, _pack(state) if state is not None else None, weights_only, self._requests,
-                  self._replies),
+                  self._replies, os.getpid()),
             name="sea-learner", daemon=True)
         self._proc.start()
         self._seq = 0

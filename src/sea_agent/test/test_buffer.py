@@ -3,6 +3,8 @@
 import numpy as np
 import pytest
 import torch
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from sea_agent import buffer as limits
 from sea_agent.buffer import BufferError, EpisodeBuffer, concat_episodes, is_overridden, learn_mask
@@ -124,3 +126,27 @@ def test_concat_episodes():
     assert batch.batch_size == (7,) and batch["next", "done"][:, 0].tolist() == [0, 0, 1, 0, 0, 0, 1]
     with pytest.raises(BufferError):
         concat_episodes([eps[0][:2]])
+
+
+@settings(max_examples=200, deadline=None)
+@given(limit=st.integers(0, 8), requested=st.floats(-0.75, 0.75),
+       applied=st.one_of(st.none(), st.floats(-1.5, 1.5)))
+def test_override_classification_property(limit, requested, applied):
+    """Overridden exactly when a safety mechanism acted or the applied current is not the request."""
+    expected = limit in limits.OVERRIDE_LIMITS or (applied is not None and abs(applied - requested) > 1e-6)
+    assert is_overridden(limit, requested, applied) is expected
+    assert limit not in (limits.LIMIT_NONE, limits.LIMIT_SATURATION) or is_overridden(limit, requested, requested) \
+        is False
+
+
+@settings(max_examples=30, deadline=None)
+@given(st.lists(st.tuples(st.integers(0, 8), st.floats(-1.5, 1.5)), min_size=2, max_size=40))
+def test_mask_never_lets_an_overridden_step_into_the_policy_loss(steps):
+    buf = EpisodeBuffer(8)
+    for i, (limit, applied) in enumerate(steps):
+        buf.add([0.0, 0.0, 0.0, float(i), 0.0], out(0.2), -0.001, [0.0, 0.0, 0.0, float(i + 1), 0.0], applied, limit)
+    buf.finish(terminated=False, truncated=True)
+    td = buf.to_tensordict()
+    mask = learn_mask(td, "mask")
+    for i, (limit, applied) in enumerate(steps):
+        assert bool(mask[i]) is not is_overridden(limit, 0.15, applied)

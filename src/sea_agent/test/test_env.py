@@ -5,6 +5,8 @@ import dataclasses
 import numpy as np
 import pytest
 import torch
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from torchrl.envs.utils import check_env_specs
 
 from sea_agent.buffer import LIMIT_BOUNDARY, LIMIT_DISARMED, LIMIT_ESTOP, LIMIT_NONE
@@ -167,3 +169,28 @@ def test_command_latency_delays_the_effect():
         a, b = fast.step(np.array([1.0])), slow.step(np.array([1.0]))
     assert a.applied_current_a[0] == b.applied_current_a[0]
     assert not np.array_equal(a.obs, b.obs)
+
+
+@settings(max_examples=10, deadline=None)
+@given(st.lists(st.floats(-1e6, 1e6), min_size=50, max_size=200), st.integers(0, 2**16))
+def test_what_reaches_the_plant_stays_within_the_safety_limits(actions, seed):
+    """Whatever the policy samples: |applied| <= 0.75 A when armed, the restoring current of sign -q
+    at the boundary, zero when latched, and never above the 1.5 A clamp."""
+    c = core(seed=seed)
+    c.reset()
+    q_before = c.obs[0, 0]
+    for u in actions:
+        s = c.step(np.array([u]))
+        applied, limit = s.applied_current_a[0], int(s.limit[0])
+        assert abs(applied) <= 1.5
+        if limit in (LIMIT_NONE, 1):
+            assert abs(applied) <= 0.75 + 1e-12
+            assert applied == pytest.approx(np.clip(u, -1, 1) * 0.75)
+        elif limit == LIMIT_BOUNDARY:
+            assert applied == pytest.approx(-0.2 * np.sign(q_before))
+        else:
+            assert applied == 0.0
+        q_before = s.obs[0, 0]
+        if s.terminated[0] or s.truncated[0]:
+            c.reset()
+            q_before = c.obs[0, 0]

@@ -201,3 +201,41 @@ def test_a_killed_learner_is_reported_not_waited_for():
             learner.state_dict(timeout_s=5)
     finally:
         learner.close()
+
+
+ORPHAN_SCRIPT = """
+import sys, time
+from sea_agent.config import AgentConfig
+from sea_agent.learner import AsyncLearner
+
+if __name__ == "__main__":
+    learner = AsyncLearner(AgentConfig().replace(ppo={"hidden_units": 16}))
+    print(learner.pid, flush=True)
+    time.sleep(600)
+"""
+
+
+def test_the_learner_process_does_not_outlive_a_killed_trainer(tmp_path):
+    import subprocess
+    import sys
+
+    script = tmp_path / "trainer_stand_in.py"
+    script.write_text(ORPHAN_SCRIPT)
+    proc = subprocess.Popen([sys.executable, str(script)], stdout=subprocess.PIPE, text=True)
+    try:
+        child = int(proc.stdout.readline())
+        os.kill(proc.pid, signal.SIGKILL)  # no close(), no atexit: the learner is orphaned
+        proc.wait(timeout=30)
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline:
+            try:
+                os.kill(child, 0)
+            except ProcessLookupError:
+                break
+            time.sleep(0.2)
+        else:
+            os.kill(child, signal.SIGKILL)
+            pytest.fail("the orphaned learner process was still running 60 s after its trainer died")
+    finally:
+        if proc.poll() is None:
+            proc.kill()
