@@ -4,9 +4,12 @@ Usage (from the repository root, after ``source install/setup.bash``)::
 
     python bench/bench_policy.py                      # all three parts, paper preset, 60 s episodes
     python bench/bench_policy.py --memory-updates 10 100 --json bench/results/policy.json
+    python bench/bench_policy.py --skip inference updates --memory-episode-seconds 10   # growth only
 
 1. Per-step compute of ``FastPolicy.act`` (the bare network on a (1, 5) tensor, one torch thread,
    as the trainer runs it) against TorchRL's ``ProbabilisticActor`` TensorDict path. Goal: p99 < 1 ms.
+   Wall time (what the loop waits, including time the OS gave the core to other processes) and the
+   calling thread's CPU time (the compute itself) are both reported.
 2. Update time of one complete episode (6,000 steps, 30 epochs x minibatch 128 = 1,410 Adam steps)
    in-process on one thread, and through the ``AsyncLearner`` process (submit -> result).
 3. Resident memory (VmRSS) of the learner process after 10 and 100 updates (no growth expected).
@@ -21,6 +24,7 @@ import os
 import statistics
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -51,23 +55,29 @@ def bench_inference(cfg: AgentConfig, n: int) -> dict[str, dict[str, float]]:
     rng = np.random.default_rng(0)
     obs = [(rng.normal(size=5) * SCALES).tolist() for _ in range(n)]
     out: dict[str, dict[str, float]] = {}
-    for name, det in (("fast_sample", False), ("fast_deterministic", True)):
-        for o in obs[:200]:  # warm-up
-            policy.act(o, deterministic=det)
-        times = []
-        for o in obs:
-            t0 = time.perf_counter()
-            policy.act(o, deterministic=det)
-            times.append(time.perf_counter() - t0)
-        out[name] = percentiles_us(times)
-    times = []
-    with torch.no_grad():
-        for o in obs[: max(n // 10, 200)]:
-            t0 = time.perf_counter()
+
+    def timed(name: str, call: Callable[[list[float]], object], inputs: list[list[float]]) -> None:
+        wall, cpu = [], []
+        for o in inputs[:200]:  # warm-up
+            call(o)
+        for o in inputs:
+            t0, c0 = time.perf_counter(), time.thread_time()
+            call(o)
+            c1, t1 = time.thread_time(), time.perf_counter()
+            wall.append(t1 - t0)
+            cpu.append(c1 - c0)
+        out[name] = percentiles_us(wall)
+        out[name + "_thread_cpu"] = percentiles_us(cpu)
+
+    timed("fast_sample", lambda o: policy.act(o), obs)
+    timed("fast_deterministic", lambda o: policy.act(o, deterministic=True), obs)
+
+    def tensordict_path(o: list[float]) -> None:
+        with torch.no_grad():
             td = ac.actor(TensorDict({"observation": torch.tensor([o], dtype=torch.float32)}, [1]))
             td["action"].item()
-            times.append(time.perf_counter() - t0)
-    out["torchrl_tensordict_actor"] = percentiles_us(times)
+
+    timed("torchrl_tensordict_actor", tensordict_path, obs[: max(n // 10, 400)])
     return out
 
 
@@ -121,6 +131,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--memory-updates", type=int, nargs="+", default=[10, 100],
                         help="report learner RSS after these numbers of updates")
     parser.add_argument("--skip", choices=("inference", "updates", "memory"), nargs="*", default=[])
+    parser.add_argument("--memory-episode-seconds", type=float, default=None,
+                        help="episode length for the memory part (default: the config's, 60 s)")
     parser.add_argument("--json", type=Path, default=None, help="also write the figures here")
     args = parser.parse_args(argv)
 
@@ -133,10 +145,10 @@ def main(argv: list[str] | None = None) -> int:
         inf = bench_inference(cfg, args.steps)
         results["inference"] = inf
         for name, r in inf.items():
-            print(f"{name:26s} p50 {r['p50_us']:7.1f} us  p99 {r['p99_us']:7.1f} us  max {r['max_us']:8.1f} us "
+            print(f"{name:36s} p50 {r['p50_us']:7.1f} us  p99 {r['p99_us']:7.1f} us  max {r['max_us']:8.1f} us "
                   f"(n={r['n']})", flush=True)
     batches = None
-    if "updates" not in args.skip or "memory" not in args.skip:
+    if "updates" not in args.skip or ("memory" not in args.skip and args.memory_episode_seconds is None):
         t0 = time.perf_counter()
         batches = [episode_batch(cfg, seed) for seed in range(2)]
         print(f"collected 2 episodes of {batches[0].numel()} steps in {time.perf_counter() - t0:.1f} s", flush=True)
@@ -146,7 +158,12 @@ def main(argv: list[str] | None = None) -> int:
         print(f"update of one episode in-process: mean {up['in_process_mean_s']:.2f} s, min "
               f"{up['in_process_min_s']:.2f} s ({up['grad_steps']} Adam steps)", flush=True)
     if "memory" not in args.skip:
-        mem = bench_async(cfg, batches, sorted(args.memory_updates))
+        mem_cfg, mem_batches = cfg, batches
+        if args.memory_episode_seconds is not None:
+            mem_cfg = cfg.replace(formulation={"episode_seconds": args.memory_episode_seconds})
+            mem_batches = [episode_batch(mem_cfg, seed) for seed in range(2)]
+        results["memory_episode_steps"] = mem_batches[0].numel()
+        mem = bench_async(mem_cfg, mem_batches, sorted(args.memory_updates))
         results["learner_process"] = mem
         print(f"learner process: update {mem['async_update_mean_s']:.2f} s mean; RSS start "
               f"{mem['rss_mb_at_start']:.1f} MB, " + ", ".join(

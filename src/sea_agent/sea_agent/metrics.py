@@ -12,7 +12,8 @@ API:
 - ``PruningMonitor(prune_cfg)``: the paper's heuristic (Sec. IV-A): within the first
   ``window_minutes`` of training, ``kl_max_spikes`` updates with KL > ``kl_threshold``, or an entropy
   that rises steadily, predict a run that will not converge. ``observe(training_minutes, kl,
-  entropy) -> PruneVerdict``; ``state_dict``/``load_state_dict`` for checkpoints.
+  entropy) -> PruneVerdict`` (the verdict whatever ``prune.enabled`` says: the caller stops the run
+  only when it is enabled); ``state_dict``/``load_state_dict`` for checkpoints.
 
 "Entropy rises steadily" is made precise here: its 5-update moving average went up at each of the
 last ``entropy_rise_episodes`` updates.
@@ -106,10 +107,16 @@ def progress_line(episode: int, metrics: EpisodeMetrics, update: Any | None = No
 
 @dataclass(frozen=True)
 class PruneVerdict:
-    """Whether to stop the run, and why."""
+    """Whether the heuristic says the run will not converge, and why.
+
+    ``prune`` is the heuristic's verdict whatever ``prune.enabled`` says; the caller stops the run
+    only when ``prune.enabled`` is true (else it warns). ``first`` is True on the one update where
+    the verdict first became True (warn once).
+    """
 
     prune: bool
     reason: str = ""
+    first: bool = False
 
 
 class PruningMonitor:
@@ -119,13 +126,14 @@ class PruningMonitor:
         self.cfg = cfg
         self.kl_spikes = 0
         self.rises = 0
+        self.tripped = False
         self._recent: deque[float] = deque(maxlen=_MA_WINDOW)
         self._last_ma: float | None = None
 
     def observe(self, training_minutes: float, kl: float, entropy: float) -> PruneVerdict:
         """Feed one update's KL and entropy at ``training_minutes`` of training so far."""
         if training_minutes > self.cfg.window_minutes:
-            return PruneVerdict(False)
+            return PruneVerdict(False)  # judged in the first minutes only; later spikes are the paper's plateau
         if math.isfinite(kl) and kl > self.cfg.kl_threshold:
             self.kl_spikes += 1
         if math.isfinite(entropy):
@@ -135,22 +143,26 @@ class PruningMonitor:
                 if self._last_ma is not None:
                     self.rises = self.rises + 1 if ma > self._last_ma else 0
                 self._last_ma = ma
-        if not self.cfg.enabled:
-            return PruneVerdict(False)
+        reason = ""
         if self.kl_spikes >= self.cfg.kl_max_spikes:
-            return PruneVerdict(True, f"KL above {self.cfg.kl_threshold} in {self.kl_spikes} updates within "
-                                      f"the first {self.cfg.window_minutes:g} min")
-        if self.rises >= self.cfg.entropy_rise_episodes:
-            return PruneVerdict(True, f"entropy rose for {self.rises} updates in a row within the first "
-                                      f"{self.cfg.window_minutes:g} min")
-        return PruneVerdict(False)
+            reason = (f"KL above {self.cfg.kl_threshold} in {self.kl_spikes} updates within the first "
+                      f"{self.cfg.window_minutes:g} min")
+        elif self.rises >= self.cfg.entropy_rise_episodes:
+            reason = (f"entropy rose for {self.rises} updates in a row within the first "
+                      f"{self.cfg.window_minutes:g} min")
+        if not reason:
+            return PruneVerdict(False)
+        first = not self.tripped
+        self.tripped = True
+        return PruneVerdict(True, reason, first)
 
     def state_dict(self) -> dict[str, Any]:
         return {"kl_spikes": self.kl_spikes, "rises": self.rises, "recent": list(self._recent),
-                "last_ma": self._last_ma}
+                "last_ma": self._last_ma, "tripped": self.tripped}
 
     def load_state_dict(self, state: Mapping[str, Any]) -> None:
         self.kl_spikes = int(state["kl_spikes"])
         self.rises = int(state["rises"])
         self._recent = deque(state["recent"], maxlen=_MA_WINDOW)
         self._last_ma = state["last_ma"]
+        self.tripped = bool(state.get("tripped", False))

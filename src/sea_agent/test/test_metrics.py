@@ -63,9 +63,13 @@ def test_steadily_rising_entropy_prunes_and_a_dip_resets():
     assert not any(mon2.observe(i, 0.0, h).prune for i, h in enumerate(values))
 
 
-def test_disabled_monitor_counts_but_never_prunes_and_state_round_trips():
-    mon = PruningMonitor(PruneConfig(enabled=False, kl_max_spikes=1))
+def test_verdict_is_given_whatever_enabled_says_first_only_once_and_state_round_trips():
+    mon = PruningMonitor(PruneConfig(enabled=False, kl_max_spikes=2))
     assert not mon.observe(1, 0.5, 1.0).prune and mon.kl_spikes == 1
     other = PruningMonitor(PruneConfig(enabled=True, kl_max_spikes=2))
     other.load_state_dict(mon.state_dict())
-    assert other.observe(2, 0.5, 1.0).prune
+    v = other.observe(2, 0.5, 1.0)
+    assert v.prune and v.first
+    again = other.observe(3, 0.001, 1.0)
+    assert again.prune and not again.first
+    assert mon.observe(2, 0.5, 1.0).prune, "disabled: the caller warns instead of stopping"
