@@ -210,7 +210,10 @@ from sea_agent.learner import AsyncLearner
 
 if __name__ == "__main__":
     learner = AsyncLearner(AgentConfig().replace(ppo={"hidden_units": 16}))
-    print(learner.pid, flush=True)
+    with open(sys.argv[1] + ".tmp", "w") as f:
+        f.write(str(learner.pid))
+    import os
+    os.replace(sys.argv[1] + ".tmp", sys.argv[1])
     time.sleep(600)
 """
 
@@ -221,9 +224,17 @@ def test_the_learner_process_does_not_outlive_a_killed_trainer(tmp_path):
 
     script = tmp_path / "trainer_stand_in.py"
     script.write_text(ORPHAN_SCRIPT)
-    proc = subprocess.Popen([sys.executable, str(script)], stdout=subprocess.PIPE, text=True)
+    pid_file = tmp_path / "learner.pid"
+    # No pipes: the orphaned learner would inherit them; the pid comes through a file, with a deadline.
+    proc = subprocess.Popen([sys.executable, str(script), str(pid_file)], stdin=subprocess.DEVNULL,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
-        child = int(proc.stdout.readline())
+        deadline = time.monotonic() + 180
+        while not pid_file.exists():
+            if proc.poll() is not None or time.monotonic() > deadline:
+                pytest.fail(f"the trainer stand-in did not start its learner (exit {proc.poll()})")
+            time.sleep(0.1)
+        child = int(pid_file.read_text())
         os.kill(proc.pid, signal.SIGKILL)  # no close(), no atexit: the learner is orphaned
         proc.wait(timeout=30)
         deadline = time.monotonic() + 60
