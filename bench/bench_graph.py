@@ -64,8 +64,14 @@ SPIN_LOAD = "while True:\n    pass\n"
 
 # ---- the wire: a timestamping UDP proxy between sea_sim and the driver -----------------------------
 def proxy_main(listen_states: int, listen_commands: int, driver_port: int, sim_port: int,
-               stop: mp.synchronize.Event, out_path: str) -> None:
-    """Forward sim -> driver and driver -> sim, recording (t, seq, q, current, flags) of each datagram."""
+               stop: mp.synchronize.Event, out_path: str, fifo: int) -> None:
+    """Forward sim -> driver and driver -> sim, recording (t, seq, q, current, flags) of each datagram.
+
+    It stands for the wire, so it runs at the graph's priority: a proxy that stalls would deliver
+    datagrams in bursts (or drop them from a full socket buffer) and distort what is measured.
+    """
+    if fifo:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(fifo))
     from_sim = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     from_sim.bind(("127.0.0.1", listen_states))
     from_driver = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -299,7 +305,7 @@ class Bench:
         self.wire_path = str(log_dir / "wire.pkl")
         self.proxy = mp.Process(target=proxy_main, args=(
             self.ports["proxy_states"], self.ports["proxy_commands"], self.ports["driver"], self.ports["sim"],
-            self.proxy_stop, self.wire_path), daemon=True)
+            self.proxy_stop, self.wire_path, max(args.realtime_priority, args.sim_fifo)), daemon=True)
         self.loads: list[subprocess.Popen] = []
 
     def start_loads(self) -> None:
@@ -491,12 +497,20 @@ def main() -> int:
     ap.add_argument("--realtime-priority", type=int, default=40,
                     help="realtime_priority of sea_driver, sea_safety and the agent (SCHED_FIFO, all threads; 0 off)")
     ap.add_argument("--sim-fifo", type=int, default=0, help="SCHED_FIFO priority of sea_sim's process (0: off)")
-    ap.add_argument("--shutoff-trials", type=int, default=20)
-    ap.add_argument("--estop-trials", type=int, default=5)
-    ap.add_argument("--lockstep-s", type=float, default=20.0, help="length of the lockstep phase [s] (0: skip)")
+    ap.add_argument("--shutoff-trials", type=int, help="remote shutoffs in phase 1 (default: one per 15 s, 3..20)")
+    ap.add_argument("--estop-trials", type=int, help="e-stops in phases 2 and 3 each (default: 5, 2 if short)")
+    ap.add_argument("--lockstep-s", type=float,
+                    help="length of the lockstep phase [s] (0: skip; default 20, 10 if short)")
     ap.add_argument("--sim-loss", type=float, default=0.0, help="sea_sim's simulated packet loss (default off)")
     ap.add_argument("--json", type=Path, help="write the results here")
     args = ap.parse_args()
+    short = args.duration < 120  # a smoke run: fewer trials, so that `make bench` stays quick
+    if args.shutoff_trials is None:
+        args.shutoff_trials = int(min(20, max(3, args.duration // 15)))
+    if args.estop_trials is None:
+        args.estop_trials = 2 if short else 5
+    if args.lockstep_s is None:
+        args.lockstep_s = 10.0 if short else 20.0
 
     log_dir = Path(tempfile.mkdtemp(prefix="bench_graph_"))
     os.environ.setdefault("ROS_DOMAIN_ID", str(50 + os.getpid() % 50))

@@ -74,7 +74,7 @@ class Stand:
     """The four processes and a probe node that watches the plant, the supervisor and its commands."""
 
     def __init__(self, launch: Callable, spawn: Callable, node, wait_for: Callable, *,
-                 agent_a: float, safety: dict | None = None) -> None:
+                 agent_a: float, safety: dict | None = None, agent: dict | None = None) -> None:
         from sea_msgs.msg import CurrentCommand, PlantTruth, SafetyStatus
 
         self._launch, self._spawn, self.node, self._wait_for = launch, spawn, node, wait_for
@@ -96,15 +96,16 @@ class Stand:
         self.start_safety()
         # The agent last, once the probe sees the plant and the supervisor: it watches all it does.
         self.wait(lambda: self.truth and self.status, "ground truth and /safety/status at the probe")
-        self.start_agent(agent_a)
+        self.start_agent(agent_a, **(agent or {}))
 
     # ---- processes ------------------------------------------------------------------------------
     def start_safety(self) -> None:
         self.procs["safety"] = self._launch("sea_safety", "supervisor", params=self.safety_params)
 
-    def start_agent(self, current_a: float) -> None:
+    def start_agent(self, current_a: float, **params: float) -> None:
+        extra = [arg for key, value in params.items() for arg in ("-p", f"{key}:={value}")]
         self.procs["agent"] = self._spawn("agent", "-m", "sea_safety.scripted_agent", "--ros-args",
-                                          "-p", "use_sim_time:=true", "-p", f"current_a:={current_a}")
+                                          "-p", "use_sim_time:=true", "-p", f"current_a:={current_a}", *extra)
 
     def kill(self, name: str) -> float:
         """SIGKILL one process; returns the newest simulated time seen at that moment."""
@@ -236,23 +237,26 @@ def test_sensor_topics_command_path_remote_shutoff_and_rearm(launch, spawn, ros_
 def test_learning_boundary_crossing_gives_the_restoring_current(launch, spawn, ros_node, wait_for) -> None:
     from sea_msgs.msg import CurrentCommand
 
-    # 0.3 A pushes the pendulum past 0.25 rad (it would settle near 0.27 rad).
-    stand = Stand(launch, spawn, ros_node, wait_for, agent_a=0.3)
-    stand.state("BOUNDARY")
-    entered_s = stand.sim_time_s()
-    # The plant gets the restoring current, of the sign of -q, while q is beyond the hysteresis band.
-    restoring = stand.plant(lambda m: m.commanded_current_a == -0.2 and m.q_measured_rad > 0.2
-                            and abs(m.motor_current_a + 0.2) < 0.02, "-0.2 A restoring current")
-    assert stamp_s(restoring) >= entered_s - 0.05
-    # ... until the pendulum is back inside: the agent's 0.3 A again.
+    # The worst agent for the boundary: +-0.75 A along the motion, pumping energy into every swing.
+    stand = Stand(launch, spawn, ros_node, wait_for, agent_a=0.0, agent={"pump_a": 0.75})
+
+    def restoring_on(side: float):
+        # The plant gets the restoring current, of the sign of -q, while q is beyond the boundary band.
+        return lambda m: (m.commanded_current_a == -side * 0.2 and side * m.q_measured_rad > 0.2
+                          and abs(m.motor_current_a + side * 0.2) < 0.02)
+
+    stand.plant(restoring_on(+1.0), "-0.2 A restoring current beyond +0.25 rad")
+    stand.plant(restoring_on(-1.0), "+0.2 A restoring current beyond -0.25 rad")
+    # ... and the agent back in control inside the band, on both sides, several times over.
+    stand.wait(lambda: stand.status and stand.status[-1].boundary_count >= 4, "four boundary excursions")
     back = stand.state("ARMED")
-    assert back.boundary_count >= 1
-    stand.plant(lambda m: m.commanded_current_a == 0.3 and abs(m.q_measured_rad) < 0.2, "back inside")
+    assert back.estop_count == 0
     boundary_cmds = [c for c in stand.commands if c.limit == CurrentCommand.LIMIT_BOUNDARY]
-    assert boundary_cmds and all(c.current_a == -0.2 for c in boundary_cmds)
-    # No chatter and no e-stop: one boundary entry per excursion, and never beyond 0.35 rad.
+    assert {c.current_a for c in boundary_cmds} == {-0.2, 0.2}
+    assert all(abs(c.requested_a) in (0.0, 0.75) for c in boundary_cmds)  # overridden, not added
+    # The boundary holds: the pumping never reaches the e-stop limit, in either layer.
     assert not any(m.estop_latched for m in stand.truth)
-    assert max(m.q_true_rad for m in stand.truth) < 0.35
+    assert max(abs(m.q_measured_rad) for m in stand.truth) < 0.35
     assert all(s.estop_count == 0 for s in stand.status)
 
 

@@ -29,6 +29,8 @@ PARAMS = [
               unit="A", low=-1e308, high=1e308),
     ParamSpec("realtime_priority", 0, "SCHED_FIFO priority of all the node's threads (0: normal scheduling)",
               low=0, high=99),
+    ParamSpec("pump_a", 0.0, "Adds +-pump_a with the sign of q_dot: pushes along the motion, pumping energy "
+              "into the swing (the worst case for the learning boundary; 0: off)", unit="A", low=0.0, high=10.0),
     ParamSpec("sine_amplitude_a", 0.0, "Added sinusoid amplitude (0: constant current)", unit="A",
               low=0.0, high=10.0),
     ParamSpec("sine_frequency_hz", 0.1, "Frequency of the added sinusoid, in LLC time", unit="Hz",
@@ -37,7 +39,7 @@ PARAMS = [
 
 
 class ScriptedAgent(Node):
-    """Answers each tick with ``current_a + sine_amplitude_a * sin(2 pi f t)``."""
+    """Answers each tick with ``current_a + sine_amplitude_a * sin(2 pi f t) + pump_a * sign(q_dot)``."""
 
     def __init__(self) -> None:
         super().__init__(NODE_NAME)
@@ -45,6 +47,7 @@ class ScriptedAgent(Node):
         self._current_a = float(p["current_a"])
         self._amplitude_a = float(p["sine_amplitude_a"])
         self._frequency_hz = float(p["sine_frequency_hz"])
+        self._pump_a = float(p["pump_a"])
         self._pub = self.create_publisher(CurrentCommand, "/agent/current_cmd", COMMAND_QOS)
         self.create_subscription(JointDerivatives, "/sea/joint_derivatives", self.on_tick, SENSOR_QOS)
         self.create_subscription(Float64, "/scripted_agent/current_a", self.on_setpoint, 10)
@@ -61,6 +64,8 @@ class ScriptedAgent(Node):
         current = self._current_a
         if self._amplitude_a:
             current += self._amplitude_a * math.sin(2.0 * math.pi * self._frequency_hz * t_s)
+        if self._pump_a:
+            current += math.copysign(self._pump_a, msg.q_dot_rad_s)
         out = self._msg
         out.header.stamp = msg.header.stamp
         out.llc_seq = msg.llc_seq
