@@ -75,7 +75,7 @@ class Stand:
 
     def __init__(self, launch: Callable, spawn: Callable, node, wait_for: Callable, *,
                  agent_a: float, safety: dict | None = None, agent: dict | None = None) -> None:
-        from sea_msgs.msg import CurrentCommand, PlantTruth, SafetyStatus
+        from sea_msgs.msg import CurrentCommand, ForceStamped, PlantTruth, SafetyStatus
 
         self._launch, self._spawn, self.node, self._wait_for = launch, spawn, node, wait_for
         self.safety_params = {"use_sim_time": True, **(safety or {})}
@@ -85,6 +85,9 @@ class Stand:
         node.create_subscription(PlantTruth, "/sea_sim/ground_truth", self.truth.append, probe_qos())
         node.create_subscription(SafetyStatus, "/safety/status", self.status.append, probe_qos(latched=True))
         node.create_subscription(CurrentCommand, "/current_cmd", self.commands.append, probe_qos())
+        self.tick_stamp_s: dict[int, float] = {}  # llc_seq -> stamp of that tick (the LLC's clock)
+        node.create_subscription(ForceStamped, "/sea/force",
+                                 lambda m: self.tick_stamp_s.__setitem__(m.llc_seq, stamp_s(m)), probe_qos())
         llc_port, driver_port = free_port(), free_port()
         self.procs: dict[str, object] = {}
         self.procs["sim"] = launch("sea_sim", "sim", params={
@@ -154,6 +157,26 @@ class Stand:
     def first_plant(self, predicate: Callable, after_s: float):
         """The earliest ground-truth sample after after_s that satisfies predicate (already received)."""
         return next(m for m in self.truth if stamp_s(m) > after_s and predicate(m))
+
+    def zero_after_last_command(self, carried: Callable, zero: Callable, what: str,
+                                complete: Callable = lambda commands: True) -> float:
+        """Stand time from the tick of the newest /current_cmd that satisfies ``carried`` to the first
+        plant sample after it that satisfies ``zero``.
+
+        Exact whatever the probe's lag: a command's llc_seq names its tick, and the tick's stamp is the
+        LLC's clock (the probe's own view of "now" may trail a fast lockstep graph). ``complete`` says
+        when the probe has all the commands that matter (one writer delivers in order).
+        """
+        def find() -> float | None:
+            if not complete(self.commands):
+                return None
+            seqs = [c.llc_seq for c in self.commands if carried(c)]
+            t_last = self.tick_stamp_s.get(max(seqs)) if seqs else None
+            if t_last is None:
+                return None
+            sample = next((m for m in self.truth if stamp_s(m) > t_last and zero(m)), None)
+            return None if sample is None else stamp_s(sample) - t_last + 1e-9
+        return float(self.wait(find, what)) - 1e-9
 
     def state(self, name: str):
         return self.wait(lambda: self.status[-1] if self.status and self.status[-1].state_name == name
@@ -289,34 +312,44 @@ def test_driving_past_the_estop_limit_trips_both_layers(launch, spawn, ros_node,
                 after_s=stand.sim_time_s())
 
 
-def test_sigkill_of_agent_supervisor_and_driver_each_leaves_the_motor_at_zero(launch, spawn, ros_node,
-                                                                              wait_for) -> None:
+# One process killed per graph: after a SIGKILL, Fast DDS's shared-memory transport keeps the dead
+# participant's readers until their lease expires (eProsima/Fast-DDS#5469, #2811), which can stall a
+# restarted node's traffic for a while; recovery from that is DDS's business, not what is tested here.
+# Each test measures from the tick of the last command that still carried the current to the first
+# plant sample with the motor at zero, both on the LLC's clock.
+def test_sigkill_of_the_agent_leaves_the_motor_at_zero(launch, spawn, ros_node, wait_for) -> None:
+    from sea_msgs.msg import CurrentCommand
+
     stand = Stand(launch, spawn, ros_node, wait_for, agent_a=0.1)
     stand.plant(applying(0.1), "0.1 A applied")
+    stand.kill("agent")
+    # The supervisor answers with zero once three ticks went unanswered.
+    span_s = stand.zero_after_last_command(
+        lambda c: c.limit == CurrentCommand.LIMIT_NONE and c.current_a == 0.1,
+        lambda m: motor_at_zero(m) and m.commanded_current_a == 0.0, "zero after the agent died",
+        complete=lambda cmds: any(c.limit == CurrentCommand.LIMIT_STALE for c in cmds))
+    assert span_s <= 0.06, f"{span_s:.3f} s at 0.1 A without an agent (3 unanswered ticks + 1 allowed)"
+    status = stand.state("STALE")
+    assert "agent" in status.reason and status.mechanism == CurrentCommand.LIMIT_STALE
 
-    # 1. The agent dies: the supervisor answers with zero once three ticks went unanswered.
-    killed_s = stand.kill("agent")
-    stand.plant(lambda m: motor_at_zero(m) and m.commanded_current_a == 0.0, "zero after the agent died",
-                after_s=killed_s)
-    zero = stand.first_plant(motor_at_zero, killed_s)
-    assert stamp_s(zero) - killed_s <= 0.1, "more than 100 ms of stand time at 0.1 A without an agent"
-    assert stand.state("STALE").mechanism == 5
-    stand.start_agent(0.1)
-    stand.state("ARMED")
-    stand.plant(applying(0.1), "0.1 A with a new agent", after_s=stand.sim_time_s())
 
-    # 2. The supervisor dies: the driver's watchdog sends zero with the motor disabled.
-    killed_s = stand.kill("safety")
-    stand.plant(lambda m: motor_at_zero(m) and not m.motor_enabled and m.commanded_current_a == 0.0,
-                "the driver's watchdog zero", after_s=killed_s)
-    zero = stand.first_plant(motor_at_zero, killed_s)
-    assert stamp_s(zero) - killed_s <= 0.12, "more than 120 ms of stand time at 0.1 A without sea_safety"
-    stand.start_safety()
-    stand.plant(applying(0.1), "0.1 A with a new supervisor", after_s=stand.sim_time_s())
+def test_sigkill_of_sea_safety_leaves_the_motor_at_zero(launch, spawn, ros_node, wait_for) -> None:
+    stand = Stand(launch, spawn, ros_node, wait_for, agent_a=0.1)
+    stand.plant(applying(0.1), "0.1 A applied")
+    stand.kill("safety")
+    # The driver's watchdog sends zero with the motor disabled.
+    span_s = stand.zero_after_last_command(
+        lambda c: True, lambda m: motor_at_zero(m) and not m.motor_enabled and m.commanded_current_a == 0.0,
+        "the driver's watchdog zero")
+    assert span_s <= 0.08, f"{span_s:.3f} s at 0.1 A without sea_safety (50 ms watchdog + 2 ticks allowed)"
 
-    # 3. The driver dies: the LLC's own watchdog switches the motor off.
-    killed_s = stand.kill("driver")
-    stand.plant(lambda m: motor_at_zero(m) and not m.motor_enabled and m.status_flags & STATUS_WATCHDOG,
-                "the LLC's watchdog", after_s=killed_s)
-    zero = stand.first_plant(motor_at_zero, killed_s)
-    assert stamp_s(zero) - killed_s <= 0.12, "more than 120 ms of stand time at 0.1 A without sea_driver"
+
+def test_sigkill_of_sea_driver_leaves_the_motor_at_zero(launch, spawn, ros_node, wait_for) -> None:
+    stand = Stand(launch, spawn, ros_node, wait_for, agent_a=0.1)
+    stand.plant(applying(0.1), "0.1 A applied")
+    stand.kill("driver")
+    # The LLC's own watchdog switches the motor off (the last command answered the last tick it published).
+    span_s = stand.zero_after_last_command(
+        lambda c: True, lambda m: motor_at_zero(m) and not m.motor_enabled and m.status_flags & STATUS_WATCHDOG,
+        "the LLC's watchdog")
+    assert span_s <= 0.08, f"{span_s:.3f} s at 0.1 A without sea_driver (50 ms LLC watchdog + 2 ticks allowed)"
