@@ -137,7 +137,7 @@ class Probe:
         ros_node.create_subscription(PlantTruth, "/sea_sim/ground_truth", self._on(self.truth), SENSOR_QOS)
         ros_node.create_subscription(
             Clock, "/clock", lambda m: self._add(self.clock, m.clock.sec + 1e-9 * m.clock.nanosec),
-            QoSProfile(depth=100, reliability=ReliabilityPolicy.BEST_EFFORT))
+            QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE))
         ros_node.create_subscription(DiagnosticArray, "/diagnostics", self._on(self.diag), 10)
         self.node = ros_node
 
