@@ -25,7 +25,8 @@ API:
     - a learner that died (crash, OOM kill) raises ``LearnerDied`` with its exit code from
       ``poll``/``wait``/``submit``; an exception inside it comes back as ``LearnerError`` with its
       traceback. Nothing blocks forever: every wait has a timeout, and an orphaned learner process
-      (its trainer SIGKILLed) exits by itself within a second.
+      (its trainer SIGKILLed) exits by itself within a second of being idle (after an update
+      already running).
 
 Data lag in async mode: the batch of episode k+1 was sampled by the weights of update k-1 while the
 learner already holds update k; PPO's ratio is against the stored behaviour log-probs, so this
