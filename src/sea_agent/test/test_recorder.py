@@ -13,7 +13,6 @@ import pytest
 import yaml
 from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
-from rclpy.duration import Duration
 
 from sea_agent.bags import EPISODE_TOPIC, bag_info, read_messages
 from sea_agent.recorder_node import trainer_provenance
@@ -81,7 +80,27 @@ class StandPublisher:
     def _stamp(msg: Any, ns: int) -> None:
         msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(ns, 1_000_000_000)
 
-    def publish_ticks(self, n: int) -> None:
+    def publish_ticks(self, n: int, wait_for: Any = None) -> None:
+        """Publish n ticks in bursts shorter than the QoS depth, each burst waited on at the recorder.
+
+        A KEEP_LAST writer overwrites samples its reader has not acknowledged yet once a burst
+        outruns the depth; in the graph one tick follows the last tick's round trip. Waiting on the
+        recorder's own counts (its diagnostics) rather than on DDS acknowledgements: Fast DDS can
+        take a heartbeat period (3 s) per ack under load, which made a per-tick ack wait too slow.
+        """
+        burst = min(self.pubs[t].qos_profile.depth for t in DATA_TOPICS) // 2
+        if wait_for is None:  # a few ticks only: within the depth, nothing to wait on
+            assert n <= burst, f"{n} ticks in one burst outrun the QoS depth"
+            self._publish_burst(n)
+            return
+        done = 0
+        while done < n:
+            k = min(burst, n - done)
+            self._publish_burst(k)
+            done += k
+            wait_for(self.all_received, TIMEOUT_S, f"recorder received ticks up to {self.tick} ({self})")
+
+    def _publish_burst(self, n: int) -> None:
         t = self.types
         for _ in range(n):
             self.tick += 1
@@ -102,10 +121,6 @@ class StandPublisher:
                 self._stamp(msg, ns)
                 self.pubs[topic].publish(msg)
                 self.published[topic] += 1
-            # COMMAND_QOS keeps one sample: a second command before the first is acknowledged
-            # replaces it. In the graph one tick's command follows the last tick's round trip.
-            for topic in ("/agent/current_cmd", "/current_cmd"):
-                assert self.pubs[topic].wait_for_all_acked(Duration(seconds=10)), f"{topic} not acknowledged"
 
     def publish_event(self, episode: int, event: int) -> None:
         msg = self.types["EpisodeEvent"](run_id="graph-test", episode=episode, event=event,
@@ -144,7 +159,7 @@ def record_episode(stand: StandPublisher, bags: Path, episode: int, ticks: int, 
     stand.publish_event(episode, EpisodeEvent.EVENT_START)
     bag = bags / f"episode_{episode:05d}"
     wait_for(bag.is_dir, TIMEOUT_S, f"bag of episode {episode} opened")
-    stand.publish_ticks(ticks)
+    stand.publish_ticks(ticks, wait_for)
     wait_for(stand.all_received, TIMEOUT_S, f"recorder received episode {episode}'s messages")
     if end:
         stand.publish_event(episode, EpisodeEvent.EVENT_END)
@@ -163,13 +178,13 @@ def test_bags_hold_every_published_message_and_survive_sigkill(launch: Any, ros_
     stand = StandPublisher(ros_node)
     wait_for(stand.matched, TIMEOUT_S, "recorder subscriptions on every topic")
     stand.publish_status(1)
-    stand.publish_ticks(5)  # before the first episode: a between bag
+    stand.publish_ticks(5, wait_for)  # before the first episode: a between bag
     wait_for(stand.all_received, TIMEOUT_S, "pre-episode messages received")
 
     before = Counter(stand.published)
     record_episode(stand, bags, 0, 40, wait_for)
     after0 = Counter(stand.published)
-    stand.publish_ticks(7)  # the PPO update: between episodes
+    stand.publish_ticks(7, wait_for)  # the PPO update: between episodes
     wait_for(stand.all_received, TIMEOUT_S, "between-episode messages received")
     after_gap = Counter(stand.published)
     record_episode(stand, bags, 1, 30, wait_for)
