@@ -3,6 +3,7 @@ other processes, the bags decoded by both readers, the report, bag replay, and a
 
 from __future__ import annotations
 
+import itertools
 import os
 import re
 import signal
@@ -52,15 +53,25 @@ def test_train_record_shutoff_report_replay(ros_node, wait_for, tmp_path) -> Non
         wait_for(lambda: len(truth) > n + 20, 30, "ground truth after the shutoff")
         assert all(abs(t.motor_current_a) < 1e-3 and not t.motor_enabled for t in truth[-10:]), truth[-1]
         wait_for(lambda: any(e.event == EpisodeEvent.EVENT_PAUSE for e in events), 30, "the trainer's PAUSE")
-        # ---- ros2 topic hz: the sensor topics keep 100 Hz of the stand's clock (also while paused)
-        hz = subprocess.Popen(["ros2", "topic", "hz", "/joint_states", "--use-sim-time", "--window", "100"],
+        # ---- the stand keeps its 100 Hz clock while paused (by stamps: arrival times are load's) --
+        n = len(truth)
+        wait_for(lambda: len(truth) > n + 200, 60, "ground truth while paused")
+        stamps = [t.header.stamp.sec + 1e-9 * t.header.stamp.nanosec for t in truth[n:]]
+        steps = sorted(b - a for a, b in itertools.pairwise(stamps))
+        assert abs(steps[len(steps) // 2] - 0.01) < 1e-6, steps[:5] + steps[-5:]
+        # ---- ros2 topic hz on the simulated clock: a wall-clock rate would exceed 100 Hz whenever
+        # lockstep runs faster than real time, a simulated one cannot (it reads lower when starved)
+        hz = subprocess.Popen(["ros2", "topic", "hz", "/joint_states", "--use-sim-time", "--window", "50"],
                               stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-        time.sleep(8.0)
+        hz_lines: list[str] = []
+        reader = threading.Thread(target=lambda: hz_lines.extend(iter(hz.stdout.readline, "")), daemon=True)
+        reader.start()
+        rates = lambda: [float(r) for r in re.findall(r"average rate: ([0-9.]+)", "".join(hz_lines))]  # noqa: E731
+        wait_for(lambda: len(rates()) >= 2, 60, f"two rates from ros2 topic hz: {hz_lines}")
         hz.send_signal(signal.SIGINT)
-        hz_out = hz.communicate(timeout=20)[0]
-        rates = [float(r) for r in re.findall(r"average rate: ([0-9.]+)", hz_out)]
-        assert rates, hz_out
-        assert 90.0 <= rates[-1] <= 110.0, hz_out
+        hz.wait(20)
+        reader.join(5)
+        assert all(0.0 < r <= 110.0 for r in rates()), "".join(hz_lines)
 
         rearm = ros2("service", "call", "/safety/rearm", "sea_msgs/srv/Rearm",
                      "{area_clear: true, encoder_recalibrated: true, operator_note: 'end-to-end test'}")
