@@ -27,7 +27,7 @@ from sea_agent.observation import ObservationAssembler, SensorSample
 from sea_agent.reward import MetricsAccumulator
 from sea_agent.trajectory import ChirpTrajectory, SineTrajectory
 from sea_driver.node_params import ParamSpec, declare_parameters
-from sea_driver.qos import COMMAND_QOS, EVENT_QOS, SENSOR_QOS, STATUS_QOS
+from sea_driver.qos import COMMAND_PUB_QOS, EVENT_QOS, SENSOR_PUB_QOS, SENSOR_QOS, STATUS_QOS
 from sea_msgs.msg import CurrentCommand, EpisodeEvent, ForceStamped, JointDerivatives, SafetyStatus
 
 Trajectory = SineTrajectory | ChirpTrajectory
@@ -111,8 +111,8 @@ class ControlLoopNode(Node):
         self.run_id = ""
         self.ticks = 0
 
-        self.cmd_pub = self.create_publisher(CurrentCommand, "/agent/current_cmd", COMMAND_QOS)
-        self.desired_pub = self.create_publisher(ForceStamped, "/agent/desired_force", SENSOR_QOS)
+        self.cmd_pub = self.create_publisher(CurrentCommand, "/agent/current_cmd", COMMAND_PUB_QOS)
+        self.desired_pub = self.create_publisher(ForceStamped, "/agent/desired_force", SENSOR_PUB_QOS)
         self.event_pub = self.create_publisher(EpisodeEvent, "/agent/episode", EVENT_QOS)
         self.create_subscription(JointState, "/joint_states", self.on_joint_state, SENSOR_QOS)
         self.create_subscription(ForceStamped, "/sea/force", self.on_force, SENSOR_QOS)

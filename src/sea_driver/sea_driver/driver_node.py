@@ -28,7 +28,7 @@ from sensor_msgs.msg import JointState
 from sea_driver.driver_core import DriverConfig, DriverCore, TickSample
 from sea_driver.llc_protocol import CommandDatagram
 from sea_driver.node_params import ParameterError, ParamSpec, declare_parameters
-from sea_driver.qos import COMMAND_QOS, SENSOR_QOS
+from sea_driver.qos import COMMAND_QOS, SENSOR_PUB_QOS
 from sea_driver.realtime import DEFAULT_PRIORITY, apply_realtime_priority
 from sea_msgs.msg import CurrentCommand, ForceStamped, JointDerivatives
 
@@ -98,9 +98,9 @@ class DriverNode(Node):
             ) from exc
         self._sock.settimeout(_RECV_POLL_S)
 
-        self._pub_joint = self.create_publisher(JointState, "/joint_states", SENSOR_QOS)
-        self._pub_force = self.create_publisher(ForceStamped, "/sea/force", SENSOR_QOS)
-        self._pub_deriv = self.create_publisher(JointDerivatives, "/sea/joint_derivatives", SENSOR_QOS)
+        self._pub_joint = self.create_publisher(JointState, "/joint_states", SENSOR_PUB_QOS)
+        self._pub_force = self.create_publisher(ForceStamped, "/sea/force", SENSOR_PUB_QOS)
+        self._pub_deriv = self.create_publisher(JointDerivatives, "/sea/joint_derivatives", SENSOR_PUB_QOS)
         self._pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
         self.create_subscription(CurrentCommand, "/current_cmd", self.on_current_cmd, COMMAND_QOS)
         # Diagnostics on the steady clock: they must keep coming when simulated time stands still.

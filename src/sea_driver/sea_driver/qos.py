@@ -27,6 +27,27 @@ COMMAND_QOS = QoSProfile(
     durability=DurabilityPolicy.VOLATILE,
 )
 
+# The writers of those two kinds keep a deeper history than their live readers take: a reader
+# starved for a moment (the recorder on a loaded machine, with the graph in lockstep at 2x real
+# time) asks for what it missed, and a keep-last 10 writer had overwritten it 50 ms later (seen:
+# 1-3 ticks of every topic missing from a bag under load). Depth is not part of QoS matching, and a
+# keep-last writer never blocks, so the control loop's readers keep their short queues.
+WRITER_HISTORY_DEPTH = 200  # 2 s at 100 Hz
+
+SENSOR_PUB_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST,
+    depth=WRITER_HISTORY_DEPTH,
+    reliability=SENSOR_QOS.reliability,
+    durability=SENSOR_QOS.durability,
+)
+
+COMMAND_PUB_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST,
+    depth=WRITER_HISTORY_DEPTH,
+    reliability=COMMAND_QOS.reliability,
+    durability=COMMAND_QOS.durability,
+)
+
 # /safety/status: latched, so a node that starts late sees the present state at once.
 STATUS_QOS = QoSProfile(
     history=HistoryPolicy.KEEP_LAST,

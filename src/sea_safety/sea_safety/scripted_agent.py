@@ -18,7 +18,7 @@ from rclpy.node import Node
 from std_msgs.msg import Float64
 
 from sea_driver.node_params import ParameterError, ParamSpec, declare_parameters
-from sea_driver.qos import COMMAND_QOS, SENSOR_QOS
+from sea_driver.qos import COMMAND_PUB_QOS, SENSOR_QOS
 from sea_driver.realtime import apply_realtime_priority
 from sea_msgs.msg import CurrentCommand, JointDerivatives
 
@@ -48,7 +48,7 @@ class ScriptedAgent(Node):
         self._amplitude_a = float(p["sine_amplitude_a"])
         self._frequency_hz = float(p["sine_frequency_hz"])
         self._pump_a = float(p["pump_a"])
-        self._pub = self.create_publisher(CurrentCommand, "/agent/current_cmd", COMMAND_QOS)
+        self._pub = self.create_publisher(CurrentCommand, "/agent/current_cmd", COMMAND_PUB_QOS)
         self.create_subscription(JointDerivatives, "/sea/joint_derivatives", self.on_tick, SENSOR_QOS)
         self.create_subscription(Float64, "/scripted_agent/current_a", self.on_setpoint, 10)
         self._msg = CurrentCommand(source=CurrentCommand.SOURCE_SCRIPT, motor_enable=True)

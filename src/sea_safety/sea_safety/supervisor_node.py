@@ -24,7 +24,7 @@ from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 
 from sea_driver.node_params import ParameterError, ParamSpec, declare_parameters
-from sea_driver.qos import COMMAND_QOS, SENSOR_QOS, STATUS_QOS
+from sea_driver.qos import COMMAND_PUB_QOS, COMMAND_QOS, SENSOR_QOS, STATUS_QOS
 from sea_driver.realtime import DEFAULT_PRIORITY, apply_realtime_priority
 from sea_msgs.msg import CurrentCommand, ForceStamped, JointDerivatives, SafetyStatus
 from sea_msgs.srv import Rearm
@@ -96,7 +96,7 @@ class SupervisorNode(Node):
         self._status_period_s = float(p["status_period_s"])
         self._last_status_s = -math.inf
 
-        self._pub_cmd = self.create_publisher(CurrentCommand, "/current_cmd", COMMAND_QOS)
+        self._pub_cmd = self.create_publisher(CurrentCommand, "/current_cmd", COMMAND_PUB_QOS)
         self._pub_status = self.create_publisher(SafetyStatus, "/safety/status", STATUS_QOS)
         self.create_subscription(JointState, "/joint_states", self.on_joint_states, SENSOR_QOS)
         self.create_subscription(ForceStamped, "/sea/force", self.on_force, SENSOR_QOS)

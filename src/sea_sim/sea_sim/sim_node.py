@@ -34,7 +34,7 @@ from rosgraph_msgs.msg import Clock
 from std_srvs.srv import SetBool
 
 from sea_driver.node_params import ParameterError, ParamSpec, declare_parameters
-from sea_driver.qos import SENSOR_QOS
+from sea_driver.qos import SENSOR_PUB_QOS
 from sea_msgs.msg import PlantTruth
 from sea_sim.llc import CycleOutput, LlcConfig, LlcError, SimulatedLlc
 from sea_sim.plant import PlantError, PlantParams
@@ -142,7 +142,7 @@ class SimNode(Node):
         self._ticks = 0
         self._wall_start = time.monotonic()
 
-        self._truth_pub = self.create_publisher(PlantTruth, "/sea_sim/ground_truth", SENSOR_QOS)
+        self._truth_pub = self.create_publisher(PlantTruth, "/sea_sim/ground_truth", SENSOR_PUB_QOS)
         self._diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
         self._clock_pub = self.create_publisher(Clock, "/clock", CLOCK_QOS) if self._simulated_time else None
         self.create_service(SetBool, "/sea_sim/estop_switch", self.on_estop_switch)
