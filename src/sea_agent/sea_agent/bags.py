@@ -36,6 +36,8 @@ BAG_VERSION = 9
 EPISODE_EVENT_TYPE = "sea_msgs/msg/EpisodeEvent"
 EPISODE_TOPIC = "/agent/episode"
 TICK_TOPIC = "/sea/force"  # the driver's per-tick sample: its stamp is the tick's time
+LLC_SEQ_PERIOD_NS = 2_500_000  # the LLC's datagrams are numbered at 400 Hz (a tick every 4)
+LLC_SEQ_EXTRAPOLATION = 400  # sequence numbers (1 s) over which a tick's stamp is extrapolated
 METADATA_FILE = "metadata.yaml"
 BAGS_SUBDIR = "bags"
 
@@ -695,7 +697,17 @@ class EpisodeRecorder:
                         if len(self._tick_stamps) > 4096:
                             self._tick_stamps.popitem(last=False)
                 else:
-                    return self._tick_stamps.get(seq, stamp)
+                    known = self._tick_stamps.get(seq)
+                    if known is not None:
+                        return known
+                    # The answer came before its tick's /sea/force (the executor takes ready
+                    # topics in any order): the LLC counts 400 sequence numbers a second, so a
+                    # nearby tick's stamp follows from the newest tick seen. A far one (an LLC
+                    # restart, a stray command) is placed by its own stamp.
+                    if self._tick_stamps:
+                        ref_seq, ref_stamp = next(reversed(self._tick_stamps.items()))
+                        if abs(seq - ref_seq) <= LLC_SEQ_EXTRAPOLATION:
+                            return ref_stamp + (seq - ref_seq) * LLC_SEQ_PERIOD_NS
         return stamp
 
     def _flush_delayed(self, due_only: bool = False) -> None:

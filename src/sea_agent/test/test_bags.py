@@ -707,3 +707,28 @@ def test_commands_go_with_the_tick_they_answer(tmp_path: Path) -> None:
     recorder.stop()
     assert bag_info(tmp_path / "episode_00000").counts["/agent/current_cmd"] == 20
     assert bag_info(tmp_path / "between_00000").counts == {"/agent/current_cmd": 1}
+
+
+def test_a_command_before_its_tick_goes_with_the_tick_it_answers(tmp_path: Path) -> None:
+    # A lagging agent's zero request for the tick just before START, stamped after START and taken
+    # by the recorder before that tick's /sea/force: it belongs before the episode, not in it.
+    recorder = make_recorder(tmp_path)
+    recorder.start()
+    start, *ticks, end = synthetic_episode_messages(0, seconds=0.2)
+    first_force = next(m for t, _, m in ticks if t == "/sea/force")
+    previous = copy.deepcopy(first_force)
+    previous.llc_seq -= 4
+    _restamp(previous, header_stamp_ns(cdr(first_force)) - 10_000_000)
+    early = copy.deepcopy(previous)
+    early.llc_seq -= 4
+    _restamp(early, header_stamp_ns(cdr(first_force)) - 20_000_000)
+    zero = copy.deepcopy(next(m for t, _, m in ticks if t == "/agent/current_cmd"))
+    zero.llc_seq, zero.current_a = previous.llc_seq, 0.0
+    _restamp(zero, header_stamp_ns(cdr(first_force)) + 70_000_000)  # made late
+    stream = [("/sea/force", 0, early), ("/agent/current_cmd", 0, zero), ("/sea/force", 0, previous), start,
+              *ticks, end]
+    feed(recorder, stream)
+    recorder.stop()
+    assert bag_info(tmp_path / "episode_00000").counts["/agent/current_cmd"] == 20
+    before = [b for b in tmp_path.iterdir() if b.name.startswith("between_")]
+    assert sum(bag_info(b).counts.get("/agent/current_cmd", 0) for b in before) == 1
