@@ -20,7 +20,7 @@ from sea_msgs.msg import EpisodeEvent, PlantTruth
 
 pytestmark = pytest.mark.graph
 WORKSPACE = Path(__file__).resolve().parent.parent
-EPISODE_S = 4.0
+EPISODE_S = 10.0  # long enough that the shutoff from a CLI process (seconds to start) lands inside the run
 
 
 def ros2(*args: str, timeout: float = 60) -> subprocess.CompletedProcess:

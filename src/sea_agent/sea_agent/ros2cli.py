@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 import argparse
+import faulthandler
 import os
 import shlex
+import signal
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -292,6 +294,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     if (command, verb) == ("bag", "play"):
         rest = _fix_clock_argument(rest)
     parsed = _parser(command, verb).parse_args(rest)
+    # `kill -USR1 <pid>` prints every thread's stack to stderr: for a verb that does not stop.
+    faulthandler.register(signal.SIGUSR1, all_threads=True)
     try:
         return _dispatch(command, verb, parsed)
     except KeyboardInterrupt:

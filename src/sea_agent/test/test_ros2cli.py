@@ -75,8 +75,11 @@ class Streaming:
         try:
             _, err = self.proc.communicate(timeout=20)
         except subprocess.TimeoutExpired:
+            self.proc.send_signal(signal.SIGUSR1)  # the CLI dumps its threads' stacks to stderr
+            time.sleep(1.0)
             self.proc.kill()
             _, err = self.proc.communicate()
+            err = f"did not stop within 20 s of SIGINT; its stacks then:\n{err}"
         return self.proc.returncode, err
 
 
