@@ -1,7 +1,9 @@
 """Graph speed in simulated time: the trainer on sea_sim + driver + safety (+ recorder), as x real time.
 
 Starts the stand in lockstep, runs the trainer for a few episodes and reads the run's episodes.csv
-(simulated seconds / wall seconds per episode) and updates.csv (update time per episode).
+(simulated seconds / wall seconds per episode) and updates.csv (update time per episode). It also
+samples every process's CPU time (psutil; the trainer's learner child counted apart): which process
+the lockstep tick waits on is the question behind the graph's speed.
 
     python bench/bench_train_speed.py --episodes 4 --episode-seconds 20 [--recorder]
 """
@@ -37,6 +39,29 @@ def start(argv: list[str], log: Path, env: dict[str, str]) -> subprocess.Popen:
     return subprocess.Popen(argv, stdout=log.open("wb"), stderr=subprocess.STDOUT, start_new_session=True, env=env)
 
 
+class CpuSampler:
+    """Last-seen CPU seconds (user + system) of each process, and of the trainer's children apart."""
+
+    def __init__(self, procs: dict[str, subprocess.Popen]) -> None:
+        import psutil
+
+        self.procs = {name: psutil.Process(p.pid) for name, p in procs.items()}
+        self.seconds: dict[str, float] = {}
+
+    def sample(self) -> None:
+        import psutil
+
+        for name, proc in self.procs.items():
+            try:
+                t = proc.cpu_times()
+                self.seconds[name] = t.user + t.system
+                if name == "trainer":
+                    learner = sum(c.cpu_times().user + c.cpu_times().system for c in proc.children(recursive=True))
+                    self.seconds["trainer learner"] = max(self.seconds.get("trainer learner", 0.0), learner)
+            except psutil.Error:
+                pass  # exited between samples: keep the last figure
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--episodes", type=int, default=4)
@@ -61,10 +86,17 @@ def main() -> int:
         stand.append(start([exe("sea_agent", "recorder"), "--ros-args", "--params-file",
                             str(CONFIG / "recorder.yaml"), "-p", "use_sim_time:=true", "-p", f"run_dir:={run}"],
                            work / "recorder.log", env))
+    names = ["sim", "driver", "supervisor"] + (["recorder"] if args.recorder else [])
     t0 = time.monotonic()
-    trainer = subprocess.run([exe("sea_agent", "trainer"), "--episodes", str(args.episodes), "--episode-seconds",
-                              str(args.episode_seconds), "--run-dir", str(run)], env=env, capture_output=True,
-                             text=True, timeout=3600)
+    trainer = subprocess.Popen([exe("sea_agent", "trainer"), "--episodes", str(args.episodes), "--episode-seconds",
+                                str(args.episode_seconds), "--run-dir", str(run)], env=env,
+                               stdout=(work / "trainer.log").open("wb"), stderr=subprocess.STDOUT)
+    cpu = CpuSampler({**dict(zip(names, stand, strict=True)), "trainer": trainer})
+    while trainer.poll() is None:
+        cpu.sample()
+        time.sleep(0.5)
+        if time.monotonic() - t0 > 3600:
+            trainer.kill()
     wall = time.monotonic() - t0
     for p in stand:
         os.killpg(p.pid, signal.SIGINT)
@@ -74,7 +106,7 @@ def main() -> int:
         except subprocess.TimeoutExpired:
             os.killpg(p.pid, signal.SIGKILL)
     if trainer.returncode != 0:
-        print(trainer.stdout[-3000:], trainer.stderr[-3000:])
+        print((work / "trainer.log").read_text()[-3000:])
         return 1
     episodes = list(csv.DictReader((run / "episodes.csv").open()))
     updates = list(csv.DictReader((run / "updates.csv").open())) if (run / "updates.csv").exists() else []
@@ -85,11 +117,15 @@ def main() -> int:
         "speed_x_realtime_max": max(speeds), "steps_per_episode": [int(r["steps"]) for r in episodes],
         "update_time_s_median": statistics.median(float(u["update_time_s"]) for u in updates) if updates else None,
         "trainer_wall_s_including_start": wall,
+        "cpu_cores_used": {k: round(v / wall, 3) for k, v in cpu.seconds.items()},
+        "load_average_1min": os.getloadavg()[0],
     }
     print(f"graph speed (lockstep, {'with' if args.recorder else 'without'} recorder): median "
           f"{result['speed_x_realtime_median']:.2f}x real time (min {min(speeds):.2f}, max {max(speeds):.2f}) over "
           f"{len(episodes)} episodes of {args.episode_seconds:.0f} s; update "
           f"{result['update_time_s_median'] or float('nan'):.1f} s per episode")
+    print("CPU cores used (CPU s / wall s): " + ", ".join(f"{k} {v:.2f}" for k, v in result["cpu_cores_used"].items())
+          + f"; load average {result['load_average_1min']:.1f}")
     if args.json:
         args.json.write_text(json.dumps(result, indent=2))
     return 0
