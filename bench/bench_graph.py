@@ -7,7 +7,7 @@ Usage (from the repository root, after ``source install/setup.bash``)::
     python bench/bench_graph.py --duration 300 --realtime-priority 0             # normal scheduling
 
 What runs: sea_sim in realtime (the stand's behaviour, 400 Hz paced by the wall clock), sea_driver,
-sea_safety and the scripted agent (``sea_safety.scripted_agent``, a 0.15 A sine), each its own
+sea_safety and the scripted agent (``ros2 run sea_safety scripted_agent``, a 0.15 A sine), each its own
 process, with ``--load-procs`` CPU-heavy processes beside them (``--load torch``: single-threaded
 512x512 matmuls, as the learner will be). Between sea_sim and the driver sits a UDP proxy process
 that timestamps every datagram on the wire (time.monotonic, system-wide), so the LLC's view is

@@ -106,9 +106,8 @@ class Stand:
         self.procs["safety"] = self._launch("sea_safety", "supervisor", params=self.safety_params)
 
     def start_agent(self, current_a: float, **params: float) -> None:
-        extra = [arg for key, value in params.items() for arg in ("-p", f"{key}:={value}")]
-        self.procs["agent"] = self._spawn("agent", "-m", "sea_safety.scripted_agent", "--ros-args",
-                                          "-p", "use_sim_time:=true", "-p", f"current_a:={current_a}", *extra)
+        self.procs["agent"] = self._launch("sea_safety", "scripted_agent",
+                                           params={"use_sim_time": True, "current_a": current_a, **params})
 
     def kill(self, name: str) -> float:
         """SIGKILL one process; returns the newest simulated time seen at that moment."""
