@@ -21,6 +21,7 @@ QUICK = [
     ("graph", ["bench/bench_graph.py", "--duration", "30"]),
     ("recorder", ["bench/bench_recorder.py", "--seconds", "20"]),
     ("train_speed", ["bench/bench_train_speed.py", "--episodes", "3", "--episode-seconds", "20"]),
+    ("hop", ["bench/bench_rclpy_hop.py", "--repeats", "2"]),
 ]
 FULL = [
     ("plant", ["bench/bench_plant.py"]),
@@ -28,14 +29,15 @@ FULL = [
     ("graph", ["bench/bench_graph.py", "--duration", "300"]),
     ("recorder", ["bench/bench_recorder.py", "--seconds", "60", "--repeats", "3"]),
     ("train_speed", ["bench/bench_train_speed.py", "--episodes", "5", "--episode-seconds", "60", "--recorder"]),
-    ("learning", ["bench/bench_learning.py", "--episodes", "300"]),
+    ("hop", ["bench/bench_rclpy_hop.py", "--round-trips", "10000", "--repeats", "5"]),
+    ("learning", ["bench/bench_learning.py", "--episodes", "300", "--no-async"]),
 ]
 
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--full", action="store_true", help="the long benchmarks too")
-    ap.add_argument("--only", nargs="*", help="run only these: plant policy graph recorder train_speed learning")
+    ap.add_argument("--only", nargs="*", help="run only these: plant policy graph recorder train_speed hop learning")
     args = ap.parse_args()
     RESULTS.mkdir(parents=True, exist_ok=True)
     failed = []
