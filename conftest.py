@@ -2,6 +2,7 @@
 
 import os
 import random
+import signal
 
 import pytest
 
@@ -10,6 +11,11 @@ import pytest
 os.environ.setdefault("ROS_DOMAIN_ID", str(random.SystemRandom().randint(1, 100)))
 os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
 os.environ.setdefault("RMW_IMPLEMENTATION", "rmw_fastrtps_cpp")
+# Started from a script's background job, pytest inherits SIGINT ignored, and so would every
+# process a test starts (an ignored signal survives exec): the SIGINT stops the tests send
+# would do nothing. As in CI and at a terminal, SIGINT means stop.
+if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
+    signal.signal(signal.SIGINT, signal.default_int_handler)
 # Hypothesis writes its example database under the test folder; keep it out of the tree.
 os.environ.setdefault("HYPOTHESIS_STORAGE_DIRECTORY", "/tmp/sea-hypothesis")
 

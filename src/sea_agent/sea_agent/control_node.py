@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import rclpy
-from rclpy.executors import ExternalShutdownException
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 
@@ -28,6 +28,7 @@ from sea_agent.reward import MetricsAccumulator
 from sea_agent.trajectory import ChirpTrajectory, SineTrajectory
 from sea_driver.node_params import ParamSpec, declare_parameters
 from sea_driver.qos import COMMAND_PUB_QOS, EVENT_QOS, SENSOR_PUB_QOS, SENSOR_QOS, STATUS_QOS
+from sea_driver.spin import spin_until_shutdown
 from sea_msgs.msg import CurrentCommand, EpisodeEvent, ForceStamped, JointDerivatives, SafetyStatus
 
 Trajectory = SineTrajectory | ChirpTrajectory
@@ -305,9 +306,9 @@ def run_node(factory: Callable[[], ControlLoopNode], args: list[str] | None = No
         except Exception as exc:
             print(f"[{name}] error: {exc}", file=sys.stderr, flush=True)
             return 2
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
+        executor = SingleThreadedExecutor()
+        executor.add_node(node)
+        spin_until_shutdown(executor)
     finally:
         if node is not None:
             node.shutdown()

@@ -10,7 +10,7 @@ from typing import Any
 
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from rclpy.executors import ExternalShutdownException
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
@@ -27,6 +27,7 @@ from sea_agent.bags import (
     git_revision,
 )
 from sea_driver.node_params import ParameterError, ParamSpec, declare_parameters
+from sea_driver.spin import spin_until_shutdown
 
 PARAMS = (
     ParamSpec("run_dir", "", "Run folder; bags go to <run_dir>/bags/. Empty: <runs_root>/<run_id of the "
@@ -279,12 +280,14 @@ def main(args: list[str] | None = None) -> None:
     status = 0
     try:
         node = RecorderNode()
-        rclpy.spin(node)
+        executor = SingleThreadedExecutor()
+        executor.add_node(node)
+        spin_until_shutdown(executor)
     except (ParameterError, BagError) as exc:
         print(f"recorder: {exc}", file=sys.stderr)
         status = 2
     except (KeyboardInterrupt, ExternalShutdownException):
-        pass
+        pass  # Ctrl-C while starting up
     finally:
         if node is not None:
             node.close()

@@ -12,6 +12,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from sea_agent.cli.packages import PackageError, find_executable
+from sea_driver.spin import restore_sigint
 
 # Verbs provided here; everything else says plainly it is not available (see docs/cli.md).
 VERBS: dict[str, tuple[str, ...]] = {
@@ -296,6 +297,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     parsed = _parser(command, verb).parse_args(rest)
     # `kill -USR1 <pid>` prints every thread's stack to stderr: for a verb that does not stop.
     faulthandler.register(signal.SIGUSR1, all_threads=True)
+    # The verbs run their nodes in contexts of their own, where rclpy installs no signal
+    # handler: Ctrl-C is Python's KeyboardInterrupt, which must not be left ignored.
+    restore_sigint()
     try:
         return _dispatch(command, verb, parsed)
     except KeyboardInterrupt:

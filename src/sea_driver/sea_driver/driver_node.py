@@ -21,7 +21,7 @@ import rclpy
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rclpy.clock import Clock, ClockType
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 
@@ -30,6 +30,7 @@ from sea_driver.llc_protocol import CommandDatagram
 from sea_driver.node_params import ParameterError, ParamSpec, declare_parameters
 from sea_driver.qos import COMMAND_QOS, SENSOR_PUB_QOS
 from sea_driver.realtime import DEFAULT_PRIORITY, apply_realtime_priority
+from sea_driver.spin import spin_until_shutdown
 from sea_msgs.msg import CurrentCommand, ForceStamped, JointDerivatives
 
 NODE_NAME = "sea_driver"
@@ -263,9 +264,7 @@ def main(args: list[str] | None = None) -> None:
     executor = SingleThreadedExecutor()
     executor.add_node(node)
     try:
-        executor.spin()
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
+        spin_until_shutdown(executor)
     finally:
         node.destroy_node()
         executor.shutdown()

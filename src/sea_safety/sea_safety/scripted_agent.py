@@ -13,13 +13,14 @@ import math
 import sys
 
 import rclpy
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from std_msgs.msg import Float64
 
 from sea_driver.node_params import ParameterError, ParamSpec, declare_parameters
 from sea_driver.qos import COMMAND_PUB_QOS, SENSOR_QOS
 from sea_driver.realtime import apply_realtime_priority
+from sea_driver.spin import spin_until_shutdown
 from sea_msgs.msg import CurrentCommand, JointDerivatives
 
 NODE_NAME = "scripted_agent"
@@ -86,9 +87,7 @@ def main(args: list[str] | None = None) -> None:
     executor = SingleThreadedExecutor()
     executor.add_node(node)
     try:
-        executor.spin()
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
+        spin_until_shutdown(executor)
     finally:
         node.destroy_node()
         executor.shutdown()

@@ -18,7 +18,7 @@ import sys
 
 import rclpy
 from builtin_interfaces.msg import Time
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
@@ -26,6 +26,7 @@ from std_srvs.srv import Trigger
 from sea_driver.node_params import ParameterError, ParamSpec, declare_parameters
 from sea_driver.qos import COMMAND_PUB_QOS, COMMAND_QOS, SENSOR_QOS, STATUS_QOS
 from sea_driver.realtime import DEFAULT_PRIORITY, apply_realtime_priority
+from sea_driver.spin import spin_until_shutdown
 from sea_msgs.msg import CurrentCommand, ForceStamped, JointDerivatives, SafetyStatus
 from sea_msgs.srv import Rearm
 from sea_safety.supervisor import (
@@ -265,9 +266,7 @@ def main(args: list[str] | None = None) -> None:
     executor = SingleThreadedExecutor()
     executor.add_node(node)
     try:
-        executor.spin()
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
+        spin_until_shutdown(executor)
     finally:
         node.destroy_node()
         executor.shutdown()

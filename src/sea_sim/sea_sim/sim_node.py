@@ -35,6 +35,7 @@ from std_srvs.srv import SetBool
 
 from sea_driver.node_params import ParameterError, ParamSpec, declare_parameters
 from sea_driver.qos import SENSOR_PUB_QOS
+from sea_driver.spin import spin_until_shutdown
 from sea_msgs.msg import PlantTruth
 from sea_sim.llc import CycleOutput, LlcConfig, LlcError, SimulatedLlc
 from sea_sim.plant import PlantError, PlantParams
@@ -351,9 +352,7 @@ def main(args: list[str] | None = None) -> None:
     executor = SingleThreadedExecutor()
     executor.add_node(node)
     try:
-        executor.spin()
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
+        spin_until_shutdown(executor)
     finally:
         node.stop()
         node.destroy_node()

@@ -1,0 +1,69 @@
+"""spin_until_shutdown: every way a node's spin ends on shutdown returns normally; real errors propagate."""
+
+from __future__ import annotations
+
+import signal
+import subprocess
+import sys
+
+import pytest
+import rclpy
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
+
+from sea_driver.spin import restore_sigint, spin_until_shutdown
+
+
+class FakeExecutor:
+    def __init__(self, error: BaseException, context_ok: bool) -> None:
+        self.error = error
+        self.context = type("Ctx", (), {"ok": lambda _self: context_ok})()
+
+    def spin(self) -> None:
+        raise self.error
+
+
+@pytest.mark.parametrize("error", [KeyboardInterrupt(), ExternalShutdownException()])
+def test_ctrl_c_and_external_shutdown_end_the_spin_quietly(error: BaseException) -> None:
+    spin_until_shutdown(FakeExecutor(error, context_ok=True))  # type: ignore[arg-type]
+
+
+def test_rcl_error_after_the_context_is_gone_is_a_shutdown() -> None:
+    error = _rclpy.RCLError("failed to initialize wait set: the given context is not valid")
+    spin_until_shutdown(FakeExecutor(error, context_ok=False))  # type: ignore[arg-type]
+
+
+def test_rcl_error_while_the_context_is_valid_propagates() -> None:
+    error = _rclpy.RCLError("something else")
+    with pytest.raises(_rclpy.RCLError):
+        spin_until_shutdown(FakeExecutor(error, context_ok=True))  # type: ignore[arg-type]
+
+
+def test_a_real_executor_returns_after_shutdown_of_its_context() -> None:
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    node = rclpy.create_node("spin_test", context=context)
+    executor = SingleThreadedExecutor(context=context)
+    executor.add_node(node)
+    node.create_timer(0.01, lambda: rclpy.shutdown(context=context))
+    spin_until_shutdown(executor)
+    assert not context.ok()
+    node.destroy_node()
+
+
+def test_an_inherited_ignored_sigint_is_restored_in_the_process_and_its_children() -> None:
+    code = ("import signal, subprocess, sys\n"
+            "from sea_driver.spin import restore_sigint\n"
+            "assert signal.getsignal(signal.SIGINT) is signal.SIG_IGN\n"
+            "restore_sigint()\n"
+            "assert signal.getsignal(signal.SIGINT) is signal.default_int_handler\n"
+            "child = 'import signal; print(signal.getsignal(signal.SIGINT) is signal.SIG_IGN)'\n"
+            "print(subprocess.run([sys.executable, '-c', child], capture_output=True, text=True).stdout.strip())\n")
+    # As a non-interactive shell starts a background job: SIGINT ignored across exec.
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN))
+    assert result.returncode == 0, result.stderr
+    assert result.stdout.strip() == "False"  # the child no longer inherits it ignored
+    before = signal.getsignal(signal.SIGINT)
+    restore_sigint()  # not ignored here: left as it is
+    assert signal.getsignal(signal.SIGINT) is before
