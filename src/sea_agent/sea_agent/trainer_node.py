@@ -237,11 +237,12 @@ class Trainer(ControlLoopNode):
                 self.logger.log_scalar(f"train/{key}", float(row[key]), step=episode.index)
         u = self.last_update
         note = "" if used else "(not learned) "
-        kl, entropy = u.get("kl", math.nan), u.get("entropy", math.nan)
+        # The newest finished update (it runs beside the next episode): none yet prints dashes.
+        learned = (f"KL {u['kl']:.4f} | entropy {u['entropy']:.3f} | lr {u['lr']:.2e} (v{int(u['policy_version'])})"
+                   if u else "KL      - | entropy     - | lr        -     ")
         print(f"[trainer] ep {episode.index:5d} {note}| reward {summary.episode_reward:8.3f}"
               f" | MAE {summary.mae_n:6.1f} N | overshoot {summary.max_overshoot_pct:6.1f} %"
-              f" | {summary.trajectory:>16s} | KL {kl:.4f} | entropy {entropy:.3f}"
-              f" | lr {u.get('lr', math.nan):.2e} | {speed:5.1f}x real time | safety {summary.safety_events}"
+              f" | {summary.trajectory:>16s} | {learned} | {speed:5.1f}x real time | safety {summary.safety_events}"
               f" | {summary.end_reason}", flush=True)
 
     def save_checkpoint(self) -> Path | None:
