@@ -334,7 +334,7 @@ class Bench:
         self.graph.start("driver", [executable("sea_driver", "driver"), *ros_args({
             **sim_time, **rt, "llc_port": driver_sends_to, "local_port": driver_port})])
         self.start_safety(sim_time)
-        self.graph.start("agent", [sys.executable, "-m", "sea_safety.scripted_agent", *ros_args({
+        self.graph.start("agent", [executable("sea_safety", "scripted_agent"), *ros_args({
             **sim_time, **rt, "current_a": 0.0, "sine_amplitude_a": 0.15, "sine_frequency_hz": 0.3})])
 
     def start_safety(self, extra: dict[str, object]) -> None:

@@ -1,7 +1,7 @@
 """A scripted stand-in for the agent: answers every tick on /agent/current_cmd with a set current.
 
 For graph tests and benchmarks of the safety path, and for checking a real stand's safety layer
-before any learning: ``python -m sea_safety.scripted_agent --ros-args -p current_a:=0.3``.
+before any learning: ``ros2 run sea_safety scripted_agent --ros-args -p current_a:=0.3``.
 The current can be changed while it runs by publishing std_msgs/Float64 on
 ``/scripted_agent/current_a``. It answers each tick as soon as the tick's derivatives message
 (the last of the driver's three) arrives, with ``llc_seq`` of that tick, as the tick contract asks.
@@ -76,7 +76,7 @@ class ScriptedAgent(Node):
 
 
 def main(args: list[str] | None = None) -> None:
-    """Entry point: ``python -m sea_safety.scripted_agent``."""
+    """Entry point: ``ros2 run sea_safety scripted_agent``."""
     rclpy.init(args=args)
     try:
         node = ScriptedAgent()
