@@ -2,7 +2,6 @@
 
 import os
 import random
-import signal
 
 import pytest
 
@@ -14,8 +13,9 @@ os.environ.setdefault("RMW_IMPLEMENTATION", "rmw_fastrtps_cpp")
 # Started from a script's background job, pytest inherits SIGINT ignored, and so would every
 # process a test starts (an ignored signal survives exec): the SIGINT stops the tests send
 # would do nothing. As in CI and at a terminal, SIGINT means stop.
-if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
-    signal.signal(signal.SIGINT, signal.default_int_handler)
+from sea_driver.spin import restore_sigint
+
+restore_sigint()
 # Hypothesis writes its example database under the test folder; keep it out of the tree.
 os.environ.setdefault("HYPOTHESIS_STORAGE_DIRECTORY", "/tmp/sea-hypothesis")
 

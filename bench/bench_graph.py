@@ -101,11 +101,12 @@ def proxy_main(listen_states: int, listen_commands: int, driver_port: int, sim_p
 
 # ---- processes --------------------------------------------------------------------------------------
 def executable(package: str, name: str) -> str:
-    for prefix in os.environ.get("AMENT_PREFIX_PATH", "").split(os.pathsep):
-        path = Path(prefix) / "lib" / package / name
-        if path.is_file():
-            return str(path)
-    sys.exit(f"{package}/{name} not installed: run `bash tools/bootstrap.sh && source install/setup.bash`")
+    from sea_agent.cli.packages import PackageError, find_executable
+
+    try:
+        return str(find_executable(package, name))
+    except PackageError as exc:
+        sys.exit(f"{exc}: run `make setup` and `source install/setup.bash`")
 
 
 def ros_args(params: dict[str, object]) -> list[str]:

@@ -177,12 +177,13 @@ def run_agent() -> None:
 
 
 def find_executable(package: str, name: str) -> Path:
-    for prefix in os.environ.get("AMENT_PREFIX_PATH", "").split(os.pathsep):
-        candidate = Path(prefix) / "lib" / package / name
-        if candidate.is_file():
-            return candidate
-    sys.exit(f"bench_recorder: {package}/{name} not installed: run `bash tools/bootstrap.sh` and "
-             "`source install/setup.bash`")
+    from sea_agent.cli.packages import PackageError
+    from sea_agent.cli.packages import find_executable as installed
+
+    try:
+        return installed(package, name)
+    except PackageError as exc:
+        sys.exit(f"bench_recorder: {exc}: run `make setup` and `source install/setup.bash`")
 
 
 def one_run(seconds: float, with_recorder: bool, workdir: Path) -> dict[str, Any]:

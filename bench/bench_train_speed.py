@@ -28,11 +28,12 @@ CONFIG = ROOT / "config"
 
 
 def exe(package: str, name: str) -> str:
-    for prefix in os.environ.get("AMENT_PREFIX_PATH", "").split(os.pathsep):
-        path = Path(prefix) / "lib" / package / name
-        if path.is_file():
-            return str(path)
-    sys.exit(f"{package}/{name} not installed: run `make setup` and `source install/setup.bash`")
+    from sea_agent.cli.packages import PackageError, find_executable
+
+    try:
+        return str(find_executable(package, name))
+    except PackageError as exc:
+        sys.exit(f"{exc}: run `make setup` and `source install/setup.bash`")
 
 
 def start(argv: list[str], log: Path, env: dict[str, str]) -> subprocess.Popen:
@@ -56,7 +57,7 @@ class CpuSampler:
                 t = proc.cpu_times()
                 self.seconds[name] = t.user + t.system
                 if name == "trainer":
-                    learner = sum(c.cpu_times().user + c.cpu_times().system for c in proc.children(recursive=True))
+                    learner = sum(sum(c.cpu_times()[:2]) for c in proc.children(recursive=True))
                     self.seconds["trainer learner"] = max(self.seconds.get("trainer learner", 0.0), learner)
             except psutil.Error:
                 pass  # exited between samples: keep the last figure
