@@ -129,3 +129,23 @@ def test_trainer_learns_survives_shutoff_and_resumes(launch, ros_node, wait_for,
     assert starts and starts[0].episode == 3, f"resume must continue at episode 3, started {starts}"
     assert starts[0].policy_version == 3, "resumed with the weights of the three updates"
     assert (run / "checkpoints" / "ckpt_000004.pt").is_file()
+
+
+def test_ctrl_c_with_an_update_in_flight_learns_it_and_checkpoints(launch, ros_node, wait_for, tmp_path) -> None:
+    # SIGINT right after an episode ends: its update is still running in the learner when rclpy's
+    # context goes away; shutdown must finish it and write the checkpoint, and exit 0.
+    import signal
+
+    run = tmp_path / "run"
+    log = EventLog(ros_node)
+    start_stand(launch)
+    trainer = launch("sea_agent", "trainer", "--episodes", "50", "--episode-seconds", str(EPISODE_S),
+                     "--run-dir", str(run))
+    wait_for(lambda: log.of(EpisodeEvent.EVENT_END), 180, f"the first episode's end\n{trainer.output()[-3000:]}")
+    trainer.send(signal.SIGINT)
+    assert trainer.proc.wait(120) == 0, trainer.output()[-3000:]
+    assert "Traceback" not in trainer.output(), trainer.output()[-3000:]
+    checkpoints = sorted((run / "checkpoints").glob("ckpt_*.pt"))
+    assert checkpoints, trainer.output()[-3000:]
+    with (run / "updates.csv").open() as f:
+        assert len(list(csv.DictReader(f))) >= 1  # the in-flight update was learned, not dropped

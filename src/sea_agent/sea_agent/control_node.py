@@ -285,7 +285,10 @@ class ControlLoopNode(Node):
             msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(stamp_ns, 1_000_000_000)
         else:
             msg.header.stamp = self.get_clock().now().to_msg()
-        self.event_pub.publish(msg)
+        # After Ctrl-C the context is gone while shutdown still finishes the run (the learner's
+        # last updates, the checkpoint): those events go to the run's CSVs, not to a dead topic.
+        if self.context.ok():
+            self.event_pub.publish(msg)
         return msg
 
 

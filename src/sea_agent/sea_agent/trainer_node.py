@@ -274,7 +274,8 @@ class Trainer(ControlLoopNode):
                     self._drain_learner()
                 except (LearnerError, TimeoutError) as exc:
                     self.get_logger().error(f"queued episodes not learned from: {exc}")
-                self.save_checkpoint()
+                finally:  # whatever the drain met, keep what was learned
+                    self.save_checkpoint()
         finally:
             self.learner.close()
             wall = time.monotonic() - self.started_wall
