@@ -180,7 +180,7 @@ class ControlLoopNode(Node):
         if sample is None:
             return
         self.ticks += 1
-        decision = self.episodes.on_tick()
+        decision = self.episodes.on_tick(hold_start=self.hold_start())
         if decision.end is not None:
             self._finish(decision.end, sample, "time limit")
         if decision.resume:
@@ -204,6 +204,10 @@ class ControlLoopNode(Node):
         self.on_episode_start(self.episode)
         self.metrics.reset()
         self._event(EpisodeEvent.EVENT_START, index, stamp_ns=sample.stamp_ns)
+
+    def hold_start(self) -> bool:
+        """Whether the next episode must wait (subclasses: the trainer's learner is behind)."""
+        return False
 
     def _act(self, sample: SensorSample) -> None:
         episode = self.episode

@@ -86,8 +86,13 @@ class EpisodeController:
             self._was_paused = True
         return outcome
 
-    def on_tick(self) -> Decision:
-        """Feed each complete sensor sample; returns what to do with it."""
+    def on_tick(self, hold_start: bool = False) -> Decision:
+        """Feed each complete sensor sample; returns what to do with it.
+
+        hold_start: do not start the next episode on this tick (the trainer's learner is behind);
+            the stand waits between episodes, answered with zero requests, and a running episode
+            is never cut short by it.
+        """
         if self.phase is Phase.DONE:
             return Decision(act=False)
         if self._safety_state not in RUNNING_STATES:
@@ -102,6 +107,8 @@ class EpisodeController:
             if self._settle_left > 0:
                 self._settle_left -= 1
                 return Decision(act=False, resume=resume)
+            if hold_start:
+                return Decision(act=False, resume=resume)
             self.phase = Phase.RUNNING
             self.step_in_episode = 1
             return Decision(act=True, start=True, resume=resume)
@@ -112,9 +119,9 @@ class EpisodeController:
             if self.episodes and self.completed >= self.episodes:
                 self.phase = Phase.DONE
                 return Decision(act=False, end=Outcome.TRUNCATED)
-            if self.settle_steps > 0:
+            if self.settle_steps > 0 or hold_start:
                 self.phase = Phase.SETTLING
-                self._settle_left = self.settle_steps - 1
+                self._settle_left = max(self.settle_steps - 1, 0)
                 return Decision(act=False, end=Outcome.TRUNCATED)
             self.step_in_episode = 1
             return Decision(act=True, start=True, end=Outcome.TRUNCATED)

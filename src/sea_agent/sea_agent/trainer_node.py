@@ -42,6 +42,9 @@ TRAINER_SPECS = [
     ParamSpec("checkpoint_every", 10, "Write a checkpoint every N learning episodes (and on shutdown)",
               low=1, high=100_000),
     ParamSpec("logger", "csv", "TorchRL logger for the per-episode metrics", choices=("csv", "tensorboard")),
+    ParamSpec("max_queued_episodes", 1, "Finished episodes that may wait for the learner before the next "
+              "episode waits too (the update of k runs beside k+1; in lockstep on 2 cores the graph can outrun "
+              "the learner, and an unbounded queue makes the data ever more off-policy)", low=1, high=1000),
     ParamSpec("learner_timeout_s", 600.0, "Longest wait for the learner process (checkpoint, shutdown)", "s",
               low=1.0, high=86_400.0),
 ]
@@ -103,6 +106,7 @@ class Trainer(ControlLoopNode):
         self.policy.load(self.learner.initial_weights)
         self.pending: UpdateResult | None = None
         self.batches: deque[TensorDict] = deque()  # finished episodes waiting for the learner
+        self._holding = False  # the next episode is waiting for the learner (logged once per wait)
         self.buffer = EpisodeBuffer(self.steps_per_episode + 1)
         self.logger = self.run.make_logger(self.values["logger"])
         self.last_update: dict[str, float] = {}
@@ -171,6 +175,15 @@ class Trainer(ControlLoopNode):
         if self.episodes.phase.name == "DONE":
             self.get_logger().info(f"all {self.episodes.episodes} episodes done")
             self._finish_run()
+
+    def hold_start(self) -> bool:
+        held = len(self.batches) >= self.values["max_queued_episodes"]
+        if held and not self._holding:
+            n = len(self.batches)
+            self.get_logger().info(f"next episode waits for the learner ({n} finished episode{'s' * (n != 1)} "
+                                   "queued, one update running)")
+        self._holding = held
+        return held
 
     def _feed_learner(self) -> None:
         # One update in flight at a time; if episodes come faster than updates, they wait here (the

@@ -89,3 +89,35 @@ def test_never_acts_unless_supervisor_runs_and_episodes_have_bounded_length(even
             ctrl.on_safety_state(state)
             if state not in (S.STATE_ARMED, S.STATE_BOUNDARY):
                 run_length = 0
+
+
+@given(settle=st.integers(0, 3), holds=st.lists(st.booleans(), min_size=40, max_size=40))
+def test_holding_the_start_never_cuts_an_episode_and_delays_only_starts(settle: int, holds: list[bool]) -> None:
+    steps = 4
+    ctrl = EpisodeController(steps_per_episode=steps, settle_steps=settle)
+    ctrl.on_safety_state(S.STATE_ARMED)
+    running, length = False, 0
+    for hold in holds:
+        d = ctrl.on_tick(hold_start=hold)
+        if d.end is not None:
+            assert running and length == steps  # every episode runs its full length, hold or not
+            running = False
+        if d.start:
+            assert not hold  # a start happens only when not held
+            running, length = True, 0
+        if running:
+            assert d.act
+            length += 1
+        else:
+            assert not d.act
+
+
+def test_a_held_boundary_waits_with_zero_requests_then_starts_when_released() -> None:
+    ctrl = EpisodeController(steps_per_episode=3)
+    ctrl.on_safety_state(S.STATE_ARMED)
+    run_ticks(ctrl, 3)  # episode 0
+    d = ctrl.on_tick(hold_start=True)
+    assert d.end is Outcome.TRUNCATED and not d.start and not d.act
+    assert not any(ctrl.on_tick(hold_start=True).act for _ in range(5))
+    d = ctrl.on_tick(hold_start=False)
+    assert d.start and d.act and ctrl.completed == 1
