@@ -11,7 +11,9 @@ with the ballast a node of the graph carries (six more subscriptions, three more
 
 - ``default``: what the graph's nodes use (parameter services, /rosout, QoS event handlers);
 - ``no-events``: without the default QoS-event handlers on the publishers and subscriptions;
-- ``lean``: also without parameter services and /rosout.
+- ``lean``: also without parameter services and /rosout;
+- ``lean-executor``: the default node set-up, spun by ``sea_driver.executor.LeanExecutor`` (what the
+  graph's nodes use) instead of rclpy's ``SingleThreadedExecutor``.
 
 One lockstep tick of the training graph crosses three such hops on its critical path (driver ->
 agent, agent -> supervisor, supervisor -> driver; sea_sim <-> driver is UDP), each hop carrying up
@@ -31,7 +33,7 @@ import sys
 import time
 from pathlib import Path
 
-MODES = ("default", "no-events", "lean")
+MODES = ("default", "no-events", "lean", "lean-executor")
 
 
 def role_main(role: str, mode: str, round_trips: int) -> int:
@@ -45,7 +47,7 @@ def role_main(role: str, mode: str, round_trips: int) -> int:
     rclpy.init()
     node_kw = {"start_parameter_services": False, "enable_rosout": False} if mode == "lean" else {}
     node = Node(f"hop_{role}", **node_kw)
-    no_events = mode != "default"
+    no_events = mode in ("no-events", "lean")
     pub_kw = {"event_callbacks": PublisherEventCallbacks(use_default_callbacks=False)} if no_events else {}
     sub_kw = {"event_callbacks": SubscriptionEventCallbacks(use_default_callbacks=False)} if no_events else {}
     qos = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
@@ -71,7 +73,11 @@ def role_main(role: str, mode: str, round_trips: int) -> int:
         pub.publish(msg)
 
     node.create_subscription(Header, in_topic, on_message, qos, **sub_kw)
-    executor = SingleThreadedExecutor()
+    if mode == "lean-executor":
+        from sea_driver.executor import LeanExecutor
+        executor = LeanExecutor()
+    else:
+        executor = SingleThreadedExecutor()
     executor.add_node(node)
     if role == "a":
         while pub.get_subscription_count() == 0:

@@ -5,7 +5,10 @@ Starts the stand in lockstep, runs the trainer for a few episodes and reads the 
 samples every process's CPU time (psutil; the trainer's learner child counted apart): which process
 the lockstep tick waits on is the question behind the graph's speed.
 
-    python bench/bench_train_speed.py --episodes 4 --episode-seconds 20 [--recorder]
+    python bench/bench_train_speed.py --episodes 4 --episode-seconds 20 [--recorder] [--executor standard]
+
+``--executor`` picks the stand's and the trainer's executor (SEA_EXECUTOR, sea_driver/executor.py): the
+A/B of LeanExecutor against rclpy's SingleThreadedExecutor.
 """
 
 from __future__ import annotations
@@ -68,10 +71,13 @@ def main() -> int:
     ap.add_argument("--episodes", type=int, default=4)
     ap.add_argument("--episode-seconds", type=float, default=20.0)
     ap.add_argument("--recorder", action="store_true", help="also run the recorder (bags)")
+    ap.add_argument("--executor", choices=("lean", "standard"), default="lean",
+                    help="the nodes' executor (SEA_EXECUTOR): LeanExecutor or rclpy's SingleThreadedExecutor")
     ap.add_argument("--json", type=Path)
     args = ap.parse_args()
 
-    env = dict(os.environ, ROS_DOMAIN_ID=str(random.randint(120, 200)), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
+    env = dict(os.environ, ROS_DOMAIN_ID=str(random.randint(120, 200)), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
+               SEA_EXECUTOR=args.executor)
     work = Path(tempfile.mkdtemp(prefix="sea-speed-"))
     run = work / "run"
     sim_params = ["-p", "clock_mode:=lockstep", "-p", "use_sim_time:=true"]
@@ -114,19 +120,27 @@ def main() -> int:
     speeds = [float(r["speed_x_realtime"]) for r in episodes]
     result = {
         "episodes": len(episodes), "episode_seconds": args.episode_seconds, "recorder": args.recorder,
+        "executor": args.executor,
         "speed_x_realtime_median": statistics.median(speeds), "speed_x_realtime_min": min(speeds),
         "speed_x_realtime_max": max(speeds), "steps_per_episode": [int(r["steps"]) for r in episodes],
         "update_time_s_median": statistics.median(float(u["update_time_s"]) for u in updates) if updates else None,
         "trainer_wall_s_including_start": wall,
         "cpu_cores_used": {k: round(v / wall, 3) for k, v in cpu.seconds.items()},
+        # start-up included, so an upper bound per tick
+        "cpu_ms_per_tick": {k: round(1e3 * v / max(1, sum(int(r["steps"]) for r in episodes)), 2)
+                            for k, v in cpu.seconds.items()},
         "load_average_1min": os.getloadavg()[0],
     }
-    print(f"graph speed (lockstep, {'with' if args.recorder else 'without'} recorder): median "
+    recorder = "with" if args.recorder else "without"
+    print(f"graph speed (lockstep, {recorder} recorder, {args.executor} executor): median "
           f"{result['speed_x_realtime_median']:.2f}x real time (min {min(speeds):.2f}, max {max(speeds):.2f}) over "
           f"{len(episodes)} episodes of {args.episode_seconds:.0f} s; update "
           f"{result['update_time_s_median'] or float('nan'):.1f} s per episode")
     print("CPU cores used (CPU s / wall s): " + ", ".join(f"{k} {v:.2f}" for k, v in result["cpu_cores_used"].items())
           + f"; load average {result['load_average_1min']:.1f}")
+    per_tick = result["cpu_ms_per_tick"]
+    print("CPU per tick [ms], start-up included: " + ", ".join(f"{k} {v:.2f}" for k, v in per_tick.items())
+          + f"; all {sum(per_tick.values()):.2f}")
     if args.json:
         args.json.write_text(json.dumps(result, indent=2))
     return 0

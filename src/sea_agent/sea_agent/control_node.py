@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import rclpy
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 
@@ -26,6 +26,7 @@ from sea_agent.episode import EpisodeController, Outcome
 from sea_agent.observation import ObservationAssembler, SensorSample
 from sea_agent.reward import MetricsAccumulator
 from sea_agent.trajectory import ChirpTrajectory, SineTrajectory
+from sea_driver.executor import make_executor
 from sea_driver.node_params import ParamSpec, declare_parameters
 from sea_driver.qos import COMMAND_PUB_QOS, EVENT_QOS, SENSOR_PUB_QOS, SENSOR_QOS, STATUS_QOS
 from sea_driver.spin import spin_until_shutdown
@@ -313,7 +314,7 @@ def run_node(factory: Callable[[], ControlLoopNode], args: list[str] | None = No
         except Exception as exc:
             print(f"[{name}] error: {exc}", file=sys.stderr, flush=True)
             return 2
-        executor = SingleThreadedExecutor()
+        executor = make_executor()
         executor.add_node(node)
         spin_until_shutdown(executor)
     finally:

@@ -10,7 +10,7 @@ from typing import Any
 
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
@@ -26,6 +26,7 @@ from sea_agent.bags import (
     default_typestore,
     git_revision,
 )
+from sea_driver.executor import make_executor
 from sea_driver.node_params import ParameterError, ParamSpec, declare_parameters
 from sea_driver.spin import spin_until_shutdown
 
@@ -280,7 +281,7 @@ def main(args: list[str] | None = None) -> None:
     status = 0
     try:
         node = RecorderNode()
-        executor = SingleThreadedExecutor()
+        executor = make_executor()
         executor.add_node(node)
         spin_until_shutdown(executor)
     except (ParameterError, BagError) as exc:

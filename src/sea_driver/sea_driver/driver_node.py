@@ -21,11 +21,11 @@ import rclpy
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rclpy.clock import Clock, ClockType
-from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 
 from sea_driver.driver_core import DriverConfig, DriverCore, TickSample
+from sea_driver.executor import make_executor
 from sea_driver.llc_protocol import CommandDatagram
 from sea_driver.node_params import ParameterError, ParamSpec, declare_parameters
 from sea_driver.qos import COMMAND_QOS, SENSOR_PUB_QOS
@@ -260,8 +260,7 @@ def main(args: list[str] | None = None) -> None:
         rclpy.try_shutdown()
         sys.exit(2)
     # Single-threaded: the executor runs only the /current_cmd callback and the diagnostics timer.
-    # (rclpy.experimental.EventsExecutor was tried: on this install it spins a core and delivers nothing.)
-    executor = SingleThreadedExecutor()
+    executor = make_executor()
     executor.add_node(node)
     try:
         spin_until_shutdown(executor)

@@ -13,10 +13,10 @@ import math
 import sys
 
 import rclpy
-from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from std_msgs.msg import Float64
 
+from sea_driver.executor import make_executor
 from sea_driver.node_params import ParameterError, ParamSpec, declare_parameters
 from sea_driver.qos import COMMAND_PUB_QOS, SENSOR_QOS
 from sea_driver.realtime import apply_realtime_priority
@@ -84,7 +84,7 @@ def main(args: list[str] | None = None) -> None:
         print(f"{NODE_NAME}: {exc}", file=sys.stderr)
         rclpy.try_shutdown()
         sys.exit(2)
-    executor = SingleThreadedExecutor()
+    executor = make_executor()
     executor.add_node(node)
     try:
         spin_until_shutdown(executor)

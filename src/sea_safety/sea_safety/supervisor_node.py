@@ -8,7 +8,9 @@ that the agent does not answer in time is answered here.
 
 Single-threaded executor: every callback is short and touches the one state machine, so running
 them one at a time is both the simplest and the correct choice (no two callbacks may interleave).
-rclpy.experimental.EventsExecutor was tried: on this install it spins a core and delivers nothing.
+It is ``sea_driver.executor.LeanExecutor`` (rclpy's single-threaded semantics, timers before
+subscriptions, at about half the cost per message); rclpy.experimental.EventsExecutor was tried
+first: on this install it spins a core and delivers nothing.
 """
 
 from __future__ import annotations
@@ -18,11 +20,11 @@ import sys
 
 import rclpy
 from builtin_interfaces.msg import Time
-from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 
+from sea_driver.executor import make_executor
 from sea_driver.node_params import ParameterError, ParamSpec, declare_parameters
 from sea_driver.qos import COMMAND_PUB_QOS, COMMAND_QOS, SENSOR_QOS, STATUS_QOS
 from sea_driver.realtime import DEFAULT_PRIORITY, apply_realtime_priority
@@ -263,7 +265,7 @@ def main(args: list[str] | None = None) -> None:
         print(f"{NODE_NAME}: {exc}", file=sys.stderr)
         rclpy.try_shutdown()
         sys.exit(2)
-    executor = SingleThreadedExecutor()
+    executor = make_executor()
     executor.add_node(node)
     try:
         spin_until_shutdown(executor)
