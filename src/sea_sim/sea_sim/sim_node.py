@@ -27,12 +27,14 @@ from typing import Any
 import rclpy
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
+from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
 from std_srvs.srv import SetBool
 
+from sea_driver.executor import make_executor
 from sea_driver.node_params import ParameterError, ParamSpec, declare_parameters
 from sea_driver.qos import SENSOR_PUB_QOS
 from sea_driver.spin import spin_until_shutdown
@@ -124,8 +126,14 @@ class SimNode(Node):
         self._diag_period_s: float = p["diagnostics_period_s"]
         self._driver_addr = (p["driver_host"], p["driver_port"])
         self._simulated_time = self._mode in ("lockstep", "scaled")
-        if self.get_parameter("use_sim_time").value and not self._simulated_time:
-            self.get_logger().warning("use_sim_time is true but clock_mode is realtime: no /clock is published")
+        if self.get_parameter("use_sim_time").value:
+            if self._simulated_time:
+                # This node is the clock: its stamps come from the LLC's time, never from its ROS clock, and
+                # subscribing to its own /clock would cost a delivery per tick (a bring-up passes
+                # use_sim_time to every node alike).
+                self.set_parameters([Parameter("use_sim_time", Parameter.Type.BOOL, False)])
+            else:
+                self.get_logger().warning("use_sim_time is true but clock_mode is realtime: no /clock is published")
 
         self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         try:
@@ -349,7 +357,7 @@ def main(args: list[str] | None = None) -> None:
         if not rclpy.ok():
             return  # SIGINT/SIGTERM while starting up: rclpy shut the context down under us
         raise
-    executor = SingleThreadedExecutor()
+    executor = make_executor()
     executor.add_node(node)
     try:
         spin_until_shutdown(executor)

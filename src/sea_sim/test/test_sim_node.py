@@ -162,7 +162,8 @@ class Probe:
 def test_lockstep_answers_datagrams_survives_garbage_and_the_watchdog_stops_the_motor(
         launch, ros_node, wait_for, driver: FakeDriver) -> None:
     driver.current_a = 0.15  # below the breakaway: the motor carries current, the arm stays still
-    sim = start_sim(launch, wait_for, driver, clock_mode="lockstep", lockstep_timeout_s=0.05)
+    # use_sim_time as a bring-up passes it to every node: the clock's source must not listen to itself.
+    sim = start_sim(launch, wait_for, driver, clock_mode="lockstep", lockstep_timeout_s=0.05, use_sim_time=True)
     probe = Probe(ros_node)
 
     # -- lockstep: each answer releases the next 10 ms (4 cycles); LLC time runs 2.5 ms per datagram
@@ -184,6 +185,9 @@ def test_lockstep_answers_datagrams_survives_garbage_and_the_watchdog_stops_the_
         clocks = list(probe.clock)
     assert len(clocks) > 5 and all(b > a for a, b in itertools.pairwise(clocks))
     assert all(abs(c / 0.01 - round(c / 0.01)) < 1e-6 for c in clocks)
+    wait_for(lambda: any(i.node_name == "sea_sim" for i in ros_node.get_publishers_info_by_topic("/clock")),
+             30.0, "sea_sim's /clock publisher in the graph")
+    assert not [i for i in ros_node.get_subscriptions_info_by_topic("/clock") if i.node_name == "sea_sim"]
 
     # -- an unanswered tick holds time for lockstep_timeout_s (wall) at least, then time goes on
     driver.answering = False
