@@ -126,9 +126,11 @@ def main() -> int:
         "update_time_s_median": statistics.median(float(u["update_time_s"]) for u in updates) if updates else None,
         "trainer_wall_s_including_start": wall,
         "cpu_cores_used": {k: round(v / wall, 3) for k, v in cpu.seconds.items()},
-        # start-up included, so an upper bound per tick
-        "cpu_ms_per_tick": {k: round(1e3 * v / max(1, sum(int(r["steps"]) for r in episodes)), 2)
-                            for k, v in cpu.seconds.items()},
+        # The stand ticks between episodes too (lockstep at full speed while the trainer waits): CPU per
+        # simulated tick is estimated from the graph's cores over the median speed (100 ticks per second).
+        "graph_cpu_ms_per_tick_estimate": round(
+            10.0 * sum(v for k, v in cpu.seconds.items() if k != "trainer learner") / wall
+            / statistics.median(speeds), 2),
         "load_average_1min": os.getloadavg()[0],
     }
     recorder = "with" if args.recorder else "without"
@@ -138,9 +140,7 @@ def main() -> int:
           f"{result['update_time_s_median'] or float('nan'):.1f} s per episode")
     print("CPU cores used (CPU s / wall s): " + ", ".join(f"{k} {v:.2f}" for k, v in result["cpu_cores_used"].items())
           + f"; load average {result['load_average_1min']:.1f}")
-    per_tick = result["cpu_ms_per_tick"]
-    print("CPU per tick [ms], start-up included: " + ", ".join(f"{k} {v:.2f}" for k, v in per_tick.items())
-          + f"; all {sum(per_tick.values()):.2f}")
+    print(f"graph CPU per simulated tick (estimate): {result['graph_cpu_ms_per_tick_estimate']:.2f} ms")
     if args.json:
         args.json.write_text(json.dumps(result, indent=2))
     return 0

@@ -1,17 +1,20 @@
-"""A single-threaded executor for the graph's nodes: rclpy's semantics at about half its cost per message.
+"""A single-threaded executor for the graph's nodes: rclpy's semantics at about 60 % of its cost per message.
 
-Why: in lockstep the graph is CPU-bound, and most of its CPU goes to rclpy's executor
-(docs/architecture.md, "Speed in lockstep"). ``SingleThreadedExecutor`` rebuilds its wait set from
-every node's entities before each callback, wraps each callback in a Task and a coroutine, and runs
-one callback per wait. ``LeanExecutor`` keeps the entity lists between waits (rebuilt only when the
-executor is woken: a node added or removed, an entity created or destroyed), runs every ready
-callback of one wait in turn, and calls plain callbacks directly. ``python bench/bench_rclpy_hop.py``
-measures one topic hop with either.
+Why: in lockstep the graph is CPU-bound, and most of its CPU goes to rclpy (docs/architecture.md,
+"Speed in lockstep"). ``SingleThreadedExecutor`` rebuilds its wait set from every node's entities
+before each callback, adds every waitable to it (each publisher and subscription carries QoS-event
+handlers: two Python waitables each, the largest part of the cost), wraps each callback in a Task and
+a coroutine, and runs one callback per wait. ``LeanExecutor`` keeps the entity lists between waits
+(rebuilt only when the executor is woken: a node added or removed, an entity created or destroyed),
+lets the waitables join one wait per ``WAITABLE_PERIOD_S``, runs every ready callback of a wait in
+turn and calls plain callbacks directly. ``python bench/bench_rclpy_hop.py`` measures one topic hop
+with either (default 265 us, LeanExecutor 161 us; bench_train_speed: the graph 2.3x -> 3.0x).
 
 What it runs itself: subscriptions (raw or not), timers on any clock (simulated time included: timer
-readiness is rcl's), services, guard conditions. What it hands to ``SingleThreadedExecutor``'s own
-implementation, per spin: waitables' work (the QoS event handlers: rare), tasks (``create_task``,
-futures' callbacks) and nodes with clients or coroutine callbacks, which need rclpy's Task machinery.
+readiness is rcl's), services, guard conditions, in the standard executor's order (timers first).
+What it hands to ``SingleThreadedExecutor``'s own implementation: waitables' work (the QoS event
+handlers: rare), tasks (``create_task``, futures' callbacks) and nodes with clients or coroutine
+callbacks, which need rclpy's Task machinery.
 """
 
 from __future__ import annotations
