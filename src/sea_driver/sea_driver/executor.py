@@ -19,6 +19,7 @@ callbacks, which need rclpy's Task machinery.
 
 from __future__ import annotations
 
+import contextlib
 import inspect
 import os
 import time
@@ -66,6 +67,16 @@ class LeanExecutor(SingleThreadedExecutor):
         self._next_waitables_s = 0.0
         super().__init__(context=context)
 
+    def add_node(self, node: Any) -> bool:
+        """Add a node; the next wait is planned anew."""
+        self._plan = None
+        return super().add_node(node)
+
+    def remove_node(self, node: Any) -> None:
+        """Remove a node; none of its callbacks runs after this (the plan is dropped)."""
+        self._plan = None
+        super().remove_node(node)
+
     def wake(self) -> None:
         """Something changed (node or entity added or removed): rebuild the plan before the next wait."""
         self._plan = None
@@ -103,7 +114,7 @@ class LeanExecutor(SingleThreadedExecutor):
         for node in self.get_nodes():
             if any(True for _ in node.clients):  # a generator, always truthy itself
                 return True
-            for entity in (*node.subscriptions, *node.timers, *node.services):
+            for entity in (*node.subscriptions, *node.timers, *node.services, *node.guards):
                 if inspect.iscoroutinefunction(entity.callback):
                     return True
         return False
@@ -193,38 +204,72 @@ class LeanExecutor(SingleThreadedExecutor):
 
         if guards_ready and plan.wake_pointers.intersection(guards_ready):
             self._plan = None
-        # The standard executor's order: timers, subscriptions, guard conditions, services, waitables.
-        for pointer in timers_ready:
-            tmr = plan.by_pointer.get(pointer)
-            if tmr is not None and tmr.handle.is_timer_ready():
-                tmr.handle.call_timer()
-                tmr.callback()
-        for pointer in subs_ready:
-            sub = plan.by_pointer.get(pointer)
-            if sub is None:
-                continue
-            taken = sub.handle.take_message(sub.msg_type, sub.raw)
-            if taken is not None:
-                if sub._callback_type is _MESSAGE_ONLY:
-                    sub.callback(taken[0])
-                else:
-                    sub.callback(*taken)
-        for pointer in guards_ready:
-            gc = plan.by_pointer.get(pointer)
-            if gc is not None and gc.callback is not None:
-                gc.callback()
-        for pointer in services_ready:
-            srv = plan.by_pointer.get(pointer)
-            if srv is None:
-                continue
-            request, header = srv.handle.service_take_request(srv.srv_type.Request)
-            if header is not None:
-                response = srv.callback(request, srv.srv_type.Response())
-                srv.send_response(response, header)
+        try:
+            self._run_ready(plan, timers_ready, subs_ready, guards_ready, services_ready)
+        except ExternalShutdownException:
+            raise
+        except Exception as exc:
+            # Ctrl-C's handler shuts the context down at any point of the run: a take or a publish after
+            # it fails inside rclpy (RuntimeError, RCLError). Then it is a shutdown like the others.
+            if not self._context.ok():
+                raise ExternalShutdownException() from exc
+            raise
         for waitable in waitables_ready:
             data = waitable.take_data()
             self.create_task(waitable.execute, data)  # run by the standard path at the next spin
 
+    def _run_ready(self, plan: _Plan, timers_ready: list[int], subs_ready: list[int], guards_ready: list[int],
+                   services_ready: list[int]) -> None:
+        # The standard executor's order: timers, subscriptions, guard conditions, services. Like rclpy,
+        # nothing more of this wait runs once a callback changed the graph (an entity or node destroyed
+        # or added: the plan is gone), shut the executor down, or the context went down: what is left
+        # stays ready for the next wait, except guard triggers, which the wait consumed: re-triggered.
+        ok = self._context.ok
+        guards = [gc for p in guards_ready if (gc := plan.by_pointer.get(p)) is not None and gc.callback is not None]
+
+        def go_on() -> bool:
+            if not ok():
+                raise ExternalShutdownException()
+            return self._plan is plan and not self._is_shutdown
+
+        try:
+            for pointer in timers_ready:
+                tmr = plan.by_pointer.get(pointer)
+                if tmr is not None and tmr.handle.is_timer_ready():
+                    if not go_on():
+                        return
+                    tmr.handle.call_timer()
+                    tmr.callback()
+            for pointer in subs_ready:
+                sub = plan.by_pointer.get(pointer)
+                if sub is None:
+                    continue
+                if not go_on():
+                    return
+                taken = sub.handle.take_message(sub.msg_type, sub.raw)
+                if taken is not None:
+                    if sub._callback_type is _MESSAGE_ONLY:
+                        sub.callback(taken[0])
+                    else:
+                        sub.callback(*taken)
+            while guards:
+                if not go_on():
+                    return
+                guards.pop(0).callback()
+            for pointer in services_ready:
+                srv = plan.by_pointer.get(pointer)
+                if srv is None:
+                    continue
+                if not go_on():
+                    return
+                request, header = srv.handle.service_take_request(srv.srv_type.Request)
+                if header is not None:
+                    response = srv.callback(request, srv.srv_type.Response())
+                    srv.send_response(response, header)
+        finally:
+            for gc in guards:  # ready, not run: their trigger must not be lost
+                with contextlib.suppress(InvalidHandle):
+                    gc.trigger()
 
 EXECUTOR_ENV = "SEA_EXECUTOR"
 EXECUTOR_CHOICES = ("lean", "standard")

@@ -3,9 +3,12 @@
 from __future__ import annotations
 
 import signal
+import time
 
 from rclpy.executors import Executor, ExternalShutdownException
-from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
+
+# How long a RuntimeError out of the spin waits for the context to go down before it counts as real [s].
+SHUTDOWN_GRACE_S = 1.0
 
 
 def spin_until_shutdown(executor: Executor) -> None:
@@ -13,16 +16,29 @@ def spin_until_shutdown(executor: Executor) -> None:
 
     A shutdown that lands between two of the executor's waits makes rclpy raise RCLError
     ("the given context is not valid") instead of ExternalShutdownException: seen on Ctrl-C of
-    a busy recorder, which then exited 1 with a traceback. Once the context is gone that is a
-    shutdown like the others; while it is still valid the error is real and propagates.
+    a busy recorder, which then exited 1 with a traceback. A Ctrl-C that lands inside rclpy's
+    conversion of a taken message comes out as RuntimeError ("Unable to convert call argument"):
+    pybind11 swallows the KeyboardInterrupt, and rclpy's own signal handler shuts the context
+    down a moment later (seen on the supervisor at the end of `make train`, 2 of 20 SIGINTs into a
+    busy LeanExecutor). So a RuntimeError while the context goes down within SHUTDOWN_GRACE_S is a
+    shutdown like the others; while it stays valid the error is real and propagates.
     """
     try:
         executor.spin()
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
-    except _rclpy.RCLError:
-        if executor.context.ok():
+    except RuntimeError:  # RCLError included
+        if not _goes_down(executor.context, SHUTDOWN_GRACE_S):
             raise
+
+
+def _goes_down(context: object, within_s: float) -> bool:
+    deadline = time.monotonic() + within_s
+    while context.ok():  # type: ignore[attr-defined]
+        if time.monotonic() >= deadline:
+            return False
+        time.sleep(0.01)
+    return True
 
 
 def restore_sigint() -> None:

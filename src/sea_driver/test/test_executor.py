@@ -16,6 +16,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.executors import SingleThreadedExecutor
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.parameter import Parameter
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.serialization import deserialize_message
@@ -44,6 +45,20 @@ def spin_until(executor, condition: Callable[[], bool], timeout_s: float = 30.0)
     while not condition():
         assert time.monotonic() < deadline, "condition not reached"
         executor.spin_once(timeout_sec=0.05)
+
+
+def wait_all_ready(context: rclpy.Context, subs: list) -> None:
+    """Block until every subscription has a message waiting (a wait set of their own; nothing taken)."""
+    wait_set = _rclpy.WaitSet(len(subs), 0, 0, 0, 0, 0, context.handle)
+    deadline = time.monotonic() + 30.0
+    while time.monotonic() < deadline:
+        wait_set.clear_entities()
+        for sub in subs:
+            wait_set.add_subscription(sub.handle)
+        wait_set.wait(50_000_000)
+        if len(wait_set.get_ready_entities("subscription")) == len(subs):
+            return
+    raise AssertionError("not every subscription had a message")
 
 
 def wait_matched(executor, pub, subscribers: int = 1) -> None:
@@ -235,3 +250,125 @@ def test_make_executor_follows_the_environment(monkeypatch: pytest.MonkeyPatch, 
     monkeypatch.setenv(EXECUTOR_ENV, "fast")
     with pytest.raises(ValueError, match=EXECUTOR_ENV):
         make_executor(context=context)
+
+
+def test_a_shutdown_between_two_ready_callbacks_ends_the_spin_quietly(context: rclpy.Context) -> None:
+    # As Ctrl-C does: rclpy's signal handler shuts the context down while the executor is running
+    # the callbacks of one wait; taking the next ready message then fails inside rclpy.
+    executor = LeanExecutor(context=context)
+    node = rclpy.create_node("exec_test_sigint", context=context)
+    calls: list[str] = []
+
+    def on_message(name: str) -> Callable[[Int64], None]:
+        def callback(_msg: Int64) -> None:
+            calls.append(name)
+            rclpy.shutdown(context=context)
+        return callback
+
+    pubs = []
+    for name in ("a", "b", "c"):
+        node.create_subscription(Int64, f"/exec_test/sigint_{name}", on_message(name), KEEP_ALL)
+        pubs.append(node.create_publisher(Int64, f"/exec_test/sigint_{name}", KEEP_ALL))
+    executor.add_node(node)
+    for pub in pubs:
+        wait_matched(executor, pub)
+    for pub in pubs:
+        pub.publish(Int64(data=1))
+    wait_all_ready(context, list(node.subscriptions))  # so that one wait returns all three
+    spin_until_shutdown(executor)  # returns normally, no error from the takes after shutdown
+    assert not context.ok()
+    assert len(calls) == 1
+
+
+def wait_timer_ready(timer) -> None:
+    deadline = time.monotonic() + 30.0
+    while not timer.handle.is_timer_ready():
+        assert time.monotonic() < deadline, "timer never became ready"
+        time.sleep(0.005)
+
+
+def ready_sub_and_timer(context: rclpy.Context, name: str, on_timer: Callable[[], None]):
+    """A node whose subscription has a message waiting and whose timer is due, for the same next wait."""
+    node = rclpy.create_node(name, context=context)
+    got: list[int] = []
+    sub = node.create_subscription(Int64, f"/exec_test/{name}", lambda m: got.append(m.data), KEEP_ALL)
+    pub = node.create_publisher(Int64, f"/exec_test/{name}", KEEP_ALL)
+    timer = node.create_timer(0.05, on_timer)
+    return node, sub, pub, timer, got
+
+
+def test_an_entity_destroyed_by_an_earlier_callback_of_the_same_wait_is_not_called(context: rclpy.Context) -> None:
+    executor = LeanExecutor(context=context)
+    holder: dict[str, object] = {}
+
+    def destroy_sub() -> None:
+        if "sub" in holder:
+            node.destroy_subscription(holder.pop("sub"))
+
+    node, sub, pub, timer, got = ready_sub_and_timer(context, "exec_test_destroy", destroy_sub)
+    holder["sub"] = sub
+    executor.add_node(node)
+    wait_matched(executor, pub)
+    executor.spin_once(timeout_sec=0.0)
+    pub.publish(Int64(data=7))
+    wait_all_ready(context, [sub])
+    wait_timer_ready(timer)
+    for _ in range(5):
+        executor.spin_once(timeout_sec=0.0)
+    assert "sub" not in holder  # the timer ran (timers before subscriptions) ...
+    assert got == []  # ... and the subscription it destroyed was not called
+
+
+def test_executor_shutdown_in_a_callback_stops_the_rest_of_the_wait(context: rclpy.Context) -> None:
+    executor = LeanExecutor(context=context)
+    calls: list[str] = []
+
+    def on_timer() -> None:
+        calls.append("timer")
+        executor.shutdown()
+
+    node, sub, pub, timer, got = ready_sub_and_timer(context, "exec_test_exshutdown", on_timer)
+    executor.add_node(node)
+    wait_matched(executor, pub)
+    pub.publish(Int64(data=1))
+    wait_all_ready(context, [sub])
+    wait_timer_ready(timer)
+    executor.spin_once(timeout_sec=0.0)
+    executor.spin_once(timeout_sec=0.0)
+    assert calls == ["timer"] and got == []
+
+
+def test_a_removed_node_gets_no_more_callbacks(context: rclpy.Context) -> None:
+    executor = LeanExecutor(context=context)
+    node, sub, pub, _timer, got = ready_sub_and_timer(context, "exec_test_remove", lambda: None)
+    executor.add_node(node)
+    wait_matched(executor, pub)
+    executor.spin_once(timeout_sec=0.0)
+    pub.publish(Int64(data=1))
+    wait_all_ready(context, [sub])
+    executor.remove_node(node)
+    for _ in range(3):
+        executor.spin_once(timeout_sec=0.0)
+    assert got == []
+
+
+def test_a_guard_trigger_survives_an_exception_earlier_in_the_wait(context: rclpy.Context) -> None:
+    executor = LeanExecutor(context=context)
+    guard_calls: list[str] = []
+    raised: list[bool] = []
+
+    def boom_once() -> None:
+        if not raised:
+            raised.append(True)
+            raise RuntimeError("boom")
+
+    node, _sub, _pub, timer, _got = ready_sub_and_timer(context, "exec_test_guard", boom_once)
+    guard = node.create_guard_condition(lambda: guard_calls.append("guard"))
+    executor.add_node(node)
+    executor.spin_once(timeout_sec=0.0)
+    guard.trigger()
+    wait_timer_ready(timer)
+    with pytest.raises(RuntimeError, match="boom"):
+        executor.spin_once(timeout_sec=0.0)
+    spin_until(executor, lambda: bool(guard_calls))
+    assert guard_calls == ["guard"]

@@ -5,6 +5,7 @@ from __future__ import annotations
 import signal
 import subprocess
 import sys
+import time
 
 import pytest
 import rclpy
@@ -14,10 +15,20 @@ from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from sea_driver.spin import restore_sigint, spin_until_shutdown
 
 
+class FakeContext:
+    """ok() until down_after_s (None: always ok; 0: never)."""
+
+    def __init__(self, down_after_s: float | None) -> None:
+        self.down_at = None if down_after_s is None else time.monotonic() + down_after_s
+
+    def ok(self) -> bool:
+        return self.down_at is None or time.monotonic() < self.down_at
+
+
 class FakeExecutor:
-    def __init__(self, error: BaseException, context_ok: bool) -> None:
+    def __init__(self, error: BaseException, context_ok: bool, down_after_s: float | None = None) -> None:
         self.error = error
-        self.context = type("Ctx", (), {"ok": lambda _self: context_ok})()
+        self.context = FakeContext(down_after_s if down_after_s is not None else (None if context_ok else 0.0))
 
     def spin(self) -> None:
         raise self.error
@@ -37,6 +48,18 @@ def test_rcl_error_while_the_context_is_valid_propagates() -> None:
     error = _rclpy.RCLError("something else")
     with pytest.raises(_rclpy.RCLError):
         spin_until_shutdown(FakeExecutor(error, context_ok=True))  # type: ignore[arg-type]
+
+
+def test_a_runtime_error_as_the_context_goes_down_is_a_shutdown() -> None:
+    # Ctrl-C inside rclpy's message conversion: pybind11 turns the KeyboardInterrupt into this, and
+    # rclpy's signal handler shuts the context down a moment later.
+    error = RuntimeError("Unable to convert call argument '0' to Python object")
+    spin_until_shutdown(FakeExecutor(error, context_ok=True, down_after_s=0.2))  # type: ignore[arg-type]
+
+
+def test_a_runtime_error_while_the_context_stays_valid_propagates() -> None:
+    with pytest.raises(RuntimeError, match="a real one"):
+        spin_until_shutdown(FakeExecutor(RuntimeError("a real one"), context_ok=True))  # type: ignore[arg-type]
 
 
 def test_a_real_executor_returns_after_shutdown_of_its_context() -> None:
