@@ -23,6 +23,7 @@ import contextlib
 import inspect
 import os
 import time
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -40,6 +41,10 @@ from rclpy.waitable import NumberOfEntities
 # subscription each [s].
 WAITABLE_PERIOD_S = 0.1
 _MESSAGE_ONLY = Subscription.CallbackType.MessageOnly
+
+
+class _WaitOverError(Exception):
+    """Internal: the rest of this wait's callbacks must not run (the graph changed or shutdown)."""
 
 
 @dataclass
@@ -224,28 +229,15 @@ class LeanExecutor(SingleThreadedExecutor):
         # nothing more of this wait runs once a callback changed the graph (an entity or node destroyed
         # or added: the plan is gone), shut the executor down, or the context went down: what is left
         # stays ready for the next wait, except guard triggers, which the wait consumed: re-triggered.
-        ok = self._context.ok
-        guards = [gc for p in guards_ready if (gc := plan.by_pointer.get(p)) is not None and gc.callback is not None]
-
-        def go_on() -> bool:
-            if not ok():
-                raise ExternalShutdownException()
-            return self._plan is plan and not self._is_shutdown
-
+        guards = [gc for gc in self._entities(plan, guards_ready) if gc.callback is not None]
         try:
-            for pointer in timers_ready:
-                tmr = plan.by_pointer.get(pointer)
-                if tmr is not None and tmr.handle.is_timer_ready():
-                    if not go_on():
-                        return
+            for tmr in self._entities(plan, timers_ready):
+                if tmr.handle.is_timer_ready():
+                    self._check_go_on(plan)
                     tmr.handle.call_timer()
                     tmr.callback()
-            for pointer in subs_ready:
-                sub = plan.by_pointer.get(pointer)
-                if sub is None:
-                    continue
-                if not go_on():
-                    return
+            for sub in self._entities(plan, subs_ready):
+                self._check_go_on(plan)
                 taken = sub.handle.take_message(sub.msg_type, sub.raw)
                 if taken is not None:
                     if sub._callback_type is _MESSAGE_ONLY:
@@ -253,23 +245,33 @@ class LeanExecutor(SingleThreadedExecutor):
                     else:
                         sub.callback(*taken)
             while guards:
-                if not go_on():
-                    return
+                self._check_go_on(plan)
                 guards.pop(0).callback()
-            for pointer in services_ready:
-                srv = plan.by_pointer.get(pointer)
-                if srv is None:
-                    continue
-                if not go_on():
-                    return
+            for srv in self._entities(plan, services_ready):
+                self._check_go_on(plan)
                 request, header = srv.handle.service_take_request(srv.srv_type.Request)
                 if header is not None:
                     response = srv.callback(request, srv.srv_type.Response())
                     srv.send_response(response, header)
+        except _WaitOverError:
+            pass
         finally:
             for gc in guards:  # ready, not run: their trigger must not be lost
                 with contextlib.suppress(InvalidHandle):
                     gc.trigger()
+
+    @staticmethod
+    def _entities(plan: _Plan, pointers: list[int]) -> Iterator[Any]:
+        for pointer in pointers:
+            entity = plan.by_pointer.get(pointer)
+            if entity is not None:
+                yield entity
+
+    def _check_go_on(self, plan: _Plan) -> None:
+        if not self._context.ok():
+            raise ExternalShutdownException()
+        if self._plan is not plan or self._is_shutdown:
+            raise _WaitOverError()
 
 EXECUTOR_ENV = "SEA_EXECUTOR"
 EXECUTOR_CHOICES = ("lean", "standard")
