@@ -29,7 +29,7 @@ from sea_agent.trajectory import ChirpTrajectory, SineTrajectory
 from sea_driver.executor import make_executor
 from sea_driver.node_params import ParamSpec, declare_parameters
 from sea_driver.qos import COMMAND_PUB_QOS, EVENT_QOS, SENSOR_PUB_QOS, SENSOR_QOS, STATUS_QOS
-from sea_driver.spin import spin_until_shutdown
+from sea_driver.spin import defer_sigint, spin_until_shutdown
 from sea_msgs.msg import CurrentCommand, EpisodeEvent, ForceStamped, JointDerivatives, SafetyStatus
 
 Trajectory = SineTrajectory | ChirpTrajectory
@@ -304,6 +304,7 @@ def run_node(factory: Callable[[], ControlLoopNode], args: list[str] | None = No
     checkpoint, an unusable run folder): one line naming the cause, exit status 2. Errors while
     running propagate with their traceback, after shutdown() has saved what it can.
     """
+    defer_sigint()  # a callback (an episode's end, its queueing for the learner) is never cut by Ctrl-C
     rclpy.init(args=args)
     node = None
     try:
@@ -312,8 +313,12 @@ def run_node(factory: Callable[[], ControlLoopNode], args: list[str] | None = No
         except (KeyboardInterrupt, ExternalShutdownException):
             return 130
         except Exception as exc:
+            if not rclpy.ok():  # Ctrl-C or SIGTERM while building: rclpy shut the context down under it
+                return 130
             print(f"[{name}] error: {exc}", file=sys.stderr, flush=True)
             return 2
+        if not rclpy.ok():
+            return 130
         executor = make_executor()
         executor.add_node(node)
         spin_until_shutdown(executor)

@@ -51,3 +51,26 @@ def restore_sigint() -> None:
     """
     if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
         signal.signal(signal.SIGINT, signal.default_int_handler)
+
+
+def defer_sigint() -> None:
+    """Make Ctrl-C end the spin between two callbacks, never inside one. Call it before ``rclpy.init``.
+
+    Python's default handler raises KeyboardInterrupt wherever the main thread is: in the middle of
+    a callback (seen: the trainer's episode-end callback cut after the END event and before the
+    episode was queued for the learner, so a Ctrl-C right then lost that episode's update), or
+    inside rclpy's message conversion (a RuntimeError). With this handler the signal is only noted;
+    rclpy's own handler, which ``rclpy.init`` installs on top and which chains to this one, shuts
+    the context down, and the executor stops before its next callback. SIGINT ignored stays ignored
+    (see restore_sigint).
+    """
+    if signal.getsignal(signal.SIGINT) is not signal.SIG_IGN:
+        signal.signal(signal.SIGINT, _note_sigint)
+
+
+SIGINTS_RECEIVED: list[float] = []
+
+
+def _note_sigint(_signum: int, _frame: object) -> None:
+    SIGINTS_RECEIVED.append(time.monotonic())
+

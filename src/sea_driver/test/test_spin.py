@@ -90,3 +90,50 @@ def test_an_inherited_ignored_sigint_is_restored_in_the_process_and_its_children
     before = signal.getsignal(signal.SIGINT)
     restore_sigint()  # not ignored here: left as it is
     assert signal.getsignal(signal.SIGINT) is before
+
+
+CHILD_WITH_BUSY_CALLBACK = """
+import sys, time
+import rclpy
+from sea_driver.executor import make_executor
+from sea_driver.spin import defer_sigint, spin_until_shutdown
+if sys.argv[1] == "defer":
+    defer_sigint()
+rclpy.init()
+node = rclpy.create_node("defer_sigint_child")
+def busy():
+    print("in callback", flush=True)
+    end = time.monotonic() + 0.5
+    while time.monotonic() < end:
+        pass
+    print("callback done", flush=True)
+timer = node.create_timer(0.01, busy)
+executor = make_executor()
+executor.add_node(node)
+try:
+    spin_until_shutdown(executor)
+finally:
+    print("spin returned", flush=True)
+"""
+
+
+@pytest.mark.parametrize("defer", [True, False])
+def test_with_deferred_sigint_ctrl_c_never_cuts_a_callback(defer: bool) -> None:
+    child = subprocess.Popen([sys.executable, "-c", CHILD_WITH_BUSY_CALLBACK, "defer" if defer else "default"],
+                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        line = child.stdout.readline()  # type: ignore[union-attr]
+        assert line.strip() == "in callback", line
+        child.send_signal(signal.SIGINT)  # while the callback runs (it takes 0.5 s)
+        out, _ = child.communicate(timeout=60)
+    finally:
+        if child.poll() is None:
+            child.kill()
+    lines = out.splitlines()
+    assert "spin returned" in lines
+    if defer:
+        assert lines[0] == "callback done", out  # finished, then the spin stopped before the next one
+        assert "in callback" not in lines
+        assert child.returncode == 0, out
+    else:  # Python's default: the KeyboardInterrupt lands inside the callback
+        assert "callback done" not in lines, out
