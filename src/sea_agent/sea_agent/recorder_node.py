@@ -28,7 +28,7 @@ from sea_agent.bags import (
 )
 from sea_driver.executor import make_executor
 from sea_driver.node_params import ParameterError, ParamSpec, declare_parameters
-from sea_driver.spin import spin_until_shutdown
+from sea_driver.spin import defer_sigint, spin_until_shutdown
 
 PARAMS = (
     ParamSpec("run_dir", "", "Run folder; bags go to <run_dir>/bags/. Empty: <runs_root>/<run_id of the "
@@ -276,6 +276,7 @@ class RecorderNode(Node):
 
 def main(args: list[str] | None = None) -> None:
     """Console entry point: `ros2 run sea_agent recorder`."""
+    defer_sigint()  # Ctrl-C never cuts a callback: the message it is queueing reaches the bag
     rclpy.init(args=args)
     node = None
     status = 0
@@ -289,6 +290,10 @@ def main(args: list[str] | None = None) -> None:
         status = 2
     except (KeyboardInterrupt, ExternalShutdownException):
         pass  # Ctrl-C while starting up
+    except Exception:
+        if rclpy.ok():
+            raise
+        # Ctrl-C or SIGTERM while starting up: rclpy shut the context down under the constructor
     finally:
         if node is not None:
             node.close()
