@@ -15,6 +15,7 @@ from pathlib import Path
 
 import psutil
 import pytest
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 
 from sea_msgs.msg import EpisodeEvent, PlantTruth
 
@@ -136,7 +137,10 @@ def test_train_record_shutoff_report_replay(ros_node, wait_for, tmp_path) -> Non
         with lock:
             received.append(msg.llc_seq)
 
-    ros_node.create_subscription(ForceStamped, "/sea/force", on_force, SENSOR_QOS)
+    # As deep as the player's history: bag play runs at 4x (400 msgs/s), and a reader of depth 10 whose
+    # executor stalls for 25 ms on a loaded machine drops samples on its own side (seen once in CI).
+    replay_qos = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
+    ros_node.create_subscription(ForceStamped, "/sea/force", on_force, replay_qos)
     play = ros2("bag", "play", str(bag), "--delay", "4", "--rate", "4", timeout=180)
     assert play.returncode == 0, play.stdout + play.stderr
     wait_for(lambda: len(received) >= expected, 20, f"all {expected} replayed /sea/force messages")
