@@ -327,7 +327,7 @@ def test_sigkill_of_the_agent_leaves_the_motor_at_zero(launch, spawn, ros_node, 
         lambda c: c.limit == CurrentCommand.LIMIT_NONE and c.current_a == 0.1,
         lambda m: motor_at_zero(m) and m.commanded_current_a == 0.0, "zero after the agent died",
         complete=lambda cmds: any(c.limit == CurrentCommand.LIMIT_STALE for c in cmds))
-    assert span_s <= 0.06, f"{span_s:.3f} s at 0.1 A without an agent (3 unanswered ticks + 1 allowed)"
+    assert span_s <= 0.06 + 1e-9, f"{span_s:.3f} s at 0.1 A without an agent (3 unanswered ticks + 1 allowed)"
     status = stand.state("STALE")
     assert "agent" in status.reason and status.mechanism == CurrentCommand.LIMIT_STALE
 
@@ -340,7 +340,8 @@ def test_sigkill_of_sea_safety_leaves_the_motor_at_zero(launch, spawn, ros_node,
     span_s = stand.zero_after_last_command(
         lambda c: True, lambda m: motor_at_zero(m) and not m.motor_enabled and m.commanded_current_a == 0.0,
         "the driver's watchdog zero")
-    assert span_s <= 0.08, f"{span_s:.3f} s at 0.1 A without sea_safety (50 ms watchdog + 2 ticks allowed)"
+    # Stamps are whole 10 ms ticks: 0.08 may come out as 0.0800000000000054.
+    assert span_s <= 0.08 + 1e-9, f"{span_s:.3f} s at 0.1 A without sea_safety (50 ms watchdog + 2 ticks allowed)"
 
 
 def test_sigkill_of_sea_driver_leaves_the_motor_at_zero(launch, spawn, ros_node, wait_for) -> None:
@@ -351,4 +352,4 @@ def test_sigkill_of_sea_driver_leaves_the_motor_at_zero(launch, spawn, ros_node,
     span_s = stand.zero_after_last_command(
         lambda c: True, lambda m: motor_at_zero(m) and not m.motor_enabled and m.status_flags & STATUS_WATCHDOG,
         "the LLC's watchdog")
-    assert span_s <= 0.08, f"{span_s:.3f} s at 0.1 A without sea_driver (50 ms LLC watchdog + 2 ticks allowed)"
+    assert span_s <= 0.08 + 1e-9, f"{span_s:.3f} s at 0.1 A without sea_driver (50 ms LLC watchdog + 2 ticks allowed)"
