@@ -74,17 +74,22 @@ def call(node, srv_type, name, request, wait_for):
     return future.result()
 
 
-def test_trainer_learns_survives_shutoff_and_resumes(launch, ros_node, wait_for, tmp_path) -> None:
-    from std_srvs.srv import Trigger
-
+def start_training(launch, ros_node, wait_for, tmp_path, episodes: int):
+    """The stand and a trainer writing to tmp_path/run, waited on until its first episode ended."""
     run = tmp_path / "run"
     log = EventLog(ros_node)
     start_stand(launch)
-    trainer = launch("sea_agent", "trainer", "--episodes", "3", "--episode-seconds", str(EPISODE_S),
+    trainer = launch("sea_agent", "trainer", "--episodes", str(episodes), "--episode-seconds", str(EPISODE_S),
                      "--run-dir", str(run))
-    steps = round(EPISODE_S * 100)
-
     wait_for(lambda: log.of(EpisodeEvent.EVENT_END), 180, f"the first episode's end\n{trainer.output()[-3000:]}")
+    return run, log, trainer
+
+
+def test_trainer_learns_survives_shutoff_and_resumes(launch, ros_node, wait_for, tmp_path) -> None:
+    from std_srvs.srv import Trigger
+
+    run, log, trainer = start_training(launch, ros_node, wait_for, tmp_path, episodes=3)
+    steps = round(EPISODE_S * 100)
     wait_for(lambda: any(e.episode == 1 for e in log.of(EpisodeEvent.EVENT_START)), 60, "episode 1 start")
     # ---- remote shutoff in the middle of an episode, then re-arm ----------------------------
     assert call(ros_node, Trigger, "/remote_shutoff", Trigger.Request(), wait_for).success
@@ -136,12 +141,7 @@ def test_ctrl_c_with_an_update_in_flight_learns_it_and_checkpoints(launch, ros_n
     # context goes away; shutdown must finish it and write the checkpoint, and exit 0.
     import signal
 
-    run = tmp_path / "run"
-    log = EventLog(ros_node)
-    start_stand(launch)
-    trainer = launch("sea_agent", "trainer", "--episodes", "50", "--episode-seconds", str(EPISODE_S),
-                     "--run-dir", str(run))
-    wait_for(lambda: log.of(EpisodeEvent.EVENT_END), 180, f"the first episode's end\n{trainer.output()[-3000:]}")
+    run, _log, trainer = start_training(launch, ros_node, wait_for, tmp_path, episodes=50)
     trainer.send(signal.SIGINT)
     assert trainer.proc.wait(120) == 0, trainer.output()[-3000:]
     assert "Traceback" not in trainer.output(), trainer.output()[-3000:]
