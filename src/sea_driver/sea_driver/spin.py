@@ -68,9 +68,6 @@ def defer_sigint() -> None:
         signal.signal(signal.SIGINT, _note_sigint)
 
 
-SIGINTS_RECEIVED: list[float] = []
-
-
 def _note_sigint(_signum: int, _frame: object) -> None:
-    SIGINTS_RECEIVED.append(time.monotonic())
+    """Nothing to do here: rclpy's handler, which runs first, shuts the context down."""
 
