@@ -13,7 +13,7 @@ os.environ.setdefault("RMW_IMPLEMENTATION", "rmw_fastrtps_cpp")
 # Started from a script's background job, pytest inherits SIGINT ignored, and so would every
 # process a test starts (an ignored signal survives exec): the SIGINT stops the tests send
 # would do nothing. As in CI and at a terminal, SIGINT means stop.
-from sea_driver.spin import restore_sigint
+from sea_common.spin import restore_sigint
 
 restore_sigint()
 # Hypothesis writes its example database under the test folder; keep it out of the tree.

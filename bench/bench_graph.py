@@ -7,7 +7,7 @@ Usage (from the repository root, after ``source install/setup.bash``)::
     python bench/bench_graph.py --duration 300 --realtime-priority 0             # normal scheduling
 
 What runs: sea_sim in realtime (the stand's behaviour, 400 Hz paced by the wall clock), sea_driver,
-sea_safety and the scripted agent (``ros2 run sea_safety scripted_agent``, a 0.15 A sine), each its own
+sea_safety and the scripted agent (``ros2 run sea_bringup scripted_agent``, a 0.15 A sine), each its own
 process, with ``--load-procs`` CPU-heavy processes beside them (``--load torch``: single-threaded
 512x512 matmuls, as the learner will be). Between sea_sim and the driver sits a UDP proxy process
 that timestamps every datagram on the wire (time.monotonic, system-wide), so the LLC's view is
@@ -101,7 +101,7 @@ def proxy_main(listen_states: int, listen_commands: int, driver_port: int, sim_p
 
 # ---- processes --------------------------------------------------------------------------------------
 def executable(package: str, name: str) -> str:
-    from sea_agent.cli.packages import PackageError, find_executable
+    from sea_common.packages import PackageError, find_executable
 
     try:
         return str(find_executable(package, name))
@@ -162,7 +162,7 @@ class Probe:
         from std_msgs.msg import Float64
         from std_srvs.srv import Trigger
 
-        from sea_driver.qos import STATUS_QOS
+        from sea_common.qos import STATUS_QOS
         from sea_msgs.msg import ForceStamped, PlantTruth, SafetyStatus
         from sea_msgs.srv import Rearm
 
@@ -335,7 +335,7 @@ class Bench:
         self.graph.start("driver", [executable("sea_driver", "driver"), *ros_args({
             **sim_time, **rt, "llc_port": driver_sends_to, "local_port": driver_port})])
         self.start_safety(sim_time)
-        self.graph.start("agent", [executable("sea_safety", "scripted_agent"), *ros_args({
+        self.graph.start("agent", [executable("sea_bringup", "scripted_agent"), *ros_args({
             **sim_time, **rt, "current_a": 0.0, "sine_amplitude_a": 0.15, "sine_frequency_hz": 0.3})])
 
     def start_safety(self, extra: dict[str, object]) -> None:
@@ -521,7 +521,7 @@ def main() -> int:
     probe = Probe()
     # The probe is the topics' consumer (as the trainer is): at the graph's priority, so that the
     # tick period it sees is the graph's, not its own scheduling's.
-    from sea_driver.realtime import RealtimeError, set_process_fifo
+    from sea_common.realtime import RealtimeError, set_process_fifo
 
     try:
         set_process_fifo(args.realtime_priority)

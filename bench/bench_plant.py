@@ -56,7 +56,7 @@ def case_plant(params: PlantParams, batch: int) -> tuple[Callable[[], None], flo
 
 
 def case_llc(params: PlantParams) -> tuple[Callable[[], None], float]:
-    from sea_driver import llc_protocol as proto
+    from sea_common import llc_protocol as proto
 
     llc = SimulatedLlc(params, LlcConfig(command_loss_prob=0.0, state_loss_prob=0.0))
     seq = [0]

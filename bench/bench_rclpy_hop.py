@@ -12,7 +12,7 @@ with the ballast a node of the graph carries (six more subscriptions, three more
 - ``default``: what the graph's nodes use (parameter services, /rosout, QoS event handlers);
 - ``no-events``: without the default QoS-event handlers on the publishers and subscriptions;
 - ``lean``: also without parameter services and /rosout;
-- ``lean-executor``: the default node set-up, spun by ``sea_driver.executor.LeanExecutor`` (what the
+- ``lean-executor``: the default node set-up, spun by ``sea_common.executor.LeanExecutor`` (what the
   graph's nodes use) instead of rclpy's ``SingleThreadedExecutor``.
 
 One lockstep tick of the training graph crosses three such hops on its critical path (driver ->
@@ -74,7 +74,7 @@ def role_main(role: str, mode: str, round_trips: int) -> int:
 
     node.create_subscription(Header, in_topic, on_message, qos, **sub_kw)
     if mode == "lean-executor":
-        from sea_driver.executor import LeanExecutor
+        from sea_common.executor import LeanExecutor
         executor = LeanExecutor()
     else:
         executor = SingleThreadedExecutor()

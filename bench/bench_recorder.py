@@ -52,7 +52,7 @@ def run_stand(seconds: float) -> None:
     from rclpy.executors import SingleThreadedExecutor
     from sensor_msgs.msg import JointState
 
-    from sea_driver.qos import COMMAND_QOS, EVENT_QOS, SENSOR_QOS, STATUS_QOS
+    from sea_common.qos import COMMAND_QOS, EVENT_QOS, SENSOR_QOS, STATUS_QOS
     from sea_msgs.msg import CurrentCommand, EpisodeEvent, ForceStamped, JointDerivatives, PlantTruth, SafetyStatus
 
     rclpy.init()
@@ -142,7 +142,7 @@ def run_agent() -> None:
     import rclpy
     from rclpy.executors import ExternalShutdownException
 
-    from sea_driver.qos import COMMAND_QOS, SENSOR_QOS
+    from sea_common.qos import COMMAND_QOS, SENSOR_QOS
     from sea_msgs.msg import CurrentCommand, ForceStamped
 
     rclpy.init()
@@ -177,8 +177,8 @@ def run_agent() -> None:
 
 
 def find_executable(package: str, name: str) -> Path:
-    from sea_agent.cli.packages import PackageError
-    from sea_agent.cli.packages import find_executable as installed
+    from sea_common.packages import PackageError
+    from sea_common.packages import find_executable as installed
 
     try:
         return installed(package, name)
@@ -189,7 +189,7 @@ def find_executable(package: str, name: str) -> Path:
 def one_run(seconds: float, with_recorder: bool, workdir: Path) -> dict[str, Any]:
     import psutil
 
-    from sea_agent.bags import bag_info, list_bags, read_messages
+    from sea_data.bags import bag_info, list_bags, read_messages
 
     env = {**os.environ, "BENCH_READERS": "2" if with_recorder else "1"}
     me = [sys.executable, str(Path(__file__).resolve())]
@@ -197,7 +197,7 @@ def one_run(seconds: float, with_recorder: bool, workdir: Path) -> dict[str, Any
     recorder = None
     run_dir = workdir / ("with" if with_recorder else "without")
     if with_recorder:
-        recorder = subprocess.Popen([str(find_executable("sea_agent", "recorder")), "--ros-args",
+        recorder = subprocess.Popen([str(find_executable("sea_data", "recorder")), "--ros-args",
                                      "-p", f"run_dir:={run_dir}"], env=env, stdout=subprocess.DEVNULL,
                                     stderr=subprocess.DEVNULL)
     try:
@@ -260,8 +260,8 @@ def one_run(seconds: float, with_recorder: bool, workdir: Path) -> dict[str, Any
 
 
 def synthetic_sizes() -> list[dict[str, Any]]:
-    from sea_agent.bags import KNOWN_TOPICS, EpisodeRecorder, RecorderConfig, bag_info, default_typestore
-    from sea_agent.bags import synthetic_episode_messages as episode
+    from sea_data.bags import KNOWN_TOPICS, EpisodeRecorder, RecorderConfig, bag_info, default_typestore
+    from sea_data.bags import synthetic_episode_messages as episode
 
     store = default_typestore()
     messages = [(t, bytes(store.serialize_cdr(m, m.__msgtype__))) for t, _, m in episode(0, seconds=60.0)]

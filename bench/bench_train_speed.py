@@ -31,7 +31,7 @@ CONFIG = ROOT / "config"
 
 
 def exe(package: str, name: str) -> str:
-    from sea_agent.cli.packages import PackageError, find_executable
+    from sea_common.packages import PackageError, find_executable
 
     try:
         return str(find_executable(package, name))
@@ -90,7 +90,7 @@ def main() -> int:
                "use_sim_time:=true"], work / "safety.log", env),
     ]
     if args.recorder:
-        stand.append(start([exe("sea_agent", "recorder"), "--ros-args", "--params-file",
+        stand.append(start([exe("sea_data", "recorder"), "--ros-args", "--params-file",
                             str(CONFIG / "recorder.yaml"), "-p", "use_sim_time:=true", "-p", f"run_dir:={run}"],
                            work / "recorder.log", env))
     names = ["sim", "driver", "supervisor"] + (["recorder"] if args.recorder else [])

@@ -1,5 +1,5 @@
-# The recorder node (sea_agent recorder): one rosbag2 bag (MCAP) per episode, written with rosbags.
-# See docs/recording.md. Every parameter is declared (type, unit, range) in sea_agent/recorder_node.py.
+# The recorder node (sea_data recorder): one rosbag2 bag (MCAP) per episode, written with rosbags.
+# See docs/recording.md. Every parameter is declared (type, unit, range) in sea_data/recorder_node.py.
 recorder:
   ros__parameters:
     # Run folder; bags go to <run_dir>/bags/. Empty: <runs_root>/<run_id of the first EpisodeEvent>/bags/.

@@ -19,7 +19,7 @@ CASES = [
     ("sea_safety", "supervisor", "safety.yaml", "sea_safety", "estop_q_rad", float("nan")),
     ("sea_agent", "trainer", "agent.yaml", "trainer", "formulation.control_rate_hz", -100.0),
     ("sea_agent", "trainer", "agent.yaml", "trainer", "ppo.clip_epsilon", "wide"),
-    ("sea_agent", "recorder", "recorder.yaml", "recorder", "compression", "lzma"),
+    ("sea_data", "recorder", "recorder.yaml", "recorder", "compression", "lzma"),
     ("sea_agent", "pid", "agent.yaml", "pid", "pid.kp_a_per_n", -0.02),
     ("sea_agent", "evaluate", "agent.yaml", "evaluate", "formulation.episode_seconds", 0.0),
 ]

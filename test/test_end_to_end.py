@@ -29,8 +29,8 @@ def ros2(*args: str, timeout: float = 60) -> subprocess.CompletedProcess:
 
 
 def test_train_record_shutoff_report_replay(ros_node, wait_for, tmp_path) -> None:
-    from sea_agent import bags
-    from sea_driver.qos import EVENT_QOS, SENSOR_QOS
+    from sea_common.qos import EVENT_QOS, SENSOR_QOS
+    from sea_data import bags
 
     run = tmp_path / "run"
     events: list[EpisodeEvent] = []
@@ -39,7 +39,7 @@ def test_train_record_shutoff_report_replay(ros_node, wait_for, tmp_path) -> Non
     ros_node.create_subscription(PlantTruth, "/sea_sim/ground_truth", truth.append, SENSOR_QOS)
     log = (tmp_path / "bringup.log").open("wb")
     bringup = subprocess.Popen(
-        [sys.executable, "-m", "sea_agent.bringup", "train", "--episodes", "2", "--episode-seconds", str(EPISODE_S),
+        [sys.executable, "-m", "sea_bringup.bringup", "train", "--episodes", "2", "--episode-seconds", str(EPISODE_S),
          "--run-dir", str(run)], cwd=WORKSPACE, stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
     output = lambda: (tmp_path / "bringup.log").read_text(errors="replace")[-4000:]  # noqa: E731
     try:
@@ -120,7 +120,7 @@ def test_train_record_shutoff_report_replay(ros_node, wait_for, tmp_path) -> Non
 
     # ---- the report, from the bags alone ------------------------------------------------------------
     report = tmp_path / "report"
-    analyze = ros2("run", "sea_agent", "analyze", str(run), "--out", str(report), timeout=300)
+    analyze = ros2("run", "sea_data", "analyze", str(run), "--out", str(report), timeout=300)
     assert analyze.returncode == 0, analyze.stdout + analyze.stderr
     assert list(report.glob("*.png")) and list(report.glob("*.csv")), list(report.iterdir())
 

@@ -19,7 +19,7 @@ from pathlib import Path
 
 import pytest
 
-from sea_driver.llc_protocol import STATUS_WATCHDOG
+from sea_common.llc_protocol import STATUS_WATCHDOG
 
 pytestmark = pytest.mark.graph
 
@@ -106,7 +106,7 @@ class Stand:
         self.procs["safety"] = self._launch("sea_safety", "supervisor", params=self.safety_params)
 
     def start_agent(self, current_a: float, **params: float) -> None:
-        self.procs["agent"] = self._launch("sea_safety", "scripted_agent",
+        self.procs["agent"] = self._launch("sea_bringup", "scripted_agent",
                                            params={"use_sim_time": True, "current_a": current_a, **params})
 
     def kill(self, name: str) -> float:

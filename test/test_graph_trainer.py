@@ -46,7 +46,7 @@ def start_stand(launch):
 
 class EventLog:
     def __init__(self, node) -> None:
-        from sea_driver.qos import EVENT_QOS, STATUS_QOS
+        from sea_common.qos import EVENT_QOS, STATUS_QOS
 
         self.events: list[EpisodeEvent] = []
         self.status: SafetyStatus | None = None

@@ -46,7 +46,7 @@ def test_interfaces_have_units_and_constants() -> None:
 
 @pytest.mark.graph
 def test_every_message_and_the_service_round_trip_between_processes(ros_node, tmp_path, wait_for) -> None:
-    from sea_driver.qos import EVENT_QOS
+    from sea_common.qos import EVENT_QOS
 
     log = open(tmp_path / "peer.log", "wb")  # noqa: SIM115
     peer = subprocess.Popen([sys.executable, str(PEER)], stdout=log, stderr=subprocess.STDOUT)

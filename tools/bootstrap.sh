@@ -105,7 +105,7 @@ if [ "$MODE" = wheels ] && [ ! -e "$VENV/bin/ros2" ]; then
   cat >"$VENV/bin/ros2" <<SHIM
 #!/usr/bin/env bash
 # sea-ros2-shim: the ros2 verbs this project uses, for installs without ros2cli (see docs/cli.md).
-exec "$VENV/bin/python" -m sea_agent.ros2cli "\$@"
+exec "$VENV/bin/python" -m sea_bringup.ros2cli "\$@"
 SHIM
   chmod +x "$VENV/bin/ros2"
 fi

@@ -3,7 +3,7 @@
 <package format="3">
   <name>sea_agent</name>
   <version>0.1.0</version>
-  <description>TorchRL PPO agent that learns SEA force tracking through the graph; evaluation, PID baseline and analysis.</description>
+  <description>TorchRL PPO agent that learns SEA force tracking through the graph: the formulation, PPO, the PID baseline, the trainer, evaluate and pid nodes, and the in-process environment.</description>
   <maintainer email="maintainers@sea-rl.org">SEA RL maintainers</maintainer>
   <license>Apache-2.0</license>
 
@@ -11,7 +11,7 @@
   <exec_depend>std_msgs</exec_depend>
   <exec_depend>sensor_msgs</exec_depend>
   <exec_depend>sea_msgs</exec_depend>
-  <exec_depend>sea_driver</exec_depend>
+  <exec_depend>sea_common</exec_depend>
   <exec_depend>sea_sim</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-pytorch-pip</exec_depend>

@@ -11,15 +11,15 @@ setup(
         ('share/' + package_name, ['package.xml']),
         # The parameter files live at the workspace root (config/); each package
         # installs its own so that `ros2 run` finds them from any directory.
-        ('share/' + package_name + '/config', ['../../config/agent.yaml', '../../config/recorder.yaml']),
+        ('share/' + package_name + '/config', ['../../config/agent.yaml']),
     ],
     install_requires=['setuptools'],
     zip_safe=True,
     maintainer='SEA RL maintainers',
     maintainer_email='maintainers@sea-rl.org',
     description=(
-        'TorchRL PPO agent that learns SEA force tracking through the graph; evaluation, PID baseline and ana'
-        'lysis.'
+        'TorchRL PPO agent that learns SEA force tracking through the graph: the formulation, PPO, the PID b'
+        'aseline, the trainer, evaluate and pid nodes, and the in-process environment.'
     ),
     license='Apache-2.0',
     entry_points={
@@ -27,8 +27,6 @@ setup(
             'trainer = sea_agent.trainer_node:main',
             'evaluate = sea_agent.evaluate_node:main',
             'pid = sea_agent.pid_node:main',
-            'analyze = sea_agent.analyze:main',
-            'recorder = sea_agent.recorder_node:main',
         ],
     },
 )

@@ -25,7 +25,6 @@ setup(
     entry_points={
         'console_scripts': [
             'supervisor = sea_safety.supervisor_node:main',
-            'scripted_agent = sea_safety.scripted_agent:main',
         ],
     },
 )

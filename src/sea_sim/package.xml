@@ -12,7 +12,7 @@
   <exec_depend>std_srvs</exec_depend>
   <exec_depend>std_msgs</exec_depend>
   <exec_depend>sea_msgs</exec_depend>
-  <exec_depend>sea_driver</exec_depend>
+  <exec_depend>sea_common</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>diagnostic_msgs</exec_depend>

@@ -8,7 +8,7 @@ from rclpy.node import Node
 
 import sea_msgs.msg
 import sea_msgs.srv
-from sea_driver.qos import EVENT_QOS
+from sea_common.qos import EVENT_QOS
 
 MESSAGE_TYPES = ["ForceStamped", "JointDerivatives", "CurrentCommand", "SafetyStatus", "EpisodeEvent", "PlantTruth"]
 

@@ -7,7 +7,7 @@ API (what the trainer, evaluate and pid nodes call):
   carries ``metadata["doc"]``: one line saying what it is and where the value comes from.
   Derived values are read-only properties whose docstring starts with "Derived".
 - ``PPOConfig.paper()`` / ``PPOConfig.torchrl()``: the two presets (``PRESETS`` maps name -> factory).
-- ``param_specs(preset="paper")``: ``sea_driver.node_params.ParamSpec`` list for every field, with flat
+- ``param_specs(preset="paper")``: ``sea_common.params.ParamSpec`` list for every field, with flat
   dotted names (``formulation.control_rate_hz``, ``ppo.clip_epsilon``, ``prune.enabled``) and the
   preset's defaults. ``preset_spec()`` is the ``ppo.preset`` spec alone: a node declares it first,
   then ``param_specs(value)``, so the defaults of the other ``ppo.*`` keys follow the chosen preset.
@@ -18,7 +18,7 @@ API (what the trainer, evaluate and pid nodes call):
   (``node_name: ros__parameters:`` layout, nested or flat dotted keys).
 - ``to_flat_dict(cfg)`` / ``to_yaml_dict(cfg)``: the exact config of a run, for its run folder.
 
-Validation errors are ``sea_driver.node_params.ParameterError`` naming the parameter. ``sea_driver``
+Validation errors are ``sea_common.params.ParameterError`` naming the parameter. ``sea_driver``
 (and with it rclpy) is imported lazily, so the learner process never pays for it.
 """
 
@@ -32,7 +32,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:  # pragma: no cover - typing only
-    from sea_driver.node_params import ParamSpec
+    from sea_common.params import ParamSpec
 
 SECTIONS = ("formulation", "ppo", "prune")
 
@@ -250,7 +250,7 @@ def check_consistency(cfg: AgentConfig) -> None:
         if not math.isfinite(value):
             problems.append((name, f"must be finite, got {value!r}"))
     if problems:
-        from sea_driver.node_params import ParameterError
+        from sea_common.params import ParameterError
 
         name, what = problems[0]
         raise ParameterError(f"parameter '{name}': {what}")
@@ -259,7 +259,7 @@ def check_consistency(cfg: AgentConfig) -> None:
 # ---- ROS parameter mapping -------------------------------------------------------------------
 
 def _spec(prefix: str, f: dataclasses.Field, default: Any) -> ParamSpec:
-    from sea_driver.node_params import ParamSpec
+    from sea_common.params import ParamSpec
 
     meta = f.metadata
     return ParamSpec(name=f"{prefix}.{f.name}", default=default, description=meta["doc"],
@@ -275,7 +275,7 @@ def preset_spec() -> ParamSpec:
 def param_specs(preset: str = "paper") -> list[ParamSpec]:
     """ParamSpecs of every formulation/ppo/prune field, defaults taken from the given PPO preset."""
     if preset not in PRESETS:
-        from sea_driver.node_params import ParameterError
+        from sea_common.params import ParameterError
 
         raise ParameterError(f"parameter 'ppo.preset': {preset!r} is not one of {', '.join(PRESETS)}")
     defaults = AgentConfig(ppo=PRESETS[preset]())
@@ -293,7 +293,7 @@ def from_ros_parameters(values: Mapping[str, Any]) -> AgentConfig:
     The PPO preset is read first (``ppo.preset``, default "paper") and gives the defaults of
     every ``ppo.*`` key not in ``values``.
     """
-    from sea_driver.node_params import ParameterError, validate_values
+    from sea_common.params import ParameterError, validate_values
 
     ours = {k: v for k, v in values.items() if k.split(".", 1)[0] in SECTIONS}
     preset = ours.get("ppo.preset", "paper")
@@ -339,7 +339,7 @@ def read_node_parameters(path: str | Path | None = None, node_name: str = "train
     """Flat ``{name: value}`` of ``node_name: ros__parameters:`` in a parameter YAML file."""
     import yaml
 
-    from sea_driver.node_params import ParameterError
+    from sea_common.params import ParameterError
 
     path = Path(path) if path is not None else default_config_path()
     try:

@@ -26,10 +26,10 @@ from sea_agent.episode import EpisodeController, Outcome
 from sea_agent.observation import ObservationAssembler, SensorSample
 from sea_agent.reward import MetricsAccumulator
 from sea_agent.trajectory import ChirpTrajectory, SineTrajectory
-from sea_driver.executor import make_executor
-from sea_driver.node_params import ParamSpec, declare_parameters
-from sea_driver.qos import COMMAND_PUB_QOS, EVENT_QOS, SENSOR_PUB_QOS, SENSOR_QOS, STATUS_QOS
-from sea_driver.spin import defer_sigint, spin_until_shutdown
+from sea_common.executor import make_executor
+from sea_common.params import ParamSpec, declare_parameters
+from sea_common.qos import COMMAND_PUB_QOS, EVENT_QOS, SENSOR_PUB_QOS, SENSOR_QOS, STATUS_QOS
+from sea_common.spin import defer_sigint, spin_until_shutdown
 from sea_msgs.msg import CurrentCommand, EpisodeEvent, ForceStamped, JointDerivatives, SafetyStatus
 
 Trajectory = SineTrajectory | ChirpTrajectory

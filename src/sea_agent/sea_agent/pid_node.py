@@ -9,7 +9,7 @@ from typing import Any
 from sea_agent.control_node import EpisodeData
 from sea_agent.evaluation import EvaluationNode, add_common_options, main_for
 from sea_agent.pid import PidController, PidGains
-from sea_driver.node_params import ParamSpec
+from sea_common.params import ParamSpec
 from sea_msgs.msg import CurrentCommand
 
 PID_SPECS = [

@@ -31,7 +31,7 @@ from sea_agent.metrics import PruningMonitor
 from sea_agent.policy import FastPolicy, configure_torch_threads
 from sea_agent.run_dir import RunFolder, find_config_file, wait_for_sim_clock
 from sea_agent.trajectory import training_trajectory
-from sea_driver.node_params import ParamSpec
+from sea_common.params import ParamSpec
 from sea_msgs.msg import CurrentCommand, EpisodeEvent
 
 TRAINER_SPECS = [

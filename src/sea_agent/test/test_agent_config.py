@@ -18,7 +18,7 @@ from sea_agent.config import (
     to_flat_dict,
     to_yaml_dict,
 )
-from sea_driver.node_params import ParameterError
+from sea_common.params import ParameterError
 
 AGENT_YAML = Path(__file__).resolve().parents[3] / "config" / "agent.yaml"
 

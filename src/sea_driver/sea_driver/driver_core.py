@@ -21,7 +21,7 @@ from collections import OrderedDict
 from dataclasses import dataclass, field, fields
 from typing import Protocol
 
-from sea_driver.llc_protocol import (
+from sea_common.llc_protocol import (
     CMD_ENABLE,
     CMD_REARM,
     STATUS_CURRENT_LIMIT,

@@ -24,13 +24,13 @@ from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 
+from sea_common.executor import make_executor
+from sea_common.llc_protocol import CommandDatagram
+from sea_common.params import ParameterError, ParamSpec, declare_parameters
+from sea_common.qos import COMMAND_QOS, SENSOR_PUB_QOS
+from sea_common.realtime import DEFAULT_PRIORITY, apply_realtime_priority
+from sea_common.spin import spin_until_shutdown
 from sea_driver.driver_core import DriverConfig, DriverCore, TickSample
-from sea_driver.executor import make_executor
-from sea_driver.llc_protocol import CommandDatagram
-from sea_driver.node_params import ParameterError, ParamSpec, declare_parameters
-from sea_driver.qos import COMMAND_QOS, SENSOR_PUB_QOS
-from sea_driver.realtime import DEFAULT_PRIORITY, apply_realtime_priority
-from sea_driver.spin import spin_until_shutdown
 from sea_msgs.msg import CurrentCommand, ForceStamped, JointDerivatives
 
 NODE_NAME = "sea_driver"
@@ -116,7 +116,7 @@ class DriverNode(Node):
         self._stop = threading.Event()
         self._rx_thread = threading.Thread(target=self._receive_loop, name="llc_rx", daemon=True)
         self._rx_thread.start()
-        # After every thread exists (DDS's, the receive thread): all of them, see sea_driver.realtime.
+        # After every thread exists (DDS's, the receive thread): all of them, see sea_common.realtime.
         apply_realtime_priority(p["realtime_priority"], self.get_logger())
         self.get_logger().info(
             f"LLC at {p['llc_host']}:{p['llc_port']}, states on {p['local_host']}:{p['local_port']}, "

@@ -4,9 +4,9 @@ from pathlib import Path
 
 import yaml
 
+from sea_common.params import validate_values
+from sea_common.realtime import DEFAULT_PRIORITY
 from sea_driver.driver_node import NODE_NAME, PARAMS
-from sea_driver.node_params import validate_values
-from sea_driver.realtime import DEFAULT_PRIORITY
 
 CONFIG = Path(__file__).resolve().parents[3] / "config" / "driver.yaml"
 # Deliberate differences between the stand's file and the code's defaults (see the file's header).

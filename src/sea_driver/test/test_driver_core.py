@@ -9,20 +9,20 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from sea_driver.driver_core import (
-    DriverConfig,
-    DriverCore,
-    ForwardEuler,
-    LatencyStats,
-    decode_status_flags,
-)
-from sea_driver.llc_protocol import (
+from sea_common.llc_protocol import (
     CMD_ENABLE,
     CMD_REARM,
     STATUS_ESTOP_LATCHED,
     STATUS_MOTOR_ENABLED,
     STATUS_SIMULATED,
     StateDatagram,
+)
+from sea_driver.driver_core import (
+    DriverConfig,
+    DriverCore,
+    ForwardEuler,
+    LatencyStats,
+    decode_status_flags,
 )
 
 CYCLE_S = 0.0025

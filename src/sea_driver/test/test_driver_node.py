@@ -11,7 +11,7 @@ import pytest
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticStatus
 
-from sea_driver.llc_protocol import (
+from sea_common.llc_protocol import (
     CMD_ENABLE,
     CMD_REARM,
     STATUS_ESTOP_LATCHED,
@@ -124,7 +124,7 @@ def _subscribe(node, wait_for) -> dict[str, list]:
     from diagnostic_msgs.msg import DiagnosticArray
     from sensor_msgs.msg import JointState
 
-    from sea_driver.qos import SENSOR_QOS
+    from sea_common.qos import SENSOR_QOS
     from sea_msgs.msg import ForceStamped, JointDerivatives
 
     got: dict[str, list] = {"joint": [], "force": [], "deriv": [], "diag": []}
@@ -163,7 +163,7 @@ def test_ticks_publish_three_topics_with_one_stamp_and_the_watchdog_answers(driv
 
 
 def test_current_cmd_is_forwarded_with_its_tick_and_flags(driver_and_peer, wait_for) -> None:
-    from sea_driver.qos import COMMAND_QOS
+    from sea_common.qos import COMMAND_QOS
     from sea_msgs.msg import CurrentCommand
 
     proc, peer, node = driver_and_peer

@@ -8,7 +8,7 @@ that the agent does not answer in time is answered here.
 
 Single-threaded executor: every callback is short and touches the one state machine, so running
 them one at a time is both the simplest and the correct choice (no two callbacks may interleave).
-It is ``sea_driver.executor.LeanExecutor`` (rclpy's single-threaded semantics, timers before
+It is ``sea_common.executor.LeanExecutor`` (rclpy's single-threaded semantics, timers before
 subscriptions, at about half the cost per message); rclpy.experimental.EventsExecutor was tried
 first: on this install it spins a core and delivers nothing.
 """
@@ -24,11 +24,11 @@ from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 
-from sea_driver.executor import make_executor
-from sea_driver.node_params import ParameterError, ParamSpec, declare_parameters
-from sea_driver.qos import COMMAND_PUB_QOS, COMMAND_QOS, SENSOR_QOS, STATUS_QOS
-from sea_driver.realtime import DEFAULT_PRIORITY, apply_realtime_priority
-from sea_driver.spin import spin_until_shutdown
+from sea_common.executor import make_executor
+from sea_common.params import ParameterError, ParamSpec, declare_parameters
+from sea_common.qos import COMMAND_PUB_QOS, COMMAND_QOS, SENSOR_QOS, STATUS_QOS
+from sea_common.realtime import DEFAULT_PRIORITY, apply_realtime_priority
+from sea_common.spin import spin_until_shutdown
 from sea_msgs.msg import CurrentCommand, ForceStamped, JointDerivatives, SafetyStatus
 from sea_msgs.srv import Rearm
 from sea_safety.supervisor import (

@@ -4,8 +4,8 @@ from pathlib import Path
 
 import yaml
 
-from sea_driver.node_params import validate_values
-from sea_driver.realtime import DEFAULT_PRIORITY
+from sea_common.params import validate_values
+from sea_common.realtime import DEFAULT_PRIORITY
 from sea_safety.supervisor import SafetyConfig
 from sea_safety.supervisor_node import NODE_NAME, PARAMS
 

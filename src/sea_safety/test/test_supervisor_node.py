@@ -18,7 +18,7 @@ class Bench:
         from sensor_msgs.msg import JointState
         from std_srvs.srv import Trigger
 
-        from sea_driver.qos import COMMAND_QOS, SENSOR_QOS, STATUS_QOS
+        from sea_common.qos import COMMAND_QOS, SENSOR_QOS, STATUS_QOS
         from sea_msgs.msg import CurrentCommand, ForceStamped, JointDerivatives, SafetyStatus
         from sea_msgs.srv import Rearm
 

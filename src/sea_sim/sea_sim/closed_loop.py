@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from sea_driver import llc_protocol as proto
+from sea_common import llc_protocol as proto
 from sea_sim.llc import LlcConfig, SimulatedLlc
 from sea_sim.plant import PlantParams
 

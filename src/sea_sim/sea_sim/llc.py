@@ -33,7 +33,7 @@ from typing import Any
 
 import numpy as np
 
-from sea_driver import llc_protocol as proto
+from sea_common import llc_protocol as proto
 from sea_sim.plant import PlantParams, SeaPlant, Truth
 
 __all__ = ["CycleOutput", "LlcConfig", "LlcCounters", "LlcError", "Receipt", "ReceiveStatus", "SimulatedLlc"]

@@ -34,10 +34,10 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from rosgraph_msgs.msg import Clock
 from std_srvs.srv import SetBool
 
-from sea_driver.executor import make_executor
-from sea_driver.node_params import ParameterError, ParamSpec, declare_parameters
-from sea_driver.qos import SENSOR_PUB_QOS
-from sea_driver.spin import spin_until_shutdown
+from sea_common.executor import make_executor
+from sea_common.params import ParameterError, ParamSpec, declare_parameters
+from sea_common.qos import SENSOR_PUB_QOS
+from sea_common.spin import spin_until_shutdown
 from sea_msgs.msg import PlantTruth
 from sea_sim.llc import CycleOutput, LlcConfig, LlcError, SimulatedLlc
 from sea_sim.plant import PlantError, PlantParams

@@ -10,7 +10,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from sea_driver import llc_protocol as proto
+from sea_common import llc_protocol as proto
 from sea_sim.llc import LlcConfig, LlcError, ReceiveStatus, SimulatedLlc
 from sea_sim.plant import S_EOFF, PlantParams
 

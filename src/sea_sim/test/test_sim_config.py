@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-from sea_driver.node_params import ParameterError, validate_values
+from sea_common.params import ParameterError, validate_values
 from sea_sim.plant import PlantError, PlantParams, default_config_path, load_plant_params
 from sea_sim.sim_node import PARAMS
 

@@ -17,7 +17,7 @@ from pathlib import Path
 
 import pytest
 
-from sea_driver import llc_protocol as proto
+from sea_common import llc_protocol as proto
 
 pytestmark = pytest.mark.graph
 
@@ -127,7 +127,7 @@ class Probe:
         from rclpy.qos import QoSProfile, ReliabilityPolicy
         from rosgraph_msgs.msg import Clock
 
-        from sea_driver.qos import SENSOR_QOS
+        from sea_common.qos import SENSOR_QOS
         from sea_msgs.msg import PlantTruth
 
         self.lock = threading.Lock()

@@ -1,0 +1,629 @@
+"""Bring-up of the stand or the training graph: one supervised process per node, and a safe stop."""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import ctypes
+import ctypes.util
+import os
+import queue
+import signal
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import IO
+
+from sea_common.packages import PackageError, find_executable, share_file
+
+# Exit status of the bring-up (docs/cli.md).
+EXIT_OK = 0  # stopped on request, or the run finished, and every node stopped cleanly
+EXIT_NODE_DIED = 1  # a node died: the graph was put in a safe state and stopped
+EXIT_USAGE = 2  # bad arguments or configuration: nothing was started
+EXIT_UNCLEAN = 3  # stopped, but a node had to be killed or failed while stopping
+
+SIGTERM_GRACE_S = 3.0  # after SIGINT's grace: SIGTERM, then this long until SIGKILL
+SAFE_STATE_TIMEOUT_S = 8.0  # a safe-state service call gives up after this long
+OUTPUT_QUEUE_LINES = 20000  # lines buffered when our stdout is slow; beyond that they are dropped
+CLEAN_EXIT_CODES = {0, -signal.SIGINT, 128 + signal.SIGINT}
+
+# The graph's nodes (docs/architecture.md): package, executable, parameter file, how to stop it.
+# Stop order: the trainer first (it checkpoints on SIGINT), then the recorder (it finalizes the
+# bag of the episode in progress), then the motor path from the top: safety, driver, simulator.
+MOTOR_PATH = ("sea_safety", "sea_driver", "sea_sim")
+
+
+class BringupError(RuntimeError):
+    """Bad arguments or configuration, found before anything was started."""
+
+
+@dataclass(frozen=True)
+class NodeSpec:
+    """One supervised process.
+
+    Attributes:
+        name: Node name; prefixes every line of its output.
+        argv: Command line.
+        stop_rank: Stop order (lower first); nodes of one rank stop together.
+        stop_grace_s: How long SIGINT may take before SIGTERM.
+        motor_path: Part of the path to the motor (safety, driver, simulator).
+        finishes: Exit status 0 means the job is done (the trainer's budget), not a failure.
+    """
+
+    name: str
+    argv: list[str]
+    stop_rank: int = 0
+    stop_grace_s: float = 10.0
+    motor_path: bool = False
+    finishes: bool = False
+
+
+@dataclass(frozen=True)
+class SafeStateAction:
+    """A command that puts the graph in a safe state when a node died.
+
+    It runs when every node in `needs_alive` is still up and the dead node is in `on_death_of`
+    (empty: any node).
+    """
+
+    name: str
+    argv: list[str]
+    needs_alive: tuple[str, ...] = ()
+    on_death_of: tuple[str, ...] = ()
+
+    def applies(self, dead: str, alive: set[str]) -> bool:
+        """Whether to run it after `dead` died, with `alive` still running."""
+        needed = all(n in alive for n in self.needs_alive)
+        return needed and (not self.on_death_of or dead in self.on_death_of)
+
+
+@dataclass
+class GraphPlan:
+    """What to start and what to do when something dies."""
+
+    description: str
+    nodes: list[NodeSpec]
+    safe_state: list[SafeStateAction] = field(default_factory=list)
+
+
+# ---- the plan (pure: no processes) ---------------------------------------------------------------
+
+
+def params_file(package: str, filename: str, config_dir: Path | None) -> Path:
+    """The parameter file: config_dir/filename if given, else ./config/filename, else the installed one.
+
+    Raises:
+        BringupError: The file is not found.
+    """
+    if config_dir is not None:
+        path = config_dir / filename
+        if not path.is_file():
+            raise BringupError(f"parameter file {path} not found")
+        return path
+    local = Path.cwd() / "config" / filename
+    if local.is_file():
+        return local
+    try:
+        return share_file(package, f"config/{filename}")
+    except PackageError:
+        raise BringupError(f"parameter file {filename} not found in ./config/ nor installed with {package} "
+                           "(run from the workspace root, or give --config-dir)") from None
+
+
+def _ros2cli(*args: str) -> list[str]:
+    return [sys.executable, "-m", "sea_bringup.ros2cli", *args]
+
+
+def _option_value(args: Sequence[str], option: str) -> str | None:
+    """The value of `--option VALUE` or `--option=VALUE` in args (the last one wins)."""
+    value = None
+    for i, arg in enumerate(args):
+        if arg == option and i + 1 < len(args):
+            value = args[i + 1]
+        elif arg.startswith(option + "="):
+            value = arg.split("=", 1)[1]
+    return value
+
+
+def plan_graph(mode: str, *, realtime: bool = False, no_sim: bool = False, llc_host: str | None = None,
+               trainer_args: Sequence[str] = (), config_dir: Path | None = None,
+               resolve: Callable[[str, str], Path] = find_executable) -> GraphPlan:
+    """The processes of `stand` (sea_sim, sea_driver, sea_safety) or `train` (+ trainer, recorder).
+
+    Args:
+        mode: "stand" or "train".
+        realtime: sea_sim paced by the wall clock, every node on the system clock.
+        no_sim: A real stand: no sea_sim (implies real time).
+        llc_host: Address of the LLC for the driver (requires no_sim).
+        trainer_args: Passed to the trainer before its ROS arguments (train only).
+        config_dir: Where the parameter files are (default ./config, else the installed ones).
+        resolve: Finds an executable like `ros2 run` (injectable for tests).
+
+    Raises:
+        BringupError: Inconsistent options, or an executable or parameter file missing.
+    """
+    if mode not in ("stand", "train"):
+        raise BringupError(f"unknown mode {mode!r}: use stand or train")
+    if llc_host is not None and not no_sim:
+        raise BringupError("--llc-host points the driver at a real LLC: add --no-sim "
+                           "(a real stand has no simulator)")
+    if trainer_args and mode != "train":
+        raise BringupError(f"unknown arguments for stand: {' '.join(trainer_args)}")
+    simulated = not (realtime or no_sim)
+    time_args = ["-p", f"use_sim_time:={'true' if simulated else 'false'}"]
+
+    def node(name: str, package: str, executable: str, config: str, *, extra: Sequence[str] = (),
+             params: Sequence[str] = (), **spec: object) -> NodeSpec:
+        try:
+            path = resolve(package, executable)
+        except PackageError as exc:
+            raise BringupError(f"{name}: {exc} (build the workspace: bash tools/bootstrap.sh)") from None
+        config_path = params_file(package, config, config_dir)
+        argv = [str(path), *extra, "--ros-args", "--params-file", str(config_path), *time_args, *params]
+        return NodeSpec(name=name, argv=argv, **spec)  # type: ignore[arg-type]
+
+    nodes: list[NodeSpec] = []
+    if mode == "train":
+        extra = list(trainer_args)
+        if not simulated and "--realtime" not in extra:
+            extra.append("--realtime")
+        nodes.append(node("trainer", "sea_agent", "trainer", "agent.yaml", extra=extra, stop_rank=0,
+                          stop_grace_s=30.0, finishes=True))
+        run_dir = _option_value(extra, "--run-dir")
+        nodes.append(node("recorder", "sea_data", "recorder", "recorder.yaml", stop_rank=1,
+                          stop_grace_s=20.0, params=["-p", f"run_dir:={run_dir}"] if run_dir else []))
+    nodes.append(node("sea_safety", "sea_safety", "supervisor", "safety.yaml", stop_rank=2, stop_grace_s=5.0,
+                      motor_path=True))
+    nodes.append(node("sea_driver", "sea_driver", "driver", "driver.yaml", stop_rank=3, stop_grace_s=5.0,
+                      motor_path=True, params=["-p", f"llc_host:={llc_host}"] if llc_host else []))
+    if not no_sim:
+        clock_mode = "lockstep" if simulated else "realtime"
+        nodes.append(node("sea_sim", "sea_sim", "sim", "sim.yaml", stop_rank=4, stop_grace_s=5.0,
+                          motor_path=True, params=["-p", f"clock_mode:={clock_mode}"]))
+    call_timeout = str(SAFE_STATE_TIMEOUT_S - 2)  # the call reports its own timeout before we kill it
+    safe_state = [
+        # Cut the motor, latched, as an operator would from anywhere (safety mechanism 6).
+        SafeStateAction("remote_shutoff", _ros2cli("service", "call", "/remote_shutoff",
+                                                   "std_srvs/srv/Trigger", "--timeout", call_timeout),
+                        needs_alive=("sea_safety",)),
+    ]
+    if not no_sim:
+        # The supervisor or the driver is gone: nothing gates the motor any more; sever the
+        # simulated motor power (safety mechanism 4) while the simulator is still up.
+        safe_state.append(SafeStateAction(
+            "estop_switch", _ros2cli("service", "call", "/sea_sim/estop_switch", "std_srvs/srv/SetBool",
+                                     "{data: true}", "--timeout", call_timeout),
+            needs_alive=("sea_sim",), on_death_of=("sea_safety", "sea_driver")))
+    if simulated:
+        clock = "simulated time, sea_sim lockstep"
+    elif no_sim:
+        clock = "real time, real stand" + (f" at {llc_host}" if llc_host else "")
+    else:
+        clock = "real time, sea_sim realtime"
+    return GraphPlan(description=f"{mode} ({clock})", nodes=nodes, safe_state=safe_state)
+
+
+# ---- supervision -------------------------------------------------------------------------------
+
+
+def _parent_death_signal() -> Callable[[], None] | None:
+    """A pre-exec hook that makes a child get SIGINT if the bring-up itself is killed (Linux)."""
+    if not sys.platform.startswith("linux"):
+        return None
+    libc_name = ctypes.util.find_library("c")
+    if libc_name is None:
+        return None
+    prctl = ctypes.CDLL(libc_name, use_errno=True).prctl
+    pr_set_pdeathsig = 1
+    parent = os.getpid()
+
+    def hook() -> None:
+        prctl(pr_set_pdeathsig, int(signal.SIGINT))
+        if os.getppid() != parent:  # the supervisor died before prctl took effect
+            os.kill(os.getpid(), signal.SIGINT)
+
+    return hook
+
+
+def _group_alive(pgid: int) -> bool:
+    try:
+        os.killpg(pgid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def _signal_group(pgid: int, sig: int) -> None:
+    with contextlib.suppress(ProcessLookupError, PermissionError):
+        os.killpg(pgid, sig)
+
+
+@dataclass
+class _Child:
+    spec: NodeSpec
+    proc: subprocess.Popen[bytes]
+    started_s: float
+    returncode: int | None = None
+    stopping: bool = False
+    stop_sent_s: float = 0.0
+    forced: bool = False
+
+
+class Supervisor:
+    """Starts the nodes, prefixes their output, and stops them all, safely, when one dies or on request.
+
+    Every node runs in a process group of its own (a Ctrl-C at the terminal reaches only the
+    supervisor, which then stops the nodes in order) and gets SIGINT if the supervisor is killed.
+    Stopping: SIGINT to the node, SIGTERM then SIGKILL to its process group, and SIGKILL to
+    whatever the node left behind in its group.
+    """
+
+    def __init__(self, plan: GraphPlan, out: IO[str] | None = None, env: dict[str, str] | None = None,
+                 sigterm_grace_s: float = SIGTERM_GRACE_S) -> None:
+        """Args:
+        plan: What to start.
+        out: Where the prefixed output goes (default sys.stdout).
+        env: Environment of the nodes (default os.environ).
+        sigterm_grace_s: After SIGTERM, how long until SIGKILL.
+        """
+        self.plan = plan
+        self._out = out or sys.stdout
+        self._env = dict(os.environ if env is None else env)
+        # Line-buffered output from every node (Python and rcutils), so prefixes land on whole lines.
+        self._env.update(PYTHONUNBUFFERED="1", RCUTILS_LOGGING_BUFFERED_STREAM="1")
+        self._sigterm_grace_s = sigterm_grace_s
+        self._events: queue.SimpleQueue[tuple[str, object]] = queue.SimpleQueue()
+        self._lines: queue.Queue[str | None] = queue.Queue(maxsize=OUTPUT_QUEUE_LINES)
+        self._dropped = 0
+        self._dropped_lock = threading.Lock()
+        self._children: dict[str, _Child] = {}
+        self._threads: list[threading.Thread] = []
+        self._signals = 0
+        self._died: str | None = None
+        self._shutting_down = False
+
+    # -- output --
+
+    def say(self, text: str) -> None:
+        """A line of the supervisor's own, prefixed [bringup]."""
+        for line in text.splitlines() or [""]:
+            self._emit(f"[bringup] {line}")
+
+    def _emit(self, line: str) -> None:
+        try:
+            self._lines.put_nowait(line)
+        except queue.Full:
+            # Never block a node on our stdout (a paused terminal must not stall the 100 Hz loop).
+            with self._dropped_lock:
+                self._dropped += 1
+
+    def _writer(self) -> None:
+        reported = 0
+        broken = False
+        while True:
+            line = self._lines.get()
+            if line is None:
+                break
+            if broken:
+                continue  # keep draining: the nodes must never block on a closed stdout
+            try:
+                with self._dropped_lock:
+                    dropped = self._dropped
+                if dropped > reported:
+                    self._out.write(f"[bringup] {dropped - reported} lines of output dropped "
+                                    "(stdout not read)\n")
+                    reported = dropped
+                self._out.write(line + "\n")
+                if self._lines.empty():
+                    self._out.flush()
+            except (OSError, ValueError):
+                broken = True  # e.g. `make train | head`: the reader went away
+        with contextlib.suppress(OSError, ValueError):
+            self._out.flush()
+
+    def _reader(self, name: str, stream: IO[bytes]) -> None:
+        prefix = f"[{name}] "
+        for raw in iter(stream.readline, b""):
+            line = raw.decode("utf-8", errors="replace").rstrip()
+            # A node that prefixes its own lines (the trainer's progress line) is not prefixed twice.
+            self._emit(line if line.startswith(prefix) else prefix + line)
+        stream.close()
+
+    def _waiter(self, child: _Child) -> None:
+        code = child.proc.wait()
+        self._events.put(("exit", (child.spec.name, code)))
+
+    def _start_thread(self, target: Callable[..., None], *args: object, name: str) -> None:
+        thread = threading.Thread(target=target, args=args, daemon=True, name=name)
+        thread.start()
+        self._threads.append(thread)
+
+    # -- signals --
+
+    def _on_signal(self, signum: int, _frame: object) -> None:
+        # SimpleQueue.put is reentrant: safe in a signal handler.
+        self._events.put(("signal", signum))
+
+    def _install_signal_handlers(self) -> dict[int, object]:
+        previous = {}
+        for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
+            previous[sig] = signal.signal(sig, self._on_signal)
+        return previous
+
+    # -- processes --
+
+    def _spawn(self, spec: NodeSpec, preexec: Callable[[], None] | None) -> _Child:
+        proc = subprocess.Popen(
+            spec.argv, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+            env=self._env, start_new_session=True, preexec_fn=preexec,
+        )
+        return _Child(spec=spec, proc=proc, started_s=time.monotonic())
+
+    def alive(self) -> set[str]:
+        """Names of the nodes still running."""
+        return {n for n, c in self._children.items() if c.returncode is None and c.proc.poll() is None}
+
+    def _note_exit(self, name: str, code: int) -> None:
+        child = self._children[name]
+        if child.returncode is not None:
+            return
+        child.returncode = code
+        if child.stopping:
+            self.say(f"{name} stopped in {time.monotonic() - child.stop_sent_s:.1f} s (exit code {code})")
+        if self._shutting_down and code not in CLEAN_EXIT_CODES and not child.forced:
+            when = "while stopping" if child.stopping else "during the shutdown"
+            self.say(f"{name} exited with code {code} {when}")
+
+    # -- the run --
+
+    def run(self) -> int:
+        """Start everything, supervise, stop; returns the exit status (EXIT_*)."""
+        previous = self._install_signal_handlers()
+        try:
+            return self._run()
+        finally:
+            for sig, handler in previous.items():
+                signal.signal(sig, handler)  # type: ignore[arg-type]
+
+    def _run(self) -> int:
+        self._start_thread(self._writer, name="bringup-writer")
+        self.say(f"starting {self.plan.description}: {', '.join(s.name for s in self.plan.nodes)}; "
+                 "Ctrl-C stops all")
+        preexec = _parent_death_signal()
+        for spec in self.plan.nodes:
+            self.say(f"{spec.name}: {' '.join(spec.argv)}")
+            try:
+                self._children[spec.name] = self._spawn(spec, preexec)
+            except OSError as exc:
+                self.say(f"cannot start {spec.name}: {exc}; stopping")
+                self._stop_all()
+                self._finish()
+                return EXIT_USAGE
+        for child in self._children.values():
+            assert child.proc.stdout is not None
+            name = child.spec.name
+            self._start_thread(self._reader, name, child.proc.stdout, name=f"out-{name}")
+            self._start_thread(self._waiter, child, name=f"wait-{child.spec.name}")
+
+        outcome = self._supervise()
+        status = self._shutdown(outcome)
+        self._finish()
+        return status
+
+    def _supervise(self) -> str:
+        """Wait until a node exits or a stop is requested; returns what happened."""
+        while True:
+            kind, payload = self._events.get()
+            if kind == "signal":
+                self._signals += 1
+                self.say(f"{signal.Signals(payload).name} received: stopping all nodes")  # type: ignore[arg-type]
+                return "requested"
+            name, code = payload  # type: ignore[misc]
+            self._note_exit(name, code)
+            child = self._children[name]
+            ran_s = time.monotonic() - child.started_s
+            if child.spec.finishes and code == 0:
+                self.say(f"{name} finished (after {ran_s:.1f} s): stopping the rest")
+                return "finished"
+            self._died = name
+            how = f"killed by {signal.Signals(-code).name}" if code < 0 else f"exit code {code}"
+            self.say(f"{name} DIED ({how}) after {ran_s:.1f} s: "
+                     "putting the graph in a safe state and stopping it")
+            return "died"
+
+    def _safe_state(self) -> list[tuple[SafeStateAction, subprocess.Popen[bytes]]]:
+        assert self._died is not None
+        alive = self.alive()
+        started: list[tuple[SafeStateAction, subprocess.Popen[bytes]]] = []
+        for action in self.plan.safe_state:
+            if not action.applies(self._died, alive):
+                continue
+            self.say(f"safe state: {action.name} ({' '.join(action.argv[3:])})")
+            try:
+                proc = subprocess.Popen(
+                    action.argv, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                    env=self._env, start_new_session=True)
+            except OSError as exc:
+                self.say(f"safe state: {action.name} could not start: {exc}")
+                continue
+            assert proc.stdout is not None
+            self._start_thread(self._reader, action.name, proc.stdout, name=f"out-{action.name}")
+            started.append((action, proc))
+        return started
+
+    def _wait_actions(self, actions: list[tuple[SafeStateAction, subprocess.Popen[bytes]]]) -> None:
+        """Wait for the safe-state calls (bounded); one whose node went away meanwhile is cut short."""
+        deadline = time.monotonic() + SAFE_STATE_TIMEOUT_S
+        pending = list(actions)
+        while pending:
+            for action, proc in list(pending):
+                code = proc.poll()
+                gone = [n for n in action.needs_alive if n not in self.alive()]
+                if code is None and (gone or time.monotonic() >= deadline):
+                    _signal_group(proc.pid, signal.SIGKILL)
+                    code = proc.wait()
+                    why = f"{', '.join(gone)} exited meanwhile" if gone else f"no answer in {SAFE_STATE_TIMEOUT_S:g} s"
+                    self.say(f"safe state: {action.name} FAILED ({why})")
+                elif code is not None:
+                    self.say(f"safe state: {action.name} {'done' if code == 0 else f'FAILED (exit code {code})'}")
+                if code is not None:
+                    pending.remove((action, proc))
+            time.sleep(0.02)
+
+    def _shutdown(self, outcome: str) -> int:
+        self._shutting_down = True
+        actions = self._safe_state() if outcome == "died" else []
+        ranks = sorted({c.spec.stop_rank for c in self._children.values()})
+        waited = not actions
+        for rank in ranks:
+            group = [c for c in self._children.values() if c.spec.stop_rank == rank]
+            if not waited and any(c.spec.motor_path for c in group):
+                # The motor path stops only after the safe-state calls it serves have returned.
+                self._wait_actions(actions)
+                waited = True
+            self._stop(group)
+        if not waited:
+            self._wait_actions(actions)
+        unclean = any(c.forced or (c.returncode not in CLEAN_EXIT_CODES and c.spec.name != self._died)
+                      for c in self._children.values())
+        if outcome == "died":
+            status, text = EXIT_NODE_DIED, f"{self._died} died"
+        elif unclean:
+            status, text = EXIT_UNCLEAN, "stopped, but not every node stopped cleanly"
+        else:
+            status, text = EXIT_OK, "run finished" if outcome == "finished" else "stopped on request"
+        codes = ", ".join(f"{n}={c.returncode}" for n, c in self._children.items())
+        self.say(f"{text}; exit codes: {codes}; bring-up exits with {status}")
+        return status
+
+    def _stop_all(self) -> None:
+        for rank in sorted({c.spec.stop_rank for c in self._children.values()}):
+            self._stop([c for c in self._children.values() if c.spec.stop_rank == rank])
+
+    def _stop(self, group: list[_Child]) -> None:
+        """SIGINT, then SIGTERM after each node's grace, then SIGKILL; a second Ctrl-C hurries it."""
+        running = [c for c in group if c.returncode is None and c.proc.poll() is None]
+        for child in group:
+            if child.returncode is None and child.proc.returncode is not None:
+                self._note_exit(child.spec.name, child.proc.returncode)
+        if not running:
+            for child in group:
+                self._reap_group(child)
+            return
+        now = time.monotonic()
+        deadline: dict[str, float] = {}
+        stage: dict[str, int] = {}
+        for child in running:
+            child.stopping, child.stop_sent_s = True, now
+            # SIGINT to the node only (as ros2 launch does): it stops its own helpers (the
+            # trainer's learner process) in its own way; SIGTERM and SIGKILL go to the group.
+            with contextlib.suppress(ProcessLookupError):
+                os.kill(child.proc.pid, signal.SIGINT)
+            stage[child.spec.name] = 0
+            deadline[child.spec.name] = now + child.spec.stop_grace_s
+            self.say(f"stopping {child.spec.name} (SIGINT; up to {child.spec.stop_grace_s:g} s)")
+        while True:
+            for child in running:
+                code = child.proc.poll()
+                if code is not None:
+                    self._note_exit(child.spec.name, code)
+            pending = [c for c in running if c.returncode is None]
+            if not pending:
+                break
+            now = time.monotonic()
+            for child in pending:
+                name = child.spec.name
+                if now < deadline[name]:
+                    continue
+                if stage[name] == 0:
+                    self.say(f"{name} did not stop within {child.spec.stop_grace_s:g} s: SIGTERM")
+                    _signal_group(child.proc.pid, signal.SIGTERM)
+                    stage[name], deadline[name] = 1, now + self._sigterm_grace_s
+                else:
+                    self.say(f"{name} did not stop after SIGTERM: SIGKILL")
+                    _signal_group(child.proc.pid, signal.SIGKILL)
+                    stage[name], deadline[name] = 2, now + 3600.0
+                child.forced = True
+            try:
+                kind, payload = self._events.get(timeout=0.05)
+            except queue.Empty:
+                continue
+            if kind == "signal":
+                self._signals += 1
+                # A second Ctrl-C: SIGTERM now; a third: SIGKILL now.
+                for child in pending:
+                    deadline[child.spec.name] = 0.0
+                    if self._signals >= 3:
+                        stage[child.spec.name] = max(stage[child.spec.name], 1)
+                self.say(f"{signal.Signals(payload).name} again: hurrying")  # type: ignore[arg-type]
+            else:
+                name, code = payload  # type: ignore[misc]
+                self._note_exit(name, code)
+        for child in group:
+            self._reap_group(child)
+
+    def _reap_group(self, child: _Child) -> None:
+        """Kill what the node left behind in its process group (its own subprocesses)."""
+        pgid = child.proc.pid
+        if _group_alive(pgid):
+            self.say(f"{child.spec.name} left processes behind: SIGKILL to its process group")
+            _signal_group(pgid, signal.SIGKILL)
+            deadline = time.monotonic() + 2.0
+            while _group_alive(pgid) and time.monotonic() < deadline:
+                time.sleep(0.01)
+
+    def _finish(self) -> None:
+        for thread in self._threads:
+            if thread.name.startswith("out-"):
+                thread.join(timeout=2.0)
+        try:
+            self._lines.put(None, timeout=5.0)
+        except queue.Full:
+            return  # the writer is stuck on a blocked stdout; it is a daemon thread
+        for thread in self._threads:
+            if thread.name == "bringup-writer":
+                thread.join(timeout=5.0)
+
+
+# ---- command line --------------------------------------------------------------------------------
+
+
+def parse_args(argv: Sequence[str]) -> tuple[argparse.Namespace, list[str]]:
+    """Our options, and the rest (the trainer's)."""
+    parser = argparse.ArgumentParser(
+        prog="python -m sea_bringup.bringup", allow_abbrev=False,
+        description="Bring up the stand (sea_sim, sea_driver, sea_safety) or the training graph (the stand, "
+                    "trainer, recorder), each node a supervised process; Ctrl-C stops all. Arguments not "
+                    "listed here go to the trainer.")
+    parser.add_argument("mode", choices=["stand", "train"])
+    parser.add_argument("--realtime", action="store_true",
+                        help="sea_sim paced by the wall clock; every node on the system clock")
+    parser.add_argument("--no-sim", action="store_true", help="a real stand: no sea_sim, real time")
+    parser.add_argument("--llc-host", default=None, metavar="HOST",
+                        help="address of the real LLC for the driver (with --no-sim)")
+    parser.add_argument("--config-dir", type=Path, default=None, metavar="DIR",
+                        help="where sim.yaml, driver.yaml, safety.yaml, agent.yaml, recorder.yaml are "
+                             "(default ./config, else the installed ones)")
+    return parser.parse_known_args(list(argv))
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """`python -m sea_bringup.bringup {stand,train} [options] [trainer args...]`; returns EXIT_*."""
+    args, rest = parse_args(sys.argv[1:] if argv is None else argv)
+    try:
+        plan = plan_graph(args.mode, realtime=args.realtime, no_sim=args.no_sim, llc_host=args.llc_host,
+                          trainer_args=rest, config_dir=args.config_dir)
+    except BringupError as exc:
+        print(f"bringup: error: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    return Supervisor(plan).run()
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,1 @@
+"""Recording and reading episodes: typestore, bag writer, the recorder, readers, dataset, analysis."""
