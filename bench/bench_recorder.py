@@ -261,7 +261,9 @@ def one_run(seconds: float, with_recorder: bool, workdir: Path) -> dict[str, Any
 
 def synthetic_sizes() -> list[dict[str, Any]]:
     from sea_data.bags import KNOWN_TOPICS, EpisodeRecorder, RecorderConfig, bag_info, default_typestore
-    from sea_data.bags import synthetic_episode_messages as episode
+    # The synthetic episodes are a test fixture of sea_data (src/sea_data/test/synthetic.py).
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "src" / "sea_data" / "test"))
+    from synthetic import synthetic_episode_messages as episode
 
     store = default_typestore()
     messages = [(t, bytes(store.serialize_cdr(m, m.__msgtype__))) for t, _, m in episode(0, seconds=60.0)]

@@ -31,6 +31,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from sea_agent.reward import REWARD_DIVISOR
+
 if TYPE_CHECKING:  # pragma: no cover - typing only
     from sea_common.params import ParamSpec
 
@@ -67,7 +69,7 @@ class FormulationConfig:
                                "Hz", 0.001, 10.0)
     chirp_end_hz: float = _p(0.35, "Chirp end frequency; paper Fig. 5b: linear chirp 0.05 -> 0.35 Hz",
                              "Hz", 0.001, 10.0)
-    reward_divisor: float = _p(1e6, "D in r = -(F_d - F)^2 / D; paper eq. (2): D = 1e6 (episode reward "
+    reward_divisor: float = _p(REWARD_DIVISOR, "D in r = -(F_d - F)^2 / D; paper eq. (2): D = 1e6 (episode reward "
                                "in [-30, 0])", "N^2", 1e-6, 1e15)
     current_limit_a: float = _p(0.75, "Saturation of the commanded current; paper Sec. II-D: +-0.75 A",
                                 "A", 0.01, 1.5)

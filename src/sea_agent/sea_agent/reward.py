@@ -21,9 +21,12 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
+# D of the paper's eq. (2); the formulation's reward_divisor defaults to it, and the bags' analysis uses it.
+REWARD_DIVISOR = 1e6
+
 
 def step_reward(desired_force_n: float | np.ndarray, force_n: float | np.ndarray,
-                divisor: float = 1e6) -> float | np.ndarray:
+                divisor: float = REWARD_DIVISOR) -> float | np.ndarray:
     """r = -(F_d - F)^2 / D (paper eq. 2)."""
     err = desired_force_n - force_n
     return -(err * err) / divisor
@@ -51,7 +54,7 @@ def _overshoot_pct(max_abs_force_n: float, amplitude_n: float) -> float:
 
 
 def episode_metrics(desired_n: np.ndarray, measured_n: np.ndarray, amplitude_n: float,
-                    divisor: float = 1e6) -> EpisodeMetrics:
+                    divisor: float = REWARD_DIVISOR) -> EpisodeMetrics:
     """Metrics of one episode from its desired and measured force arrays (same length)."""
     desired = np.asarray(desired_n, dtype=np.float64).ravel()
     measured = np.asarray(measured_n, dtype=np.float64).ravel()
@@ -74,7 +77,7 @@ def episode_metrics(desired_n: np.ndarray, measured_n: np.ndarray, amplitude_n: 
 class MetricsAccumulator:
     """Episode metrics accumulated one tick at a time (no arrays kept)."""
 
-    def __init__(self, amplitude_n: float, divisor: float = 1e6) -> None:
+    def __init__(self, amplitude_n: float, divisor: float = REWARD_DIVISOR) -> None:
         self.amplitude_n = amplitude_n
         self.divisor = divisor
         self.reset()

@@ -3,9 +3,7 @@
 from __future__ import annotations
 
 import csv
-import hashlib
 import os
-import subprocess
 import time
 from collections.abc import Mapping
 from datetime import UTC, datetime
@@ -14,20 +12,11 @@ from typing import Any
 
 import yaml
 
+from sea_common.provenance import config_hash, git_revision
+
 
 class RunFolderError(RuntimeError):
     """A run folder cannot be created or opened; the message says which and why."""
-
-
-def git_revision(start: Path | None = None) -> str:
-    """The workspace's git revision (with -dirty), or 'unknown' outside a checkout."""
-    here = start or Path(__file__).resolve().parent
-    try:
-        rev = subprocess.run(["git", "describe", "--always", "--dirty", "--abbrev=12"], cwd=here,
-                             capture_output=True, text=True, timeout=5, check=True).stdout.strip()
-        return rev or "unknown"
-    except (OSError, subprocess.SubprocessError):
-        return "unknown"
 
 
 def find_config_file(name: str) -> Path:
@@ -113,11 +102,7 @@ class RunFolder:
                 n += 1
             target.rename(self.path / f"config.{n}.yaml")
         target.write_text(text)
-        return self.config_hash(agent_yaml)
-
-    @staticmethod
-    def config_hash(agent_yaml: Mapping[str, Any]) -> str:
-        return hashlib.sha256(yaml.safe_dump(dict(agent_yaml), sort_keys=True).encode()).hexdigest()[:12]
+        return config_hash(agent_yaml)
 
     def append_row(self, name: str, row: Mapping[str, Any]) -> None:
         """Append a row to a CSV in the run folder (header written once; flushed: survives a crash)."""

@@ -29,6 +29,7 @@ from sea_agent.episode import Outcome
 from sea_agent.learner import AsyncLearner, LearnerError, UpdateResult
 from sea_agent.metrics import PruningMonitor
 from sea_agent.policy import FastPolicy, configure_torch_threads
+from sea_agent.reward import step_reward
 from sea_agent.run_dir import RunFolder, find_config_file, wait_for_sim_clock
 from sea_agent.trajectory import training_trajectory
 from sea_common.params import ParamSpec
@@ -141,7 +142,8 @@ class Trainer(ControlLoopNode):
             return
         if next_obs is None:  # cut by the supervisor: the terminal step's own measurement
             next_obs = step.obs
-            reward = -((step.desired_force_n - step.sample.force_n) ** 2) / self.cfg.formulation.reward_divisor
+            reward = float(step_reward(step.desired_force_n, step.sample.force_n,
+                                       self.cfg.formulation.reward_divisor))
         applied_a, limit = episode.applied_for(step)
         try:
             self.buffer.add(step.obs, step.extra, float(reward), next_obs, applied_a, limit)

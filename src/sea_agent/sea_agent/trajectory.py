@@ -19,6 +19,7 @@ API:
 from __future__ import annotations
 
 import math
+import re
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Protocol, runtime_checkable
@@ -194,3 +195,25 @@ def parse_trajectory(spec: str | Sequence[str], formulation: FormulationConfig,
                                   f"{' '.join(words)!r}")
         return chirp_for(formulation, duration_s)
     raise TrajectoryError(f"unknown trajectory {words[0]!r}: use 'sine FREQ_HZ' or 'chirp'")
+
+
+_LABEL = re.compile(r"\s*(sine|chirp)\s+([0-9.]+)(?:\s*-\s*([0-9.]+))?\s*Hz\s*$")
+
+
+def trajectory_from_label(label: str, duration_s: float,
+                          amplitude_n: float = 50.0) -> SineTrajectory | ChirpTrajectory:
+    """The trajectory a ``label`` names ("sine 0.10 Hz", "chirp 0.05-0.35 Hz"), as episodes record it.
+
+    The inverse of ``Trajectory.label``: bags and their analysis rebuild F_d(t) from it. A chirp's
+    sweep lasts ``duration_s``.
+
+    Raises:
+        TrajectoryError: the label is neither form.
+    """
+    m = _LABEL.match(label)
+    if not m:
+        raise TrajectoryError(f"trajectory {label!r}: expected 'sine F Hz' or 'chirp F0-F1 Hz'")
+    f0_hz = float(m.group(2))
+    if m.group(1) == "sine":
+        return SineTrajectory(f0_hz, amplitude_n)
+    return ChirpTrajectory(f0_hz, float(m.group(3) or f0_hz), duration_s, amplitude_n)

@@ -13,6 +13,8 @@ from typing import Any
 
 import numpy as np
 
+from sea_agent.reward import REWARD_DIVISOR, episode_metrics
+from sea_agent.trajectory import trajectory_from_label
 from sea_data.bags import (
     EPISODE_TOPIC,
     EVENT_ABORT,
@@ -23,16 +25,14 @@ from sea_data.bags import (
     EVENT_START,
     EVENT_UPDATE,
     LEARNER_FIELDS,
-    REWARD_SCALE_D,
     BagError,
     BagInfo,
     bag_info,
     default_typestore,
     find_bag_dirs,
     open_bag,
-    parse_trajectory,
 )
-from sea_data.dataset import SOURCE_NAMES, EpisodeData, load_episode, summary_of
+from sea_data.dataset import SOURCE_NAMES, RecordedEpisode, load_episode, summary_of
 
 KL_WARN = 0.02  # spec: a KL above 0.02 repeatedly early on predicted a run that would not converge
 ARMED_STATES = (1,)  # SafetyStatus.STATE_ARMED: anything else is the safety layer acting
@@ -89,7 +89,7 @@ class RunScan:
     skipped: list[str] = field(default_factory=list)
     t0_ns: int = 0
     end_ns: int = 0  # newest stamp seen (the end of the timeline)
-    loaded: dict[str, EpisodeData | None] = field(default_factory=dict)  # full reads, by bag name
+    loaded: dict[str, RecordedEpisode | None] = field(default_factory=dict)  # full reads, by bag name
     updates: dict[int, dict[str, float]] = field(default_factory=dict)  # EVENT_UPDATE learner fields
 
 
@@ -124,16 +124,15 @@ def _nan(value: Any) -> float:
     return out if math.isfinite(out) else math.nan
 
 
-def tracking_metrics(ep: EpisodeData) -> tuple[float, float, float]:
+def tracking_metrics(ep: RecordedEpisode) -> tuple[float, float, float]:
     """(episode reward, MAE [N], max overshoot [% of amplitude]) computed from an episode's ticks."""
     f_d, f = ep.ticks["desired_force_n"], ep.ticks["force_n"]
     ok = np.isfinite(f_d) & np.isfinite(f)
     if not np.any(ok):
         return math.nan, math.nan, math.nan
-    error = f_d[ok] - f[ok]
     amplitude = float(np.max(np.abs(f_d[ok])))
-    overshoot = (float(np.max(np.abs(f[ok]))) - amplitude) / amplitude * 100 if amplitude > 0 else math.nan
-    return float(-np.sum(error**2) / REWARD_SCALE_D), float(np.mean(np.abs(error))), max(0.0, overshoot)
+    metrics = episode_metrics(f_d[ok], f[ok], amplitude, REWARD_DIVISOR)
+    return metrics.reward_sum, metrics.mae_n, metrics.max_overshoot_pct
 
 
 def scan_run(paths: Sequence[Path | str], recompute: bool = False, log: Any = print) -> RunScan:
@@ -345,11 +344,11 @@ def _pick_spread(rows: Sequence[EpisodeRow], n: int) -> list[EpisodeRow]:
     return [rows[i] for i in idx]
 
 
-def _load(scan: RunScan, row: EpisodeRow) -> EpisodeData | None:
+def _load(scan: RunScan, row: EpisodeRow) -> RecordedEpisode | None:
     """The episode's ticks (read once), or None if it has no force and desired force to plot."""
     if row.bag not in scan.loaded:
         try:
-            ep: EpisodeData | None = load_episode(scan.bag_paths[row.bag])
+            ep: RecordedEpisode | None = load_episode(scan.bag_paths[row.bag])
         except BagError:
             ep = None
         if ep is not None and not (ep.n_ticks and np.any(np.isfinite(ep.ticks["desired_force_n"]))):
@@ -390,12 +389,11 @@ def plot_sine_tracking(scan: RunScan, out: Path, sine_hz: float = 0.1, tolerance
 
 def chirp_frequency_hz(trajectory: str, t_s: np.ndarray, duration_s: float) -> np.ndarray:
     """Instantaneous frequency of a linear chirp at times t_s."""
-    _, f0, f1 = parse_trajectory(trajectory)
-    return f0 + (f1 - f0) * t_s / max(duration_s, 1e-9)
+    return np.asarray(trajectory_from_label(trajectory, max(duration_s, 1e-9)).frequency_at_hz(t_s))
 
 
-def _latest_chirps(scan: RunScan) -> dict[str, tuple[EpisodeRow, EpisodeData]]:
-    chirps: dict[str, tuple[EpisodeRow, EpisodeData]] = {}
+def _latest_chirps(scan: RunScan) -> dict[str, tuple[EpisodeRow, RecordedEpisode]]:
+    chirps: dict[str, tuple[EpisodeRow, RecordedEpisode]] = {}
     for row in reversed(scan.rows):
         if not row.trajectory.startswith("chirp"):
             continue
@@ -434,7 +432,8 @@ def plot_chirp(scan: RunScan, out: Path, log: Any = print) -> str:
     ax_e.set_xlabel("time [s]")
     try:  # a second axis in frequency: the chirp is linear in time
         duration = float(ep0.t_s()[-1])
-        _, f0, f1 = parse_trajectory(row0.trajectory)
+        chirp = trajectory_from_label(row0.trajectory, duration)
+        f0, f1 = chirp.start_frequency_hz, float(chirp.frequency_at_hz(duration))
         sec = ax_e.secondary_xaxis("top", functions=(lambda t: f0 + (f1 - f0) * t / duration,
                                                      lambda f: (f - f0) * duration / (f1 - f0)))
         sec.set_xlabel("instantaneous frequency [Hz]")

@@ -1,4 +1,4 @@
-"""Episode bags -> per-tick numpy arrays (EpisodeData) and TensorDicts for offline re-evaluation."""
+"""Episode bags -> per-tick numpy arrays (RecordedEpisode) and TensorDicts for offline re-evaluation."""
 
 from __future__ import annotations
 
@@ -10,12 +10,12 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from sea_agent.reward import REWARD_DIVISOR, step_reward
 from sea_data.bags import (
     EPISODE_TOPIC,
     EVENT_ABORT,
     EVENT_END,
     EVENT_START,
-    REWARD_SCALE_D,
     BagError,
     BagInfo,
     bag_info,
@@ -49,7 +49,7 @@ def _stamp_ns(header: Any) -> int:
 
 
 @dataclass
-class EpisodeData:
+class RecordedEpisode:
     """One bag's data as arrays, one row per control tick (the driver's force samples).
 
     ticks: stamp_ns, llc_seq and OBS_KEYS from the sensor topics, then action_a (the
@@ -116,7 +116,7 @@ class EpisodeData:
 
     def reward(self) -> np.ndarray:
         """Per-tick reward -(F_d - F)^2 / D (NaN where a part is missing)."""
-        return -((self.ticks["desired_force_n"] - self.ticks["force_n"]) ** 2) / REWARD_SCALE_D
+        return step_reward(self.ticks["desired_force_n"], self.ticks["force_n"], REWARD_DIVISOR)
 
 
 def _event_dict(msg: Any) -> dict[str, Any]:
@@ -159,8 +159,8 @@ def _key_of(seqs: np.ndarray, stamps: np.ndarray) -> tuple[str, np.ndarray]:
     return "stamp", stamps
 
 
-def load_episode(path: Path | str, typestore: Typestore | None = None) -> EpisodeData:
-    """Read one bag into an EpisodeData.
+def load_episode(path: Path | str, typestore: Typestore | None = None) -> RecordedEpisode:
+    """Read one bag into an RecordedEpisode.
 
     Raises:
         BagError: the bag is incomplete or unreadable.
@@ -176,7 +176,7 @@ def load_episode(path: Path | str, typestore: Typestore | None = None) -> Episod
             events.append((stamp, _event_dict(msg)))
         else:
             cols[topic].append(msg)
-    data = EpisodeData(path=path, info=info, events=events)
+    data = RecordedEpisode(path=path, info=info, events=events)
 
     force = cols["/sea/force"]
     stamps = np.array([_stamp_ns(m.header) for m in force], dtype=np.int64)
@@ -261,7 +261,7 @@ def episode_bags(paths: Sequence[Path | str], *, include_incomplete_episodes: bo
     return out
 
 
-def episode_to_tensordict(ep: EpisodeData) -> TensorDict:
+def episode_to_tensordict(ep: RecordedEpisode) -> TensorDict:
     """One episode as a TensorDict with batch size [ticks] (TorchRL's layout of a rollout).
 
     Keys: "observation" [T, 5] (OBS_KEYS), "action" [T, 1] (commanded current [A]),

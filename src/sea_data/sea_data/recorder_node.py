@@ -16,6 +16,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 
 from sea_common.executor import make_executor
 from sea_common.params import ParameterError, ParamSpec, declare_parameters
+from sea_common.provenance import config_files_hash, config_hash, git_revision
 from sea_common.spin import defer_sigint, spin_until_shutdown
 from sea_data.bags import (
     DEFAULT_TOPICS,
@@ -25,9 +26,7 @@ from sea_data.bags import (
     RecorderConfig,
     RecorderState,
     TopicSpec,
-    config_hash,
     default_typestore,
-    git_revision,
 )
 
 PARAMS = (
@@ -86,7 +85,6 @@ def trainer_provenance(run_dir: Path) -> dict[str, str]:
     """
     import yaml
 
-    from sea_agent.run_dir import RunFolder
 
     path = run_dir / "config.yaml"
     if not path.is_file():
@@ -94,7 +92,7 @@ def trainer_provenance(run_dir: Path) -> dict[str, str]:
     record = yaml.safe_load(path.read_text()) or {}
     out: dict[str, str] = {}
     if isinstance(record.get("agent"), dict):
-        out["config_hash"] = RunFolder.config_hash(record["agent"])
+        out["config_hash"] = config_hash(record["agent"])
     if record.get("git_revision"):
         out["git_revision"] = str(record["git_revision"])
     return out
@@ -133,7 +131,7 @@ class RecorderNode(Node):
         run_dir = self.params["run_dir"]
         # Given values win; else the trainer's (from the run folder, once it exists), else our own.
         metadata = {
-            "config_hash": self.params["config_hash"] or config_hash(installed_config_files()),
+            "config_hash": self.params["config_hash"] or config_files_hash(installed_config_files()),
             "git_revision": self.params["git_revision"] or git_revision(),
         }
         given = {k for k in ("config_hash", "git_revision") if self.params[k]}

@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from matplotlib import image
+from synthetic import synthetic_episode_messages
 
 from sea_data.analyze import (
     AnalyzeError,
@@ -27,7 +28,6 @@ from sea_data.bags import (
     EpisodeRecorder,
     RecorderConfig,
     default_typestore,
-    synthetic_episode_messages,
 )
 
 TS = default_typestore()

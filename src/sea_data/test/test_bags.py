@@ -20,8 +20,9 @@ from hypothesis import strategies as st
 from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
 from rosbags.highlevel import AnyReader
+from synthetic import synthetic_episode_messages
 
-from sea_data import bags
+from sea_data import recorder as recorder_module
 from sea_data.bags import (
     EPISODE_TOPIC,
     EVENT_ABORT,
@@ -44,7 +45,6 @@ from sea_data.bags import (
     read_messages,
     read_topics,
     sea_msgs_share,
-    synthetic_episode_messages,
 )
 
 TS = default_typestore()
@@ -493,7 +493,7 @@ def test_low_free_space_closes_the_bag_cleanly_and_stops(tmp_path: Path,
         total, used, _ = real_usage(path)  # type: ignore[arg-type]
         return type("Usage", (), {"total": total, "used": used, "free": free["mb"] * 1e6})()
 
-    monkeypatch.setattr(bags.shutil, "disk_usage", usage)
+    monkeypatch.setattr(recorder_module.shutil, "disk_usage", usage)
     recorder.start()
     ep = synthetic_episode_messages(0, seconds=0.5)
     feed(recorder, ep[:100])

@@ -9,8 +9,9 @@ import pytest
 import torch
 from hypothesis import given
 from hypothesis import strategies as st
+from synthetic import synthetic_episode_messages
 
-from sea_data.bags import EPISODE_TOPIC, EpisodeBagWriter, synthetic_episode_messages
+from sea_data.bags import EPISODE_TOPIC, EpisodeBagWriter
 from sea_data.dataset import (
     OBS_KEYS,
     DatasetError,

@@ -14,7 +14,7 @@ import yaml
 from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
 
-from sea_agent.run_dir import RunFolder
+from sea_common.provenance import config_hash
 from sea_data.bags import EPISODE_TOPIC, bag_info, read_messages
 from sea_data.recorder_node import trainer_provenance
 
@@ -216,7 +216,7 @@ def test_bags_hold_every_published_message_and_survive_sigkill(launch: Any, ros_
     assert meta["run_id"] == "graph-test"
     assert meta["complete"] == "true"
     # The trainer's provenance of the run (its config.yaml), not the recorder's own.
-    assert meta["config_hash"] == RunFolder.config_hash(agent) and meta["git_revision"] == "abc123-dirty"
+    assert meta["config_hash"] == config_hash(agent) and meta["git_revision"] == "abc123-dirty"
     # Bag timestamps are the header stamps the publisher set: the ticks' 10 ms spacing.
     stamps = [s for t, s, _ in read_messages(bags / "episode_00000", ["/sea/force"])]
     assert {b - a for a, b in itertools.pairwise(stamps)} == {10_000_000}
@@ -258,7 +258,7 @@ def test_trainer_provenance_from_the_run_folder(tmp_path: Path) -> None:
     assert trainer_provenance(tmp_path) == {}
     agent = {"b": 1, "a": [0.5, 1e-7]}
     (tmp_path / "config.yaml").write_text(yaml.safe_dump({"agent": agent, "git_revision": "r1"}))
-    assert trainer_provenance(tmp_path) == {"config_hash": RunFolder.config_hash(agent), "git_revision": "r1"}
+    assert trainer_provenance(tmp_path) == {"config_hash": config_hash(agent), "git_revision": "r1"}
 
 
 @pytest.mark.graph

@@ -1,0 +1,171 @@
+"""EpisodeBagWriter: one rosbag2 bag (MCAP) with its message definitions, written with rosbags."""
+
+from __future__ import annotations
+
+import contextlib
+import os
+from collections.abc import Mapping
+from pathlib import Path
+from types import TracebackType
+from typing import Any
+
+from rosbags.rosbag2 import StoragePlugin, Writer
+from rosbags.rosbag2.enums import CompressionFormat, CompressionMode
+from rosbags.typesys.store import Typestore
+
+from sea_data.format import (
+    BAG_VERSION,
+    KNOWN_TOPICS,
+    METADATA_FILE,
+    BagError,
+    TopicSpec,
+)
+from sea_data.typestore import default_typestore
+
+# ---- writing -------------------------------------------------------------------------
+
+
+def _fsync_path(path: Path) -> None:
+    """Flush a file or folder to the disk (a closed bag then survives a power cut too)."""
+    flags = os.O_RDONLY | (os.O_DIRECTORY if path.is_dir() else 0)
+    fd = os.open(path, flags)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+class EpisodeBagWriter:
+    """A rosbag2 bag in MCAP storage with the message definitions embedded; use as a context manager.
+
+    Topics are added on their first message (a topic without messages is not listed).
+    Timestamps are integer nanoseconds. custom_data goes into metadata.yaml and into the
+    MCAP file's rosbag2 metadata record, as strings.
+
+    Args:
+        path: the bag folder to create (must not exist).
+        typestore: types of the messages written; default: default_typestore().
+        topics: QoS and types of topics known in advance; others must name their type.
+        custom_data: initial metadata (more with set_custom_data before close).
+        compression: "zstd" compresses MCAP chunks (readers decompress transparently); "none".
+    """
+
+    def __init__(self, path: Path | str, *, typestore: Typestore | None = None,
+                 topics: Mapping[str, TopicSpec] | None = None,
+                 custom_data: Mapping[str, str] | None = None, compression: str = "zstd") -> None:
+        if compression not in ("zstd", "none"):
+            raise BagError(f"compression must be 'zstd' or 'none', got {compression!r}")
+        self.path = Path(path)
+        self.typestore = typestore or default_typestore()
+        self.topics = dict(KNOWN_TOPICS if topics is None else topics)
+        self.custom_data: dict[str, str] = dict(custom_data or {})
+        self.counts: dict[str, int] = {}
+        self.first_ns: int | None = None
+        self.last_ns: int | None = None
+        self.compression = compression
+        self._writer: Writer | None = None
+        self._connections: dict[str, Any] = {}
+        self._open = False
+
+    def __enter__(self) -> EpisodeBagWriter:
+        self.open()
+        return self
+
+    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
+                 tb: TracebackType | None) -> None:
+        if not self._open:
+            return
+        if exc_type is None:
+            self.close()
+            return
+        # Keep what was written if the bag can still be finished (an exception in the
+        # caller's code is no reason to lose the episode); a failing disk gets abort().
+        try:
+            self.close()
+        except Exception:  # the caller's exception is the one to raise
+            self.abort()
+
+    def open(self) -> None:
+        """Create the bag folder and the MCAP file."""
+        if self.path.exists():
+            raise BagError(f"{self.path} exists already: choose a new bag folder")
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        writer = Writer(self.path, version=BAG_VERSION, storage_plugin=StoragePlugin.MCAP)
+        if self.compression == "zstd":
+            writer.set_compression(CompressionMode.STORAGE, CompressionFormat.ZSTD)
+        writer.open()
+        self._writer = writer
+        self._open = True
+
+    def _connection(self, topic: str, msgtype: str | None) -> Any:
+        conn = self._connections.get(topic)
+        if conn is not None:
+            return conn
+        spec = self.topics.get(topic)
+        if spec is None:
+            if msgtype is None:
+                raise BagError(f"{self.path}: topic {topic} has no known type: pass msgtype")
+            spec = TopicSpec(msgtype)
+            self.topics[topic] = spec
+        if spec.msgtype not in self.typestore.fielddefs:
+            raise BagError(f"{self.path}: type {spec.msgtype} of {topic} is not in the typestore")
+        assert self._writer is not None
+        conn = self._writer.add_connection(topic, spec.msgtype, typestore=self.typestore,
+                                           offered_qos_profiles=[spec.rosbags_qos()])
+        self._connections[topic] = conn
+        self.counts[topic] = 0
+        return conn
+
+    def write_raw(self, topic: str, timestamp_ns: int, data: bytes | memoryview,
+                  msgtype: str | None = None) -> None:
+        """Write one CDR-serialized message as it came off the wire.
+
+        Args:
+            topic: topic name.
+            timestamp_ns: bag timestamp [ns] (what `ros2 bag play` paces by).
+            data: the CDR bytes, encapsulation header included.
+            msgtype: type name, needed only for a topic not given at construction.
+        """
+        if not self._open:
+            raise BagError(f"{self.path}: bag is not open")
+        conn = self._connection(topic, msgtype)
+        assert self._writer is not None
+        self._writer.write(conn, int(timestamp_ns), data)
+        self.counts[topic] += 1
+        if self.first_ns is None or timestamp_ns < self.first_ns:
+            self.first_ns = int(timestamp_ns)
+        if self.last_ns is None or timestamp_ns > self.last_ns:
+            self.last_ns = int(timestamp_ns)
+
+    def write(self, topic: str, timestamp_ns: int, msg: Any, msgtype: str | None = None) -> None:
+        """Serialize a rosbags message object with the typestore and write it."""
+        name = msgtype or getattr(msg, "__msgtype__", None) or self.topics[topic].msgtype
+        self.write_raw(topic, timestamp_ns, self.typestore.serialize_cdr(msg, name), name)
+
+    def set_custom_data(self, key: str, value: str) -> None:
+        """Set one metadata entry (a string) before close."""
+        self.custom_data[key] = str(value)
+
+    @property
+    def message_count(self) -> int:
+        """Messages written so far."""
+        return sum(self.counts.values())
+
+    def close(self) -> None:
+        """Write the MCAP summary and metadata.yaml, and flush both to the disk."""
+        if not self._open or self._writer is None:
+            return
+        for key, value in self.custom_data.items():
+            self._writer.set_custom_data(key, value)
+        self._open = False
+        self._writer.close()
+        for path in (*self.path.glob("*.mcap"), self.path / METADATA_FILE, self.path):
+            with contextlib.suppress(OSError):
+                _fsync_path(path)
+
+    def abort(self) -> None:
+        """Stop writing without a summary (after a disk error); the folder stays as it is."""
+        self._open = False
+        if self._writer is not None:
+            with contextlib.suppress(Exception):
+                self._writer.abort()
