@@ -11,7 +11,7 @@ setup:
 	@$(SETUP)
 
 train: setup
-	@$(ENV) && exec python -m sea_bringup.bringup train $(ARGS)
+	@$(ENV) && exec python -m sea_bringup train $(ARGS)
 
 test: setup
 	@$(ENV) && exec python -m pytest $(PYTEST_ARGS)
@@ -20,7 +20,7 @@ test-unit: setup
 	@$(ENV) && exec python -m pytest -m "not graph" $(PYTEST_ARGS)
 
 stand: setup
-	@$(ENV) && exec python -m sea_bringup.bringup stand $(ARGS)
+	@$(ENV) && exec python -m sea_bringup stand $(ARGS)
 
 bench: setup
 	@$(ENV) && exec python bench/run_all.py $(ARGS)

@@ -325,16 +325,10 @@ def flatten(tree: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
 
 
 def default_config_path() -> Path:
-    """config/agent.yaml: the installed share copy if present, else the workspace's."""
-    try:
-        from ament_index_python.packages import get_package_share_directory
+    """config/agent.yaml, found as every parameter file is (sea_common.packages.config_file)."""
+    from sea_common.packages import config_file
 
-        path = Path(get_package_share_directory("sea_agent")) / "config" / "agent.yaml"
-        if path.is_file():
-            return path
-    except Exception:  # no ament index (plain pytest): fall back to the source tree
-        pass
-    return Path(__file__).resolve().parents[3] / "config" / "agent.yaml"
+    return config_file("agent.yaml")
 
 
 def read_node_parameters(path: str | Path | None = None, node_name: str = "trainer") -> dict[str, Any]:

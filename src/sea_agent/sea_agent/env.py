@@ -46,6 +46,7 @@ from sea_agent.config import AgentConfig
 from sea_agent.models import OBS_DIM
 from sea_agent.reward import step_reward
 from sea_agent.trajectory import ChirpTrajectory, SineTrajectory, training_trajectory
+from sea_common.packages import config_file
 from sea_safety.supervisor import SafetyConfig, SensorTick, State, Supervisor
 from sea_sim.plant import PlantParams, SeaPlant, load_plant_params
 
@@ -56,15 +57,11 @@ class EnvError(ValueError):
     """Bad environment configuration or input; the message says what."""
 
 
-def _workspace_config(name: str) -> Path:
-    return Path(__file__).resolve().parents[3] / "config" / name
-
-
 def load_safety_config(path: str | Path | None = None) -> SafetyConfig:
     """SafetyConfig from ``sea_safety: ros__parameters:`` of config/safety.yaml (defaults if absent)."""
     import yaml
 
-    file = Path(path) if path is not None else _workspace_config("safety.yaml")
+    file = Path(path) if path is not None else config_file("safety.yaml")
     if path is None and not file.is_file():
         return SafetyConfig()
     doc = yaml.safe_load(file.read_text()) or {}
@@ -80,7 +77,7 @@ def load_plant(path: str | Path | None = None) -> PlantParams:
     """PlantParams of config/sim.yaml (the file's defaults equal PlantParams', a sea_sim test says)."""
     import yaml
 
-    file = Path(path) if path is not None else _workspace_config("sim.yaml")
+    file = Path(path) if path is not None else config_file("sim.yaml")
     if path is None:
         doc = yaml.safe_load(file.read_text()) if file.is_file() else None
         if not (isinstance(doc, Mapping) and isinstance(doc.get("sea_sim"), Mapping)):

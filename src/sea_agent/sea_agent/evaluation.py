@@ -11,8 +11,9 @@ from pathlib import Path
 from rclpy.utilities import remove_ros_args
 
 from sea_agent.control_node import ControlLoopNode, EpisodeData, StepRecord, run_node
-from sea_agent.run_dir import RunFolder, find_config_file, wait_for_sim_clock
+from sea_agent.run_dir import RunFolder, wait_for_sim_clock
 from sea_agent.trajectory import parse_trajectory
+from sea_common.packages import config_file
 from sea_msgs.msg import EpisodeEvent
 
 
@@ -83,7 +84,7 @@ def main_for(node_cls: type[EvaluationNode], parser: argparse.ArgumentParser, ar
         return 2
     ros_args = list(argv)
     if "--params-file" not in ros_args:
-        ros_args = [*ros_args, "--ros-args", "--params-file", str(find_config_file("agent.yaml"))]
+        ros_args = [*ros_args, "--ros-args", "--params-file", str(config_file("agent.yaml"))]
     try:
         if not opts.realtime and wait_for_sim_clock(ros_args):
             ros_args = [*ros_args, "--ros-args", "-p", "use_sim_time:=true"]

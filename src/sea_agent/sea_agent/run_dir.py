@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import csv
-import os
 import time
 from collections.abc import Mapping
 from datetime import UTC, datetime
@@ -17,23 +16,6 @@ from sea_common.provenance import config_hash, git_revision
 
 class RunFolderError(RuntimeError):
     """A run folder cannot be created or opened; the message says which and why."""
-
-
-def find_config_file(name: str) -> Path:
-    """A parameter file: $SEA_CONFIG_DIR, else the installed share folder of sea_agent/sea_* packages."""
-    env = os.environ.get("SEA_CONFIG_DIR")
-    if env and (Path(env) / name).is_file():
-        return Path(env) / name
-    from ament_index_python.packages import PackageNotFoundError, get_package_share_directory
-
-    for package in ("sea_agent", "sea_sim", "sea_driver", "sea_safety"):
-        try:
-            candidate = Path(get_package_share_directory(package)) / "config" / name
-        except PackageNotFoundError:
-            continue
-        if candidate.is_file():
-            return candidate
-    raise FileNotFoundError(f"parameter file {name} not found: set SEA_CONFIG_DIR or rebuild (make setup)")
 
 
 def wait_for_sim_clock(ros_args: list[str], timeout_s: float = 3.0) -> bool:

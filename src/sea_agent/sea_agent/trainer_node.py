@@ -30,8 +30,9 @@ from sea_agent.learner import AsyncLearner, LearnerError, UpdateResult
 from sea_agent.metrics import PruningMonitor
 from sea_agent.policy import FastPolicy, configure_torch_threads
 from sea_agent.reward import step_reward
-from sea_agent.run_dir import RunFolder, find_config_file, wait_for_sim_clock
+from sea_agent.run_dir import RunFolder, wait_for_sim_clock
 from sea_agent.trajectory import training_trajectory
+from sea_common.packages import config_file
 from sea_common.params import ParamSpec
 from sea_msgs.msg import CurrentCommand, EpisodeEvent
 
@@ -306,7 +307,7 @@ def main(args: list[str] | None = None) -> int:
         return int(exc.code or 0)
     ros_args = list(argv)
     if "--params-file" not in ros_args:
-        ros_args = [*ros_args, "--ros-args", "--params-file", str(find_config_file("agent.yaml"))]
+        ros_args = [*ros_args, "--ros-args", "--params-file", str(config_file("agent.yaml"))]
     try:
         if not opts.realtime and wait_for_sim_clock(ros_args):
             ros_args = [*ros_args, "--ros-args", "-p", "use_sim_time:=true"]

@@ -18,7 +18,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO
 
-from sea_common.packages import PackageError, find_executable, share_file
+from sea_common.packages import PackageError, config_file, find_executable
 
 # Exit status of the bring-up (docs/cli.md).
 EXIT_OK = 0  # stopped on request, or the run finished, and every node stopped cleanly
@@ -93,25 +93,16 @@ class GraphPlan:
 # ---- the plan (pure: no processes) ---------------------------------------------------------------
 
 
-def params_file(package: str, filename: str, config_dir: Path | None) -> Path:
-    """The parameter file: config_dir/filename if given, else ./config/filename, else the installed one.
+def params_file(filename: str, config_dir: Path | None) -> Path:
+    """The parameter file: config_dir/filename if given, else as every node finds it (config_file).
 
     Raises:
         BringupError: The file is not found.
     """
-    if config_dir is not None:
-        path = config_dir / filename
-        if not path.is_file():
-            raise BringupError(f"parameter file {path} not found")
-        return path
-    local = Path.cwd() / "config" / filename
-    if local.is_file():
-        return local
     try:
-        return share_file(package, f"config/{filename}")
-    except PackageError:
-        raise BringupError(f"parameter file {filename} not found in ./config/ nor installed with {package} "
-                           "(run from the workspace root, or give --config-dir)") from None
+        return config_file(filename, config_dir)
+    except PackageError as exc:
+        raise BringupError(f"{exc} (give --config-dir, or run make setup)") from None
 
 
 def _ros2cli(*args: str) -> list[str]:
@@ -140,7 +131,7 @@ def plan_graph(mode: str, *, realtime: bool = False, no_sim: bool = False, llc_h
         no_sim: A real stand: no sea_sim (implies real time).
         llc_host: Address of the LLC for the driver (requires no_sim).
         trainer_args: Passed to the trainer before its ROS arguments (train only).
-        config_dir: Where the parameter files are (default ./config, else the installed ones).
+        config_dir: Where the parameter files are (default: the installed ones, see config_file).
         resolve: Finds an executable like `ros2 run` (injectable for tests).
 
     Raises:
@@ -162,7 +153,7 @@ def plan_graph(mode: str, *, realtime: bool = False, no_sim: bool = False, llc_h
             path = resolve(package, executable)
         except PackageError as exc:
             raise BringupError(f"{name}: {exc} (build the workspace: bash tools/bootstrap.sh)") from None
-        config_path = params_file(package, config, config_dir)
+        config_path = params_file(config, config_dir)
         argv = [str(path), *extra, "--ros-args", "--params-file", str(config_path), *time_args, *params]
         return NodeSpec(name=name, argv=argv, **spec)  # type: ignore[arg-type]
 
@@ -223,7 +214,7 @@ def _parent_death_signal() -> Callable[[], None] | None:
 
     def hook() -> None:
         prctl(pr_set_pdeathsig, int(signal.SIGINT))
-        if os.getppid() != parent:  # the supervisor died before prctl took effect
+        if os.getppid() != parent:  # the launcher died before prctl took effect
             os.kill(os.getpid(), signal.SIGINT)
 
     return hook
@@ -255,11 +246,11 @@ class _Child:
     forced: bool = False
 
 
-class Supervisor:
+class GraphLauncher:
     """Starts the nodes, prefixes their output, and stops them all, safely, when one dies or on request.
 
     Every node runs in a process group of its own (a Ctrl-C at the terminal reaches only the
-    supervisor, which then stops the nodes in order) and gets SIGINT if the supervisor is killed.
+    launcher, which then stops the nodes in order) and gets SIGINT if the launcher is killed.
     Stopping: SIGINT to the node, SIGTERM then SIGKILL to its process group, and SIGKILL to
     whatever the node left behind in its group.
     """
@@ -291,7 +282,7 @@ class Supervisor:
     # -- output --
 
     def say(self, text: str) -> None:
-        """A line of the supervisor's own, prefixed [bringup]."""
+        """A line of the launcher's own, prefixed [bringup]."""
         for line in text.splitlines() or [""]:
             self._emit(f"[bringup] {line}")
 
@@ -597,7 +588,7 @@ class Supervisor:
 def parse_args(argv: Sequence[str]) -> tuple[argparse.Namespace, list[str]]:
     """Our options, and the rest (the trainer's)."""
     parser = argparse.ArgumentParser(
-        prog="python -m sea_bringup.bringup", allow_abbrev=False,
+        prog="python -m sea_bringup", allow_abbrev=False,
         description="Bring up the stand (sea_sim, sea_driver, sea_safety) or the training graph (the stand, "
                     "trainer, recorder), each node a supervised process; Ctrl-C stops all. Arguments not "
                     "listed here go to the trainer.")
@@ -614,7 +605,7 @@ def parse_args(argv: Sequence[str]) -> tuple[argparse.Namespace, list[str]]:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """`python -m sea_bringup.bringup {stand,train} [options] [trainer args...]`; returns EXIT_*."""
+    """`python -m sea_bringup {stand,train} [options] [trainer args...]`; returns EXIT_*."""
     args, rest = parse_args(sys.argv[1:] if argv is None else argv)
     try:
         plan = plan_graph(args.mode, realtime=args.realtime, no_sim=args.no_sim, llc_host=args.llc_host,
@@ -622,7 +613,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     except BringupError as exc:
         print(f"bringup: error: {exc}", file=sys.stderr)
         return EXIT_USAGE
-    return Supervisor(plan).run()
+    return GraphLauncher(plan).run()
 
 
 if __name__ == "__main__":

@@ -202,14 +202,14 @@ print("sea_safety finalized", flush=True)
 
 DRIVER = r'''
 import json, sys
-from sea_bringup.bringup import GraphPlan, NodeSpec, SafeStateAction, Supervisor
+from sea_bringup.bringup import GraphPlan, NodeSpec, SafeStateAction, GraphLauncher
 
 spec = json.loads(open(sys.argv[1]).read())
 plan = GraphPlan(spec["description"], [NodeSpec(**n) for n in spec["nodes"]],
                  [SafeStateAction(**{**a, "needs_alive": tuple(a.get("needs_alive", ())),
                                      "on_death_of": tuple(a.get("on_death_of", ()))})
                   for a in spec.get("safe_state", [])])
-sys.exit(Supervisor(plan, sigterm_grace_s=spec.get("sigterm_grace_s", 3.0)).run())
+sys.exit(GraphLauncher(plan, sigterm_grace_s=spec.get("sigterm_grace_s", 3.0)).run())
 '''
 
 

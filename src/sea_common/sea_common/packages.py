@@ -1,4 +1,4 @@
-"""Installed packages on AMENT_PREFIX_PATH: executables (`ros2 run`), shared files, interface hashes."""
+"""Installed packages on AMENT_PREFIX_PATH: executables (`ros2 run`), parameter files, shared files, type hashes."""
 
 from __future__ import annotations
 
@@ -54,6 +54,45 @@ def share_file(package: str, relative: str) -> Path:
     if not path.is_file():
         raise PackageError(f"{relative} is not installed in package '{package}' ({path} missing)")
     return path
+
+
+# The package that installs each parameter file of config/ (its setup.py's data_files).
+CONFIG_OWNERS = {
+    "sim.yaml": "sea_sim",
+    "driver.yaml": "sea_driver",
+    "safety.yaml": "sea_safety",
+    "agent.yaml": "sea_agent",
+    "recorder.yaml": "sea_data",
+}
+# A folder of parameter files that replaces the installed ones (the bring-up's --config-dir sets it).
+CONFIG_DIR_ENV = "SEA_CONFIG_DIR"
+
+
+def config_file(name: str, config_dir: Path | None = None) -> Path:
+    """The parameter file ``name`` (e.g. "agent.yaml"): the one way every node and tool finds it.
+
+    ``config_dir`` if given, else ``$SEA_CONFIG_DIR`` if set, else the installed copy in the share folder
+    of the package that owns it (CONFIG_OWNERS). A `--symlink-install` build links that copy to the
+    workspace's config/, so edits there apply without a rebuild.
+
+    Raises:
+        PackageError: The file is not there; the message says where it was looked for.
+    """
+    folder = config_dir if config_dir is not None else (
+        Path(os.environ[CONFIG_DIR_ENV]) if os.environ.get(CONFIG_DIR_ENV) else None)
+    if folder is not None:
+        path = folder / name
+        if not path.is_file():
+            raise PackageError(f"parameter file {path} not found")
+        return path
+    owner = CONFIG_OWNERS.get(name)
+    if owner is None:
+        raise PackageError(f"parameter file {name}: not one of {', '.join(CONFIG_OWNERS)}")
+    try:
+        return share_file(owner, f"config/{name}")
+    except PackageError as exc:
+        raise PackageError(f"parameter file {name} not found: {exc}; set {CONFIG_DIR_ENV} or build the "
+                           "workspace (make setup) and source install/setup.bash") from None
 
 
 def installed_type_hash(type_name: str) -> str | None:

@@ -215,21 +215,10 @@ class PlantParams:
 
 
 def default_config_path() -> Path:
-    """config/sim.yaml of this checkout, or the installed copy in share/sea_sim/config."""
-    here = Path(__file__).resolve()
-    for parent in here.parents:
-        candidate = parent / "config" / "sim.yaml"
-        if candidate.is_file() and (parent / "src" / "sea_sim").is_dir():
-            return candidate
-    try:
-        from ament_index_python.packages import get_package_share_directory
+    """config/sim.yaml, found as every parameter file is (sea_common.packages.config_file)."""
+    from sea_common.packages import config_file
 
-        candidate = Path(get_package_share_directory("sea_sim")) / "config" / "sim.yaml"
-        if candidate.is_file():
-            return candidate
-    except (ImportError, LookupError):
-        pass
-    raise FileNotFoundError("config/sim.yaml not found: pass its path, or build the workspace")
+    return config_file("sim.yaml")
 
 
 def load_plant_params(path: str | Path | None = None) -> PlantParams:
