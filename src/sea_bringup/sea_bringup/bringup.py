@@ -18,6 +18,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO
 
+from sea_common import topics
 from sea_common.packages import PackageError, config_file, find_executable
 
 # Exit status of the bring-up (docs/cli.md).
@@ -178,7 +179,7 @@ def plan_graph(mode: str, *, realtime: bool = False, no_sim: bool = False, llc_h
     call_timeout = str(SAFE_STATE_TIMEOUT_S - 2)  # the call reports its own timeout before we kill it
     safe_state = [
         # Cut the motor, latched, as an operator would from anywhere (safety mechanism 6).
-        SafeStateAction("remote_shutoff", _ros2cli("service", "call", "/remote_shutoff",
+        SafeStateAction("remote_shutoff", _ros2cli("service", "call", topics.REMOTE_SHUTOFF.name,
                                                    "std_srvs/srv/Trigger", "--timeout", call_timeout),
                         needs_alive=("sea_safety",)),
     ]
@@ -186,7 +187,7 @@ def plan_graph(mode: str, *, realtime: bool = False, no_sim: bool = False, llc_h
         # The supervisor or the driver is gone: nothing gates the motor any more; sever the
         # simulated motor power (safety mechanism 4) while the simulator is still up.
         safe_state.append(SafeStateAction(
-            "estop_switch", _ros2cli("service", "call", "/sea_sim/estop_switch", "std_srvs/srv/SetBool",
+            "estop_switch", _ros2cli("service", "call", topics.ESTOP_SWITCH.name, "std_srvs/srv/SetBool",
                                      "{data: true}", "--timeout", call_timeout),
             needs_alive=("sea_sim",), on_death_of=("sea_safety", "sea_driver")))
     if simulated:

@@ -16,6 +16,7 @@ import rclpy
 from rclpy.node import Node
 from std_msgs.msg import Float64
 
+from sea_common import topics
 from sea_common.executor import make_executor
 from sea_common.params import ParameterError, ParamSpec, declare_parameters
 from sea_common.qos import COMMAND_PUB_QOS, SENSOR_QOS
@@ -49,9 +50,9 @@ class ScriptedAgent(Node):
         self._amplitude_a = float(p["sine_amplitude_a"])
         self._frequency_hz = float(p["sine_frequency_hz"])
         self._pump_a = float(p["pump_a"])
-        self._pub = self.create_publisher(CurrentCommand, "/agent/current_cmd", COMMAND_PUB_QOS)
-        self.create_subscription(JointDerivatives, "/sea/joint_derivatives", self.on_tick, SENSOR_QOS)
-        self.create_subscription(Float64, "/scripted_agent/current_a", self.on_setpoint, 10)
+        self._pub = self.create_publisher(CurrentCommand, topics.AGENT_COMMAND.name, COMMAND_PUB_QOS)
+        self.create_subscription(JointDerivatives, topics.JOINT_DERIVATIVES.name, self.on_tick, SENSOR_QOS)
+        self.create_subscription(Float64, topics.SCRIPTED_SETPOINT, self.on_setpoint, 10)
         self._msg = CurrentCommand(source=CurrentCommand.SOURCE_SCRIPT, motor_enable=True)
         self.get_logger().info(f"answering every tick with {self._current_a} A")
         apply_realtime_priority(p["realtime_priority"], self.get_logger())

@@ -15,6 +15,7 @@ import numpy as np
 
 from sea_agent.reward import REWARD_DIVISOR, episode_metrics
 from sea_agent.trajectory import trajectory_from_label
+from sea_common import topics
 from sea_data.bags import (
     EPISODE_TOPIC,
     EVENT_ABORT,
@@ -100,11 +101,11 @@ def _light_read(info: BagInfo) -> tuple[list[tuple[int, Any]], list[tuple[int, A
     source = ""
     with open_bag(info.path) as reader:
         # An empty connection list means "all" to rosbags: only ask for topics the bag has.
-        conns = [c for c in reader.connections if c.topic in (EPISODE_TOPIC, "/safety/status")]
+        conns = [c for c in reader.connections if c.topic in (EPISODE_TOPIC, topics.SAFETY_STATUS.name)]
         for conn, stamp, raw in reader.messages(connections=conns) if conns else ():
             msg = reader.deserialize(raw, conn.msgtype)
             (events if conn.topic == EPISODE_TOPIC else status).append((stamp, msg))
-        cmd = [c for c in reader.connections if c.topic == "/agent/current_cmd"]
+        cmd = [c for c in reader.connections if c.topic == topics.AGENT_COMMAND.name]
         sources: list[int] = []
         for n, (conn, _, raw) in enumerate(reader.messages(connections=cmd) if cmd else ()):
             sources.append(int(reader.deserialize(raw, conn.msgtype).source))
@@ -176,7 +177,7 @@ def scan_run(paths: Sequence[Path | str], recompute: bool = False, log: Any = pr
                 # between bag): its learner fields belong to episode k's row.
                 scan.updates[int(msg.episode)] = {name: float(getattr(msg, name)) for name in LEARNER_FIELDS}
         # Episode bags, and plain bags (not the recorder's, `ros2 bag record` say) with ticks in them.
-        if info.kind == "episode" or (info.kind == "" and (events or "/sea/force" in info.counts)):
+        if info.kind == "episode" or (info.kind == "" and (events or topics.FORCE.name in info.counts)):
             pending.append((info, events, status, source))
     if not pending and not scan.safety:
         raise AnalyzeError(f"no readable episode bags under {', '.join(str(p) for p in paths)}"
@@ -212,7 +213,7 @@ def _row(info: BagInfo, events: list[tuple[int, Any]], status: list[tuple[int, A
             "steps", "episode_reward", "mae_n", "max_overshoot_pct", "entropy", "approx_kl", "lr",
             "safety_events", "wall_time_s", "sim_time_s", "end_reason")}
     first = start or end
-    if first is None and "episode" not in meta and "/sea/force" not in info.counts:
+    if first is None and "episode" not in meta and topics.FORCE.name not in info.counts:
         return None
     episode = int(first.episode) if first is not None else int(meta.get("episode", "-1") or -1)
     trajectory = str(first.trajectory) if first is not None else meta.get("trajectory", "")

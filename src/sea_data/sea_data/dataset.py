@@ -11,6 +11,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from sea_agent.reward import REWARD_DIVISOR, step_reward
+from sea_common import topics
 from sea_data.bags import (
     EPISODE_TOPIC,
     EVENT_ABORT,
@@ -30,8 +31,8 @@ if TYPE_CHECKING:
 # Observation layout (spec: q, q_dot, q_ddot, F measured, F_d desired).
 OBS_KEYS = ("q_rad", "q_dot_rad_s", "q_ddot_rad_s2", "force_n", "desired_force_n")
 SOURCE_NAMES = {0: "AGENT", 1: "PID", 2: "SAFETY", 3: "DRIVER", 4: "SCRIPT"}
-TICK_TOPICS = ("/joint_states", "/sea/force", "/sea/joint_derivatives", "/agent/desired_force",
-               "/agent/current_cmd", "/current_cmd")
+TICK_TOPICS = (topics.JOINT_STATES.name, topics.FORCE.name, topics.JOINT_DERIVATIVES.name, topics.DESIRED_FORCE.name,
+               topics.AGENT_COMMAND.name, topics.MOTOR_COMMAND.name)
 EVENT_FIELDS = (
     "run_id", "episode", "event", "end_reason", "trajectory", "frequency_hz", "seed", "policy_version",
     "used_for_learning", "steps", "episode_reward", "mae_n", "max_overshoot_pct", "entropy", "approx_kl",
@@ -169,7 +170,7 @@ def load_episode(path: Path | str, typestore: Typestore | None = None) -> Record
     info = bag_info(path)
     if not info.complete:
         raise BagError(f"{path}: {info.problem}")
-    cols: dict[str, list[Any]] = {t: [] for t in (*TICK_TOPICS, "/safety/status", "/sea_sim/ground_truth")}
+    cols: dict[str, list[Any]] = {t: [] for t in (*TICK_TOPICS, topics.SAFETY_STATUS.name, topics.GROUND_TRUTH.name)}
     events: list[tuple[int, dict[str, Any]]] = []
     for topic, stamp, msg in read_messages(path, [*cols, EPISODE_TOPIC], typestore):
         if topic == EPISODE_TOPIC:
@@ -178,7 +179,7 @@ def load_episode(path: Path | str, typestore: Typestore | None = None) -> Record
             cols[topic].append(msg)
     data = RecordedEpisode(path=path, info=info, events=events)
 
-    force = cols["/sea/force"]
+    force = cols[topics.FORCE.name]
     stamps = np.array([_stamp_ns(m.header) for m in force], dtype=np.int64)
     seqs = np.array([m.llc_seq for m in force], dtype=np.int64)
     order = np.argsort(stamps, kind="stable")
@@ -203,32 +204,32 @@ def load_episode(path: Path | str, typestore: Typestore | None = None) -> Record
             out = _align_latest(stamps, m_stamps, values)
         return out
 
-    joints = cols["/joint_states"]
+    joints = cols[topics.JOINT_STATES.name]
     j_stamps = np.array([_stamp_ns(m.header) for m in joints], dtype=np.int64)
     q = np.array([m.position[0] if len(m.position) else np.nan for m in joints], dtype=np.float64)
     ticks["q_rad"] = _align(stamps, j_stamps, q)
-    ticks["q_dot_rad_s"] = by_seq_or_stamp(cols["/sea/joint_derivatives"], lambda m: m.q_dot_rad_s)
-    ticks["q_ddot_rad_s2"] = by_seq_or_stamp(cols["/sea/joint_derivatives"], lambda m: m.q_ddot_rad_s2)
-    ticks["desired_force_n"] = by_seq_or_stamp(cols["/agent/desired_force"], lambda m: m.force_n,
+    ticks["q_dot_rad_s"] = by_seq_or_stamp(cols[topics.JOINT_DERIVATIVES.name], lambda m: m.q_dot_rad_s)
+    ticks["q_ddot_rad_s2"] = by_seq_or_stamp(cols[topics.JOINT_DERIVATIVES.name], lambda m: m.q_ddot_rad_s2)
+    ticks["desired_force_n"] = by_seq_or_stamp(cols[topics.DESIRED_FORCE.name], lambda m: m.force_n,
                                                latest_ok=True)
-    agent = cols["/agent/current_cmd"]
+    agent = cols[topics.AGENT_COMMAND.name]
     ticks["action_a"] = by_seq_or_stamp(agent, lambda m: m.current_a)
     ticks["source"] = np.nan_to_num(by_seq_or_stamp(agent, lambda m: m.source), nan=-1).astype(np.int64)
-    applied = cols["/current_cmd"]
+    applied = cols[topics.MOTOR_COMMAND.name]
     ticks["applied_a"] = by_seq_or_stamp(applied, lambda m: m.current_a)
     ticks["limit"] = np.nan_to_num(by_seq_or_stamp(applied, lambda m: m.limit), nan=-1).astype(np.int64)
     policy = by_seq_or_stamp(agent, lambda m: m.policy_version)
     ticks["policy_version"] = np.nan_to_num(policy, nan=-1).astype(np.int64)
     data.ticks = ticks
 
-    status = cols["/safety/status"]
+    status = cols[topics.SAFETY_STATUS.name]
     data.safety = {
         "stamp_ns": np.array([_stamp_ns(m.header) for m in status], dtype=np.int64),
         "state": np.array([m.state for m in status], dtype=np.int64),
         "mechanism": np.array([m.mechanism for m in status], dtype=np.int64),
     }
     data.safety["reason"] = np.array([m.reason for m in status], dtype=object)
-    truth = cols["/sea_sim/ground_truth"]
+    truth = cols[topics.GROUND_TRUTH.name]
     if truth:
         t_stamps = np.array([_stamp_ns(m.header) for m in truth], dtype=np.int64)
         data.truth = {

@@ -162,7 +162,7 @@ class RecorderNode(Node):
         for topic, spec in self._specs.items():
             self._subscribe(topic, spec)
         # Published with the default QoS, like the driver's and the simulator's diagnostics.
-        self._diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
+        self._diag_pub = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS.name, 10)
         self._reported_state = self.recorder.stats().state
         self.create_timer(self.params["diagnostics_period_s"], self.on_diagnostics_timer)
         if self._undiscovered:

@@ -13,14 +13,16 @@ from rosbags.interfaces import Connection, MessageDefinitionFormat, QosDurabilit
 from rosbags.typesys import Stores, TypesysError, get_types_from_idl, get_types_from_msg, get_typestore
 from rosidl_parser import definition as idl
 
+from sea_common import topics
 from sea_common.packages import installed_type_hash
 
 # Depth of replay publishers for volatile topics: deep enough that a subscriber that is a
 # little slow at 100 Hz x several topics loses nothing (reliable, keep-last).
 VOLATILE_DEPTH = 1000
 
-# Latched topics of this graph (sea_common.qos), for bags recorded without QoS metadata.
-KNOWN_LATCHED_DEPTH = {"/safety/status": 1, "/agent/episode": 100}
+# Latched topics of this graph and their history depth (sea_common.topics), for bags recorded without QoS
+# metadata.
+KNOWN_LATCHED_DEPTH = {t.name: t.qos.writer_depth for t in topics.TOPICS.values() if t.qos.transient_local}
 
 
 @dataclass(frozen=True)

@@ -432,7 +432,7 @@ def bag_play(bag: Path, *, rate: float, loop: bool, clock_hz: float | None, topi
     except ValueError as exc:
         raise CliError(str(exc)) from None
     try:
-        plan = play_logic.plan_playback(reader.connections, topics, skip=["/clock"] if clock_hz else [])
+        plan = play_logic.plan_playback(reader.connections, topics, skip=[topics.CLOCK_TOPIC.name] if clock_hz else [])
         for entry in plan.topics.values():
             if entry.mode != "raw" and entry.note:
                 what = "skipped: " if entry.mode == "skip" else ""
@@ -448,8 +448,9 @@ def bag_play(bag: Path, *, rate: float, loop: bool, clock_hz: float | None, topi
             clock_pub = None
             if clock_hz:
                 from rosgraph_msgs.msg import Clock as ClockMsg
-                clock_pub = node.create_publisher(ClockMsg, "/clock", QoSProfile(depth=10))
-            _settle_matches(node, {**publishers, **({"/clock": clock_pub} if clock_pub else {})}, discovery_s)
+                clock_pub = node.create_publisher(ClockMsg, topics.CLOCK_TOPIC.name, QoSProfile(depth=10))
+            clocks = {topics.CLOCK_TOPIC.name: clock_pub} if clock_pub else {}
+            _settle_matches(node, {**publishers, **clocks}, discovery_s)
             total = sum(e.count for e in active)
             print(f"[INFO] [rosbag2_player]: Playing {total} messages on {len(active)} topics of {bag} "
                   f"at rate {rate:g}{' (loop)' if loop else ''}", file=sys.stderr, flush=True)
