@@ -16,6 +16,9 @@
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-pytorch-pip</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
+  <exec_depend>sea_safety</exec_depend>
+  <exec_depend>python3-torchrl-pip</exec_depend>
+  <exec_depend>python3-tensordict-pip</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
 

@@ -20,6 +20,8 @@
   <exec_depend>python3-matplotlib</exec_depend>
   <exec_depend>python3-pytorch-pip</exec_depend>
   <exec_depend>python3-rosbags-pip</exec_depend>
+  <exec_depend>ament_index_python</exec_depend>
+  <exec_depend>python3-tensordict-pip</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
 

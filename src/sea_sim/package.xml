@@ -16,6 +16,8 @@
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>diagnostic_msgs</exec_depend>
+  <exec_depend>builtin_interfaces</exec_depend>
+  <exec_depend>python3-numba</exec_depend>
   <!-- numba is not packaged for ROS on Ubuntu 24.04: the bootstrap installs it with pip (requirements/python.txt) -->
 
   <test_depend>python3-pytest</test_depend>

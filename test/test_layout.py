@@ -1,0 +1,78 @@
+"""The layout by role holds: who may import whom, every import declared in package.xml, no oversized module."""
+
+from __future__ import annotations
+
+import ast
+import sys
+import xml.etree.ElementTree as ET
+from pathlib import Path
+
+import pytest
+
+SRC = Path(__file__).resolve().parents[1] / "src"
+PYTHON_PACKAGES = ("sea_common", "sea_driver", "sea_safety", "sea_sim", "sea_agent", "sea_data", "sea_bringup")
+
+# Who may import whom (docs/architecture.md, "Packages"): the runtime at the bottom, the bring-up on top.
+ALLOWED = {
+    "sea_common": set(),
+    "sea_driver": {"sea_common", "sea_msgs"},
+    "sea_safety": {"sea_common", "sea_msgs"},
+    "sea_sim": {"sea_common", "sea_msgs"},
+    "sea_agent": {"sea_common", "sea_msgs", "sea_safety", "sea_sim"},
+    "sea_data": {"sea_common", "sea_msgs", "sea_agent"},
+    "sea_bringup": {"sea_common", "sea_msgs", "sea_data"},
+}
+# Python module -> the package.xml key that provides it (ROS packages are their own key).
+THIRD_PARTY_KEYS = {
+    "numpy": "python3-numpy", "yaml": "python3-yaml", "torch": "python3-pytorch-pip",
+    "torchrl": "python3-torchrl-pip", "tensordict": "python3-tensordict-pip", "numba": "python3-numba",
+    "matplotlib": "python3-matplotlib", "rosbags": "python3-rosbags-pip",
+}
+ROS_MODULES = {"rclpy", "rcl_interfaces", "std_msgs", "std_srvs", "sensor_msgs", "diagnostic_msgs", "rosgraph_msgs",
+               "builtin_interfaces", "rosidl_parser", "ament_index_python", "sea_msgs", *PYTHON_PACKAGES}
+MAX_LINES = 800
+
+
+def imported_modules(package: str) -> set[str]:
+    """Top-level names of every module the package's own code imports (tests left out)."""
+    names: set[str] = set()
+    for path in (SRC / package / package).rglob("*.py"):
+        for node in ast.walk(ast.parse(path.read_text(), str(path))):
+            if isinstance(node, ast.Import):
+                names.update(alias.name.split(".")[0] for alias in node.names)
+            elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
+                names.add(node.module.split(".")[0])
+    return names - {package} - set(sys.stdlib_module_names) - {"__future__"}
+
+
+def declared(package: str) -> set[str]:
+    root = ET.parse(SRC / package / "package.xml").getroot()
+    return {e.text for e in root if e.tag in ("depend", "exec_depend") and e.text}
+
+
+@pytest.mark.parametrize("package", PYTHON_PACKAGES)
+def test_imports_follow_the_layout(package: str) -> None:
+    ours = {m for m in imported_modules(package) if m.startswith("sea_")}
+    assert ours <= ALLOWED[package], f"{package} imports {sorted(ours - ALLOWED[package])}: not allowed by the layout"
+
+
+@pytest.mark.parametrize("package", PYTHON_PACKAGES)
+def test_package_xml_declares_every_import(package: str) -> None:
+    missing = []
+    for module in sorted(imported_modules(package)):
+        key = module if module in ROS_MODULES else THIRD_PARTY_KEYS.get(module)
+        assert key is not None, f"{package} imports {module}: add it to THIRD_PARTY_KEYS with its package.xml key"
+        if key not in declared(package):
+            missing.append(key)
+    assert not missing, f"src/{package}/package.xml lacks <exec_depend> for {missing}"
+
+
+def test_the_agent_holds_no_bag_bringup_or_cli_code() -> None:
+    assert not imported_modules("sea_agent") & {"rosbags", "mcap", "sea_data", "sea_bringup", "sea_driver"}
+    assert not (SRC / "sea_agent" / "sea_agent" / "cli").exists()
+
+
+def test_no_module_above_the_size_limit() -> None:
+    big = {str(p.relative_to(SRC)): n for p in SRC.rglob("*.py")
+           if "test" not in p.parts and (n := len(p.read_text().splitlines())) > MAX_LINES}
+    assert not big, f"modules over {MAX_LINES} lines (split them by role): {big}"
