@@ -76,3 +76,20 @@ def test_no_module_above_the_size_limit() -> None:
     big = {str(p.relative_to(SRC)): n for p in SRC.rglob("*.py")
            if "test" not in p.parts and (n := len(p.read_text().splitlines())) > MAX_LINES}
     assert not big, f"modules over {MAX_LINES} lines (split them by role): {big}"
+
+
+def test_the_architecture_page_lists_the_topic_table() -> None:
+    from sea_common import topics
+
+    page = (SRC.parent / "docs" / "architecture.md").read_text()
+    rows = {}
+    for line in page.splitlines():
+        cells = [c.strip() for c in line.strip().strip("|").split("|")]
+        if len(cells) >= 3 and cells[0].startswith("/") and " " not in cells[0]:
+            rows[cells[0]] = cells[1].split()[0]
+    table = {t.name: t.msgtype.replace("/msg/", "/") for t in topics.TOPICS.values()}
+    table.update({s.name: s.srvtype for s in topics.SERVICES.values()})
+    assert rows == table, "docs/architecture.md's topic table and sea_common/topics.py differ"
+    for topic in topics.TOPICS.values():
+        row = next(line for line in page.splitlines() if line.startswith(f"| {topic.name} |"))
+        assert f"| {topic.qos.name}" in row, f"{topic.name}: the page's QoS is not '{topic.qos.name}'"
