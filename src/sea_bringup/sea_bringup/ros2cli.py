@@ -8,7 +8,7 @@ import os
 import shlex
 import signal
 import sys
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 from sea_common.packages import PackageError, find_executable
@@ -45,44 +45,26 @@ def _usage() -> str:
             "  Call `ros2 <command> <verb> -h` for more detailed usage.")
 
 
-def _positive_float(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
-    if not value > 0:
-        raise argparse.ArgumentTypeError("value must be > 0")
-    return value
+def _number(kind: type, low: float, strict: bool, what: str) -> Callable[[str], float]:
+    """An argparse type: a number of ``kind`` above ``low`` (``strict``) or at least ``low``."""
+    noun = "a number" if kind is float else "an integer"
+
+    def parse(text: str) -> float:
+        try:
+            value = kind(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r} is not {noun}") from None
+        if not (value > low if strict else value >= low):
+            raise argparse.ArgumentTypeError(f"value must be {what}")
+        return value
+
+    return parse
 
 
-def _nonnegative_float(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
-    if value < 0:
-        raise argparse.ArgumentTypeError("value must be >= 0")
-    return value
-
-
-def _positive_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
-    if value <= 0:
-        raise argparse.ArgumentTypeError("value must be a positive integer")
-    return value
-
-
-def _unsigned_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
-    if value < 0:
-        raise argparse.ArgumentTypeError("value must be non-negative integer")
-    return value
+_positive_float = _number(float, 0.0, True, "> 0")
+_nonnegative_float = _number(float, 0.0, False, ">= 0")
+_positive_int = _number(int, 0, True, "a positive integer")
+_unsigned_int = _number(int, 0, False, "non-negative integer")
 
 
 def _spin_time(parser: argparse.ArgumentParser) -> None:

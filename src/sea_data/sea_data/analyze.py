@@ -14,7 +14,7 @@ from typing import Any
 import numpy as np
 
 from sea_agent.reward import REWARD_DIVISOR, episode_metrics
-from sea_agent.trajectory import trajectory_from_label
+from sea_agent.trajectory import TrajectoryError, trajectory_from_label
 from sea_common import topics
 from sea_data.bags import (
     EPISODE_TOPIC,
@@ -332,10 +332,7 @@ def plot_learning_curve(rows: Sequence[EpisodeRow], out: Path) -> str:
         ax.grid(alpha=0.3)
     axes[-1].set_xlabel("episode")
     fig.suptitle(f"Learning curve ({len(train)} training episodes)")
-    fig.tight_layout()
-    fig.savefig(out, dpi=110)
-    plt.close(fig)
-    return ""
+    return _save(plt, fig, out)
 
 
 def _pick_spread(rows: Sequence[EpisodeRow], n: int) -> list[EpisodeRow]:
@@ -382,10 +379,7 @@ def plot_sine_tracking(scan: RunScan, out: Path, sine_hz: float = 0.1, tolerance
         ax.legend(loc="upper right", fontsize=8)
     axes[-1, 0].set_xlabel("time in episode [s]")
     fig.suptitle(f"Tracking a {sine_hz:g} Hz sinusoid during training")
-    fig.tight_layout()
-    fig.savefig(out, dpi=110)
-    plt.close(fig)
-    return ""
+    return _save(plt, fig, out)
 
 
 def chirp_frequency_hz(trajectory: str, t_s: np.ndarray, duration_s: float) -> np.ndarray:
@@ -438,9 +432,14 @@ def plot_chirp(scan: RunScan, out: Path, log: Any = print) -> str:
         sec = ax_e.secondary_xaxis("top", functions=(lambda t: f0 + (f1 - f0) * t / duration,
                                                      lambda f: (f - f0) * duration / (f1 - f0)))
         sec.set_xlabel("instantaneous frequency [Hz]")
-    except (BagError, ZeroDivisionError, IndexError):
+    except (TrajectoryError, ZeroDivisionError, IndexError):
         pass
-    for ax in (ax_f, ax_e):
+    return _save(plt, fig, out, legend_axes=(ax_f, ax_e))
+
+
+def _save(plt: Any, fig: Any, out: Path, legend_axes: Sequence[Any] = ()) -> str:
+    """Grid and upper-left legend on legend_axes, then write the PNG; "" (nothing skipped)."""
+    for ax in legend_axes:
         ax.grid(alpha=0.3)
         ax.legend(loc="upper left", fontsize=8)
     fig.tight_layout()
@@ -494,12 +493,7 @@ def plot_error_vs_frequency(scan: RunScan, out: Path, bin_hz: float = 0.01) -> s
     ax.set_xlabel("frequency [Hz]")
     ax.set_ylabel("absolute force error [N]")
     ax.set_title("Absolute error vs frequency")
-    ax.grid(alpha=0.3)
-    ax.legend(loc="upper left", fontsize=8)
-    fig.tight_layout()
-    fig.savefig(out, dpi=110)
-    plt.close(fig)
-    return ""
+    return _save(plt, fig, out, legend_axes=(ax,))
 
 
 def plot_safety_timeline(scan: RunScan, out: Path) -> str:
@@ -540,10 +534,7 @@ def plot_safety_timeline(scan: RunScan, out: Path) -> str:
     ax.grid(alpha=0.3, axis="x")
     if ax.get_legend_handles_labels()[0]:
         ax.legend(loc="lower right", fontsize=8)
-    fig.tight_layout()
-    fig.savefig(out, dpi=110)
-    plt.close(fig)
-    return ""
+    return _save(plt, fig, out)
 
 
 # ---- the report ------------------------------------------------------------------------------

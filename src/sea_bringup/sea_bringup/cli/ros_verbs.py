@@ -145,24 +145,25 @@ def _names_and_types(pairs: list[tuple[str, list[str]]], show_types: bool, count
     return [f"{n} [{', '.join(t)}]" if show_types else n for n, t in rows]
 
 
-def topic_list(show_types: bool, count_only: bool, include_hidden: bool, spin_time_s: float | None) -> int:
-    """`ros2 topic list [-t]`."""
+def _print_names(kind: str, show_types: bool, count_only: bool, include_hidden: bool,
+                 spin_time_s: float | None) -> int:
     with cli_node() as node:
         wait_for_discovery(node, spin_time_s)
-        lines = _names_and_types(node.get_topic_names_and_types(), show_types, count_only, include_hidden)
+        pairs = node.get_topic_names_and_types() if kind == "topic" else node.get_service_names_and_types()
+        lines = _names_and_types(pairs, show_types, count_only, include_hidden)
     for line in lines:
         print(line)
     return 0
+
+
+def topic_list(show_types: bool, count_only: bool, include_hidden: bool, spin_time_s: float | None) -> int:
+    """`ros2 topic list [-t]`."""
+    return _print_names("topic", show_types, count_only, include_hidden, spin_time_s)
 
 
 def service_list(show_types: bool, count_only: bool, include_hidden: bool, spin_time_s: float | None) -> int:
     """`ros2 service list [-t]`."""
-    with cli_node() as node:
-        wait_for_discovery(node, spin_time_s)
-        lines = _names_and_types(node.get_service_names_and_types(), show_types, count_only, include_hidden)
-    for line in lines:
-        print(line)
-    return 0
+    return _print_names("service", show_types, count_only, include_hidden, spin_time_s)
 
 
 # ---- service call ---------------------------------------------------------------------
