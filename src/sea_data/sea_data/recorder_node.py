@@ -18,6 +18,7 @@ from sea_common.executor import make_executor
 from sea_common.params import ParameterError, ParamSpec, declare_parameters
 from sea_common.provenance import config_files_hash, config_hash, git_revision
 from sea_common.spin import defer_sigint, spin_until_shutdown
+from sea_common.topics import DIAGNOSTICS
 from sea_data.bags import (
     DEFAULT_TOPICS,
     KNOWN_TOPICS,
@@ -162,7 +163,7 @@ class RecorderNode(Node):
         for topic, spec in self._specs.items():
             self._subscribe(topic, spec)
         # Published with the default QoS, like the driver's and the simulator's diagnostics.
-        self._diag_pub = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS.name, 10)
+        self._diag_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS.name, 10)
         self._reported_state = self.recorder.stats().state
         self.create_timer(self.params["diagnostics_period_s"], self.on_diagnostics_timer)
         if self._undiscovered:

@@ -31,6 +31,7 @@ from sea_bringup.cli import bag_play as play_logic
 from sea_bringup.cli import convert
 from sea_bringup.cli.bag_info import open_reader
 from sea_bringup.cli.hz import HzMeter
+from sea_common.topics import CLOCK_TOPIC
 
 # ros2cli's own nodes are hidden ('_' prefix), so they never show in `ros2 node list`.
 NODE_NAME_PREFIX = "_ros2cli"
@@ -433,7 +434,7 @@ def bag_play(bag: Path, *, rate: float, loop: bool, clock_hz: float | None, topi
     except ValueError as exc:
         raise CliError(str(exc)) from None
     try:
-        plan = play_logic.plan_playback(reader.connections, topics, skip=[topics.CLOCK_TOPIC.name] if clock_hz else [])
+        plan = play_logic.plan_playback(reader.connections, topics, skip=[CLOCK_TOPIC.name] if clock_hz else [])
         for entry in plan.topics.values():
             if entry.mode != "raw" and entry.note:
                 what = "skipped: " if entry.mode == "skip" else ""
@@ -449,8 +450,8 @@ def bag_play(bag: Path, *, rate: float, loop: bool, clock_hz: float | None, topi
             clock_pub = None
             if clock_hz:
                 from rosgraph_msgs.msg import Clock as ClockMsg
-                clock_pub = node.create_publisher(ClockMsg, topics.CLOCK_TOPIC.name, QoSProfile(depth=10))
-            clocks = {topics.CLOCK_TOPIC.name: clock_pub} if clock_pub else {}
+                clock_pub = node.create_publisher(ClockMsg, CLOCK_TOPIC.name, QoSProfile(depth=10))
+            clocks = {CLOCK_TOPIC.name: clock_pub} if clock_pub else {}
             _settle_matches(node, {**publishers, **clocks}, discovery_s)
             total = sum(e.count for e in active)
             print(f"[INFO] [rosbag2_player]: Playing {total} messages on {len(active)} topics of {bag} "

@@ -1,0 +1,276 @@
+"""Real-time training as on a stand: does the agent answer every tick while its learner runs beside it?
+
+Usage (from the repository root, after ``source install/setup.bash``)::
+
+    python bench/bench_realtime_training.py --minutes 30 --json bench/results/realtime_training.json
+    python bench/bench_realtime_training.py --minutes 3                       # a smoke run
+
+What runs: the bring-up of ``make train`` in real time (``python -m sea_bringup train --realtime``:
+sea_sim paced by the wall clock, driver, supervisor, trainer with its learner process, recorder),
+60 s episodes, for ``--minutes`` of wall time; then Ctrl-C, as a user would. A probe node in this
+process listens to the sensor topics, the agent's commands, /safety/status and /agent/episode.
+
+It reports:
+- STALE transitions of the supervisor, each with its cause: during a PPO update (between an
+  episode's END and its UPDATE event), at an episode boundary (within 1 s of a START/END), other;
+- agent answer latency: the tick's stamp (the driver's arrival time of the LLC datagram) to the
+  agent's command for that tick reaching the probe, p50/p99/max, while ARMED;
+- missed ticks: ticks of ARMED time that no agent command answered;
+- the tick period at the driver (stamps of /sea/force) p50/p99/max;
+- the learner's update time (updates.csv) against ``--idle-update-s`` (the idle-machine figure).
+
+Goals (issue: real time while learning): 0 STALE caused by the agent, latency p99 < 5 ms and max
+< 20 ms, 0 missed ticks. Timing on a shared machine is noisy: the load average is in the results.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import os
+import re
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+GOAL_P99_MS, GOAL_MAX_MS = 5.0, 20.0
+BOUNDARY_WINDOW_S = 1.0
+
+
+@dataclass
+class Observed:
+    """What the probe saw, with arrival times (time.time(), the clock the stamps use in real time)."""
+
+    force: dict[int, tuple[int, float]] = field(default_factory=dict)  # llc_seq -> (stamp_ns, arrival_s)
+    agent: dict[int, float] = field(default_factory=dict)  # llc_seq -> arrival_s of the agent command
+    states: list[tuple[float, int, str]] = field(default_factory=list)  # (arrival_s, state, reason)
+    events: list[tuple[float, int, int]] = field(default_factory=list)  # (arrival_s, kind, episode)
+    lock: threading.Lock = field(default_factory=threading.Lock)
+
+
+def start_probe(seen: Observed) -> tuple[object, threading.Thread]:
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+
+    from sea_common import topics
+    from sea_common.qos import COMMAND_QOS, EVENT_QOS, SENSOR_QOS, STATUS_QOS
+    from sea_msgs.msg import CurrentCommand, EpisodeEvent, ForceStamped, SafetyStatus
+
+    rclpy.init()
+    node = rclpy.create_node("bench_realtime_probe")
+
+    def on_force(msg: ForceStamped) -> None:
+        with seen.lock:
+            seen.force[msg.llc_seq] = (msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec, time.time())
+
+    def on_agent(msg: CurrentCommand) -> None:
+        with seen.lock:
+            seen.agent.setdefault(msg.llc_seq, time.time())
+
+    def on_status(msg: SafetyStatus) -> None:
+        with seen.lock:
+            seen.states.append((time.time(), msg.state, msg.reason))
+
+    def on_event(msg: EpisodeEvent) -> None:
+        with seen.lock:
+            seen.events.append((time.time(), msg.event, msg.episode))
+
+    node.create_subscription(ForceStamped, topics.FORCE.name, on_force, SENSOR_QOS)
+    node.create_subscription(CurrentCommand, topics.AGENT_COMMAND.name, on_agent, COMMAND_QOS)
+    node.create_subscription(SafetyStatus, topics.SAFETY_STATUS.name, on_status, STATUS_QOS)
+    node.create_subscription(EpisodeEvent, topics.EPISODE.name, on_event, EVENT_QOS)
+    executor = SingleThreadedExecutor()
+    executor.add_node(node)
+    thread = threading.Thread(target=lambda: executor.spin(), daemon=True)
+    thread.start()
+    return node, thread
+
+
+def armed_windows(states: list[tuple[float, int, str]], end_s: float) -> list[tuple[float, float]]:
+    """(start, end) arrival times of the ARMED/BOUNDARY spans (the agent's commands reach the motor)."""
+    windows, since = [], None
+    for t, state, _ in states:
+        active = state in (1, 2)
+        if active and since is None:
+            since = t
+        elif not active and since is not None:
+            windows.append((since, t))
+            since = None
+    if since is not None:
+        windows.append((since, end_s))
+    return windows
+
+
+def stale_causes(states: list[tuple[float, int, str]], events: list[tuple[float, int, int]]) -> list[dict]:
+    """Every transition into STALE, with the reason and its cause class."""
+    out, previous = [], None
+    ends = {ep: t for t, kind, ep in events if kind == 1}
+    updates = {ep: t for t, kind, ep in events if kind == 5}
+    boundaries = [t for t, kind, _ in events if kind in (0, 1)]
+    for t, state, reason in states:
+        if state == 5 and previous != 5:
+            cause = "other"
+            if any(abs(t - b) <= BOUNDARY_WINDOW_S for b in boundaries):
+                cause = "episode boundary"
+            elif any(ends[ep] <= t <= updates.get(ep, float("inf")) for ep in ends):
+                cause = "during an update"
+            out.append({"t_s": t, "reason": reason, "cause": cause})
+        previous = state
+    return out
+
+
+def free_udp_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def private_config(folder: Path) -> Path:
+    """The installed parameter files, with UDP ports of our own: another stand on this machine may hold 47200."""
+    from sea_common.packages import CONFIG_OWNERS, config_file
+
+    folder.mkdir(parents=True)
+    llc, local = free_udp_port(), free_udp_port()
+    for name in CONFIG_OWNERS:
+        text = config_file(name).read_text()
+        if name == "sim.yaml":
+            text = re.sub(r"(\n\s*port:) \d+", rf"\1 {llc}", text)
+            text = re.sub(r"(\n\s*driver_port:) \d+", rf"\1 {local}", text)
+        elif name == "driver.yaml":
+            text = re.sub(r"(\n\s*llc_port:) \d+", rf"\1 {llc}", text)
+            text = re.sub(r"(\n\s*local_port:) \d+", rf"\1 {local}", text)
+        (folder / name).write_text(text)
+    return folder
+
+
+def percentiles_ms(values_s: list[float]) -> dict[str, float]:
+    if not values_s:
+        return {"n": 0}
+    a = np.asarray(values_s) * 1e3
+    return {"n": int(a.size), "p50": float(np.percentile(a, 50)), "p99": float(np.percentile(a, 99)),
+            "max": float(a.max())}
+
+
+def analyse(seen: Observed, start_s: float, end_s: float, run: Path, idle_update_s: float) -> dict[str, object]:
+    with seen.lock:
+        force = dict(seen.force)
+        agent = dict(seen.agent)
+        states = list(seen.states)
+        events = list(seen.events)
+    windows = armed_windows(states, end_s)
+
+    def armed(t: float) -> bool:
+        return any(a + 0.05 <= t <= b for a, b in windows)  # 50 ms after arming: the first answers settle
+
+    latencies, missed = [], 0
+    for seq, (stamp_ns, arrival) in force.items():
+        if not armed(arrival):
+            continue
+        if seq in agent:
+            latencies.append(agent[seq] - stamp_ns / 1e9)
+        else:
+            missed += 1
+    stamps = np.sort(np.array([s for s, _ in force.values()], dtype=np.int64))
+    periods = (np.diff(stamps) / 1e9).tolist() if stamps.size > 1 else []
+    updates: list[float] = []
+    if (run / "updates.csv").is_file():
+        with (run / "updates.csv").open() as f:
+            updates = [float(r["update_time_s"]) for r in csv.DictReader(f) if r.get("update_time_s")]
+    stale = stale_causes(states, events)
+    return {
+        "minutes": (end_s - start_s) / 60.0,
+        "load_average": os.getloadavg(),
+        "ticks_seen": len(force),
+        "armed_s": sum(b - a for a, b in windows),
+        "stale": stale,
+        "stale_by_cause": {c: sum(1 for s in stale if s["cause"] == c)
+                           for c in ("during an update", "episode boundary", "other")},
+        "agent_latency_ms": percentiles_ms(latencies),
+        "missed_ticks": missed,
+        "tick_period_ms": percentiles_ms(periods),
+        "episodes_ended": sum(1 for _, kind, _ in events if kind == 1),
+        "updates": len(updates),
+        "update_time_s_median": float(np.median(updates)) if updates else None,
+        "update_time_vs_idle": float(np.median(updates)) / idle_update_s if updates else None,
+    }
+
+
+def report(r: dict) -> None:
+    lat, per = r["agent_latency_ms"], r["tick_period_ms"]
+    print(f"real-time training, {r['minutes']:.1f} min (load average {r['load_average'][0]:.1f}): "
+          f"{r['episodes_ended']} episodes, {r['updates']} updates")
+    print(f"  STALE transitions: {len(r['stale'])} ({', '.join(f'{k} {v}' for k, v in r['stale_by_cause'].items())})")
+    for s in r["stale"]:
+        print(f"    {s['cause']}: {s['reason']}")
+    if lat["n"]:
+        print(f"  agent answer latency p50/p99/max: {lat['p50']:.2f}/{lat['p99']:.2f}/{lat['max']:.2f} ms "
+              f"over {lat['n']} ARMED ticks (goal p99 < {GOAL_P99_MS} ms, max < {GOAL_MAX_MS} ms)")
+    print(f"  missed ticks: {r['missed_ticks']}")
+    if per["n"]:
+        print(f"  tick period at the driver p50/p99/max: {per['p50']:.2f}/{per['p99']:.2f}/{per['max']:.2f} ms")
+    if r["update_time_s_median"] is not None:
+        print(f"  learner update median {r['update_time_s_median']:.2f} s ({r['update_time_vs_idle']:.2f}x the "
+              "idle-machine figure)")
+    met = (not r["stale"] and r["missed_ticks"] == 0 and lat["n"] and lat["p99"] < GOAL_P99_MS
+           and lat["max"] < GOAL_MAX_MS)
+    print(f"  goal: {'met' if met else 'NOT met'}")
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--minutes", type=float, default=30.0, help="wall time of training [min]")
+    parser.add_argument("--episode-seconds", type=float, default=60.0)
+    parser.add_argument("--idle-update-s", type=float, default=7.5,
+                        help="the update time per 60 s episode on an idle machine (bench_policy.py) [s]")
+    parser.add_argument("--json", type=Path)
+    args = parser.parse_args()
+    if args.minutes <= 0 or args.episode_seconds <= 0:
+        parser.error("--minutes and --episode-seconds must be > 0")
+
+    work = Path(tempfile.mkdtemp(prefix="sea-rt-train-"))
+    run = work / "run"
+    config_dir = private_config(work / "config")
+    episodes = int(args.minutes * 60 / args.episode_seconds) + 2
+    argv = [sys.executable, "-m", "sea_bringup", "train", "--realtime", "--episodes", str(episodes),
+            "--episode-seconds", str(args.episode_seconds), "--run-dir", str(run), "--config-dir", str(config_dir)]
+    seen = Observed()
+    node, _ = start_probe(seen)
+    log = (work / "bringup.log").open("wb")
+    proc = subprocess.Popen(argv, stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
+    start_s = time.time()
+    try:
+        deadline = start_s + args.minutes * 60
+        while time.time() < deadline and proc.poll() is None:
+            time.sleep(1.0)
+    finally:
+        end_s = time.time()
+        if proc.poll() is None:
+            proc.send_signal(signal.SIGINT)
+            try:
+                proc.wait(120)
+            except subprocess.TimeoutExpired:
+                os.killpg(proc.pid, signal.SIGKILL)
+        log.close()
+    result = analyse(seen, start_s, end_s, run, args.idle_update_s)
+    result["bringup_exit"] = proc.returncode
+    result["run_dir"] = str(run)
+    report(result)
+    if args.json:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps(result, indent=2))
+    node.destroy_node()
+    print(f"  run folder {run}, bring-up log {work / 'bringup.log'}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
