@@ -37,6 +37,7 @@ import sys
 import tempfile
 import threading
 import time
+from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -57,7 +58,7 @@ class Observed:
     lock: threading.Lock = field(default_factory=threading.Lock)
 
 
-def start_probe(seen: Observed) -> tuple[object, threading.Thread]:
+def start_probe(seen: Observed) -> tuple[object, object, threading.Thread]:
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
 
@@ -90,9 +91,9 @@ def start_probe(seen: Observed) -> tuple[object, threading.Thread]:
     node.create_subscription(EpisodeEvent, topics.EPISODE.name, on_event, EVENT_QOS)
     executor = SingleThreadedExecutor()
     executor.add_node(node)
-    thread = threading.Thread(target=lambda: executor.spin(), daemon=True)
+    thread = threading.Thread(target=executor.spin, daemon=True)
     thread.start()
-    return node, thread
+    return node, executor, thread
 
 
 def armed_windows(states: list[tuple[float, int, str]], end_s: float) -> list[tuple[float, float]]:
@@ -209,8 +210,9 @@ def report(r: dict) -> None:
     print(f"real-time training, {r['minutes']:.1f} min (load average {r['load_average'][0]:.1f}): "
           f"{r['episodes_ended']} episodes, {r['updates']} updates")
     print(f"  STALE transitions: {len(r['stale'])} ({', '.join(f'{k} {v}' for k, v in r['stale_by_cause'].items())})")
-    for s in r["stale"]:
-        print(f"    {s['cause']}: {s['reason']}")
+    kinds = Counter((s["cause"], s["reason"]) for s in r["stale"])
+    for (cause, reason), n in kinds.most_common():
+        print(f"    {n} x {cause}: {reason}")
     if lat["n"]:
         print(f"  agent answer latency p50/p99/max: {lat['p50']:.2f}/{lat['p99']:.2f}/{lat['max']:.2f} ms "
               f"over {lat['n']} ARMED ticks (goal p99 < {GOAL_P99_MS} ms, max < {GOAL_MAX_MS} ms)")
@@ -243,7 +245,7 @@ def main() -> int:
     argv = [sys.executable, "-m", "sea_bringup", "train", "--realtime", "--episodes", str(episodes),
             "--episode-seconds", str(args.episode_seconds), "--run-dir", str(run), "--config-dir", str(config_dir)]
     seen = Observed()
-    node, _ = start_probe(seen)
+    node, executor, thread = start_probe(seen)
     log = (work / "bringup.log").open("wb")
     proc = subprocess.Popen(argv, stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
     start_s = time.time()
@@ -267,7 +269,12 @@ def main() -> int:
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps(result, indent=2))
+    import rclpy
+
+    executor.shutdown()
+    thread.join(5)
     node.destroy_node()
+    rclpy.try_shutdown()
     print(f"  run folder {run}, bring-up log {work / 'bringup.log'}")
     return 0
 
