@@ -50,6 +50,7 @@ class EventLog:
 
         self.events: list[EpisodeEvent] = []
         self.status: SafetyStatus | None = None
+        self.stale_counts: list[tuple[int, int]] = []  # (events seen so far, SafetyStatus.stale_count)
         self.lock = threading.Lock()
         node.create_subscription(EpisodeEvent, "/agent/episode", self._on_event, EVENT_QOS)
         node.create_subscription(SafetyStatus, "/safety/status", self._on_status, STATUS_QOS)
@@ -60,6 +61,8 @@ class EventLog:
 
     def _on_status(self, msg: SafetyStatus) -> None:
         self.status = msg
+        with self.lock:
+            self.stale_counts.append((len(self.events), msg.stale_count))
 
     def of(self, kind: int) -> list[EpisodeEvent]:
         with self.lock:
@@ -149,3 +152,32 @@ def test_ctrl_c_with_an_update_in_flight_learns_it_and_checkpoints(launch, ros_n
     assert checkpoints, trainer.output()[-3000:]
     with (run / "updates.csv").open() as f:
         assert len(list(csv.DictReader(f))) >= 1  # the in-flight update was learned, not dropped
+
+
+def test_episode_boundaries_with_weight_swaps_and_checkpoints_leave_no_tick_unanswered(
+        launch, ros_node, wait_for, tmp_path) -> None:
+    # Every boundary swaps in new weights and is due a checkpoint (checkpoint_every 1) while the
+    # learner is busy with the episode just ended: nothing of it may stall the 100 Hz thread. In
+    # lockstep a stall of more than lockstep_timeout_s (0.25 s wall) lets simulated time go on
+    # unanswered, and the supervisor goes STALE after 30 ms of it.
+    run = tmp_path / "run"
+    log = EventLog(ros_node)
+    start_stand(launch)
+    trainer = launch("sea_agent", "trainer", "--episodes", "3", "--episode-seconds", str(EPISODE_S),
+                     "--run-dir", str(run), "--ros-args", "-p", "checkpoint_every:=1")
+    wait_for(lambda: not trainer.alive(), 240, f"the trainer to finish\n{trainer.output()[-3000:]}")
+    assert trainer.proc.returncode == 0, trainer.output()[-3000:]
+    ends = log.of(EpisodeEvent.EVENT_END)
+    assert [e.episode for e in ends] == [0, 1, 2]
+    # Episode 1 starts with ep 0's update running; episode 2 waits for it (at most one finished
+    # episode waits for the learner) and starts on its weights.
+    assert [e.policy_version for e in ends] == [0, 0, 1], "new weights at the boundary they are ready for"
+    assert all(e.steps == round(EPISODE_S * 100) for e in ends)
+    # Until the last UPDATE (the trainer exits after it, and an agent that is gone is STALE, rightly).
+    with log.lock:
+        last_update = max(i for i, e in enumerate(log.events) if e.event == EpisodeEvent.EVENT_UPDATE)
+        before = [n for seen, n in log.stale_counts if seen <= last_update]
+    assert before and max(before) == 0, f"STALE while training: {log.status}"
+    assert not log.of(EpisodeEvent.EVENT_ABORT) and not log.of(EpisodeEvent.EVENT_PAUSE)
+    # Each checkpoint waits until the learner has taken every finished episode: the last holds all 3.
+    assert sorted((run / "checkpoints").glob("ckpt_*.pt"))[-1].name == "ckpt_000003.pt"

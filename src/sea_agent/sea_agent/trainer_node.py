@@ -113,6 +113,7 @@ class Trainer(ControlLoopNode):
         self.logger = self.run.make_logger(self.values["logger"])
         self.last_update: dict[str, float] = {}
         self.since_checkpoint = 0
+        self.checkpoint_due = False  # a checkpoint waits for the learner to be idle (_checkpoint_if_due)
         # The paper's pruning heuristic judges the first minutes of *training* (stand time of
         # learning episodes: simulated seconds on the simulator, real seconds on the stand).
         self.prune = PruningMonitor(self.cfg.prune)
@@ -122,6 +123,7 @@ class Trainer(ControlLoopNode):
             if "prune" in resume_state.extra:
                 self.prune.load_state_dict(resume_state.extra["prune"])
         self.stopping = False  # set on the way out: no new stops raised from update handling
+        self.finishing = False  # all episodes done: exit once the learner has learned from every one
         self.started_wall = time.monotonic()
         self.started_ros_ns = self.get_clock().now().nanoseconds
         self.create_timer(0.1, self.on_poll_learner)
@@ -174,18 +176,22 @@ class Trainer(ControlLoopNode):
             self.training_s += summary.sim_time_s
             self.since_checkpoint += 1
             if self.since_checkpoint >= self.values["checkpoint_every"]:
-                self.save_checkpoint()
+                self.checkpoint_due = True
+                self._checkpoint_if_due()
         if self.episodes.phase.name == "DONE":
             self.get_logger().info(f"all {self.episodes.episodes} episodes done")
             self._finish_run()
 
     def hold_start(self) -> bool:
-        held = len(self.batches) >= self.values["max_queued_episodes"]
-        if held and not self._holding:
+        # Asked on the tick that may end the running episode, before that episode is queued: when the
+        # learner is busy, its batch will wait, so it counts (else up to max_queued_episodes + 1 waited).
+        ending = self.episode is not None and self.learner.busy
+        held = len(self.batches) + ending >= self.values["max_queued_episodes"]
+        if held and self.episode is None and not self._holding:
             n = len(self.batches)
             self.get_logger().info(f"next episode waits for the learner ({n} finished episode{'s' * (n != 1)} "
                                    "queued, one update running)")
-        self._holding = held
+        self._holding = held and self.episode is None
         return held
 
     def _feed_learner(self) -> None:
@@ -199,6 +205,7 @@ class Trainer(ControlLoopNode):
             result = self.learner.poll()
             if result is None:
                 self._feed_learner()
+                self._exit_if_drained()
                 return
         except LearnerError as exc:
             self.get_logger().fatal(f"learner failed: {exc}; stopping (checkpoint of the last good weights kept)")
@@ -226,6 +233,7 @@ class Trainer(ControlLoopNode):
         self.run.append_row("updates.csv", {"episode": index, **m.as_dict()})
         self.get_logger().info(f"update on episode {index} -> policy v{m.policy_version} (KL {m.kl:.4f}, "
                                f"entropy {m.entropy:.3f}, {m.update_time_s:.1f} s)")
+        self._checkpoint_if_due()
         self._feed_learner()
         verdict = self.prune.observe(self.training_s / 60.0, m.kl, m.entropy)
         if verdict.prune:
@@ -261,6 +269,17 @@ class Trainer(ControlLoopNode):
               f" | {summary.trajectory:>16s} | {learned} | {speed:5.1f}x real time | safety {summary.safety_events}"
               f" | {summary.end_reason}", flush=True)
 
+    def _checkpoint_if_due(self) -> None:
+        """Checkpoint once the learner has taken every finished episode and is idle.
+
+        Asked for while an update runs, the learner's state would come only after the update (seconds):
+        on the 100 Hz thread that is a stall the supervisor answers with STALE. Idle, it is a round trip
+        of milliseconds, and the state then holds every episode the trainer's counters say is learned.
+        """
+        if self.checkpoint_due and not self.batches and not self.learner.busy:
+            self.checkpoint_due = False
+            self.save_checkpoint()
+
     def save_checkpoint(self) -> Path | None:
         try:
             state = self.learner.state_dict(self.values["learner_timeout_s"])
@@ -276,9 +295,15 @@ class Trainer(ControlLoopNode):
         return path
 
     def _finish_run(self) -> None:
+        # The updates still due run on while the stand is answered with zero requests (the loop is
+        # DONE): draining here, on the 100 Hz thread, left the ticks of those seconds unanswered.
         self.stopping = True
-        self._drain_learner()
-        raise SystemExit(0)
+        self.finishing = True
+        self._exit_if_drained()
+
+    def _exit_if_drained(self) -> None:
+        if self.finishing and not self.batches and not self.learner.busy:
+            raise SystemExit(0)  # shutdown() writes the final checkpoint
 
     def shutdown(self) -> None:
         if getattr(self, "learner", None) is None:
