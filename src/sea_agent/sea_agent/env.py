@@ -12,7 +12,7 @@ API:
     - ``step(action [B]) -> CoreStep``: action = normalised policy sample u; request =
       clip(u, -1, 1) x current_limit_a; the supervisor (``sea_safety.supervisor.Supervisor``, the
       graph's own state machine) decides what reaches the motor; the plant runs one control period;
-      the sensors are read, q_dot and q_ddot by forward Euler (the driver's ``ForwardEuler``);
+      the sensors are read, q_dot and q_ddot by forward Euler (``sea_common.derivatives``, the driver's);
       reward -(F_d - F)^2 / D on that new measurement; e-stop -> terminated; the episode's last
       step -> truncated.
     - ``trajectories``, ``episode_ids``, ``step_in_episode``: per element.
@@ -46,6 +46,7 @@ from sea_agent.config import AgentConfig
 from sea_agent.models import OBS_DIM
 from sea_agent.reward import step_reward
 from sea_agent.trajectory import ChirpTrajectory, SineTrajectory, training_trajectory
+from sea_common.derivatives import ForwardEuler
 from sea_safety.supervisor import SafetyConfig, SensorTick, State, Supervisor
 from sea_sim.plant import PlantParams, SeaPlant, load_plant_params
 
@@ -116,28 +117,6 @@ class CoreStep:
     force_n: np.ndarray  # measured F at the new tick
 
 
-class _Euler:
-    """Batched forward Euler on one sample per tick, as sea_driver's ForwardEuler (fixed dt)."""
-
-    def __init__(self, b: int, dt: float) -> None:
-        self.dt = dt
-        self.q = np.zeros(b)
-        self.q_dot = np.zeros(b)
-        self.n = np.zeros(b, np.int64)  # samples since the last reset (capped at 2)
-
-    def reset(self, mask: np.ndarray) -> None:
-        self.n[mask] = 0
-
-    def update(self, q: np.ndarray, mask: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
-        m = np.ones_like(self.n, bool) if mask is None else mask
-        q_dot = np.where(self.n >= 1, (q - self.q) / self.dt, 0.0)
-        q_ddot = np.where(self.n >= 2, (q_dot - self.q_dot) / self.dt, 0.0)
-        self.q = np.where(m, q, self.q)
-        self.q_dot = np.where(m, q_dot, self.q_dot)
-        self.n = np.where(m, np.minimum(self.n + 1, 2), self.n)
-        return q_dot, q_ddot
-
-
 class SeaEnvCore:
     """Batched plant + supervisor + Euler + reward, in numpy (see the module docstring)."""
 
@@ -168,7 +147,7 @@ class SeaEnvCore:
         self.run_seed = int(seed)
         self.plant = SeaPlant(self.plant_params, self.b, self.run_seed)
         self.supervisors = [Supervisor(self.safety_config) for _ in range(self.b)]
-        self.euler = _Euler(self.b, self.dt)
+        self.euler = ForwardEuler(batch_size=self.b)  # fixed 10 ms ticks: no gaps to restart on
         self.next_episode = 0
         self.episode_ids = np.full(self.b, -1, np.int64)
         self.episode_seeds = np.zeros(self.b, np.int64)
@@ -203,7 +182,7 @@ class SeaEnvCore:
         self.euler.reset(m)
         meas = self.plant.measure()
         q, force = meas.q_joint_rad, meas.force_n
-        q_dot, q_ddot = self.euler.update(q, m)
+        q_dot, q_ddot = self.euler.update_batch(self.ticks * self.dt, q, m)
         for b in np.flatnonzero(m):
             traj, seed = self._trajectory_for(self.next_episode)
             self.trajectories[b] = traj
@@ -254,7 +233,7 @@ class SeaEnvCore:
         self.last_cmd = applied.copy()
         meas = self.plant.measure()
         q, force = meas.q_joint_rad, meas.force_n
-        q_dot, q_ddot = self.euler.update(q)
+        q_dot, q_ddot = self.euler.update_batch(self.ticks * self.dt, q)
         self.step_in_episode += 1
         self.ticks += 1
         desired = np.array([float(self.trajectories[b].force_n(self.step_in_episode[b] * self.dt))

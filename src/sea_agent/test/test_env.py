@@ -15,7 +15,7 @@ from sea_agent.env import EnvConfig, EnvError, SeaEnv, SeaEnvCore
 from sea_agent.models import make_actor_critic
 from sea_agent.reward import step_reward
 from sea_agent.trajectory import SineTrajectory, training_trajectory
-from sea_driver.driver_core import ForwardEuler
+from sea_common.derivatives import ForwardEuler
 from sea_safety.supervisor import SafetyConfig, State
 from sea_sim.plant import PlantParams
 

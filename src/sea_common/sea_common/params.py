@@ -1,23 +1,31 @@
-"""Typed, documented, range-checked ROS parameters, declared and validated in one place per node."""
+"""Typed, documented, range-checked parameters: declared once, as config dataclass fields, for every node.
+
+A config dataclass field made with ``param(...)`` carries the parameter's type (its default's),
+default, unit, valid range and one-line description (the idea of ros2_controllers'
+generate_parameter_library). From such a dataclass this module generates the ``ParamSpec`` list a
+node declares (``param_specs``), builds the validated config back from the values a node or a YAML
+file gives (``config_from``), and flattens a config into values (``values_of``). A field whose value
+is itself a config dataclass is a section: its parameters are named ``section.field`` (as ROS 2
+does with nested parameter YAML).
+
+Import cost: nothing here imports rclpy at module level, so the plain cores (plant, LLC, supervisor,
+driver core, agent config) define their fields with ``param`` and stay ROS-free; only
+``ParamSpec.descriptor`` and ``declare_parameters`` / ``declare_config`` reach for rclpy.
+"""
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
-from typing import Any
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any, TypeVar
 
-from rcl_interfaces.msg import (
-    FloatingPointRange,
-    IntegerRange,
-    ParameterDescriptor,
-)
-from rclpy.exceptions import (
-    InvalidParameterTypeException,
-    InvalidParameterValueException,
-    ParameterUninitializedException,
-)
-from rclpy.node import Node
+if TYPE_CHECKING:  # pragma: no cover - typing only
+    from rcl_interfaces.msg import ParameterDescriptor
+    from rclpy.node import Node
+
+C = TypeVar("C")
 
 
 class ParameterError(ValueError):
@@ -40,6 +48,8 @@ class ParamSpec:
     choices: Sequence[str] | None = None
 
     def descriptor(self) -> ParameterDescriptor:
+        from rcl_interfaces.msg import ParameterDescriptor
+
         unit = f" [{self.unit}]" if self.unit else ""
         allowed = ""
         if self.choices:
@@ -84,30 +94,147 @@ class ParamSpec:
         return value
 
 
-def floating_range(low: float, high: float) -> FloatingPointRange:
-    return FloatingPointRange(from_value=low, to_value=high, step=0.0)
+# ---- the one definition: config dataclass fields ---------------------------------------------
+
+def param(default: Any, doc: str, unit: str = "", low: float | None = None, high: float | None = None,
+          choices: Sequence[str] | None = None) -> Any:
+    """A config dataclass field that is a parameter: default, one-line doc (with its source), unit, range.
+
+    A list default (a string array parameter) is copied per instance, as dataclasses require.
+    """
+    meta = {"doc": doc, "unit": unit, "low": low, "high": high,
+            "choices": tuple(choices) if choices is not None else None}
+    if isinstance(default, list):
+        return field(default_factory=lambda: list(default), metadata=meta)
+    return field(default=default, metadata=meta)
 
 
-def integer_range(low: int, high: int) -> IntegerRange:
-    return IntegerRange(from_value=low, to_value=high, step=1)
+def _is_config(value: Any) -> bool:
+    return dataclasses.is_dataclass(value)
 
+
+def _defaults(config: Any) -> Any:
+    """An instance for a class (its defaults) or the instance itself."""
+    return config() if isinstance(config, type) else config
+
+
+def _spec(f: dataclasses.Field, default: Any, prefix: str) -> ParamSpec:
+    m = f.metadata
+    return ParamSpec(f"{prefix}{f.name}", default, m["doc"], unit=m["unit"], low=m["low"], high=m["high"],
+                     choices=m["choices"])
+
+
+def param_specs(config: Any, prefix: str = "") -> list[ParamSpec]:
+    """The ParamSpecs of every ``param`` field of a config dataclass (class or instance), sections nested.
+
+    With an instance, its values are the defaults (the agent's PPO presets use that).
+    """
+    obj = _defaults(config)
+    specs: list[ParamSpec] = []
+    for f in dataclasses.fields(obj):
+        value = getattr(obj, f.name)
+        if _is_config(value):
+            specs.extend(param_specs(value, f"{prefix}{f.name}."))
+        elif "doc" in f.metadata:
+            specs.append(_spec(f, value, prefix))
+    return specs
+
+
+def values_of(config: Any, prefix: str = "") -> dict[str, Any]:
+    """Flat ``{dotted name: value}`` of every parameter of a config (the inverse of ``config_from``)."""
+    out: dict[str, Any] = {}
+    for f in dataclasses.fields(config):
+        value = getattr(config, f.name)
+        if _is_config(value):
+            out.update(values_of(value, f"{prefix}{f.name}."))
+        elif "doc" in f.metadata:
+            out[f"{prefix}{f.name}"] = value
+    return out
+
+
+def config_from(config: type[C] | C, values: Mapping[str, Any]) -> C:
+    """The config dataclass built from flat dotted values (missing ones: the defaults of ``config``).
+
+    Every value is checked against its field's spec first, so an error names the parameter; an
+    unknown name is an error (a typo must not pass silently). The dataclass's own cross-field checks
+    (``__post_init__``) run last; whatever ValueError they raise comes out as ParameterError.
+    """
+    defaults = _defaults(config)
+    checked = validate_values(param_specs(defaults), values)
+    try:
+        return _build(defaults, checked, "")
+    except ParameterError:
+        raise
+    except ValueError as exc:
+        raise ParameterError(str(exc)) from exc
+
+
+def _build(defaults: Any, values: Mapping[str, Any], prefix: str) -> Any:
+    kwargs: dict[str, Any] = {}
+    for f in dataclasses.fields(defaults):
+        if not f.init:
+            continue
+        value = getattr(defaults, f.name)
+        if _is_config(value):
+            kwargs[f.name] = _build(value, values, f"{prefix}{f.name}.")
+        elif f"{prefix}{f.name}" in values:
+            kwargs[f.name] = values[f"{prefix}{f.name}"]
+    return type(defaults)(**kwargs)
+
+
+def check_fields(config: Any, error: type[ValueError] = ParameterError) -> None:
+    """Check each ``param`` field of a config instance against its spec (call it in ``__post_init__``).
+
+    Raises ``error`` with the spec's message (naming the field), so a core constructed directly
+    (tests, the in-process env) obeys the same limits as the node that declares them. An int given
+    for a float field is stored as a float.
+    """
+    for f in dataclasses.fields(config):
+        if "doc" not in f.metadata:
+            continue
+        default = f.default_factory() if f.default is dataclasses.MISSING else f.default  # type: ignore[misc]
+        try:
+            value = _spec(f, default, "").validate(getattr(config, f.name))
+        except ParameterError as exc:
+            raise error(str(exc)) from None
+        object.__setattr__(config, f.name, value)
+
+
+# ---- ROS -------------------------------------------------------------------------------------
 
 def declare_parameters(node: Node, specs: Sequence[ParamSpec]) -> dict[str, Any]:
     """Declare every spec on the node and return the validated values by name.
 
     Raises ParameterError naming the first bad parameter.
     """
+    from rclpy.exceptions import (
+        InvalidParameterTypeException,
+        InvalidParameterValueException,
+        ParameterUninitializedException,
+    )
+
     values: dict[str, Any] = {}
     for spec in specs:
         try:
-            param = node.declare_parameter(spec.name, spec.default, spec.descriptor())
-            value = param.value
+            parameter = node.declare_parameter(spec.name, spec.default, spec.descriptor())
+            value = parameter.value
         except (InvalidParameterTypeException, InvalidParameterValueException) as exc:
             raise ParameterError(f"parameter '{spec.name}': {exc}") from exc
         except ParameterUninitializedException as exc:
             raise ParameterError(f"parameter '{spec.name}': no value given") from exc
         values[spec.name] = spec.validate(value)
     return values
+
+
+def declare_config(node: Node, config: type[C] | C, prefix: str = "") -> C:
+    """Declare a config dataclass's parameters on the node and return the validated config.
+
+    ``prefix`` names the parameters ``prefix + name`` (the config itself gets the bare names).
+    Raises ParameterError naming the first bad parameter.
+    """
+    defaults = _defaults(config)
+    values = declare_parameters(node, param_specs(defaults, prefix))
+    return config_from(defaults, {name[len(prefix):]: value for name, value in values.items()})
 
 
 def validate_values(specs: Sequence[ParamSpec], values: Mapping[str, Any]) -> dict[str, Any]:

@@ -13,11 +13,24 @@ ever spins.
 from __future__ import annotations
 
 import os
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Protocol
 
+from sea_common.params import param
+
 # Below the 50 that PREEMPT_RT kernels give their IRQ threads, so the NIC's interrupts still win.
 DEFAULT_PRIORITY = 40
+
+
+@dataclass(frozen=True)
+class RealtimeParams:
+    """The ``realtime_priority`` parameter, for a node config that inherits it (sea_common.node_main applies it)."""
+
+    # 0 by default (tests, ad-hoc runs on a shared machine); the stand's config/*.yaml set DEFAULT_PRIORITY.
+    realtime_priority: int = param(
+        0, f"SCHED_FIFO priority of all the node's threads (0: normal scheduling; the stand uses "
+        f"{DEFAULT_PRIORITY}; needs root or CAP_SYS_NICE, else a warning)", low=0, high=99)
 
 
 class RealtimeError(OSError):

@@ -5,7 +5,8 @@
 concurrently. It decides, per docs/architecture.md "Timing: one control tick":
 
 - which datagrams are accepted (valid, newer than the last) and which are ticks (``seq % 4 == 0``);
-- q_dot and q_ddot of each tick by forward Euler on the LLC's own timestamps;
+- q_dot and q_ddot of each tick by forward Euler on the LLC's own timestamps
+  (``sea_common.derivatives.ForwardEuler``);
 - the command datagram for each ``/current_cmd`` (``ack_state_seq = llc_seq``);
 - the watchdog zero: on a tick, if the newest forwarded command answers a state older than
   ``cmd_timeout_s`` of LLC time (or none came yet), zero current with the motor disabled;
@@ -21,6 +22,7 @@ from collections import OrderedDict
 from dataclasses import dataclass, field, fields
 from typing import Protocol
 
+from sea_common.derivatives import ForwardEuler
 from sea_common.llc_protocol import (
     CMD_ENABLE,
     CMD_REARM,
@@ -38,6 +40,7 @@ from sea_common.llc_protocol import (
     seq_diff,
     unpack_state,
 )
+from sea_common.params import check_fields, param
 
 # One control tick every 4 LLC cycles (400 Hz -> 100 Hz).
 TICK_DIVISOR = 4
@@ -69,52 +72,19 @@ def decode_status_flags(flags: int) -> dict[str, bool]:
 
 @dataclass(frozen=True)
 class DriverConfig:
-    """The core's settings (a subset of the node's parameters, config/driver.yaml)."""
+    """The core's settings (a subset of the node's parameters, config/driver.yaml); checked on construction."""
 
-    cmd_timeout_s: float = 0.05
-    """The watchdog zeroes the motor when the newest command answers a state older than this [s]."""
-    max_current_a: float = 1.5
-    """Commands beyond this are clamped before they go to the LLC [A] (the supply's limit)."""
-    derivative_max_gap_s: float = 0.1
-    """Ticks further apart than this (LLC time) restart the derivatives from zero [s]."""
-    rearm_retry_s: float = 0.1
-    """A re-arm request rides on the commands until the LLC applied one, for at most this [s]."""
+    cmd_timeout_s: float = param(0.05, "Watchdog: zero current when the newest /current_cmd answers a state "
+                                 "older than this, in LLC time", "s", 0.01, 1.0)
+    max_current_a: float = param(1.5, "Commands beyond this are clamped before they go out (the supply's "
+                                 "limit)", "A", 0.0, 1.5)
+    derivative_max_gap_s: float = param(0.1, "Ticks further apart than this (LLC time) restart the Euler "
+                                        "derivatives", "s", 0.01, 10.0)
+    rearm_retry_s: float = param(0.1, "A re-arm rides on the commands until the LLC applied one, at most this "
+                                 "long in LLC time", "s", 0.0, 1.0)
 
-
-class ForwardEuler:
-    """q_dot and q_ddot by forward Euler on the LLC's timestamps, one sample per tick.
-
-    The first sample gives q_dot = q_ddot = 0, the second q_ddot = 0: no value is invented
-    before there are samples to difference. A gap longer than ``max_gap_s`` or a clock that does
-    not advance restarts the sequence, because a difference across it says nothing about velocity.
-    """
-
-    def __init__(self, max_gap_s: float) -> None:
-        self._max_gap_s = max_gap_s
-        self._t_s: float | None = None
-        self._q_rad = 0.0
-        self._q_dot_rad_s: float | None = None
-        self.restarts = 0
-
-    def reset(self) -> None:
-        self._t_s = None
-        self._q_dot_rad_s = None
-
-    def update(self, t_s: float, q_rad: float) -> tuple[float, float]:
-        """Return (q_dot [rad/s], q_ddot [rad/s^2]) for the sample (t_s, q_rad)."""
-        q_dot = q_ddot = 0.0
-        if self._t_s is not None:
-            dt = t_s - self._t_s
-            if 0.0 < dt <= self._max_gap_s:
-                q_dot = (q_rad - self._q_rad) / dt
-                if self._q_dot_rad_s is not None:
-                    q_ddot = (q_dot - self._q_dot_rad_s) / dt
-                self._q_dot_rad_s = q_dot
-            else:
-                self.restarts += 1
-                self._q_dot_rad_s = None
-        self._t_s, self._q_rad = t_s, q_rad
-        return q_dot, q_ddot
+    def __post_init__(self) -> None:
+        check_fields(self)
 
 
 @dataclass

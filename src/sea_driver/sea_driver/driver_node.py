@@ -16,20 +16,20 @@ import math
 import socket
 import sys
 import threading
+from dataclasses import dataclass
 
-import rclpy
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 
-from sea_common.executor import make_executor
+from sea_common import topics
 from sea_common.llc_protocol import CommandDatagram
-from sea_common.params import ParameterError, ParamSpec, declare_parameters
+from sea_common.node_main import run_node
+from sea_common.params import ParameterError, declare_config, param, param_specs
 from sea_common.qos import COMMAND_QOS, SENSOR_PUB_QOS
-from sea_common.realtime import DEFAULT_PRIORITY, apply_realtime_priority
-from sea_common.spin import spin_until_shutdown
+from sea_common.realtime import RealtimeParams
 from sea_driver.driver_core import DriverConfig, DriverCore, TickSample
 from sea_msgs.msg import CurrentCommand, ForceStamped, JointDerivatives
 
@@ -39,31 +39,24 @@ _RECV_BUFFER = 2048
 # How often the receive thread looks up from a silent socket to see whether it should stop [s].
 _RECV_POLL_S = 0.1
 
-PARAMS = [
-    ParamSpec("llc_host", "127.0.0.1", "Address of the LLC (or sea_sim) that receives command datagrams"),
-    ParamSpec("llc_port", 47200, "UDP port the LLC receives command datagrams on", low=1, high=65535),
-    ParamSpec("local_host", "127.0.0.1", "Local address the driver receives state datagrams on"),
-    ParamSpec("local_port", 47201, "UDP port the driver receives state datagrams on", low=1, high=65535),
-    ParamSpec("joint_name", "sea_joint", "Joint name in /joint_states"),
-    ParamSpec("cmd_timeout_s", 0.05, "Watchdog: zero current when the newest /current_cmd answers a state "
-              "older than this, in LLC time", unit="s", low=0.01, high=1.0),
-    ParamSpec("max_current_a", 1.5, "Commands beyond this are clamped before they go out", unit="A",
-              low=0.0, high=1.5),
-    ParamSpec("derivative_max_gap_s", 0.1, "Ticks further apart than this restart the Euler derivatives",
-              unit="s", low=0.01, high=10.0),
-    ParamSpec("rearm_retry_s", 0.1, "A re-arm rides on the commands until the LLC applied one, at most this "
-              "long in LLC time", unit="s", low=0.0, high=1.0),
-    ParamSpec("stamp_source", "auto", "Sensor stamps: auto (llc_time with use_sim_time, else ros_time), "
-              "llc_time (the LLC clock), ros_time (ROS time at arrival)",
-              choices=["auto", "llc_time", "ros_time"]),
-    ParamSpec("diagnostics_period_s", 1.0, "Period of /diagnostics, steady clock", unit="s",
-              low=0.1, high=60.0),
-    ParamSpec("link_timeout_s", 0.5, "No state datagram for this long (steady clock) reports the link down",
-              unit="s", low=0.01, high=60.0),
-    # 0 here (tests, ad-hoc runs on a shared machine); config/driver.yaml, which the stand uses, sets 40.
-    ParamSpec("realtime_priority", 0, f"SCHED_FIFO priority of all the node's threads (0: normal scheduling; "
-              f"the stand uses {DEFAULT_PRIORITY}; needs root or CAP_SYS_NICE, else a warning)", low=0, high=99),
-]
+@dataclass(frozen=True)
+class DriverParams(DriverConfig, RealtimeParams):
+    """Every parameter of the node: the core's (DriverConfig), realtime_priority, and the node's own."""
+
+    llc_host: str = param("127.0.0.1", "Address of the LLC (or sea_sim) that receives command datagrams")
+    llc_port: int = param(47200, "UDP port the LLC receives command datagrams on", low=1, high=65535)
+    local_host: str = param("127.0.0.1", "Local address the driver receives state datagrams on")
+    local_port: int = param(47201, "UDP port the driver receives state datagrams on", low=1, high=65535)
+    joint_name: str = param("sea_joint", "Joint name in /joint_states")
+    stamp_source: str = param("auto", "Sensor stamps: auto (llc_time with use_sim_time, else ros_time), "
+                              "llc_time (the LLC clock), ros_time (ROS time at arrival)",
+                              choices=("auto", "llc_time", "ros_time"))
+    diagnostics_period_s: float = param(1.0, "Period of /diagnostics, steady clock", "s", 0.1, 60.0)
+    link_timeout_s: float = param(0.5, "No state datagram for this long (steady clock) reports the link down",
+                                  "s", 0.01, 60.0)
+
+
+PARAMS = param_specs(DriverParams)
 
 
 def stamp_from_seconds(t_s: float) -> Time:
@@ -77,51 +70,47 @@ class DriverNode(Node):
 
     def __init__(self) -> None:
         super().__init__(NODE_NAME)
-        p = declare_parameters(self, PARAMS)
+        p = declare_config(self, DriverParams)
         self._params = p
-        self._core = DriverCore(DriverConfig(
-            cmd_timeout_s=p["cmd_timeout_s"], max_current_a=p["max_current_a"],
-            derivative_max_gap_s=p["derivative_max_gap_s"], rearm_retry_s=p["rearm_retry_s"],
-        ))
+        self._core = DriverCore(p)  # a DriverParams is the core's DriverConfig
         use_sim_time = bool(self.get_parameter("use_sim_time").value)
-        source = p["stamp_source"]
-        self._stamp_llc = source == "llc_time" or (source == "auto" and use_sim_time)
-        self._llc_address = (p["llc_host"], p["llc_port"])
+        self._stamp_llc = p.stamp_source == "llc_time" or (p.stamp_source == "auto" and use_sim_time)
+        self._llc_address = (p.llc_host, p.llc_port)
         self._last_counters: dict[str, int] = {}
 
         self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         try:
-            self._sock.bind((p["local_host"], p["local_port"]))
+            self._sock.bind((p.local_host, p.local_port))
         except OSError as exc:
             self._sock.close()
             raise ParameterError(
-                f"parameter 'local_port': cannot bind {p['local_host']}:{p['local_port']} ({exc.strerror})"
+                f"parameter 'local_port': cannot bind {p.local_host}:{p.local_port} ({exc.strerror})"
             ) from exc
         self._sock.settimeout(_RECV_POLL_S)
 
-        self._pub_joint = self.create_publisher(JointState, "/joint_states", SENSOR_PUB_QOS)
-        self._pub_force = self.create_publisher(ForceStamped, "/sea/force", SENSOR_PUB_QOS)
-        self._pub_deriv = self.create_publisher(JointDerivatives, "/sea/joint_derivatives", SENSOR_PUB_QOS)
-        self._pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
-        self.create_subscription(CurrentCommand, "/current_cmd", self.on_current_cmd, COMMAND_QOS)
+        self._pub_joint = self.create_publisher(JointState, topics.JOINT_STATES.name, SENSOR_PUB_QOS)
+        self._pub_force = self.create_publisher(ForceStamped, topics.FORCE.name, SENSOR_PUB_QOS)
+        self._pub_deriv = self.create_publisher(JointDerivatives, topics.JOINT_DERIVATIVES.name, SENSOR_PUB_QOS)
+        self._pub_diag = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS.name, 10)
+        self.create_subscription(CurrentCommand, topics.MOTOR_COMMAND.name, self.on_current_cmd, COMMAND_QOS)
         # Diagnostics on the steady clock: they must keep coming when simulated time stands still.
-        self.create_timer(p["diagnostics_period_s"], self.on_diagnostics_timer,
+        self.create_timer(p.diagnostics_period_s, self.on_diagnostics_timer,
                           clock=Clock(clock_type=ClockType.STEADY_TIME))
 
         # Messages reused by the receive thread (its own; publish() serializes at once).
-        self._msg_joint = JointState(name=[p["joint_name"]], position=[0.0], velocity=[0.0])
+        self._msg_joint = JointState(name=[p.joint_name], position=[0.0], velocity=[0.0])
         self._msg_force = ForceStamped()
         self._msg_deriv = JointDerivatives()
 
         self._stop = threading.Event()
         self._rx_thread = threading.Thread(target=self._receive_loop, name="llc_rx", daemon=True)
         self._rx_thread.start()
-        # After every thread exists (DDS's, the receive thread): all of them, see sea_common.realtime.
-        apply_realtime_priority(p["realtime_priority"], self.get_logger())
+        # realtime_priority: sea_common.node_main applies it once this constructor returned, so the
+        # receive thread and the DDS threads all get it.
         self.get_logger().info(
-            f"LLC at {p['llc_host']}:{p['llc_port']}, states on {p['local_host']}:{p['local_port']}, "
+            f"LLC at {p.llc_host}:{p.llc_port}, states on {p.local_host}:{p.local_port}, "
             f"stamps from {'the LLC clock' if self._stamp_llc else 'ROS time at arrival'}, "
-            f"watchdog {p['cmd_timeout_s'] * 1e3:.0f} ms"
+            f"watchdog {p.cmd_timeout_s * 1e3:.0f} ms"
         )
 
     # ---- receive path (own thread) -------------------------------------------------------------
@@ -202,7 +191,7 @@ class DriverNode(Node):
 
         link = DiagnosticStatus(name=f"{NODE_NAME}: LLC link",
                                 hardware_id=f"llc {self._llc_address[0]}:{self._llc_address[1]}")
-        if silent_s > self._params["link_timeout_s"]:
+        if silent_s > self._params.link_timeout_s:
             link.level = DiagnosticStatus.ERROR
             link.message = "no state datagrams" if math.isinf(silent_s) else \
                 f"no state datagram for {silent_s:.1f} s"
@@ -250,25 +239,10 @@ class DriverNode(Node):
         super().destroy_node()
 
 
-def main(args: list[str] | None = None) -> None:
+def main(args: list[str] | None = None) -> int:
     """Entry point of ``ros2 run sea_driver driver``."""
-    rclpy.init(args=args)
-    try:
-        node = DriverNode()
-    except ParameterError as exc:
-        print(f"{NODE_NAME}: {exc}", file=sys.stderr)
-        rclpy.try_shutdown()
-        sys.exit(2)
-    # Single-threaded: the executor runs only the /current_cmd callback and the diagnostics timer.
-    executor = make_executor()
-    executor.add_node(node)
-    try:
-        spin_until_shutdown(executor)
-    finally:
-        node.destroy_node()
-        executor.shutdown()
-        rclpy.try_shutdown()
+    return run_node(DriverNode, args, name=NODE_NAME)
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

@@ -1,4 +1,4 @@
-"""The driver's core without ROS: datagram accounting, forward Euler, command forwarding, the watchdog."""
+"""The driver's core without ROS: datagram accounting, command forwarding, the watchdog (Euler: sea_common)."""
 
 from __future__ import annotations
 
@@ -20,7 +20,6 @@ from sea_common.llc_protocol import (
 from sea_driver.driver_core import (
     DriverConfig,
     DriverCore,
-    ForwardEuler,
     LatencyStats,
     decode_status_flags,
 )
@@ -47,36 +46,6 @@ def state(seq: int, q: float = 0.0, t: float | None = None, ack: int = 0, flags:
 def make(**config: float) -> tuple[DriverCore, FakeClock]:
     clock = FakeClock()
     return DriverCore(DriverConfig(**config), clock=clock), clock  # type: ignore[arg-type]
-
-
-# ---- forward Euler ---------------------------------------------------------------------------------------
-def test_euler_first_samples_are_zero_then_exact_for_constant_velocity() -> None:
-    euler = ForwardEuler(max_gap_s=0.1)
-    assert euler.update(0.0, 1.0) == (0.0, 0.0)
-    q_dot, q_ddot = euler.update(0.01, 1.02)
-    assert q_dot == pytest.approx(2.0) and q_ddot == 0.0  # no previous velocity yet
-    q_dot, q_ddot = euler.update(0.02, 1.04)
-    assert q_dot == pytest.approx(2.0) and q_ddot == pytest.approx(0.0, abs=1e-9)
-
-
-def test_euler_uses_the_llc_timestamps_not_a_nominal_period() -> None:
-    euler = ForwardEuler(max_gap_s=0.1)
-    euler.update(0.0, 0.0)
-    euler.update(0.01, 0.01)  # 1 rad/s
-    q_dot, q_ddot = euler.update(0.03, 0.05)  # a lost tick: 20 ms, 2 rad/s
-    assert q_dot == pytest.approx(2.0)
-    assert q_ddot == pytest.approx((2.0 - 1.0) / 0.02)
-
-
-@pytest.mark.parametrize("t_next", [0.2, 0.01, 0.0])  # a long gap; no advance; time going back
-def test_euler_restarts_after_a_gap_or_a_clock_that_does_not_advance(t_next: float) -> None:
-    euler = ForwardEuler(max_gap_s=0.1)
-    euler.update(0.0, 0.0)
-    euler.update(0.01, 0.01)
-    assert euler.update(t_next, 0.5) == (0.0, 0.0)
-    assert euler.restarts == 1
-    q_dot, q_ddot = euler.update(t_next + 0.01, 0.51)
-    assert q_dot == pytest.approx(1.0) and q_ddot == 0.0
 
 
 # ---- state datagrams ---------------------------------------------------------------------------------

@@ -1,0 +1,80 @@
+"""One ``main()`` for every node of the graph: start, spin, stop, with the same exit statuses everywhere.
+
+Exit statuses: 0 after a stop on request (Ctrl-C, SIGTERM, rclpy.shutdown); 2 when the node could
+not be built (a bad parameter, a missing checkpoint): one line ``name: message`` on stderr, no
+traceback; 130 when Ctrl-C or SIGTERM came while it was being built. Errors while running propagate
+with their traceback, after the node's clean-up ran.
+"""
+
+from __future__ import annotations
+
+import sys
+from collections.abc import Callable
+from typing import TypeVar
+
+import rclpy
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+
+from sea_common.executor import make_executor
+from sea_common.params import ParameterError
+from sea_common.realtime import apply_realtime_priority
+from sea_common.spin import defer_sigint, spin_until_shutdown
+
+N = TypeVar("N", bound=Node)
+
+EXIT_SETUP_ERROR = 2
+EXIT_INTERRUPTED = 130  # 128 + SIGINT: what the bring-up counts as a clean stop
+REALTIME_PARAMETER = "realtime_priority"
+
+
+def run_node(factory: Callable[[], N], args: list[str] | None = None, *, name: str,
+             setup_errors: tuple[type[Exception], ...] = (ParameterError,),
+             close: Callable[[N], None] | None = None) -> int:
+    """Build the node, spin it until shutdown, clean up; returns the exit status (module docstring).
+
+    Args:
+        factory: builds the node (after ``rclpy.init``).
+        args: the process's arguments (None: sys.argv), ROS arguments included.
+        name: the node's name in the one-line set-up error.
+        setup_errors: exceptions of the factory that are set-up errors (exit status 2).
+        close: the node's own clean-up (files, sockets, helper processes), run before destroy_node.
+    """
+    defer_sigint()  # a callback (an episode's end, a message on its way to a bag) is never cut by Ctrl-C
+    rclpy.init(args=args)
+    node: N | None = None
+    executor = None
+    try:
+        try:
+            node = factory()
+        except (KeyboardInterrupt, ExternalShutdownException):
+            return EXIT_INTERRUPTED
+        except setup_errors as exc:
+            if not rclpy.ok():  # Ctrl-C or SIGTERM while building: rclpy shut the context down under it
+                return EXIT_INTERRUPTED
+            print(f"{name}: {exc}", file=sys.stderr, flush=True)
+            return EXIT_SETUP_ERROR
+        except Exception:
+            if not rclpy.ok():
+                return EXIT_INTERRUPTED
+            raise
+        if not rclpy.ok():
+            return EXIT_INTERRUPTED
+        # Once the node exists, so that its own threads and the DDS threads are all covered.
+        if node.has_parameter(REALTIME_PARAMETER):
+            apply_realtime_priority(node.get_parameter(REALTIME_PARAMETER).value, node.get_logger())
+        # Single-threaded (sea_common.executor): every node's callbacks are short and share its state.
+        executor = make_executor()
+        executor.add_node(node)
+        spin_until_shutdown(executor)
+    finally:
+        if node is not None:
+            try:
+                if close is not None:
+                    close(node)
+            finally:
+                node.destroy_node()
+        if executor is not None:
+            executor.shutdown()
+        rclpy.try_shutdown()
+    return 0
