@@ -1,7 +1,8 @@
 # sea_driver: the LLC's UDP protocol <-> the 100 Hz sensor topics and /current_cmd.
-# Every value here is also the parameter's default (src/sea_driver/sea_driver/driver_node.py PARAMS,
-# with type, unit and range), except realtime_priority (0 by default, for tests and ad-hoc runs on a
-# shared machine; the stand's 40 here); test_driver_config.py checks that.
+# Every value here is also the parameter's default (declared once, with type, unit and range, as the
+# fields of DriverConfig in src/sea_driver/sea_driver/driver_core.py and DriverParams in
+# driver_node.py), except realtime_priority (0 by default, for tests and ad-hoc runs on a shared
+# machine; the stand's 40 here); test_driver_config.py checks that.
 sea_driver:
   ros__parameters:
     # Where the LLC (a real stand's networking device, or sea_sim) listens for command datagrams.

@@ -6,18 +6,20 @@ hypothesis tests drive it directly.
 
 States, by priority (the first that applies wins)::
 
-    SHUTOFF   remote shutoff latched: zero current, motor disabled      (leave: re-arm)
-    ESTOP     |q| or |F| beyond the e-stop limits, latched: zero current (leave: re-arm)
+    SHUTOFF   remote shutoff (6) latched: zero current, motor disabled      (leave: re-arm)
+    ESTOP     |q| or |F| beyond the e-stop limits (1), latched: zero current (leave: re-arm)
     DISARMED  no sensor tick yet: zero current
     STALE     sensors older than sensor_timeout_s or a non-finite sensor value: zero current
     DISARMED  no agent command yet: zero current
-    BOUNDARY  |q| beyond the learning boundary (hysteresis on the way back): restoring
+    BOUNDARY  |q| beyond the learning boundary (2) (hysteresis on the way back): restoring
               current of sign -q, whatever the agent asks (also while the agent is stale)
     STALE     the agent is silent or not keeping up (below), or sent a non-finite value: zero
     ARMED     the agent's request passes, saturated to +-agent_limit_a
 
-Whatever the state, a non-finite output is replaced by 0 and the current monitor clamps
-the output to +-current_limit_a (never above the supply's 1.5 A).
+Whatever the state, a non-finite output is replaced by 0 and the current monitor (3) clamps
+the output to +-current_limit_a (never above the supply's 1.5 A). The numbers are the paper's
+(README "Safety"): 1 e-stop limits, 2 learning boundary, 3 current monitor, 4 e-stop switch (in
+sea_sim), 5 remote monitoring (/safety/status, published by the node), 6 remote shutoff.
 
 The tick contract (docs/architecture.md): at most one command per LLC sequence number; in
 ARMED the supervisor waits for the agent's answer to tick k, in every other state it answers
@@ -44,6 +46,9 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field, replace
 from enum import IntEnum
 from typing import Any
+
+from sea_common.params import check_fields, config_from, param
+from sea_common.tick_join import JoinedTick
 
 # The supply's current limit [A]: no configuration may command more than this.
 SUPPLY_LIMIT_A = 1.5
@@ -88,59 +93,45 @@ class ConfigError(ValueError):
 
 @dataclass(frozen=True)
 class SafetyConfig:
-    """Limits and switches of the six mechanisms (config/safety.yaml, node sea_safety)."""
+    """Limits and switches of the supervisor's mechanisms (config/safety.yaml, node sea_safety).
 
-    saturation_enabled: bool = True
-    """Mechanism 1: saturate the agent's request."""
-    agent_limit_a: float = 0.75
-    """Agent saturation [A] (paper: +-0.75 A)."""
-    boundary_enabled: bool = True
-    """Mechanism 2: learning boundary with restoring current."""
-    boundary_rad: float = 0.25
-    """Learning boundary on |q| [rad] (paper: 0.25 rad)."""
-    boundary_hysteresis_rad: float = 0.05
-    """The agent gets control back only once |q| < boundary_rad - this [rad]."""
-    restoring_current_a: float = 0.2
-    """Magnitude of the constant restoring current [A]; its sign is that of -q."""
-    estop_enabled: bool = True
-    """Mechanism 3: software mirror of the LLC's e-stop limits, latched."""
-    estop_q_rad: float = 0.35
-    """E-stop limit on |q| [rad] (paper: 0.35 rad)."""
-    estop_force_n: float = 1700.0
-    """E-stop limit on |F| [N] (paper: 1700 N)."""
-    current_monitor_enabled: bool = True
-    """Mechanism 4: hard clamp on every output, whatever the state."""
-    current_limit_a: float = 1.5
-    """Hard clamp [A] (the supply's limit, 1.5 A)."""
-    stale_enabled: bool = True
-    """Mechanism 5: stale or non-finite inputs give zero current."""
-    sensor_timeout_s: float = 0.04
-    """Sensor ticks older than this (ROS time, on two consecutive checks) are stale [s] (4 ticks)."""
-    agent_timeout_s: float = 0.03
-    """The agent is stale when the ticks it is awaited on span this long unanswered (LLC time) [s].
-    Shorter than the driver's 50 ms watchdog, so the supervisor acts first."""
-    shutoff_enabled: bool = True
-    """Mechanism 6: /remote_shutoff latches SHUTOFF and disables the motor."""
+    Numbered as the paper (and the README) number its six: 1 e-stop limits, 2 learning boundary,
+    3 current monitor, 4 e-stop switch (sea_sim's /sea_sim/estop_switch), 5 remote monitoring
+    (/safety/status), 6 remote shutoff. The agent's saturation and the stale-input zero are ours,
+    beside the six. Each field is a parameter (sea_common.params.param); construction checks them all.
+    """
+
+    saturation_enabled: bool = param(True, "Agent saturation (beside the paper's six): saturate the agent's "
+                                     "request to +-agent_limit_a")
+    agent_limit_a: float = param(0.75, "Agent saturation (paper: 0.75 A)", "A", 0.0, SUPPLY_LIMIT_A)
+    boundary_enabled: bool = param(True, "Mechanism 2: learning boundary with restoring current")
+    boundary_rad: float = param(0.25, "Learning boundary on |q| (paper: 0.25 rad)", "rad", 0.01, 0.35)
+    boundary_hysteresis_rad: float = param(0.05, "The agent gets control back once |q| < boundary_rad minus "
+                                           "this", "rad", 0.0, 0.2)
+    restoring_current_a: float = param(0.2, "Constant restoring current beyond the boundary; its sign is that "
+                                       "of -q", "A", 0.0, SUPPLY_LIMIT_A)
+    estop_enabled: bool = param(True, "Mechanism 1: e-stop limits, the software mirror of the LLC's, latched")
+    estop_q_rad: float = param(0.35, "E-stop limit on |q| (paper: 0.35 rad)", "rad", 0.01, 1.0)
+    estop_force_n: float = param(1700.0, "E-stop limit on |F| (paper: 1700 N)", "N", 1.0, 5000.0)
+    current_monitor_enabled: bool = param(True, "Mechanism 3: current monitor, a hard clamp on every output, "
+                                          "whatever the state")
+    current_limit_a: float = param(1.5, "Hard clamp (the supply's limit)", "A", 0.0, SUPPLY_LIMIT_A)
+    stale_enabled: bool = param(True, "Stale-input zero (beside the paper's six): stale or non-finite inputs "
+                                "give zero current")
+    sensor_timeout_s: float = param(0.04, "Sensor ticks older than this (ROS clock, on two consecutive checks) "
+                                    "are stale (4 ticks)", "s", 0.005, 1.0)
+    # Shorter than the driver's 50 ms watchdog, so the supervisor acts first.
+    agent_timeout_s: float = param(0.03, "The agent is stale when the ticks it is awaited on span this long "
+                                   "unanswered (LLC time); keep it below the driver's cmd_timeout_s", "s",
+                                   0.005, 1.0)
+    shutoff_enabled: bool = param(True, "Mechanism 6: /remote_shutoff latches SHUTOFF and disables the motor")
 
     def __post_init__(self) -> None:
-        checks = [
-            ("agent_limit_a", 0.0 <= self.agent_limit_a <= SUPPLY_LIMIT_A, f"within [0, {SUPPLY_LIMIT_A}] A"),
-            ("current_limit_a", 0.0 <= self.current_limit_a <= SUPPLY_LIMIT_A,
-             f"within [0, {SUPPLY_LIMIT_A}] A"),
-            ("restoring_current_a", 0.0 <= self.restoring_current_a <= SUPPLY_LIMIT_A,
-             f"within [0, {SUPPLY_LIMIT_A}] A"),
-            ("boundary_rad", self.boundary_rad > 0.0, "positive"),
-            ("boundary_hysteresis_rad", 0.0 <= self.boundary_hysteresis_rad < self.boundary_rad,
-             "in [0, boundary_rad)"),
-            ("estop_q_rad", self.estop_q_rad > 0.0, "positive"),
-            ("estop_force_n", self.estop_force_n > 0.0, "positive"),
-            ("sensor_timeout_s", self.sensor_timeout_s > 0.0, "positive"),
-            ("agent_timeout_s", self.agent_timeout_s > 0.0, "positive"),
-        ]
-        for name, ok, what in checks:
-            value = getattr(self, name)
-            if not (isinstance(value, (int, float)) and math.isfinite(value) and ok):
-                raise ConfigError(f"parameter '{name}': {value!r} must be {what}")
+        check_fields(self, ConfigError)
+        # What one field's range cannot say.
+        if self.boundary_hysteresis_rad >= self.boundary_rad:
+            raise ConfigError(f"parameter 'boundary_hysteresis_rad': {self.boundary_hysteresis_rad} must lie "
+                              f"in [0, boundary_rad) ({self.boundary_rad})")
         if self.boundary_enabled and self.estop_enabled and self.boundary_rad >= self.estop_q_rad:
             raise ConfigError(
                 f"parameter 'boundary_rad': {self.boundary_rad} must lie inside estop_q_rad "
@@ -151,7 +142,7 @@ class SafetyConfig:
     def from_mapping(cls, values: Mapping[str, Any]) -> SafetyConfig:
         """Build from parameter values by name; unknown names are ignored (they belong to the node)."""
         names = set(cls.__dataclass_fields__)
-        return cls(**{k: v for k, v in values.items() if k in names})
+        return config_from(cls, {k: v for k, v in values.items() if k in names})
 
 
 @dataclass(frozen=True, slots=True)
@@ -164,6 +155,12 @@ class SensorTick:
     force_n: float
     q_dot_rad_s: float = 0.0
     q_ddot_rad_s2: float = 0.0
+
+    @classmethod
+    def from_joined(cls, tick: JoinedTick) -> SensorTick:
+        """The supervisor's view of a tick joined from the driver's three topics (sea_common.tick_join)."""
+        return cls(tick.llc_seq, tick.stamp_ns * 1e-9, tick.q_rad, tick.force_n, tick.q_dot_rad_s,
+                   tick.q_ddot_rad_s2)
 
     def first_non_finite(self) -> str | None:
         """Name and value of the first non-finite field, or None if all are finite."""
@@ -573,72 +570,3 @@ class Supervisor:
         self._wait_since_s = None
         self.counters.commands += 1
         return Command(seq, current, requested_a, limit, not self._shutoff.active, rearm, state)
-
-
-@dataclass
-class _PartialTick:
-    q_rad: float | None = None
-    force: tuple[int, float] | None = None  # llc_seq, force_n
-    derivatives: tuple[int, float, float] | None = None  # llc_seq, q_dot_rad_s, q_ddot_rad_s2
-
-
-class TickAssembler:
-    """Joins /joint_states, the force and the derivatives topics of one tick by their common stamp.
-
-    A tick is emitted once, when its three parts are in. Parts of ticks older than the newest
-    emitted one can no longer complete and are dropped, and at most ``max_pending`` ticks wait,
-    so a lost message costs one tick, never a stall or unbounded memory.
-    """
-
-    def __init__(self, max_pending: int = 8) -> None:
-        self._pending: dict[int, _PartialTick] = {}
-        self._max_pending = max_pending
-        self._newest_ns: int | None = None
-        self.dropped = 0
-
-    def add_joint_state(self, stamp_ns: int, q_rad: float) -> SensorTick | None:
-        part = self._part(stamp_ns)
-        if part is not None:
-            part.q_rad = q_rad
-        return self._complete(stamp_ns, part)
-
-    def add_force(self, stamp_ns: int, llc_seq: int, force_n: float) -> SensorTick | None:
-        part = self._part(stamp_ns)
-        if part is not None:
-            part.force = (llc_seq, force_n)
-        return self._complete(stamp_ns, part)
-
-    def add_derivatives(self, stamp_ns: int, llc_seq: int, q_dot_rad_s: float,
-                        q_ddot_rad_s2: float) -> SensorTick | None:
-        part = self._part(stamp_ns)
-        if part is not None:
-            part.derivatives = (llc_seq, q_dot_rad_s, q_ddot_rad_s2)
-        return self._complete(stamp_ns, part)
-
-    def _part(self, stamp_ns: int) -> _PartialTick | None:
-        if self._newest_ns is not None and stamp_ns <= self._newest_ns:
-            if stamp_ns < self._newest_ns - 10**9:
-                # Time jumped back by more than a second: the LLC or the clock restarted.
-                self._pending.clear()
-                self._newest_ns = None
-            else:
-                self.dropped += 1
-                return None
-        part = self._pending.get(stamp_ns)
-        if part is None:
-            if len(self._pending) >= self._max_pending:
-                del self._pending[min(self._pending)]
-                self.dropped += 1
-            part = self._pending[stamp_ns] = _PartialTick()
-        return part
-
-    def _complete(self, stamp_ns: int, part: _PartialTick | None) -> SensorTick | None:
-        if part is None or part.q_rad is None or part.force is None or part.derivatives is None:
-            return None
-        del self._pending[stamp_ns]
-        self._newest_ns = stamp_ns
-        for older in [s for s in self._pending if s < stamp_ns]:
-            del self._pending[older]
-            self.dropped += 1
-        seq, force_n = part.force
-        return SensorTick(seq, stamp_ns * 1e-9, part.q_rad, force_n, part.derivatives[1], part.derivatives[2])

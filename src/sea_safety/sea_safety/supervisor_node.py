@@ -1,9 +1,10 @@
 """The sea_safety node: a thin ROS shell around ``supervisor.Supervisor``, the only publisher of /current_cmd.
 
-It joins the three sensor topics of each tick, hands them and the agent's requests to the state
-machine, publishes what it returns on /current_cmd, keeps /safety/status latched and fresh, and
-serves /remote_shutoff and /safety/rearm. Its timers run on the ROS clock, so in the simulated
-clock modes staleness is judged in simulated time. It does not depend on the agent: every tick
+It joins the three sensor topics of each tick (sea_common.tick_join), hands them and the agent's
+requests to the state machine, publishes what it returns on /current_cmd, keeps /safety/status
+latched and fresh (the paper's mechanism 5, remote monitoring), and serves /remote_shutoff
+(mechanism 6) and /safety/rearm. Its timers run on the ROS clock, so in the simulated clock modes
+staleness is judged in simulated time. It does not depend on the agent: every tick
 that the agent does not answer in time is answered here.
 
 Single-threaded executor: every callback is short and touches the one state machine, so running
@@ -17,68 +18,43 @@ from __future__ import annotations
 
 import math
 import sys
+from dataclasses import dataclass
 
-import rclpy
 from builtin_interfaces.msg import Time
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 
-from sea_common.executor import make_executor
-from sea_common.params import ParameterError, ParamSpec, declare_parameters
+from sea_common import topics
+from sea_common.node_main import run_node
+from sea_common.params import declare_config, param, param_specs
 from sea_common.qos import COMMAND_PUB_QOS, COMMAND_QOS, SENSOR_QOS, STATUS_QOS
-from sea_common.realtime import DEFAULT_PRIORITY, apply_realtime_priority
-from sea_common.spin import spin_until_shutdown
+from sea_common.realtime import RealtimeParams
+from sea_common.tick_join import JoinedTick, TickJoin
 from sea_msgs.msg import CurrentCommand, ForceStamped, JointDerivatives, SafetyStatus
 from sea_msgs.srv import Rearm
 from sea_safety.supervisor import (
-    SUPPLY_LIMIT_A,
     Command,
-    ConfigError,
     SafetyConfig,
     SensorTick,
     State,
     Supervisor,
-    TickAssembler,
     Transition,
 )
 
 NODE_NAME = "sea_safety"
 
-PARAMS = [
-    ParamSpec("joint_name", "sea_joint", "Joint to read q from in /joint_states"),
-    ParamSpec("saturation_enabled", True, "Mechanism 1: saturate the agent's request to +-agent_limit_a"),
-    ParamSpec("agent_limit_a", 0.75, "Agent saturation (paper: 0.75 A)", unit="A",
-              low=0.0, high=SUPPLY_LIMIT_A),
-    ParamSpec("boundary_enabled", True, "Mechanism 2: learning boundary with restoring current"),
-    ParamSpec("boundary_rad", 0.25, "Learning boundary on |q| (paper: 0.25 rad)", unit="rad",
-              low=0.01, high=0.35),
-    ParamSpec("boundary_hysteresis_rad", 0.05, "The agent gets control back once |q| < boundary_rad minus "
-              "this", unit="rad", low=0.0, high=0.2),
-    ParamSpec("restoring_current_a", 0.2, "Constant restoring current beyond the boundary; its sign is "
-              "that of -q", unit="A", low=0.0, high=SUPPLY_LIMIT_A),
-    ParamSpec("estop_enabled", True, "Mechanism 3: software mirror of the LLC's e-stop limits, latched"),
-    ParamSpec("estop_q_rad", 0.35, "E-stop limit on |q| (paper: 0.35 rad)", unit="rad", low=0.01, high=1.0),
-    ParamSpec("estop_force_n", 1700.0, "E-stop limit on |F| (paper: 1700 N)", unit="N", low=1.0, high=5000.0),
-    ParamSpec("current_monitor_enabled", True, "Mechanism 4: hard clamp on every output, whatever the state"),
-    ParamSpec("current_limit_a", 1.5, "Hard clamp (the supply's limit)", unit="A",
-              low=0.0, high=SUPPLY_LIMIT_A),
-    ParamSpec("stale_enabled", True, "Mechanism 5: stale or non-finite inputs give zero current"),
-    ParamSpec("sensor_timeout_s", 0.04, "Sensor ticks older than this (ROS clock) are stale", unit="s",
-              low=0.005, high=1.0),
-    ParamSpec("agent_timeout_s", 0.03, "The agent is stale when its newest command answers a tick older "
-              "than this (LLC time); keep it below the driver's cmd_timeout_s", unit="s",
-              low=0.005, high=1.0),
-    ParamSpec("shutoff_enabled", True, "Mechanism 6: /remote_shutoff latches SHUTOFF and disables the motor"),
-    # 0 here (tests, ad-hoc runs on a shared machine); config/safety.yaml, which the stand uses, sets 40.
-    ParamSpec("realtime_priority", 0, f"SCHED_FIFO priority of all the node's threads (0: normal "
-              f"scheduling; the stand uses {DEFAULT_PRIORITY}; needs root or CAP_SYS_NICE, else a warning)",
-              low=0, high=99),
-    ParamSpec("check_period_s", 0.02, "Period of the staleness check (ROS clock)", unit="s",
-              low=0.001, high=0.5),
-    ParamSpec("status_period_s", 0.1, "Liveness period of /safety/status (ROS clock); it is also "
-              "published on every change", unit="s", low=0.01, high=10.0),
-]
+@dataclass(frozen=True)
+class SupervisorParams(SafetyConfig, RealtimeParams):
+    """Every parameter of the node: the state machine's (SafetyConfig), realtime_priority, the node's own."""
+
+    joint_name: str = param("sea_joint", "Joint to read q from in /joint_states")
+    check_period_s: float = param(0.02, "Period of the staleness check (ROS clock)", "s", 0.001, 0.5)
+    status_period_s: float = param(0.1, "Liveness period of /safety/status (mechanism 5, remote monitoring; "
+                                   "ROS clock); it is also published on every change", "s", 0.01, 10.0)
+
+
+PARAMS = param_specs(SupervisorParams)
 
 
 class SupervisorNode(Node):
@@ -86,33 +62,29 @@ class SupervisorNode(Node):
 
     def __init__(self) -> None:
         super().__init__(NODE_NAME)
-        p = declare_parameters(self, PARAMS)
-        try:
-            config = SafetyConfig.from_mapping(p)
-        except ConfigError as exc:
-            raise ParameterError(str(exc)) from exc
+        p = config = declare_config(self, SupervisorParams)  # a SupervisorParams is the SafetyConfig
         self._sup = Supervisor(config)
-        self._ticks = TickAssembler()
-        self._joint_name = str(p["joint_name"])
+        self._ticks = TickJoin()
+        self._joint_name = p.joint_name
         self._agent_policy: tuple[int, int] = (-1, 0)  # llc_seq, policy_version of the newest request
         self._published: tuple[int, int] | None = None  # state, mechanism last put on /safety/status
-        self._status_period_s = float(p["status_period_s"])
+        self._status_period_s = p.status_period_s
         self._last_status_s = -math.inf
 
-        self._pub_cmd = self.create_publisher(CurrentCommand, "/current_cmd", COMMAND_PUB_QOS)
-        self._pub_status = self.create_publisher(SafetyStatus, "/safety/status", STATUS_QOS)
-        self.create_subscription(JointState, "/joint_states", self.on_joint_states, SENSOR_QOS)
-        self.create_subscription(ForceStamped, "/sea/force", self.on_force, SENSOR_QOS)
-        self.create_subscription(JointDerivatives, "/sea/joint_derivatives", self.on_derivatives, SENSOR_QOS)
-        self.create_subscription(CurrentCommand, "/agent/current_cmd", self.on_agent_cmd, COMMAND_QOS)
-        self.create_service(Trigger, "/remote_shutoff", self.on_remote_shutoff)
-        self.create_service(Rearm, "/safety/rearm", self.on_rearm)
+        self._pub_cmd = self.create_publisher(CurrentCommand, topics.MOTOR_COMMAND.name, COMMAND_PUB_QOS)
+        self._pub_status = self.create_publisher(SafetyStatus, topics.SAFETY_STATUS.name, STATUS_QOS)
+        self.create_subscription(JointState, topics.JOINT_STATES.name, self.on_joint_states, SENSOR_QOS)
+        self.create_subscription(ForceStamped, topics.FORCE.name, self.on_force, SENSOR_QOS)
+        self.create_subscription(JointDerivatives, topics.JOINT_DERIVATIVES.name, self.on_derivatives, SENSOR_QOS)
+        self.create_subscription(CurrentCommand, topics.AGENT_COMMAND.name, self.on_agent_cmd, COMMAND_QOS)
+        self.create_service(Trigger, topics.REMOTE_SHUTOFF.name, self.on_remote_shutoff)
+        self.create_service(Rearm, topics.REARM.name, self.on_rearm)
         # On the ROS clock: simulated time in the simulated modes, so a paused graph is not "stale".
-        self.create_timer(float(p["check_period_s"]), self.on_check_timer)
+        self.create_timer(p.check_period_s, self.on_check_timer)
 
         disabled = [name for name in ("saturation_enabled", "boundary_enabled", "estop_enabled",
                                       "current_monitor_enabled", "stale_enabled", "shutoff_enabled")
-                    if not p[name]]
+                    if not getattr(p, name)]
         if disabled:
             self.get_logger().warning("safety mechanisms DISABLED by parameter: " + ", ".join(disabled))
         self.get_logger().info(
@@ -122,7 +94,7 @@ class SupervisorNode(Node):
             f"timeouts sensor {config.sensor_timeout_s} s / agent {config.agent_timeout_s} s"
         )
         self._publish_status(self._now_s())
-        apply_realtime_priority(p["realtime_priority"], self.get_logger())
+        # realtime_priority: applied by sea_common.node_main once the node (and its DDS threads) exists.
 
     def _now_s(self) -> float:
         return self.get_clock().now().nanoseconds * 1e-9
@@ -145,11 +117,11 @@ class SupervisorNode(Node):
         self._tick_part(self._ticks.add_derivatives(_stamp_ns(msg.header.stamp), msg.llc_seq,
                                                     msg.q_dot_rad_s, msg.q_ddot_rad_s2))
 
-    def _tick_part(self, tick: SensorTick | None) -> None:
+    def _tick_part(self, tick: JoinedTick | None) -> None:
         if tick is None:
             return
         now_s = self._now_s()
-        self._emit(self._sup.on_tick(tick, now_s), now_s)
+        self._emit(self._sup.on_tick(SensorTick.from_joined(tick), now_s), now_s)
 
     # ---- agent --------------------------------------------------------------------------------------
     def on_agent_cmd(self, msg: CurrentCommand) -> None:
@@ -256,24 +228,10 @@ def _stamp(t_s: float) -> Time:
     return Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
 
 
-def main(args: list[str] | None = None) -> None:
+def main(args: list[str] | None = None) -> int:
     """Entry point of ``ros2 run sea_safety supervisor``."""
-    rclpy.init(args=args)
-    try:
-        node = SupervisorNode()
-    except ParameterError as exc:
-        print(f"{NODE_NAME}: {exc}", file=sys.stderr)
-        rclpy.try_shutdown()
-        sys.exit(2)
-    executor = make_executor()
-    executor.add_node(node)
-    try:
-        spin_until_shutdown(executor)
-    finally:
-        node.destroy_node()
-        executor.shutdown()
-        rclpy.try_shutdown()
+    return run_node(SupervisorNode, args, name=NODE_NAME)
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

@@ -14,7 +14,6 @@ from sea_safety.supervisor import (
     SensorTick,
     State,
     Supervisor,
-    TickAssembler,
 )
 
 TICK_S = 0.01
@@ -442,37 +441,3 @@ def test_transitions_are_reported_once_each() -> None:
         (State.DISARMED, State.ARMED), (State.ARMED, State.BOUNDARY), (State.BOUNDARY, State.ESTOP)]
     assert d.sup.pop_transitions() == []
     assert d.sup.status().counters.transitions == 3
-
-
-# ---- tick assembly -----------------------------------------------------------------------------------
-def test_tick_assembler_joins_by_stamp_in_any_order() -> None:
-    a = TickAssembler()
-    assert a.add_force(10, 4, 5.0) is None
-    assert a.add_derivatives(10, 4, 0.1, 0.2) is None
-    tick = a.add_joint_state(10, 0.05)
-    assert tick == SensorTick(4, 10e-9, 0.05, 5.0, 0.1, 0.2)
-    assert a.add_joint_state(10, 0.05) is None  # a repeat of an emitted tick
-    assert a.dropped == 1
-
-
-def test_tick_assembler_drops_ticks_overtaken_by_newer_ones() -> None:
-    a = TickAssembler()
-    a.add_joint_state(10, 0.0)  # its other parts never arrive
-    a.add_joint_state(20, 0.1)
-    a.add_force(20, 8, 1.0)
-    assert a.add_derivatives(20, 8, 0.0, 0.0) is not None
-    assert a.dropped == 1
-    assert a.add_force(10, 4, 1.0) is None  # too late now
-
-
-def test_tick_assembler_bounded_and_survives_a_clock_restart() -> None:
-    a = TickAssembler(max_pending=4)
-    for stamp in range(100):
-        a.add_joint_state(stamp, 0.0)
-    assert len(a._pending) == 4
-    a.add_joint_state(5_000_000_000, 0.0)
-    a.add_force(5_000_000_000, 8, 0.0)
-    a.add_derivatives(5_000_000_000, 8, 0.0, 0.0)
-    a.add_joint_state(1, 0.0)
-    a.add_force(1, 4, 0.0)
-    assert a.add_derivatives(1, 4, 0.0, 0.0) is not None  # time went back by seconds: restart
