@@ -1,6 +1,7 @@
 # sea_sim: the simulated stand (plant + Low-Level Controller) behind the LLC's UDP protocol.
-# Every value here is also the parameter's default: the node's ParamSpecs (sim_node.py) and, for
-# plant.*, PlantParams (plant.py); test_sim_config.py checks that they agree.
+# Every value here is also the parameter's default, declared once as a config dataclass field: LlcConfig
+# (llc.py), SimParams (sim_node.py) and, for plant.*, PlantParams (plant.py); test_sim_config.py checks
+# that they agree.
 # Where each plant value comes from: docs/sea_sim.md (derivations) and the one-liners below.
 # Paper = reference/paper.tex.txt; "class" = a datasheet class of part, not one catalogue number.
 sea_sim:

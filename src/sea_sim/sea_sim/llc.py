@@ -34,6 +34,7 @@ from typing import Any
 import numpy as np
 
 from sea_common import llc_protocol as proto
+from sea_common.params import check_fields, param
 from sea_sim.plant import PlantParams, SeaPlant, Truth
 
 __all__ = ["CycleOutput", "LlcConfig", "LlcCounters", "LlcError", "Receipt", "ReceiveStatus", "SimulatedLlc"]
@@ -45,35 +46,25 @@ class LlcError(ValueError):
 
 @dataclass(frozen=True)
 class LlcConfig:
-    """The LLC's own settings (the numbers of spec.md's safety mechanisms 1 and 3 live here and in the plant)."""
+    """The LLC's own settings: the numbers of the paper's safety mechanisms 1 (e-stop limits) and 3
+    (current monitor, in the plant's supply) live here and in PlantParams (docs/sea_sim.md).
 
-    cycle_s: float = 0.0025  # LLC period [s] (400 Hz, EtherCAT cycle of the stand)
-    estop_q_rad: float = 0.35  # e-stop joint limit [rad] (measured angle)
-    estop_force_n: float = 1700.0  # e-stop force limit [N] (measured force)
-    watchdog_s: float = 0.05  # no delivered command for this long -> motor off [s]
-    command_latency_s: float = 0.001  # PC -> LLC transport latency added by the simulator [s]
-    command_loss_prob: float = 0.0  # probability that a command datagram is lost [1]
-    state_loss_prob: float = 0.0  # probability that a state datagram is lost [1]
-    seed: int = 0  # seeds the plant and the packet-loss stream
+    Each field is one of the sim node's parameters (config/sim.yaml); construction checks them all.
+    """
+
+    cycle_s: float = param(0.0025, "LLC cycle (400 Hz, the stand's EtherCAT cycle)", "s", 0.0005, 0.01)
+    estop_q_rad: float = param(0.35, "LLC e-stop limit on the measured joint angle", "rad", 0.0, 3.2)
+    estop_force_n: float = param(1700.0, "LLC e-stop limit on the measured force", "N", 0.0, 1e5)
+    watchdog_s: float = param(0.05, "No valid command for this long (LLC time) -> motor off", "s", 0.001, 10.0)
+    command_latency_s: float = param(0.001, "Simulated PC -> LLC transport latency (LLC time)", "s", 0.0, 1.0)
+    # 0.001 each way, as config/sim.yaml (paper: "minimal packet loss"); this default was 0.0 here
+    # and 0.001 in the node. A lossless run says so: command_loss_prob=0.0, state_loss_prob=0.0.
+    command_loss_prob: float = param(0.001, "Probability that a command datagram is lost", "", 0.0, 1.0)
+    state_loss_prob: float = param(0.001, "Probability that a state datagram is lost", "", 0.0, 1.0)
+    seed: int = param(0, "Seeds the plant's noise and events and the packet loss", "", 0, 2**31 - 1)
 
     def __post_init__(self) -> None:
-        limits = {
-            "cycle_s": (1e-4, 0.1),
-            "estop_q_rad": (0.0, 3.2),
-            "estop_force_n": (0.0, 1e5),
-            "watchdog_s": (1e-3, 10.0),
-            "command_latency_s": (0.0, 1.0),
-            "command_loss_prob": (0.0, 1.0),
-            "state_loss_prob": (0.0, 1.0),
-        }
-        for name, (low, high) in limits.items():
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-                raise LlcError(f"LLC setting '{name}': expected a finite number, got {value!r}")
-            if not low <= value <= high:
-                raise LlcError(f"LLC setting '{name}': {value!r} is outside [{low}, {high}]")
-        if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
-            raise LlcError(f"LLC setting 'seed': expected a non-negative integer, got {self.seed!r}")
+        check_fields(self, LlcError)
 
 
 class ReceiveStatus(enum.Enum):

@@ -22,12 +22,14 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 from numba import njit
+
+from sea_common.params import param, param_specs
 
 __all__ = [
     "Measurement",
@@ -46,8 +48,8 @@ class PlantError(ValueError):
 
 def _param(default: float | bool, unit: str, doc: str, low: float | None = None,
            high: float | None = None) -> Any:
-    """A PlantParams field with its unit, valid range and one-line description as metadata."""
-    return field(default=default, metadata={"unit": unit, "low": low, "high": high, "doc": doc})
+    """A PlantParams field (sea_common.params.param, the graph's one parameter field) in the unit-first order."""
+    return param(default, doc, unit, low, high)
 
 
 @dataclass(frozen=True)
@@ -203,10 +205,9 @@ class PlantParams:
 
     @classmethod
     def field_specs(cls) -> list[dict[str, Any]]:
-        """Name, default, unit, range and description of every field (the node declares them from it)."""
-        return [
-            {"name": f.name, "default": f.default, **f.metadata} for f in fields(cls)
-        ]
+        """Name, default, unit, range and description of every field (the sim node declares them from them)."""
+        return [{"name": s.name, "default": s.default, "doc": s.description, "unit": s.unit, "low": s.low,
+                 "high": s.high} for s in param_specs(cls)]
 
 
 # ---------------------------------------------------------------------------------------

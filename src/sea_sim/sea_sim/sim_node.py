@@ -22,25 +22,24 @@ import socket
 import sys
 import threading
 import time
+from dataclasses import dataclass, field
 from typing import Any
 
-import rclpy
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
 from std_srvs.srv import SetBool
 
-from sea_common.executor import make_executor
-from sea_common.params import ParameterError, ParamSpec, declare_parameters
+from sea_common import topics
+from sea_common.node_main import run_node
+from sea_common.params import ParameterError, declare_config, param, param_specs
 from sea_common.qos import SENSOR_PUB_QOS
-from sea_common.spin import spin_until_shutdown
 from sea_msgs.msg import PlantTruth
 from sea_sim.llc import CycleOutput, LlcConfig, LlcError, SimulatedLlc
-from sea_sim.plant import PlantError, PlantParams
+from sea_sim.plant import PlantParams
 
 NODE_NAME = "sea_sim"
 CLOCK_MODES = ("realtime", "lockstep", "scaled")
@@ -61,41 +60,25 @@ CLOCK_QOS = QoSProfile(
 )
 
 
-def _node_specs() -> list[ParamSpec]:
-    specs = [
-        ParamSpec("host", "127.0.0.1", "Local address the simulated LLC receives command datagrams on"),
-        ParamSpec("port", 47200, "UDP port the simulated LLC receives command datagrams on", low=1, high=65535),
-        ParamSpec("driver_host", "127.0.0.1", "Address state datagrams are sent to (sea_driver)"),
-        ParamSpec("driver_port", 47201, "UDP port state datagrams are sent to", low=1, high=65535),
-        ParamSpec("clock_mode", "realtime", "realtime: wall-clock pacing; lockstep: publish /clock and wait "
-                  "for each tick's answer; scaled: wall clock times speed_factor", choices=CLOCK_MODES),
-        ParamSpec("speed_factor", 1.0, "Simulated seconds per wall second in scaled mode", low=0.01, high=1000.0),
-        ParamSpec("lockstep_timeout_s", 0.25, "Lockstep: wall time to wait for a tick's answer before time "
-                  "goes on as if the command was lost", unit="s", low=0.001, high=10.0),
-        ParamSpec("cycle_s", 0.0025, "LLC cycle (400 Hz)", unit="s", low=0.0005, high=0.01),
-        ParamSpec("estop_q_rad", 0.35, "LLC e-stop limit on the measured joint angle", unit="rad",
-                  low=0.0, high=3.2),
-        ParamSpec("estop_force_n", 1700.0, "LLC e-stop limit on the measured force", unit="N",
-                  low=0.0, high=1e5),
-        ParamSpec("watchdog_s", 0.05, "No valid command for this long (LLC time) -> motor off", unit="s",
-                  low=0.001, high=10.0),
-        ParamSpec("command_latency_s", 0.001, "Simulated PC -> LLC transport latency (LLC time)", unit="s",
-                  low=0.0, high=1.0),
-        ParamSpec("command_loss_prob", 0.001, "Probability that a command datagram is lost", low=0.0, high=1.0),
-        ParamSpec("state_loss_prob", 0.001, "Probability that a state datagram is lost", low=0.0, high=1.0),
-        ParamSpec("seed", 0, "Seeds the plant's noise and events and the packet loss", low=0, high=2**31 - 1),
-        ParamSpec("initial_q_rad", 0.0, "True joint angle at start", unit="rad", low=-0.3, high=0.3),
-        ParamSpec("diagnostics_period_s", 1.0, "Period of /diagnostics (wall clock)", unit="s",
-                  low=0.1, high=60.0),
-    ]
-    for f in PlantParams.field_specs():
-        specs.append(ParamSpec(
-            f"plant.{f['name']}", f["default"], f["doc"], unit=f["unit"], low=f["low"], high=f["high"],
-        ))
-    return specs
+@dataclass(frozen=True)
+class SimParams(LlcConfig):
+    """Every parameter of the node: the LLC's (LlcConfig), the node's own, and the plant's as ``plant.*``."""
+
+    host: str = param("127.0.0.1", "Local address the simulated LLC receives command datagrams on")
+    port: int = param(47200, "UDP port the simulated LLC receives command datagrams on", low=1, high=65535)
+    driver_host: str = param("127.0.0.1", "Address state datagrams are sent to (sea_driver)")
+    driver_port: int = param(47201, "UDP port state datagrams are sent to", low=1, high=65535)
+    clock_mode: str = param("realtime", "realtime: wall-clock pacing; lockstep: publish /clock and wait for "
+                            "each tick's answer; scaled: wall clock times speed_factor", choices=CLOCK_MODES)
+    speed_factor: float = param(1.0, "Simulated seconds per wall second in scaled mode", "", 0.01, 1000.0)
+    lockstep_timeout_s: float = param(0.25, "Lockstep: wall time to wait for a tick's answer before time goes "
+                                      "on as if the command was lost", "s", 0.001, 10.0)
+    initial_q_rad: float = param(0.0, "True joint angle at start", "rad", -0.3, 0.3)
+    diagnostics_period_s: float = param(1.0, "Period of /diagnostics (wall clock)", "s", 0.1, 60.0)
+    plant: PlantParams = field(default_factory=PlantParams)  # parameters plant.<field>
 
 
-PARAMS = _node_specs()
+PARAMS = param_specs(SimParams)
 
 
 def stamp_from_seconds(t_s: float) -> Time:
@@ -109,22 +92,16 @@ class SimNode(Node):
 
     def __init__(self) -> None:
         super().__init__(NODE_NAME)
-        p = declare_parameters(self, PARAMS)
+        p = declare_config(self, SimParams)
         try:
-            plant = PlantParams.from_dict({k: v for k, v in p.items() if k.startswith("plant.")})
-            config = LlcConfig(
-                cycle_s=p["cycle_s"], estop_q_rad=p["estop_q_rad"], estop_force_n=p["estop_force_n"],
-                watchdog_s=p["watchdog_s"], command_latency_s=p["command_latency_s"],
-                command_loss_prob=p["command_loss_prob"], state_loss_prob=p["state_loss_prob"], seed=p["seed"],
-            )
-            self._llc = SimulatedLlc(plant, config, q0_rad=p["initial_q_rad"])
-        except (PlantError, LlcError) as exc:
+            self._llc = SimulatedLlc(p.plant, p, q0_rad=p.initial_q_rad)  # a SimParams is the LlcConfig
+        except LlcError as exc:  # cycle_s against the plant's integration step: two parameters together
             raise ParameterError(str(exc)) from exc
-        self._mode: str = p["clock_mode"]
-        self._speed = p["speed_factor"] if self._mode == "scaled" else 1.0
-        self._lockstep_timeout_s: float = p["lockstep_timeout_s"]
-        self._diag_period_s: float = p["diagnostics_period_s"]
-        self._driver_addr = (p["driver_host"], p["driver_port"])
+        self._mode = p.clock_mode
+        self._speed = p.speed_factor if self._mode == "scaled" else 1.0
+        self._lockstep_timeout_s = p.lockstep_timeout_s
+        self._diag_period_s = p.diagnostics_period_s
+        self._driver_addr = (p.driver_host, p.driver_port)
         self._simulated_time = self._mode in ("lockstep", "scaled")
         if self.get_parameter("use_sim_time").value:
             if self._simulated_time:
@@ -137,10 +114,12 @@ class SimNode(Node):
 
         self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         try:
-            self._sock.bind((p["host"], p["port"]))
+            self._sock.bind((p.host, p.port))
         except OSError as exc:
             self._sock.close()
-            raise OSError(f"cannot bind UDP {p['host']}:{p['port']}: {exc.strerror or exc}") from exc
+            # A set-up error like a bad value (exit status 2), as the driver's own bind.
+            raise ParameterError(f"parameter 'port': cannot bind UDP {p.host}:{p.port} "
+                                 f"({exc.strerror or exc})") from exc
 
         self._lock = threading.Lock()
         self._stop = threading.Event()
@@ -151,15 +130,17 @@ class SimNode(Node):
         self._ticks = 0
         self._wall_start = time.monotonic()
 
-        self._truth_pub = self.create_publisher(PlantTruth, "/sea_sim/ground_truth", SENSOR_PUB_QOS)
-        self._diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
-        self._clock_pub = self.create_publisher(Clock, "/clock", CLOCK_QOS) if self._simulated_time else None
-        self.create_service(SetBool, "/sea_sim/estop_switch", self.on_estop_switch)
+        self._truth_pub = self.create_publisher(PlantTruth, topics.GROUND_TRUTH.name, SENSOR_PUB_QOS)
+        self._diag_pub = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS.name, 10)
+        self._clock_pub = (self.create_publisher(Clock, topics.CLOCK_TOPIC.name, CLOCK_QOS)
+                           if self._simulated_time else None)
+        # The paper's safety mechanism 4, the emergency stop switch.
+        self.create_service(SetBool, topics.ESTOP_SWITCH.name, self.on_estop_switch)
 
         self._thread = threading.Thread(target=self._run, name="sea_sim_llc", daemon=True)
         self._thread.start()
         self.get_logger().info(
-            f"simulated LLC on udp://{p['host']}:{p['port']} -> {self._driver_addr[0]}:{self._driver_addr[1]}, "
+            f"simulated LLC on udp://{p.host}:{p.port} -> {self._driver_addr[0]}:{self._driver_addr[1]}, "
             f"clock_mode={self._mode}" + (f" x{self._speed}" if self._mode == "scaled" else "")
         )
 
@@ -337,36 +318,10 @@ class SimNode(Node):
         self._diag_pub.publish(msg)
 
 
-def main(args: list[str] | None = None) -> None:
+def main(args: list[str] | None = None) -> int:
     """Entry point of ``ros2 run sea_sim sim``."""
-    rclpy.init(args=args)
-    try:
-        node = SimNode()
-    except ParameterError as exc:
-        print(f"{NODE_NAME}: {exc}", file=sys.stderr)
-        rclpy.try_shutdown()
-        sys.exit(2)
-    except OSError as exc:
-        print(f"{NODE_NAME}: {exc}", file=sys.stderr)
-        rclpy.try_shutdown()
-        sys.exit(1)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        rclpy.try_shutdown()  # Ctrl-C while starting up
-        return
-    except Exception:
-        if not rclpy.ok():
-            return  # SIGINT/SIGTERM while starting up: rclpy shut the context down under us
-        raise
-    executor = make_executor()
-    executor.add_node(node)
-    try:
-        spin_until_shutdown(executor)
-    finally:
-        node.stop()
-        node.destroy_node()
-        executor.shutdown()
-        rclpy.try_shutdown()
+    return run_node(SimNode, args, name=NODE_NAME, close=SimNode.stop)
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())
