@@ -3,43 +3,46 @@
 The stand runs at its own pace and asks for actions (as RLlib's ExternalEnv): every complete
 sensor sample from the driver is one tick. A subclass says what to command (`compute_command`)
 and what to do with finished episodes; this base handles the topics, matching the three sensor
-topics by stamp, the episode boundaries, the desired-force trajectory, what the safety supervisor
+topics by stamp (sea_common.tick_join), the episode boundaries, the desired-force trajectory, what the safety supervisor
 did to each command, the episode events and the per-episode metrics.
 """
 
 from __future__ import annotations
 
 import math
-import sys
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
-import rclpy
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 
-from sea_agent.config import AgentConfig, from_ros_parameters, param_specs, preset_spec
+from sea_agent.config import AgentConfig, from_ros_parameters, preset_spec
+from sea_agent.config import param_specs as agent_param_specs
 from sea_agent.episode import EpisodeController, Outcome
-from sea_agent.observation import ObservationAssembler, SensorSample
 from sea_agent.reward import MetricsAccumulator
 from sea_agent.trajectory import ChirpTrajectory, SineTrajectory
-from sea_common.executor import make_executor
-from sea_common.params import ParamSpec, declare_parameters
+from sea_common import topics
+from sea_common.node_main import run_node
+from sea_common.params import ParamSpec, declare_parameters, param, param_specs
 from sea_common.qos import COMMAND_PUB_QOS, EVENT_QOS, SENSOR_PUB_QOS, SENSOR_QOS, STATUS_QOS
-from sea_common.spin import defer_sigint, spin_until_shutdown
+from sea_common.tick_join import JoinedTick, TickJoin
 from sea_msgs.msg import CurrentCommand, EpisodeEvent, ForceStamped, JointDerivatives, SafetyStatus
 
 Trajectory = SineTrajectory | ChirpTrajectory
 
-LOOP_SPECS: list[ParamSpec] = [
-    ParamSpec("settle_seconds", 0.0, "Zero-command pause between episodes (lets the pendulum settle)", "s",
-              low=0.0, high=60.0),
-    ParamSpec("learn_from_estop", True, "An e-stop ends the episode as terminated and it is learned from "
-              "(false: it is aborted like a shutoff and not learned from)"),
-]
+@dataclass(frozen=True)
+class LoopParams:
+    """The control loop's own parameters (beside the AgentConfig's formulation/ppo/prune)."""
+
+    settle_seconds: float = param(0.0, "Zero-command pause between episodes (lets the pendulum settle)", "s",
+                                  0.0, 60.0)
+    learn_from_estop: bool = param(True, "An e-stop ends the episode as terminated and it is learned from "
+                                   "(false: it is aborted like a shutoff and not learned from)")
+
+
+LOOP_SPECS: list[ParamSpec] = param_specs(LoopParams)
 
 
 def stamp_ns(stamp: Any) -> int:
@@ -50,7 +53,7 @@ def stamp_ns(stamp: Any) -> int:
 class StepRecord:
     """One acting tick: what was observed, asked for, and (later) applied."""
 
-    sample: SensorSample
+    sample: JoinedTick
     desired_force_n: float
     requested_a: float
     obs: list[float]
@@ -70,7 +73,7 @@ class EpisodeData:
     steps: list[StepRecord] = field(default_factory=list)
     applied: dict[int, tuple[float, int]] = field(default_factory=dict)  # llc_seq -> (current_a, limit)
     safety_events: int = 0
-    final_sample: SensorSample | None = None
+    final_sample: JoinedTick | None = None
     final_desired_n: float = math.nan
     outcome: Outcome | None = None
     end_reason: str = ""
@@ -93,7 +96,7 @@ class ControlLoopNode(Node):
                  episode_seconds: float | None = None) -> None:
         super().__init__(node_name)
         preset = declare_parameters(self, [preset_spec()])
-        specs = [s for s in param_specs(preset["ppo.preset"]) if s.name != "ppo.preset"]
+        specs = [s for s in agent_param_specs(preset["ppo.preset"]) if s.name != "ppo.preset"]
         values = declare_parameters(self, [*specs, *LOOP_SPECS, *extra_specs])
         values.update(preset)
         if episode_seconds is not None:
@@ -105,7 +108,7 @@ class ControlLoopNode(Node):
         self.steps_per_episode = max(2, round(form.episode_seconds * self.rate_hz))
         self.episodes = EpisodeController(self.steps_per_episode, round(values["settle_seconds"] * self.rate_hz),
                                           episodes, values["learn_from_estop"])
-        self.assembler = ObservationAssembler()
+        self.assembler = TickJoin()
         self.metrics = MetricsAccumulator(form.force_amplitude_n, form.reward_divisor)
         self.episode: EpisodeData | None = None
         self.next_episode_index = 0
@@ -113,15 +116,15 @@ class ControlLoopNode(Node):
         self.run_id = ""
         self.ticks = 0
 
-        self.cmd_pub = self.create_publisher(CurrentCommand, "/agent/current_cmd", COMMAND_PUB_QOS)
-        self.desired_pub = self.create_publisher(ForceStamped, "/agent/desired_force", SENSOR_PUB_QOS)
-        self.event_pub = self.create_publisher(EpisodeEvent, "/agent/episode", EVENT_QOS)
-        self.create_subscription(JointState, "/joint_states", self.on_joint_state, SENSOR_QOS)
-        self.create_subscription(ForceStamped, "/sea/force", self.on_force, SENSOR_QOS)
-        self.create_subscription(JointDerivatives, "/sea/joint_derivatives", self.on_derivatives, SENSOR_QOS)
-        self.create_subscription(SafetyStatus, "/safety/status", self.on_safety_status, STATUS_QOS)
+        self.cmd_pub = self.create_publisher(CurrentCommand, topics.AGENT_COMMAND.name, COMMAND_PUB_QOS)
+        self.desired_pub = self.create_publisher(ForceStamped, topics.DESIRED_FORCE.name, SENSOR_PUB_QOS)
+        self.event_pub = self.create_publisher(EpisodeEvent, topics.EPISODE.name, EVENT_QOS)
+        self.create_subscription(JointState, topics.JOINT_STATES.name, self.on_joint_state, SENSOR_QOS)
+        self.create_subscription(ForceStamped, topics.FORCE.name, self.on_force, SENSOR_QOS)
+        self.create_subscription(JointDerivatives, topics.JOINT_DERIVATIVES.name, self.on_derivatives, SENSOR_QOS)
+        self.create_subscription(SafetyStatus, topics.SAFETY_STATUS.name, self.on_safety_status, STATUS_QOS)
         # What actually went to the motor: depth 10 so a busy tick does not lose one.
-        self.create_subscription(CurrentCommand, "/current_cmd", self.on_applied_command, SENSOR_QOS)
+        self.create_subscription(CurrentCommand, topics.MOTOR_COMMAND.name, self.on_applied_command, SENSOR_QOS)
 
     # ---- subclass interface --------------------------------------------------------
     def choose_trajectory(self, index: int) -> tuple[Trajectory, int]:
@@ -148,17 +151,17 @@ class ControlLoopNode(Node):
 
     # ---- sensors -> ticks --------------------------------------------------------------
     def on_joint_state(self, msg: JointState) -> None:
-        if not msg.position or not msg.velocity:
+        if not msg.position:
             return
-        self._maybe_tick(self.assembler.add_joint_state(stamp_ns(msg.header.stamp), msg.position[0],
-                                                        msg.velocity[0]))
+        # q only: q_dot comes with the derivatives (sea_common.tick_join says why).
+        self._maybe_tick(self.assembler.add_joint_state(stamp_ns(msg.header.stamp), msg.position[0]))
 
     def on_force(self, msg: ForceStamped) -> None:
         self._maybe_tick(self.assembler.add_force(stamp_ns(msg.header.stamp), msg.llc_seq, msg.force_n))
 
     def on_derivatives(self, msg: JointDerivatives) -> None:
         self._maybe_tick(self.assembler.add_derivatives(stamp_ns(msg.header.stamp), msg.llc_seq,
-                                                        msg.q_ddot_rad_s2))
+                                                        msg.q_dot_rad_s, msg.q_ddot_rad_s2))
 
     def on_applied_command(self, msg: CurrentCommand) -> None:
         if self.episode is not None:
@@ -177,7 +180,7 @@ class ControlLoopNode(Node):
                 self._event(EpisodeEvent.EVENT_PAUSE, self.next_episode_index, end_reason=msg.reason)
             self.get_logger().warning(f"safety took over ({msg.state_name}: {msg.reason}); waiting for re-arm")
 
-    def _maybe_tick(self, sample: SensorSample | None) -> None:
+    def _maybe_tick(self, sample: JoinedTick | None) -> None:
         if sample is None:
             return
         self.ticks += 1
@@ -198,7 +201,7 @@ class ControlLoopNode(Node):
             self._publish_command(sample, 0.0, 0)
 
     # ---- episodes --------------------------------------------------------------------
-    def _start(self, sample: SensorSample) -> None:
+    def _start(self, sample: JoinedTick) -> None:
         index = self.next_episode_index
         trajectory, seed = self.choose_trajectory(index)
         self.episode = EpisodeData(index, trajectory, seed, 0, time.monotonic(), sample.stamp_ns)
@@ -210,7 +213,7 @@ class ControlLoopNode(Node):
         """Whether the next episode must wait (subclasses: the trainer's learner is behind)."""
         return False
 
-    def _act(self, sample: SensorSample) -> None:
+    def _act(self, sample: JoinedTick) -> None:
         episode = self.episode
         assert episode is not None
         t_s = len(episode.steps) / self.rate_hz
@@ -232,14 +235,14 @@ class ControlLoopNode(Node):
         desired.header.stamp.sec, desired.header.stamp.nanosec = divmod(sample.stamp_ns, 1_000_000_000)
         self.desired_pub.publish(desired)
 
-    def _publish_command(self, sample: SensorSample, current_a: float, version: int) -> None:
+    def _publish_command(self, sample: JoinedTick, current_a: float, version: int) -> None:
         msg = CurrentCommand(llc_seq=sample.llc_seq, source=self.source, current_a=float(current_a),
                              requested_a=float(current_a), limit=CurrentCommand.LIMIT_NONE, motor_enable=True,
                              llc_rearm=False, policy_version=version)
         msg.header.stamp = self.get_clock().now().to_msg()
         self.cmd_pub.publish(msg)
 
-    def _finish(self, outcome: Outcome, final: SensorSample | None, reason: str,
+    def _finish(self, outcome: Outcome, final: JoinedTick | None, reason: str,
                 end_stamp_ns: int | None = None) -> None:
         episode = self.episode
         if episode is None:
@@ -297,34 +300,11 @@ class ControlLoopNode(Node):
         return msg
 
 
-def run_node(factory: Callable[[], ControlLoopNode], args: list[str] | None = None, name: str = "node") -> int:
-    """Jazzy's start/stop for our nodes.
+def run_control_node(factory: Callable[[], ControlLoopNode], args: list[str] | None, name: str) -> int:
+    """``sea_common.node_main.run_node`` for the trainer, evaluate and pid: returns the exit status.
 
     Anything that fails while the node is being built is a set-up error (a bad parameter, a missing
-    checkpoint, an unusable run folder): one line naming the cause, exit status 2. Errors while
-    running propagate with their traceback, after shutdown() has saved what it can.
+    checkpoint, an unusable run folder): one line naming the cause, exit status 2. On the way out
+    ``shutdown()`` saves what it can (the learner's last updates, the checkpoint, the trace files).
     """
-    defer_sigint()  # a callback (an episode's end, its queueing for the learner) is never cut by Ctrl-C
-    rclpy.init(args=args)
-    node = None
-    try:
-        try:
-            node = factory()
-        except (KeyboardInterrupt, ExternalShutdownException):
-            return 130
-        except Exception as exc:
-            if not rclpy.ok():  # Ctrl-C or SIGTERM while building: rclpy shut the context down under it
-                return 130
-            print(f"[{name}] error: {exc}", file=sys.stderr, flush=True)
-            return 2
-        if not rclpy.ok():
-            return 130
-        executor = make_executor()
-        executor.add_node(node)
-        spin_until_shutdown(executor)
-    finally:
-        if node is not None:
-            node.shutdown()
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+    return run_node(factory, args, name=name, setup_errors=(Exception,), close=lambda node: node.shutdown())

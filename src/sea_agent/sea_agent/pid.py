@@ -12,6 +12,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from sea_common.params import check_fields, param
+
 __all__ = ["PidController", "PidError", "PidGains"]
 
 
@@ -21,26 +23,25 @@ class PidError(ValueError):
 
 @dataclass(frozen=True)
 class PidGains:
-    """PID settings; the defaults are the paper's."""
+    """PID settings; the defaults are the paper's. The gains are the pid node's ``pid.*`` parameters."""
 
-    kp_a_per_n: float = 0.02  # proportional gain [A/N]
-    ki_a_per_n_s: float = 0.002  # integral gain [A/(N s)]
-    kd_a_s_per_n: float = 0.0  # derivative gain [A s/N]
-    error_filter_hz: float = 1.0  # cut-off of the first-order low-pass on the error [Hz]; 0 = no filter
+    kp_a_per_n: float = param(0.02, "Proportional gain; paper Sec. IV-B: Kp = 0.02", "A/N", 0.0, 10.0)
+    ki_a_per_n_s: float = param(0.002, "Integral gain; paper Sec. IV-B: Ki = 0.002", "A/(N s)", 0.0, 10.0)
+    kd_a_s_per_n: float = param(0.0, "Derivative gain; paper Sec. IV-B: Kd = 0 (no effect found)", "A s/N",
+                                0.0, 10.0)
+    error_filter_hz: float = param(1.0, "First-order low-pass on the force error; paper: 1 Hz (0 = none)", "Hz",
+                                   0.0, 50.0)
+    # Not parameters: the pid node takes them from the formulation (current limit, control rate).
     output_limit_a: float = 0.75  # output saturation [A]
     dt_s: float = 0.01  # control period [s] (100 Hz)
 
     def __post_init__(self) -> None:
-        for name in ("kp_a_per_n", "ki_a_per_n_s", "kd_a_s_per_n", "error_filter_hz", "output_limit_a", "dt_s"):
+        check_fields(self, PidError)
+        for name in ("output_limit_a", "dt_s"):
             value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-                raise PidError(f"PID setting '{name}': expected a finite number, got {value!r}")
-            if value < 0.0:
-                raise PidError(f"PID setting '{name}': must not be negative, got {value!r}")
-        if self.dt_s <= 0.0:
-            raise PidError(f"PID setting 'dt_s': must be positive, got {self.dt_s!r}")
-        if self.output_limit_a <= 0.0:
-            raise PidError(f"PID setting 'output_limit_a': must be positive, got {self.output_limit_a!r}")
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) \
+                    or value <= 0.0:
+                raise PidError(f"PID setting '{name}': must be a positive finite number, got {value!r}")
 
 
 class PidController:

@@ -7,20 +7,14 @@ import sys
 from typing import Any
 
 from sea_agent.control_node import EpisodeData
-from sea_agent.evaluation import EvaluationNode, add_common_options, main_for
+from sea_agent.evaluate_node import EvaluationNode, add_common_options, main_for
 from sea_agent.pid import PidController, PidGains
-from sea_common.params import ParamSpec
+from sea_common.params import config_from, param_specs
 from sea_msgs.msg import CurrentCommand
 
-PID_SPECS = [
-    ParamSpec("pid.kp_a_per_n", 0.02, "Proportional gain; paper Sec. IV-B: Kp = 0.02", "A/N", low=0.0, high=10.0),
-    ParamSpec("pid.ki_a_per_n_s", 0.002, "Integral gain; paper Sec. IV-B: Ki = 0.002", "A/(N s)", low=0.0,
-              high=10.0),
-    ParamSpec("pid.kd_a_s_per_n", 0.0, "Derivative gain; paper Sec. IV-B: Kd = 0 (no effect found)", "A s/N",
-              low=0.0, high=10.0),
-    ParamSpec("pid.error_filter_hz", 1.0, "First-order low-pass on the force error; paper: 1 Hz (0 = none)", "Hz",
-              low=0.0, high=50.0),
-]
+# The gains' fields are the parameters, as pid.<field>.
+PID_PREFIX = "pid."
+PID_SPECS = param_specs(PidGains, PID_PREFIX)
 
 
 class Pid(EvaluationNode):
@@ -32,10 +26,8 @@ class Pid(EvaluationNode):
 
     def __init__(self, opts: argparse.Namespace) -> None:
         super().__init__("pid", opts, PID_SPECS)
-        v = self.values
-        self.gains = PidGains(kp_a_per_n=v["pid.kp_a_per_n"], ki_a_per_n_s=v["pid.ki_a_per_n_s"],
-                              kd_a_s_per_n=v["pid.kd_a_s_per_n"], error_filter_hz=v["pid.error_filter_hz"],
-                              output_limit_a=self.cfg.formulation.current_limit_a, dt_s=1.0 / self.rate_hz)
+        limits = PidGains(output_limit_a=self.cfg.formulation.current_limit_a, dt_s=1.0 / self.rate_hz)
+        self.gains = config_from(limits, self.values, PID_PREFIX)
         self.pid = PidController(self.gains)
 
     def on_episode_start(self, episode: EpisodeData) -> None:

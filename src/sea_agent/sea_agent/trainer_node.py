@@ -14,6 +14,7 @@ import math
 import sys
 import time
 from collections import deque
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -24,30 +25,37 @@ from sea_agent import checkpoint as ckpt
 from sea_agent.buffer import BufferError as EpisodeBufferError
 from sea_agent.buffer import EpisodeBuffer
 from sea_agent.config import to_yaml_dict
-from sea_agent.control_node import ControlLoopNode, EpisodeData, StepRecord, run_node
+from sea_agent.control_node import ControlLoopNode, EpisodeData, StepRecord, run_control_node
 from sea_agent.episode import Outcome
 from sea_agent.learner import AsyncLearner, LearnerError, UpdateResult
 from sea_agent.metrics import PruningMonitor
 from sea_agent.policy import FastPolicy, configure_torch_threads
 from sea_agent.run_dir import RunFolder, find_config_file, wait_for_sim_clock
 from sea_agent.trajectory import training_trajectory
-from sea_common.params import ParamSpec
+from sea_common.params import param, param_specs
 from sea_msgs.msg import CurrentCommand, EpisodeEvent
 
-TRAINER_SPECS = [
-    ParamSpec("episodes", 2048, "Learning episodes to run (paper: the lr schedule ends at 2048)", low=1,
-              high=10_000_000),
-    ParamSpec("run_root", "runs", "Folder under which each run gets its own folder (relative: to the "
-              "current directory)"),
-    ParamSpec("checkpoint_every", 10, "Write a checkpoint every N learning episodes (and on shutdown)",
-              low=1, high=100_000),
-    ParamSpec("logger", "csv", "TorchRL logger for the per-episode metrics", choices=("csv", "tensorboard")),
-    ParamSpec("max_queued_episodes", 1, "Finished episodes that may wait for the learner before the next "
-              "episode waits too (the update of k runs beside k+1; in lockstep on 2 cores the graph can outrun "
-              "the learner, and an unbounded queue makes the data ever more off-policy)", low=1, high=1000),
-    ParamSpec("learner_timeout_s", 600.0, "Longest wait for the learner process (checkpoint, shutdown)", "s",
-              low=1.0, high=86_400.0),
-]
+
+@dataclass(frozen=True)
+class TrainerParams:
+    """The trainer node's own parameters (beside the AgentConfig's and the control loop's)."""
+
+    episodes: int = param(2048, "Learning episodes to run (paper: the lr schedule ends at 2048)", "", 1,
+                          10_000_000)
+    run_root: str = param("runs", "Folder under which each run gets its own folder (relative: to the "
+                          "current directory)")
+    checkpoint_every: int = param(10, "Write a checkpoint every N learning episodes (and on shutdown)", "",
+                                  1, 100_000)
+    logger: str = param("csv", "TorchRL logger for the per-episode metrics", choices=("csv", "tensorboard"))
+    max_queued_episodes: int = param(1, "Finished episodes that may wait for the learner before the next "
+                                     "episode waits too (the update of k runs beside k+1; in lockstep on 2 "
+                                     "cores the graph can outrun the learner, and an unbounded queue makes the "
+                                     "data ever more off-policy)", "", 1, 1000)
+    learner_timeout_s: float = param(600.0, "Longest wait for the learner process (checkpoint, shutdown)", "s",
+                                     1.0, 86_400.0)
+
+
+TRAINER_SPECS = param_specs(TrainerParams)
 
 
 def parse_options(argv: list[str]) -> argparse.Namespace:
@@ -310,7 +318,7 @@ def main(args: list[str] | None = None) -> int:
             ros_args = [*ros_args, "--ros-args", "-p", "use_sim_time:=true"]
     except KeyboardInterrupt:
         return 130
-    return run_node(lambda: Trainer(opts), ros_args, "trainer")
+    return run_control_node(lambda: Trainer(opts), ros_args, "trainer")
 
 
 if __name__ == "__main__":

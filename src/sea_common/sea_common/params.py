@@ -152,17 +152,21 @@ def values_of(config: Any, prefix: str = "") -> dict[str, Any]:
     return out
 
 
-def config_from(config: type[C] | C, values: Mapping[str, Any]) -> C:
+def config_from(config: type[C] | C, values: Mapping[str, Any], prefix: str = "") -> C:
     """The config dataclass built from flat dotted values (missing ones: the defaults of ``config``).
 
     Every value is checked against its field's spec first, so an error names the parameter; an
-    unknown name is an error (a typo must not pass silently). The dataclass's own cross-field checks
-    (``__post_init__``) run last; whatever ValueError they raise comes out as ParameterError.
+    unknown name is an error (a typo must not pass silently). With a ``prefix`` only the names that
+    start with it are the config's (``pid.kp_a_per_n``), the others belong to someone else. Fields
+    that are not parameters keep the value of ``config`` (an instance: the node sets them). The
+    dataclass's own cross-field checks (``__post_init__``) run last; whatever ValueError they raise
+    comes out as ParameterError.
     """
     defaults = _defaults(config)
-    checked = validate_values(param_specs(defaults), values)
+    ours = {name: value for name, value in values.items() if name.startswith(prefix)}
+    checked = validate_values(param_specs(defaults, prefix), ours)
     try:
-        return _build(defaults, checked, "")
+        return _build(defaults, checked, prefix)
     except ParameterError:
         raise
     except ValueError as exc:
@@ -177,8 +181,8 @@ def _build(defaults: Any, values: Mapping[str, Any], prefix: str) -> Any:
         value = getattr(defaults, f.name)
         if _is_config(value):
             kwargs[f.name] = _build(value, values, f"{prefix}{f.name}.")
-        elif f"{prefix}{f.name}" in values:
-            kwargs[f.name] = values[f"{prefix}{f.name}"]
+        else:
+            kwargs[f.name] = values.get(f"{prefix}{f.name}", value)
     return type(defaults)(**kwargs)
 
 
@@ -229,12 +233,10 @@ def declare_parameters(node: Node, specs: Sequence[ParamSpec]) -> dict[str, Any]
 def declare_config(node: Node, config: type[C] | C, prefix: str = "") -> C:
     """Declare a config dataclass's parameters on the node and return the validated config.
 
-    ``prefix`` names the parameters ``prefix + name`` (the config itself gets the bare names).
-    Raises ParameterError naming the first bad parameter.
+    ``prefix`` names the parameters ``prefix + name``. Raises ParameterError naming the first bad one.
     """
     defaults = _defaults(config)
-    values = declare_parameters(node, param_specs(defaults, prefix))
-    return config_from(defaults, {name[len(prefix):]: value for name, value in values.items()})
+    return config_from(defaults, declare_parameters(node, param_specs(defaults, prefix)), prefix)
 
 
 def validate_values(specs: Sequence[ParamSpec], values: Mapping[str, Any]) -> dict[str, Any]:
