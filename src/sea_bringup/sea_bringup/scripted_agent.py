@@ -11,32 +11,33 @@ from __future__ import annotations
 
 import math
 import sys
+from dataclasses import dataclass
 
-import rclpy
 from rclpy.node import Node
 from std_msgs.msg import Float64
 
-from sea_common.executor import make_executor
-from sea_common.params import ParameterError, ParamSpec, declare_parameters
+from sea_common import topics
+from sea_common.node_main import run_node
+from sea_common.params import declare_config, param, param_specs
 from sea_common.qos import COMMAND_PUB_QOS, SENSOR_QOS
-from sea_common.realtime import apply_realtime_priority
-from sea_common.spin import spin_until_shutdown
+from sea_common.realtime import RealtimeParams
 from sea_msgs.msg import CurrentCommand, JointDerivatives
 
 NODE_NAME = "scripted_agent"
 
-PARAMS = [
-    ParamSpec("current_a", 0.0, "Current requested on every tick (may be anything, also beyond the limits)",
-              unit="A", low=-1e308, high=1e308),
-    ParamSpec("realtime_priority", 0, "SCHED_FIFO priority of all the node's threads (0: normal scheduling)",
-              low=0, high=99),
-    ParamSpec("pump_a", 0.0, "Adds +-pump_a with the sign of q_dot: pushes along the motion, pumping energy "
-              "into the swing (the worst case for the learning boundary; 0: off)", unit="A", low=0.0, high=10.0),
-    ParamSpec("sine_amplitude_a", 0.0, "Added sinusoid amplitude (0: constant current)", unit="A",
-              low=0.0, high=10.0),
-    ParamSpec("sine_frequency_hz", 0.1, "Frequency of the added sinusoid, in LLC time", unit="Hz",
-              low=0.0, high=50.0),
-]
+@dataclass(frozen=True)
+class ScriptedParams(RealtimeParams):
+    """The node's parameters (and realtime_priority, applied by sea_common.node_main)."""
+
+    current_a: float = param(0.0, "Current requested on every tick (may be anything, also beyond the limits)",
+                             "A", -1e308, 1e308)
+    pump_a: float = param(0.0, "Adds +-pump_a with the sign of q_dot: pushes along the motion, pumping energy "
+                          "into the swing (the worst case for the learning boundary; 0: off)", "A", 0.0, 10.0)
+    sine_amplitude_a: float = param(0.0, "Added sinusoid amplitude (0: constant current)", "A", 0.0, 10.0)
+    sine_frequency_hz: float = param(0.1, "Frequency of the added sinusoid, in LLC time", "Hz", 0.0, 50.0)
+
+
+PARAMS = param_specs(ScriptedParams)
 
 
 class ScriptedAgent(Node):
@@ -44,17 +45,16 @@ class ScriptedAgent(Node):
 
     def __init__(self) -> None:
         super().__init__(NODE_NAME)
-        p = declare_parameters(self, PARAMS)
-        self._current_a = float(p["current_a"])
-        self._amplitude_a = float(p["sine_amplitude_a"])
-        self._frequency_hz = float(p["sine_frequency_hz"])
-        self._pump_a = float(p["pump_a"])
-        self._pub = self.create_publisher(CurrentCommand, "/agent/current_cmd", COMMAND_PUB_QOS)
-        self.create_subscription(JointDerivatives, "/sea/joint_derivatives", self.on_tick, SENSOR_QOS)
-        self.create_subscription(Float64, "/scripted_agent/current_a", self.on_setpoint, 10)
+        p = declare_config(self, ScriptedParams)
+        self._current_a = p.current_a
+        self._amplitude_a = p.sine_amplitude_a
+        self._frequency_hz = p.sine_frequency_hz
+        self._pump_a = p.pump_a
+        self._pub = self.create_publisher(CurrentCommand, topics.AGENT_COMMAND.name, COMMAND_PUB_QOS)
+        self.create_subscription(JointDerivatives, topics.JOINT_DERIVATIVES.name, self.on_tick, SENSOR_QOS)
+        self.create_subscription(Float64, topics.SCRIPTED_SETPOINT, self.on_setpoint, 10)
         self._msg = CurrentCommand(source=CurrentCommand.SOURCE_SCRIPT, motor_enable=True)
         self.get_logger().info(f"answering every tick with {self._current_a} A")
-        apply_realtime_priority(p["realtime_priority"], self.get_logger())
 
     def on_setpoint(self, msg: Float64) -> None:
         self._current_a = msg.data
@@ -75,24 +75,10 @@ class ScriptedAgent(Node):
         self._pub.publish(out)
 
 
-def main(args: list[str] | None = None) -> None:
+def main(args: list[str] | None = None) -> int:
     """Entry point: ``ros2 run sea_bringup scripted_agent``."""
-    rclpy.init(args=args)
-    try:
-        node = ScriptedAgent()
-    except ParameterError as exc:
-        print(f"{NODE_NAME}: {exc}", file=sys.stderr)
-        rclpy.try_shutdown()
-        sys.exit(2)
-    executor = make_executor()
-    executor.add_node(node)
-    try:
-        spin_until_shutdown(executor)
-    finally:
-        node.destroy_node()
-        executor.shutdown()
-        rclpy.try_shutdown()
+    return run_node(ScriptedAgent, args, name=NODE_NAME)
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

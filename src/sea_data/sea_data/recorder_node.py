@@ -5,18 +5,16 @@ from __future__ import annotations
 import importlib
 import sys
 import time
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-from sea_common.executor import make_executor
-from sea_common.params import ParameterError, ParamSpec, declare_parameters
-from sea_common.spin import defer_sigint, spin_until_shutdown
+from sea_common.node_main import run_node
+from sea_common.params import ParameterError, declare_parameters, param, param_specs
 from sea_data.bags import (
     DEFAULT_TOPICS,
     KNOWN_TOPICS,
@@ -30,35 +28,40 @@ from sea_data.bags import (
     git_revision,
 )
 
-PARAMS = (
-    ParamSpec("run_dir", "", "Run folder; bags go to <run_dir>/bags/. Empty: <runs_root>/<run_id of the "
-              "first EpisodeEvent>"),
-    ParamSpec("runs_root", "runs", "Parent of run folders named by EpisodeEvent.run_id (used when run_dir "
-              "is empty)"),
-    ParamSpec("topics", list(DEFAULT_TOPICS), "Topics to record; types of topics outside "
-              "docs/architecture.md are discovered from the graph"),
-    ParamSpec("record_between", True, "Record messages outside episodes into between_<NNNNN> bags"),
-    ParamSpec("between_split_s", 300.0, "Wall time after which a between-episodes bag is closed and a new "
-              "one begun", unit="s", low=1.0, high=86400.0),
-    ParamSpec("boundary_grace_s", 0.3, "After an episode starts or ends, the previous bag stays open this "
-              "long for late messages stamped before the event", unit="s", low=0.0, high=10.0),
-    ParamSpec("stamp_source", "header", "Bag timestamp: the message's header stamp (ROS time of the tick; "
-              "arrival time if unset) or its arrival time", choices=("header", "receive")),
-    ParamSpec("compression", "zstd", "MCAP chunk compression", choices=("zstd", "none")),
-    ParamSpec("queue_size", 200_000, "Messages buffered between the callbacks and the writer thread",
-              low=1000, high=10_000_000),
-    ParamSpec("subscription_depth", 1000, "History depth of the recording subscriptions (keeps samples "
-              "while the executor is busy)", low=10, high=100_000),
-    ParamSpec("min_free_mb", 200.0, "Free disk space below which the bag in progress is closed and "
-              "recording stops", unit="MB", low=0.0, high=1e7),
-    ParamSpec("config_hash", "", "Stored in each bag's metadata; empty: hash of the installed config/*.yaml"),
-    ParamSpec("git_revision", "", "Stored in each bag's metadata; empty: `git rev-parse HEAD` of the "
-              "sources"),
-    ParamSpec("diagnostics_period_s", 1.0, "Period of the recorder's /diagnostics status", unit="s",
-              low=0.05, high=60.0),
-    ParamSpec("discovery_period_s", 2.0, "How often topics of unknown type are looked up in the graph",
-              unit="s", low=0.1, high=60.0),
-)
+
+@dataclass(frozen=True)
+class RecorderParams:
+    """The recorder node's parameters (config/recorder.yaml), declared once (sea_common.params)."""
+
+    run_dir: str = param("", "Run folder; bags go to <run_dir>/bags/. Empty: <runs_root>/<run_id of the first "
+                         "EpisodeEvent>")
+    runs_root: str = param("runs", "Parent of run folders named by EpisodeEvent.run_id (used when run_dir is "
+                           "empty)")
+    # param() gives a list default its own default_factory: no instance shares it.
+    topics: list[str] = param(list(DEFAULT_TOPICS), "Topics to record; types of topics outside "  # noqa: RUF009
+                              "docs/architecture.md are discovered from the graph")
+    record_between: bool = param(True, "Record messages outside episodes into between_<NNNNN> bags")
+    between_split_s: float = param(300.0, "Wall time after which a between-episodes bag is closed and a new "
+                                   "one begun", "s", 1.0, 86400.0)
+    boundary_grace_s: float = param(0.3, "After an episode starts or ends, the previous bag stays open this "
+                                    "long for late messages stamped before the event", "s", 0.0, 10.0)
+    stamp_source: str = param("header", "Bag timestamp: the message's header stamp (ROS time of the tick; "
+                              "arrival time if unset) or its arrival time", choices=("header", "receive"))
+    compression: str = param("zstd", "MCAP chunk compression", choices=("zstd", "none"))
+    queue_size: int = param(200_000, "Messages buffered between the callbacks and the writer thread", "",
+                            1000, 10_000_000)
+    subscription_depth: int = param(1000, "History depth of the recording subscriptions (keeps samples while "
+                                    "the executor is busy)", "", 10, 100_000)
+    min_free_mb: float = param(200.0, "Free disk space below which the bag in progress is closed and "
+                               "recording stops", "MB", 0.0, 1e7)
+    config_hash: str = param("", "Stored in each bag's metadata; empty: hash of the installed config/*.yaml")
+    git_revision: str = param("", "Stored in each bag's metadata; empty: `git rev-parse HEAD` of the sources")
+    diagnostics_period_s: float = param(1.0, "Period of the recorder's /diagnostics status", "s", 0.05, 60.0)
+    discovery_period_s: float = param(2.0, "How often topics of unknown type are looked up in the graph", "s",
+                                      0.1, 60.0)
+
+
+PARAMS = tuple(param_specs(RecorderParams))
 
 # The graph's parameter files, hashed into the bags' metadata when config_hash is not given.
 CONFIG_PACKAGES = ("sea_sim", "sea_driver", "sea_safety", "sea_agent")
@@ -274,34 +277,11 @@ class RecorderNode(Node):
             print(f"[INFO] [{self.get_name()}]: {message}", file=sys.stderr, flush=True)
 
 
-def main(args: list[str] | None = None) -> None:
+def main(args: list[str] | None = None) -> int:
     """Console entry point: `ros2 run sea_data recorder`."""
-    defer_sigint()  # Ctrl-C never cuts a callback: the message it is queueing reaches the bag
-    rclpy.init(args=args)
-    node = None
-    status = 0
-    try:
-        node = RecorderNode()
-        executor = make_executor()
-        executor.add_node(node)
-        spin_until_shutdown(executor)
-    except (ParameterError, BagError) as exc:
-        print(f"recorder: {exc}", file=sys.stderr)
-        status = 2
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass  # Ctrl-C while starting up
-    except Exception:
-        if rclpy.ok():
-            raise
-        # Ctrl-C or SIGTERM while starting up: rclpy shut the context down under the constructor
-    finally:
-        if node is not None:
-            node.close()
-            node.destroy_node()
-        rclpy.try_shutdown()
-    if status:
-        sys.exit(status)
+    return run_node(RecorderNode, args, name="recorder", setup_errors=(ParameterError, BagError),
+                    close=RecorderNode.close)
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())
