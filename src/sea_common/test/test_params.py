@@ -1,10 +1,20 @@
 """ParamSpec validation: a bad value is rejected with a message naming the parameter."""
 
 import math
+from dataclasses import dataclass, field
 
 import pytest
 
-from sea_common.params import ParameterError, ParamSpec, validate_values
+from sea_common.params import (
+    ParameterError,
+    ParamSpec,
+    check_fields,
+    config_from,
+    param,
+    param_specs,
+    validate_values,
+    values_of,
+)
 
 SPECS = [
     ParamSpec("rate_hz", 100.0, "control rate", "Hz", low=1.0, high=1000.0),
@@ -36,3 +46,53 @@ def test_good_values_and_int_to_float() -> None:
     values = validate_values(SPECS, {"rate_hz": 200, "mode": "scaled"})
     assert values == {"rate_hz": 200.0, "port": 5000, "enabled": True, "mode": "scaled"}
     assert isinstance(values["rate_hz"], float)
+
+
+# ---- specs generated from config dataclasses -------------------------------------------------
+
+@dataclass(frozen=True)
+class Inner:
+    gain: float = param(2.0, "a gain", "1", 0.0, 10.0)
+    enabled: bool = param(True, "a switch")
+
+
+@dataclass(frozen=True)
+class Outer:
+    rate_hz: float = param(100.0, "control rate", "Hz", 1.0, 1000.0)
+    mode: str = param("lockstep", "clock mode", choices=("realtime", "lockstep"))
+    names: list[str] = param(["a", "b"], "a string array")  # noqa: RUF009
+    inner: Inner = field(default_factory=Inner)
+    derived_s: float = 0.01  # not a parameter: no spec, kept from the instance
+
+    def __post_init__(self) -> None:
+        check_fields(self)
+        if self.inner.gain > self.rate_hz:
+            raise ValueError("parameter 'inner.gain': must not exceed rate_hz")
+
+
+def test_specs_carry_what_the_fields_declare_and_sections_are_dotted() -> None:
+    specs = {s.name: s for s in param_specs(Outer)}
+    assert list(specs) == ["rate_hz", "mode", "names", "inner.gain", "inner.enabled"]
+    assert specs["rate_hz"] == ParamSpec("rate_hz", 100.0, "control rate", "Hz", 1.0, 1000.0)
+    assert specs["mode"].choices == ("realtime", "lockstep")
+    assert [s.name for s in param_specs(Inner, "pid.")] == ["pid.gain", "pid.enabled"]
+    assert Outer().names is not Outer().names, "a list default is not shared"
+
+
+def test_config_round_trip_and_the_errors_name_the_parameter() -> None:
+    cfg = config_from(Outer, {"rate_hz": 200, "inner.gain": 3.0})
+    assert cfg == Outer(rate_hz=200.0, inner=Inner(gain=3.0)) and isinstance(cfg.rate_hz, float)
+    assert config_from(Outer, values_of(cfg)) == cfg
+    assert config_from(Outer(derived_s=0.5), {}).derived_s == 0.5
+    for values, name in (({"inner.gain": 11.0}, "inner.gain"), ({"inner.gian": 1.0}, "inner.gian"),
+                         ({"rate_hz": 1.0, "inner.gain": 5.0}, "inner.gain"), ({"mode": "warp"}, "mode")):
+        with pytest.raises(ParameterError, match=f"'{name}'"):
+            config_from(Outer, values)
+    assert config_from(Inner, {"pid.gain": 4.0, "other.x": 1}, prefix="pid.") == Inner(gain=4.0)
+
+
+def test_check_fields_holds_a_direct_construction_to_the_same_limits() -> None:
+    with pytest.raises(ParameterError, match=r"'rate_hz'.*below the minimum"):
+        Outer(rate_hz=0.5)
+    with pytest.raises(ParameterError, match=r"'rate_hz'.*expected float"):
+        Outer(rate_hz=True)  # type: ignore[arg-type]

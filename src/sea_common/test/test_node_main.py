@@ -1,0 +1,77 @@
+"""node_main.run_node: the one start/spin/stop of every node, with its exit statuses, in child processes."""
+
+import signal
+import subprocess
+import sys
+
+import pytest
+
+CHILD = """
+import sys
+import rclpy
+from rclpy.node import Node
+from sea_common.node_main import run_node
+from sea_common.params import ParameterError
+
+case = sys.argv[1]
+
+
+class Child(Node):
+    def __init__(self):
+        super().__init__("node_main_child")
+        if case == "bad":
+            raise ParameterError("parameter 'rate_hz': -1.0 is below the minimum 1.0 Hz")
+        if case == "crash":
+            raise RuntimeError("not a set-up error")
+        self.declare_parameter("realtime_priority", 0)
+        self.create_timer(0.01, self.on_timer)
+        self.ticks = 0
+
+    def on_timer(self):
+        self.ticks += 1
+        if self.ticks == 1:
+            print("spinning", flush=True)
+        if case == "stop" and self.ticks == 3:
+            rclpy.shutdown()
+
+    def destroy_node(self):
+        print("destroyed", flush=True)
+        super().destroy_node()
+
+
+sys.exit(run_node(Child, name="child", close=lambda node: print("closed", flush=True)))
+"""
+
+
+def run(case: str, sigint: bool = False) -> subprocess.CompletedProcess:
+    child = subprocess.Popen([sys.executable, "-c", CHILD, case], stdout=subprocess.PIPE,
+                             stderr=subprocess.PIPE, text=True)
+    try:
+        if sigint:
+            assert child.stdout.readline().strip() == "spinning"  # type: ignore[union-attr]
+            child.send_signal(signal.SIGINT)
+        out, err = child.communicate(timeout=60)
+    finally:
+        if child.poll() is None:
+            child.kill()
+    return subprocess.CompletedProcess(child.args, child.returncode, out, err)
+
+
+def test_a_set_up_error_is_one_line_and_exit_status_2() -> None:
+    result = run("bad")
+    assert result.returncode == 2, result.stderr
+    assert result.stderr.strip() == "child: parameter 'rate_hz': -1.0 is below the minimum 1.0 Hz"
+
+
+def test_any_other_error_while_building_propagates_with_its_traceback() -> None:
+    result = run("crash")
+    assert result.returncode == 1 and "Traceback" in result.stderr and "not a set-up error" in result.stderr
+
+
+@pytest.mark.parametrize("sigint", [False, True], ids=["rclpy.shutdown", "SIGINT"])
+def test_a_stop_cleans_up_in_order_and_exits_0(sigint: bool) -> None:
+    result = run("stop" if not sigint else "spin", sigint=sigint)
+    assert result.returncode == 0, result.stderr
+    lines = result.stdout.split()
+    assert lines[-2:] == ["closed", "destroyed"], result.stdout
+    assert "Traceback" not in result.stderr
