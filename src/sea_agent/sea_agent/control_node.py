@@ -22,9 +22,10 @@ from sea_agent.config import AgentConfig, from_ros_parameters, preset_spec
 from sea_agent.config import param_specs as agent_param_specs
 from sea_agent.episode import EpisodeController, Outcome
 from sea_agent.reward import MetricsAccumulator
+from sea_agent.run_dir import find_config_file, wait_for_sim_clock
 from sea_agent.trajectory import ChirpTrajectory, SineTrajectory
 from sea_common import topics
-from sea_common.node_main import run_node
+from sea_common.node_main import EXIT_INTERRUPTED, run_node
 from sea_common.params import ParamSpec, declare_parameters, param, param_specs
 from sea_common.qos import COMMAND_PUB_QOS, EVENT_QOS, SENSOR_PUB_QOS, SENSOR_QOS, STATUS_QOS
 from sea_common.tick_join import JoinedTick, TickJoin
@@ -300,11 +301,21 @@ class ControlLoopNode(Node):
         return msg
 
 
-def run_control_node(factory: Callable[[], ControlLoopNode], args: list[str] | None, name: str) -> int:
+def run_control_node(factory: Callable[[], ControlLoopNode], argv: list[str], name: str, realtime: bool) -> int:
     """``sea_common.node_main.run_node`` for the trainer, evaluate and pid: returns the exit status.
 
+    ``argv`` is the process's command line: config/agent.yaml is its parameter file unless it names
+    one, and the node runs on simulated time when /clock is published (unless ``realtime``).
     Anything that fails while the node is being built is a set-up error (a bad parameter, a missing
     checkpoint, an unusable run folder): one line naming the cause, exit status 2. On the way out
     ``shutdown()`` saves what it can (the learner's last updates, the checkpoint, the trace files).
     """
-    return run_node(factory, args, name=name, setup_errors=(Exception,), close=lambda node: node.shutdown())
+    ros_args = list(argv)
+    if "--params-file" not in ros_args:
+        ros_args = [*ros_args, "--ros-args", "--params-file", str(find_config_file("agent.yaml"))]
+    try:
+        if not realtime and wait_for_sim_clock(ros_args):
+            ros_args = [*ros_args, "--ros-args", "-p", "use_sim_time:=true"]
+    except KeyboardInterrupt:
+        return EXIT_INTERRUPTED
+    return run_node(factory, ros_args, name=name, setup_errors=(Exception,), close=lambda node: node.shutdown())

@@ -18,7 +18,7 @@ from rclpy.utilities import remove_ros_args
 from sea_agent import checkpoint as ckpt
 from sea_agent.control_node import ControlLoopNode, EpisodeData, StepRecord, run_control_node
 from sea_agent.policy import FastPolicy, configure_torch_threads
-from sea_agent.run_dir import RunFolder, find_config_file, wait_for_sim_clock
+from sea_agent.run_dir import RunFolder
 from sea_agent.trajectory import parse_trajectory
 from sea_msgs.msg import CurrentCommand, EpisodeEvent
 
@@ -89,15 +89,7 @@ def main_for(node_cls: type[EvaluationNode], parser: argparse.ArgumentParser, ar
     if opts.episodes < 1 or (opts.episode_seconds is not None and not math.isfinite(opts.episode_seconds)):
         print(f"[{node_cls.node_name}] error: --episodes must be >= 1", file=sys.stderr)
         return 2
-    ros_args = list(argv)
-    if "--params-file" not in ros_args:
-        ros_args = [*ros_args, "--ros-args", "--params-file", str(find_config_file("agent.yaml"))]
-    try:
-        if not opts.realtime and wait_for_sim_clock(ros_args):
-            ros_args = [*ros_args, "--ros-args", "-p", "use_sim_time:=true"]
-    except KeyboardInterrupt:
-        return 130
-    return run_control_node(lambda: node_cls(opts), ros_args, node_cls.node_name)
+    return run_control_node(lambda: node_cls(opts), argv, node_cls.node_name, opts.realtime)
 
 
 # ---- evaluate ---------------------------------------------------------------------------------

@@ -30,7 +30,7 @@ from sea_agent.episode import Outcome
 from sea_agent.learner import AsyncLearner, LearnerError, UpdateResult
 from sea_agent.metrics import PruningMonitor
 from sea_agent.policy import FastPolicy, configure_torch_threads
-from sea_agent.run_dir import RunFolder, find_config_file, wait_for_sim_clock
+from sea_agent.run_dir import RunFolder
 from sea_agent.trajectory import training_trajectory
 from sea_common.params import param, param_specs
 from sea_msgs.msg import CurrentCommand, EpisodeEvent
@@ -310,15 +310,7 @@ def main(args: list[str] | None = None) -> int:
         opts = parse_options(remove_ros_args(argv)[1:])
     except SystemExit as exc:
         return int(exc.code or 0)
-    ros_args = list(argv)
-    if "--params-file" not in ros_args:
-        ros_args = [*ros_args, "--ros-args", "--params-file", str(find_config_file("agent.yaml"))]
-    try:
-        if not opts.realtime and wait_for_sim_clock(ros_args):
-            ros_args = [*ros_args, "--ros-args", "-p", "use_sim_time:=true"]
-    except KeyboardInterrupt:
-        return 130
-    return run_control_node(lambda: Trainer(opts), ros_args, "trainer")
+    return run_control_node(lambda: Trainer(opts), argv, "trainer", opts.realtime)
 
 
 if __name__ == "__main__":
