@@ -16,7 +16,6 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from rclpy.node import Node
-from sensor_msgs.msg import JointState
 
 from sea_agent.config import AgentConfig, from_ros_parameters, preset_spec
 from sea_agent.config import param_specs as agent_param_specs
@@ -28,8 +27,9 @@ from sea_common import topics
 from sea_common.node_main import EXIT_INTERRUPTED, run_node
 from sea_common.params import ParamSpec, declare_parameters, param, param_specs
 from sea_common.qos import COMMAND_PUB_QOS, EVENT_QOS, SENSOR_PUB_QOS, SENSOR_QOS, STATUS_QOS
-from sea_common.tick_join import JoinedTick, TickJoin
-from sea_msgs.msg import CurrentCommand, EpisodeEvent, ForceStamped, JointDerivatives, SafetyStatus
+from sea_common.tick_join import JoinedTick
+from sea_common.tick_subscriber import stamp_ns, subscribe_ticks
+from sea_msgs.msg import CurrentCommand, EpisodeEvent, ForceStamped, SafetyStatus
 
 Trajectory = SineTrajectory | ChirpTrajectory
 
@@ -44,10 +44,6 @@ class LoopParams:
 
 
 LOOP_SPECS: list[ParamSpec] = param_specs(LoopParams)
-
-
-def stamp_ns(stamp: Any) -> int:
-    return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
 
 
 @dataclass
@@ -109,7 +105,6 @@ class ControlLoopNode(Node):
         self.steps_per_episode = max(2, round(form.episode_seconds * self.rate_hz))
         self.episodes = EpisodeController(self.steps_per_episode, round(values["settle_seconds"] * self.rate_hz),
                                           episodes, values["learn_from_estop"])
-        self.assembler = TickJoin()
         self.metrics = MetricsAccumulator(form.force_amplitude_n, form.reward_divisor)
         self.episode: EpisodeData | None = None
         self.next_episode_index = 0
@@ -120,9 +115,7 @@ class ControlLoopNode(Node):
         self.cmd_pub = self.create_publisher(CurrentCommand, topics.AGENT_COMMAND.name, COMMAND_PUB_QOS)
         self.desired_pub = self.create_publisher(ForceStamped, topics.DESIRED_FORCE.name, SENSOR_PUB_QOS)
         self.event_pub = self.create_publisher(EpisodeEvent, topics.EPISODE.name, EVENT_QOS)
-        self.create_subscription(JointState, topics.JOINT_STATES.name, self.on_joint_state, SENSOR_QOS)
-        self.create_subscription(ForceStamped, topics.FORCE.name, self.on_force, SENSOR_QOS)
-        self.create_subscription(JointDerivatives, topics.JOINT_DERIVATIVES.name, self.on_derivatives, SENSOR_QOS)
+        self.tick_join = subscribe_ticks(self, self._maybe_tick)
         self.create_subscription(SafetyStatus, topics.SAFETY_STATUS.name, self.on_safety_status, STATUS_QOS)
         # What actually went to the motor: depth 10 so a busy tick does not lose one.
         self.create_subscription(CurrentCommand, topics.MOTOR_COMMAND.name, self.on_applied_command, SENSOR_QOS)
@@ -150,20 +143,7 @@ class ControlLoopNode(Node):
     def shutdown(self) -> None:
         """Called once on the way out (Ctrl-C, SIGTERM): finish files, stop helpers."""
 
-    # ---- sensors -> ticks --------------------------------------------------------------
-    def on_joint_state(self, msg: JointState) -> None:
-        if not msg.position:
-            return
-        # q only: q_dot comes with the derivatives (sea_common.tick_join says why).
-        self._maybe_tick(self.assembler.add_joint_state(stamp_ns(msg.header.stamp), msg.position[0]))
-
-    def on_force(self, msg: ForceStamped) -> None:
-        self._maybe_tick(self.assembler.add_force(stamp_ns(msg.header.stamp), msg.llc_seq, msg.force_n))
-
-    def on_derivatives(self, msg: JointDerivatives) -> None:
-        self._maybe_tick(self.assembler.add_derivatives(stamp_ns(msg.header.stamp), msg.llc_seq,
-                                                        msg.q_dot_rad_s, msg.q_ddot_rad_s2))
-
+    # ---- what reached the motor, what the supervisor does ---------------------------------
     def on_applied_command(self, msg: CurrentCommand) -> None:
         if self.episode is not None:
             self.episode.applied[msg.llc_seq] = (msg.current_a, msg.limit)
@@ -181,9 +161,8 @@ class ControlLoopNode(Node):
                 self._event(EpisodeEvent.EVENT_PAUSE, self.next_episode_index, end_reason=msg.reason)
             self.get_logger().warning(f"safety took over ({msg.state_name}: {msg.reason}); waiting for re-arm")
 
-    def _maybe_tick(self, sample: JoinedTick | None) -> None:
-        if sample is None:
-            return
+    # ---- ticks (the three sensor topics joined by sea_common.tick_subscriber) ----------------
+    def _maybe_tick(self, sample: JoinedTick) -> None:
         self.ticks += 1
         decision = self.episodes.on_tick(hold_start=self.hold_start())
         if decision.end is not None:

@@ -22,16 +22,16 @@ from dataclasses import dataclass
 
 from builtin_interfaces.msg import Time
 from rclpy.node import Node
-from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 
 from sea_common import topics
 from sea_common.node_main import run_node
 from sea_common.params import declare_config, param, param_specs
-from sea_common.qos import COMMAND_PUB_QOS, COMMAND_QOS, SENSOR_QOS, STATUS_QOS
+from sea_common.qos import COMMAND_PUB_QOS, COMMAND_QOS, STATUS_QOS
 from sea_common.realtime import RealtimeParams
-from sea_common.tick_join import JoinedTick, TickJoin
-from sea_msgs.msg import CurrentCommand, ForceStamped, JointDerivatives, SafetyStatus
+from sea_common.tick_join import JoinedTick
+from sea_common.tick_subscriber import subscribe_ticks
+from sea_msgs.msg import CurrentCommand, SafetyStatus
 from sea_msgs.srv import Rearm
 from sea_safety.supervisor import (
     Command,
@@ -64,8 +64,6 @@ class SupervisorNode(Node):
         super().__init__(NODE_NAME)
         p = config = declare_config(self, SupervisorParams)  # a SupervisorParams is the SafetyConfig
         self._sup = Supervisor(config)
-        self._ticks = TickJoin()
-        self._joint_name = p.joint_name
         self._agent_policy: tuple[int, int] = (-1, 0)  # llc_seq, policy_version of the newest request
         self._published: tuple[int, int] | None = None  # state, mechanism last put on /safety/status
         self._status_period_s = p.status_period_s
@@ -73,9 +71,7 @@ class SupervisorNode(Node):
 
         self._pub_cmd = self.create_publisher(CurrentCommand, topics.MOTOR_COMMAND.name, COMMAND_PUB_QOS)
         self._pub_status = self.create_publisher(SafetyStatus, topics.SAFETY_STATUS.name, STATUS_QOS)
-        self.create_subscription(JointState, topics.JOINT_STATES.name, self.on_joint_states, SENSOR_QOS)
-        self.create_subscription(ForceStamped, topics.FORCE.name, self.on_force, SENSOR_QOS)
-        self.create_subscription(JointDerivatives, topics.JOINT_DERIVATIVES.name, self.on_derivatives, SENSOR_QOS)
+        self._ticks = subscribe_ticks(self, self.on_tick, joint_name=p.joint_name)
         self.create_subscription(CurrentCommand, topics.AGENT_COMMAND.name, self.on_agent_cmd, COMMAND_QOS)
         self.create_service(Trigger, topics.REMOTE_SHUTOFF.name, self.on_remote_shutoff)
         self.create_service(Rearm, topics.REARM.name, self.on_rearm)
@@ -100,26 +96,7 @@ class SupervisorNode(Node):
         return self.get_clock().now().nanoseconds * 1e-9
 
     # ---- sensors ------------------------------------------------------------------------------------
-    def on_joint_states(self, msg: JointState) -> None:
-        index = 0
-        if msg.name:
-            try:
-                index = list(msg.name).index(self._joint_name)
-            except ValueError:
-                index = -1
-        q_rad = float(msg.position[index]) if 0 <= index < len(msg.position) else math.nan
-        self._tick_part(self._ticks.add_joint_state(_stamp_ns(msg.header.stamp), q_rad))
-
-    def on_force(self, msg: ForceStamped) -> None:
-        self._tick_part(self._ticks.add_force(_stamp_ns(msg.header.stamp), msg.llc_seq, msg.force_n))
-
-    def on_derivatives(self, msg: JointDerivatives) -> None:
-        self._tick_part(self._ticks.add_derivatives(_stamp_ns(msg.header.stamp), msg.llc_seq,
-                                                    msg.q_dot_rad_s, msg.q_ddot_rad_s2))
-
-    def _tick_part(self, tick: JoinedTick | None) -> None:
-        if tick is None:
-            return
+    def on_tick(self, tick: JoinedTick) -> None:
         now_s = self._now_s()
         self._emit(self._sup.on_tick(SensorTick.from_joined(tick), now_s), now_s)
 
@@ -217,10 +194,6 @@ class SupervisorNode(Node):
             logger.warning(text)
         else:
             logger.info(text)
-
-
-def _stamp_ns(stamp: Time) -> int:
-    return stamp.sec * 1_000_000_000 + stamp.nanosec
 
 
 def _stamp(t_s: float) -> Time:
