@@ -14,7 +14,7 @@ PYTHON_PACKAGES = ("sea_common", "sea_driver", "sea_safety", "sea_sim", "sea_age
 
 # Who may import whom (docs/architecture.md, "Packages"): the runtime at the bottom, the bring-up on top.
 ALLOWED = {
-    "sea_common": set(),
+    "sea_common": {"sea_msgs"},  # the tick subscriber knows the sensor messages
     "sea_driver": {"sea_common", "sea_msgs"},
     "sea_safety": {"sea_common", "sea_msgs"},
     "sea_sim": {"sea_common", "sea_msgs"},

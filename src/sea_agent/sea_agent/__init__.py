@@ -1,1 +1,1 @@
-"""TorchRL PPO agent that learns SEA force tracking through the graph; evaluation, PID baseline and analysis."""
+"""The agent: formulation, PPO (TorchRL), the PID baseline, the trainer/evaluate/pid nodes, the in-process env."""
