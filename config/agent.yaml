@@ -125,3 +125,12 @@ trainer:
     prune.kl_max_spikes: 3
     # Prune when entropy rose over this many consecutive-episode windows; paper: 'entropy consistently increased' (count is ours) [episodes]
     prune.entropy_rise_episodes: 30
+    # ---- the 100 Hz loop (trainer, evaluate, pid) --------------------------------------------------
+    # SCHED_FIFO of the trainer's threads, as the driver's and the supervisor's (0: normal scheduling;
+    # without root or CAP_SYS_NICE a warning). The learner process is spawned before it is applied and
+    # keeps normal scheduling, niced (ppo.learner_nice).
+    realtime_priority: 40
+    # A tick answered later than this after its stamp is a deadline miss on /diagnostics [s]
+    answer_deadline_s: 0.01
+    # Period of the loop's /diagnostics, steady clock [s]
+    diagnostics_period_s: 1.0

@@ -10,6 +10,7 @@
   <exec_depend>rclpy</exec_depend>
   <exec_depend>std_msgs</exec_depend>
   <exec_depend>sensor_msgs</exec_depend>
+  <exec_depend>diagnostic_msgs</exec_depend>
   <exec_depend>sea_msgs</exec_depend>
   <exec_depend>sea_common</exec_depend>
   <exec_depend>sea_sim</exec_depend>

@@ -15,6 +15,8 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 
 from sea_agent.config import AgentConfig, from_ros_parameters, preset_spec
@@ -24,10 +26,12 @@ from sea_agent.reward import MetricsAccumulator
 from sea_agent.run_dir import wait_for_sim_clock
 from sea_agent.trajectory import ChirpTrajectory, SineTrajectory
 from sea_common import topics
+from sea_common.deadline import DeadlineMonitor
 from sea_common.node_main import EXIT_INTERRUPTED, run_node
 from sea_common.packages import config_file
 from sea_common.params import ParamSpec, declare_parameters, param, param_specs
 from sea_common.qos import COMMAND_PUB_QOS, EVENT_QOS, SENSOR_PUB_QOS, SENSOR_QOS, STATUS_QOS
+from sea_common.realtime import RealtimeParams
 from sea_common.tick_join import JoinedTick
 from sea_common.tick_subscriber import stamp_ns, subscribe_ticks
 from sea_msgs.msg import CurrentCommand, EpisodeEvent, ForceStamped, SafetyStatus
@@ -35,13 +39,18 @@ from sea_msgs.msg import CurrentCommand, EpisodeEvent, ForceStamped, SafetyStatu
 Trajectory = SineTrajectory | ChirpTrajectory
 
 @dataclass(frozen=True)
-class LoopParams:
+class LoopParams(RealtimeParams):
     """The control loop's own parameters (beside the AgentConfig's formulation/ppo/prune)."""
 
     settle_seconds: float = param(0.0, "Zero-command pause between episodes (lets the pendulum settle)", "s",
                                   0.0, 60.0)
     learn_from_estop: bool = param(True, "An e-stop ends the episode as terminated and it is learned from "
                                    "(false: it is aborted like a shutoff and not learned from)")
+    answer_deadline_s: float = param(0.01, "A tick answered later than this after its stamp is a deadline miss "
+                                     "on /diagnostics (the supervisor goes STALE after 0.03 s unanswered)", "s",
+                                     0.001, 0.1)
+    diagnostics_period_s: float = param(1.0, "Period of the loop's /diagnostics (answer latency, deadline "
+                                        "misses), steady clock", "s", 0.1, 60.0)
 
 
 LOOP_SPECS: list[ParamSpec] = param_specs(LoopParams)
@@ -113,6 +122,11 @@ class ControlLoopNode(Node):
         self.run_id = ""
         self.ticks = 0
 
+        self.deadline = DeadlineMonitor(values["answer_deadline_s"])
+        self.diag_pub = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS.name, 10)
+        # On the steady clock: the report must come while simulated time stands still, too.
+        self.create_timer(values["diagnostics_period_s"], self.on_diagnostics_timer,
+                          clock=Clock(clock_type=ClockType.STEADY_TIME))
         self.cmd_pub = self.create_publisher(CurrentCommand, topics.AGENT_COMMAND.name, COMMAND_PUB_QOS)
         self.desired_pub = self.create_publisher(ForceStamped, topics.DESIRED_FORCE.name, SENSOR_PUB_QOS)
         self.event_pub = self.create_publisher(EpisodeEvent, topics.EPISODE.name, EVENT_QOS)
@@ -220,8 +234,26 @@ class ControlLoopNode(Node):
         msg = CurrentCommand(llc_seq=sample.llc_seq, source=self.source, current_a=float(current_a),
                              requested_a=float(current_a), limit=CurrentCommand.LIMIT_NONE, motor_enable=True,
                              llc_rearm=False, policy_version=version)
-        msg.header.stamp = self.get_clock().now().to_msg()
+        now = self.get_clock().now()
+        msg.header.stamp = now.to_msg()
         self.cmd_pub.publish(msg)
+        self.deadline.add((now.nanoseconds - sample.stamp_ns) / 1e9)
+
+    def on_diagnostics_timer(self) -> None:
+        r = self.deadline.report()
+        status = DiagnosticStatus(name=f"{self.get_name()}: control loop", hardware_id="sea")
+        status.level = DiagnosticStatus.WARN if r.misses else DiagnosticStatus.OK
+        status.message = (f"{r.misses} of {r.ticks} ticks answered later than {self.deadline.deadline_s * 1e3:.0f} ms"
+                          if r.misses else f"{r.ticks} ticks answered in time")
+        values = {"ticks": r.ticks, "deadline_misses": r.misses, "latency_p50_ms": r.p50_ms,
+                  "latency_p99_ms": r.p99_ms, "latency_max_ms": r.max_ms, "total_ticks": r.total_ticks,
+                  "total_deadline_misses": r.total_misses}
+        status.values = [KeyValue(key=k, value=f"{v:.3f}" if isinstance(v, float) else str(v))
+                         for k, v in values.items()]
+        array = DiagnosticArray(status=[status])
+        array.header.stamp = self.get_clock().now().to_msg()
+        if self.context.ok():
+            self.diag_pub.publish(array)
 
     def _finish(self, outcome: Outcome, final: JoinedTick | None, reason: str,
                 end_stamp_ns: int | None = None) -> None:

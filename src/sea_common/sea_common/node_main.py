@@ -8,6 +8,7 @@ with their traceback, after the node's clean-up ran.
 
 from __future__ import annotations
 
+import gc
 import sys
 from collections.abc import Callable
 from typing import TypeVar
@@ -60,6 +61,11 @@ def run_node(factory: Callable[[], N], args: list[str] | None = None, *, name: s
             raise
         if not rclpy.ok():
             return EXIT_INTERRUPTED
+        # What start-up built (modules, the node, torch's objects) lives till the end: out of the
+        # collector's sight, a full collection scans only what the running node allocates, and takes
+        # microseconds, not the tens of ms that stall a 100 Hz tick.
+        gc.collect()
+        gc.freeze()
         # Once the node exists, so that its own threads and the DDS threads are all covered.
         if node.has_parameter(REALTIME_PARAMETER):
             apply_realtime_priority(node.get_parameter(REALTIME_PARAMETER).value, node.get_logger())

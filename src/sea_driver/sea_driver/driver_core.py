@@ -23,6 +23,7 @@ from dataclasses import dataclass, field, fields
 from typing import Protocol
 
 from sea_common.derivatives import ForwardEuler
+from sea_common.latency import LatencyStats
 from sea_common.llc_protocol import (
     CMD_ENABLE,
     CMD_REARM,
@@ -114,48 +115,6 @@ class LinkCounters:
 
     def as_dict(self) -> dict[str, int]:
         return {f.name: getattr(self, f.name) for f in fields(self)}
-
-
-class LatencyStats:
-    """Tick-datagram-in to command-datagram-out latency: a fixed histogram, so memory stays flat."""
-
-    BIN_S = 50e-6
-    N_BINS = 2000  # 0 .. 100 ms; beyond goes to the last bin (and max is kept exactly)
-
-    def __init__(self) -> None:
-        self._hist = [0] * self.N_BINS
-        self.count = 0
-        self.max_s = 0.0
-        self.sum_s = 0.0
-
-    def add(self, latency_s: float) -> None:
-        index = min(int(max(latency_s, 0.0) / self.BIN_S), self.N_BINS - 1)
-        self._hist[index] += 1
-        self.count += 1
-        self.sum_s += latency_s
-        self.max_s = max(self.max_s, latency_s)
-
-    def percentile_s(self, pct: float) -> float:
-        """Upper edge of the bin holding the pct-th percentile (NaN when empty)."""
-        if self.count == 0:
-            return math.nan
-        rank = math.ceil(pct / 100.0 * self.count)
-        seen = 0
-        for index, n in enumerate(self._hist):
-            seen += n
-            if seen >= rank:
-                return min((index + 1) * self.BIN_S, self.max_s)
-        return self.max_s
-
-    def summary_ms(self) -> dict[str, float]:
-        mean = self.sum_s / self.count if self.count else math.nan
-        return {
-            "count": float(self.count),
-            "mean_ms": mean * 1e3,
-            "p50_ms": self.percentile_s(50) * 1e3,
-            "p99_ms": self.percentile_s(99) * 1e3,
-            "max_ms": self.max_s * 1e3 if self.count else math.nan,
-        }
 
 
 @dataclass(frozen=True, slots=True)

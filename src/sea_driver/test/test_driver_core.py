@@ -9,6 +9,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from sea_common.latency import LatencyStats
 from sea_common.llc_protocol import (
     CMD_ENABLE,
     CMD_REARM,
@@ -20,7 +21,6 @@ from sea_common.llc_protocol import (
 from sea_driver.driver_core import (
     DriverConfig,
     DriverCore,
-    LatencyStats,
     decode_status_flags,
 )
 
@@ -245,16 +245,6 @@ def test_status_flags_decoded() -> None:
     core.on_state(state(0, flags=STATUS_ESTOP_LATCHED))
     snap = core.snapshot()
     assert snap["flags"]["estop_latched"] and snap["status_flags"] == STATUS_ESTOP_LATCHED  # type: ignore[index]
-
-
-def test_latency_percentiles() -> None:
-    stats = LatencyStats()
-    assert math.isnan(stats.percentile_s(50))
-    for i in range(100):
-        stats.add(0.001 * (i + 1))  # 1..100 ms
-    assert stats.percentile_s(50) == pytest.approx(0.050, abs=1.01 * LatencyStats.BIN_S)
-    assert stats.percentile_s(99) == pytest.approx(0.099, abs=1.01 * LatencyStats.BIN_S)
-    assert stats.max_s == pytest.approx(0.1)
 
 
 # ---- never crash, whatever arrives ------------------------------------------------------------------
