@@ -8,7 +8,10 @@ import pytest
 # Chosen before any test imports rclpy: every process a test starts inherits them,
 # so two runs on one machine never see each other's topics.
 os.environ.setdefault("ROS_DOMAIN_ID", str(random.SystemRandom().randint(1, 100)))
-os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+# DDS on loopback only (config/fastdds_localhost.xml; sea_common.dds says why the range is SYSTEM_DEFAULT).
+from sea_common.dds import dds_env
+
+os.environ.update(dds_env())
 os.environ.setdefault("RMW_IMPLEMENTATION", "rmw_fastrtps_cpp")
 # Started from a script's background job, pytest inherits SIGINT ignored, and so would every
 # process a test starts (an ignored signal survives exec): the SIGINT stops the tests send

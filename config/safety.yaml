@@ -36,3 +36,8 @@ sea_safety:
     # Timers on the ROS clock [s]: staleness check; /safety/status liveness (also sent on every change).
     check_period_s: 0.02
     status_period_s: 0.1
+    # Start-up (docs/safety.md "One commander per topic", "Restarts"): the bring-up sets restarted on a
+    # respawn and marker_dir to the run folder; another supervisor on the domain is a start-up error.
+    restarted: false
+    marker_dir: ""
+    discovery_wait_s: 1.0

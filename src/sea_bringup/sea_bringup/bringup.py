@@ -18,6 +18,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO
 
+from sea_common.dds import dds_env
 from sea_common.packages import PackageError, find_executable, share_file
 
 # Exit status of the bring-up (docs/cli.md).
@@ -607,6 +608,9 @@ def parse_args(argv: Sequence[str]) -> tuple[argparse.Namespace, list[str]]:
     parser.add_argument("--no-sim", action="store_true", help="a real stand: no sea_sim, real time")
     parser.add_argument("--llc-host", default=None, metavar="HOST",
                         help="address of the real LLC for the driver (with --no-sim)")
+    parser.add_argument("--dds-lan", action="store_true",
+                        help="DDS on every interface (a stand whose operator or LLC PC is on the LAN): anyone on "
+                             "that network can then command the motor's topics; default: loopback only")
     parser.add_argument("--config-dir", type=Path, default=None, metavar="DIR",
                         help="where sim.yaml, driver.yaml, safety.yaml, agent.yaml, recorder.yaml are "
                              "(default ./config, else the installed ones)")
@@ -622,7 +626,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     except BringupError as exc:
         print(f"bringup: error: {exc}", file=sys.stderr)
         return EXIT_USAGE
-    return Supervisor(plan).run()
+    # Loopback-only DDS unless the stand opts in (sea_common.dds, config/fastdds_localhost.xml).
+    return Supervisor(plan, env=dds_env(lan=args.dds_lan)).run()
 
 
 if __name__ == "__main__":

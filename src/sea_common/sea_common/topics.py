@@ -64,10 +64,13 @@ GROUND_TRUTH = Topic("/sea_sim/ground_truth", "sea_msgs/msg/PlantTruth", SENSOR,
 # /clock duplicates the stamps and /diagnostics is 1 Hz chatter: known, not recorded by default.
 CLOCK_TOPIC = Topic("/clock", "rosgraph_msgs/msg/Clock", CLOCK, "sea_sim (simulated time)", False)
 DIAGNOSTICS = Topic("/diagnostics", "diagnostic_msgs/msg/DiagnosticArray", DEFAULT, "sea_driver, sea_sim", False)
+# The LLC restarted (data: restarts since the driver started). Volatile on purpose: a supervisor that
+# starts later is not latched by a restart it never guarded. Not recorded by default (as /diagnostics).
+LLC_RESTART = Topic("/sea/llc_restart", "std_msgs/msg/UInt32", DEFAULT, "sea_driver", False)
 
 TOPICS: dict[str, Topic] = {t.name: t for t in (
     JOINT_STATES, FORCE, JOINT_DERIVATIVES, DESIRED_FORCE, AGENT_COMMAND, MOTOR_COMMAND, SAFETY_STATUS,
-    EPISODE, GROUND_TRUTH, CLOCK_TOPIC, DIAGNOSTICS,
+    EPISODE, GROUND_TRUTH, CLOCK_TOPIC, DIAGNOSTICS, LLC_RESTART,
 )}
 RECORDED_TOPICS: tuple[str, ...] = tuple(t.name for t in TOPICS.values() if t.recorded)
 # The driver's per-tick sample: its stamp is the tick's time.

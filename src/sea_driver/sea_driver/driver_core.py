@@ -18,7 +18,7 @@ import math
 import threading
 import time
 from collections import OrderedDict
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field, fields, replace
 from typing import Protocol
 
 from sea_common.llc_protocol import (
@@ -41,8 +41,13 @@ from sea_common.llc_protocol import (
 
 # One control tick every 4 LLC cycles (400 Hz -> 100 Hz).
 TICK_DIVISOR = 4
-# A state seq this far behind the newest one means the LLC restarted: resynchronise.
+# A state seq this far behind the newest one means the LLC restarted, whatever its clock: resynchronise.
 RESYNC_SEQ = 4000
+# A datagram later than this many seqs (20 ms at 400 Hz) is no reordering a network does: together with
+# the LLC clock going back too, the LLC restarted (docs/safety.md "LLC restarts").
+REORDER_SEQ = 8
+# The LLC's cycle, to continue the stamps across a restart (one cycle after the last old one) [s].
+LLC_CYCLE_S = 0.0025
 # Tick arrival times and LLC stamps kept for command ageing and latency (0.64 s at 100 Hz).
 _TICK_RING = 64
 # Seqs remembered to tell a duplicate from a late (out-of-order) datagram.
@@ -126,7 +131,7 @@ class LinkCounters:
     lost: int = 0  # sequence numbers skipped (datagrams that never came, or came too late)
     late: int = 0  # arrived after a newer one (out of order): dropped
     duplicates: int = 0  # a seq already accepted: dropped
-    resyncs: int = 0  # the LLC's sequence jumped back far: it restarted
+    resyncs: int = 0  # the LLC restarted (seq and clock back, or seq far back): resynchronised
     ticks: int = 0  # tick datagrams published
     ticks_missed: int = 0  # tick seqs (seq % 4 == 0) never published
     tick_overruns: int = 0  # a tick not answered by /current_cmd before the next tick arrived
@@ -138,6 +143,7 @@ class LinkCounters:
     commands_clamped: int = 0  # |current| above max_current_a: clamped
     watchdog_zeros: int = 0  # zero-current commands the driver sent on its own
     watchdog_engaged: int = 0  # times the watchdog took over (from forwarding to zeroing)
+    contested_zeros: int = 0  # zero-current commands sent because /current_cmd had more than one writer
     rearm_requests: int = 0  # /current_cmd with llc_rearm set
     rearm_unconfirmed: int = 0  # re-arm requests the LLC did not apply within rearm_retry_s
     derivative_restarts: int = 0  # Euler restarted after a gap or a clock that did not advance
@@ -209,6 +215,7 @@ class StateResult:
 
     tick: TickSample | None = None  # publish the three sensor topics
     command: CommandDatagram | None = None  # send this (the watchdog's zero) after publishing
+    llc_restarted: bool = False  # this datagram is the first of a restarted LLC: tell the supervisor
 
 
 @dataclass
@@ -239,18 +246,21 @@ class DriverCore:
         self.latency = LatencyStats()
         self._euler = ForwardEuler(self.config.derivative_max_gap_s)
         self._newest: StateDatagram | None = None
-        self._seen: OrderedDict[int, None] = OrderedDict()
+        self._seen: OrderedDict[int, float] = OrderedDict()  # seq -> its raw LLC time
         self._ticks: OrderedDict[int, _Tick] = OrderedDict()
         self._newest_tick_seq: int | None = None
         self._cmd_seq = 0
         self._forwarded_ack: int | None = None  # llc_seq of the newest forwarded /current_cmd
         self._watchdog_active = False
+        self._contested = False  # /current_cmd has more than one writer: zero on every tick
         self._rearm_until_s: float | None = None  # LLC time until which CMD_REARM rides along
         self._rearm_first_cmd: int | None = None  # first command seq that carried it
         self.last_status_flags = 0
         self.last_ack_cmd_seq = 0
         self.last_llc_time_s = math.nan
         self.last_arrival_s = math.nan
+        # Added to the LLC clock so that the times handed on (stamps, ages) run on across LLC restarts.
+        self._epoch_offset_s = 0.0
 
     # ---- state datagrams -----------------------------------------------------------------------------
     def on_state(self, data: bytes, arrival_s: float | None = None) -> StateResult:
@@ -263,8 +273,12 @@ class DriverCore:
                 self.counters.malformed += 1
             return StateResult()
         with self._lock:
+            resyncs = self.counters.resyncs
+            raw_time_s = state.llc_time_s
             if not self._accept(state):
                 return StateResult()
+            restarted = self.counters.resyncs != resyncs
+            state = replace(state, llc_time_s=raw_time_s + self._epoch_offset_s)
             self.counters.received += 1
             self._newest = state
             self.last_status_flags = state.status_flags
@@ -273,15 +287,15 @@ class DriverCore:
             self.last_arrival_s = arrival
             self._check_rearm(state)
             if state.seq % TICK_DIVISOR != 0:
-                return StateResult()
-            return self._on_tick(state, arrival)
+                return StateResult(llc_restarted=restarted)
+            return replace(self._on_tick(state, arrival), llc_restarted=restarted)
 
     def _accept(self, state: StateDatagram) -> bool:
         newest = self._newest
         if newest is not None:
             step = seq_diff(state.seq, newest.seq)
-            if step <= -RESYNC_SEQ:
-                self._resync()
+            if step <= -RESYNC_SEQ or (step < 0 and self._restarted(state, step)):
+                self._resync(newest, state)
             elif step <= 0:
                 if state.seq in self._seen:
                     self.counters.duplicates += 1
@@ -293,13 +307,30 @@ class DriverCore:
                 # Tick seqs strictly inside the gap never get published (unwrapped ints: 2**32 % 4 == 0).
                 last_skipped = newest.seq + step - 1
                 self.counters.ticks_missed += last_skipped // TICK_DIVISOR - newest.seq // TICK_DIVISOR
-        self._seen[state.seq] = None
+        self._seen[state.seq] = state.llc_time_s
         while len(self._seen) > _SEEN_WINDOW:
             self._seen.popitem(last=False)
         return True
 
-    def _resync(self) -> None:
+    def _restarted(self, state: StateDatagram, step: int) -> bool:
+        """A valid datagram behind the newest: a restarted LLC, or only a late one?
+
+        Restarted when its clock went back too and either it is further behind than any reordering
+        (REORDER_SEQ), or its seq was seen before with another clock (a duplicate repeats both).
+        """
+        newest_raw_s = self._seen.get(self._newest.seq) if self._newest is not None else None
+        if newest_raw_s is None or not state.llc_time_s < newest_raw_s:
+            return False
+        if -step > REORDER_SEQ:
+            return True
+        seen_s = self._seen.get(state.seq)
+        return seen_s is not None and seen_s != state.llc_time_s
+
+    def _resync(self, newest: StateDatagram, first: StateDatagram) -> None:
         self.counters.resyncs += 1
+        # The restarted LLC's clock starts again near zero; the times handed on continue one cycle after
+        # the old newest (the reboot's own duration is unknown here and not invented).
+        self._epoch_offset_s = newest.llc_time_s + LLC_CYCLE_S - first.llc_time_s
         self._newest = None
         self._seen.clear()
         self._ticks.clear()
@@ -324,7 +355,13 @@ class DriverCore:
         sample = TickSample(state.seq, state.llc_time_s, state.q_joint_rad, q_dot, q_ddot, state.force_n,
                             state.current_a, state.status_flags, arrival)
         command = None
-        if self._command_age_s(state.llc_time_s) > self.config.cmd_timeout_s + _TIME_EPS_S:
+        if self._contested:
+            # A second commander exists: nobody's command is trusted, the motor gets zero at every tick.
+            self.counters.contested_zeros += 1
+            self._forwarded_ack = None
+            self._rearm_until_s = self._rearm_first_cmd = None
+            command = self._make_command(state.seq, 0.0, 0)
+        elif self._command_age_s(state.llc_time_s) > self.config.cmd_timeout_s + _TIME_EPS_S:
             if not self._watchdog_active:
                 self._watchdog_active = True
                 self.counters.watchdog_engaged += 1
@@ -364,6 +401,8 @@ class DriverCore:
         """
         now = self.clock.monotonic()
         with self._lock:
+            if self._contested:
+                return None  # the node's gate drops these already; this holds whatever calls the core
             tick = self._ticks.get(llc_seq)
             if tick is None:
                 self.counters.commands_unknown += 1
@@ -400,6 +439,11 @@ class DriverCore:
             self.counters.commands_forwarded += 1
             return self._make_command(llc_seq, current_a, flags)
 
+    def set_contested(self, contested: bool) -> None:
+        """More than one writer on /current_cmd (sea_common.commanders): zero current while so."""
+        with self._lock:
+            self._contested = contested
+
     def shutdown_command(self) -> CommandDatagram | None:
         """A last zero-current, motor-disabled command for a clean shutdown (None before any tick)."""
         with self._lock:
@@ -425,5 +469,6 @@ class DriverCore:
                 "llc_time_s": self.last_llc_time_s,
                 "last_arrival_s": self.last_arrival_s,
                 "watchdog_active": self._watchdog_active,
+                "contested": self._contested,
                 "rearm_pending": self._rearm_until_s is not None,
             }

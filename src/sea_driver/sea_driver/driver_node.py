@@ -23,7 +23,9 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
+from std_msgs.msg import UInt32
 
+from sea_common.commanders import CommanderGate, writers_from_graph
 from sea_common.executor import make_executor
 from sea_common.llc_protocol import CommandDatagram
 from sea_common.params import ParameterError, ParamSpec, declare_parameters
@@ -38,6 +40,10 @@ NODE_NAME = "sea_driver"
 _RECV_BUFFER = 2048
 # How often the receive thread looks up from a silent socket to see whether it should stop [s].
 _RECV_POLL_S = 0.1
+# The one writer /current_cmd is forwarded from (docs/safety.md "One commander per topic").
+COMMANDER_NODE = "/sea_safety"
+# Graph re-check period when no command comes (steady clock) [s]: each check costs ~10 us.
+_GRAPH_CHECK_S = 0.05
 
 PARAMS = [
     ParamSpec("llc_host", "127.0.0.1", "Address of the LLC (or sea_sim) that receives command datagrams"),
@@ -103,7 +109,11 @@ class DriverNode(Node):
         self._pub_force = self.create_publisher(ForceStamped, "/sea/force", SENSOR_PUB_QOS)
         self._pub_deriv = self.create_publisher(JointDerivatives, "/sea/joint_derivatives", SENSOR_PUB_QOS)
         self._pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
-        self.create_subscription(CurrentCommand, "/current_cmd", self.on_current_cmd, COMMAND_QOS)
+        self._pub_restart = self.create_publisher(UInt32, "/sea/llc_restart", 10)
+        self._gate = CommanderGate("/current_cmd", trusted_node=COMMANDER_NODE)
+        self._sub_cmd = self.create_subscription(CurrentCommand, "/current_cmd", self.on_current_cmd,
+                                                 COMMAND_QOS)
+        self.create_timer(_GRAPH_CHECK_S, self.on_graph_timer, clock=Clock(clock_type=ClockType.STEADY_TIME))
         # Diagnostics on the steady clock: they must keep coming when simulated time stands still.
         self.create_timer(p["diagnostics_period_s"], self.on_diagnostics_timer,
                           clock=Clock(clock_type=ClockType.STEADY_TIME))
@@ -140,6 +150,10 @@ class DriverNode(Node):
             # A datagram that fills the buffer was truncated by the kernel: its length still tells it apart.
             result = self._core.on_state(bytes(view[:n]))
             try:
+                if result.llc_restarted:
+                    # Before the tick: the supervisor latches on it (its latched state was the LLC's too).
+                    self.get_logger().error("the LLC restarted (seq and clock went back): resynchronised")
+                    self._pub_restart.publish(UInt32(data=self._core.counters.resyncs))
                 if result.tick is not None:
                     self._publish_tick(result.tick)
             except Exception as exc:  # the receive path must outlive any one bad publish
@@ -177,13 +191,33 @@ class DriverNode(Node):
             self.get_logger().warning(f"command datagram not sent: {exc}", throttle_duration_sec=5.0)
 
     # ---- command path (executor thread) ----------------------------------------------------------
-    def on_current_cmd(self, msg: CurrentCommand) -> None:
-        """Forward the supervisor's command as a datagram answering ``msg.llc_seq``."""
+    def on_current_cmd(self, msg: CurrentCommand, info: dict) -> None:
+        """Forward the supervisor's command as a datagram answering ``msg.llc_seq``.
+
+        Only from the supervisor's own writer, with no other writer on the topic (CommanderGate).
+        """
+        self.on_graph_timer()
+        seq = info.get("publication_sequence_number")
+        if not self._gate.admit(self._sub_cmd.handle.get_publisher_count(), seq):
+            return
         stop_rearm = msg.limit in (CurrentCommand.LIMIT_ESTOP, CurrentCommand.LIMIT_SHUTOFF)
         command = self._core.on_command(msg.llc_seq, msg.current_a, msg.motor_enable, msg.llc_rearm,
                                         stop_rearm=stop_rearm)
         if command is not None:
             self._send(command)
+
+    def on_graph_timer(self) -> None:
+        """Re-check who writes /current_cmd; a second writer zeroes the motor (logged once)."""
+        gate = self._gate
+        writers = writers_from_graph(self.get_publishers_info_by_topic("/current_cmd"))
+        if not gate.update(writers, self._sub_cmd.handle.get_publisher_count()):
+            return
+        self._core.set_contested(gate.contested)
+        if gate.contested:
+            self.get_logger().error(f"{gate.describe()}: only {COMMANDER_NODE} may command the motor; "
+                                    "sending zero current until the other writer is gone")
+        else:
+            self.get_logger().info(f"{gate.describe()}: {gate.verdict.value}")
 
     # ---- diagnostics (executor thread, steady clock) ---------------------------------------------
     def on_diagnostics_timer(self) -> None:
@@ -202,7 +236,10 @@ class DriverNode(Node):
 
         link = DiagnosticStatus(name=f"{NODE_NAME}: LLC link",
                                 hardware_id=f"llc {self._llc_address[0]}:{self._llc_address[1]}")
-        if silent_s > self._params["link_timeout_s"]:
+        if snap["contested"]:
+            link.level = DiagnosticStatus.ERROR
+            link.message = f"{self._gate.describe()}: sending zero current"
+        elif silent_s > self._params["link_timeout_s"]:
             link.level = DiagnosticStatus.ERROR
             link.message = "no state datagrams" if math.isinf(silent_s) else \
                 f"no state datagram for {silent_s:.1f} s"
@@ -219,6 +256,8 @@ class DriverNode(Node):
         link.values += [KeyValue(key=f"latency_{k}", value=f"{v:.3f}") for k, v in latency.items()]
         link.values.append(KeyValue(key="watchdog_active", value=str(snap["watchdog_active"])))
         link.values.append(KeyValue(key="rearm_pending", value=str(snap["rearm_pending"])))
+        link.values += [KeyValue(key=f"commander_{k}", value=str(v))
+                        for k, v in vars(self._gate.counters).items()]
 
         llc = DiagnosticStatus(name=f"{NODE_NAME}: LLC status", hardware_id=link.hardware_id)
         raised = [k for k in ("estop_latched", "llc_watchdog", "power_switch_off") if flags[k]]

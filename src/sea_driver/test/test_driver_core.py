@@ -18,6 +18,7 @@ from sea_common.llc_protocol import (
     StateDatagram,
 )
 from sea_driver.driver_core import (
+    REORDER_SEQ,
     DriverConfig,
     DriverCore,
     ForwardEuler,
@@ -321,3 +322,54 @@ def test_any_command_is_finite_and_within_the_supply_limit(
         if cmd is not None:
             assert math.isfinite(cmd.current_a) and abs(cmd.current_a) <= 1.5
             assert bool(cmd.flags & CMD_ENABLE) == (enable and math.isfinite(current))
+
+
+# ---- LLC restarts and a second commander --------------------------------------------------------------
+@settings(max_examples=60, deadline=None)
+# Within REORDER_SEQ of the LLC's own start, a clock that counts seq x cycle repeats itself exactly: that
+# early a reboot reads as duplicates for at most 20 ms (the new seq then passes the old).
+@given(old_seqs=st.integers(REORDER_SEQ + 5, 200_000), new_start=st.integers(0, 3))
+def test_an_llc_restart_early_or_late_resynchronises_at_once_and_stamps_run_on(old_seqs: int,
+                                                                               new_start: int) -> None:
+    core, _ = make()
+    for seq in range(max(0, old_seqs - 12), old_seqs):
+        core.on_state(state(seq))
+    last_t = (old_seqs - 1) * CYCLE_S
+    first = core.on_state(state(new_start))
+    assert first.llc_restarted and core.counters.resyncs == 1 and core.counters.late == 0
+    ticks = [core.on_state(state(seq)).tick for seq in range(new_start + 1, new_start + 9)]
+    samples = [t for t in [first.tick, *ticks] if t is not None]
+    assert samples and all(s.llc_time_s > last_t for s in samples)  # time never runs back for ROS
+    assert core.counters.resyncs == 1  # the new epoch is accepted as it goes
+
+
+@given(back=st.integers(1, REORDER_SEQ))
+def test_a_late_or_duplicate_datagram_is_no_restart(back: int) -> None:
+    core, _ = make()
+    for seq in range(1000, 1020):
+        core.on_state(state(seq))
+    late = core.on_state(state(1019 - back))  # seen before, same clock: a duplicate
+    assert not late.llc_restarted and core.counters.resyncs == 0 and core.counters.duplicates == 1
+
+
+def test_a_restart_within_the_reorder_window_is_seen_by_its_clock() -> None:
+    core, _ = make()
+    for seq in range(0, 20):
+        core.on_state(state(seq, t=5.0 + seq * CYCLE_S))  # an LLC clock that did not start at seq 0
+    result = core.on_state(state(16, t=16 * CYCLE_S))  # seq seen, another clock: rebooted
+    assert result.llc_restarted and core.counters.resyncs == 1
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.lists(st.tuples(st.booleans(), st.floats(-2.0, 2.0)), min_size=1, max_size=60))
+def test_while_contested_every_tick_gets_zero_and_nothing_is_forwarded(steps) -> None:
+    core, _ = make()
+    seq = 0
+    for contested, current_a in steps:
+        core.set_contested(contested)
+        result = core.on_state(state(seq))
+        cmd = core.on_command(seq, current_a, True, True)
+        if contested:
+            assert result.command is not None and result.command.current_a == 0.0
+            assert result.command.flags == 0 and cmd is None
+        seq += 4

@@ -163,12 +163,16 @@ def test_ticks_publish_three_topics_with_one_stamp_and_the_watchdog_answers(driv
 
 
 def test_current_cmd_is_forwarded_with_its_tick_and_flags(driver_and_peer, wait_for) -> None:
+    import rclpy
+
     from sea_common.qos import COMMAND_QOS
     from sea_msgs.msg import CurrentCommand
 
     proc, peer, node = driver_and_peer
     got = _subscribe(node, wait_for)
-    pub = node.create_publisher(CurrentCommand, "/current_cmd", COMMAND_QOS)
+    # The driver forwards only the supervisor's writer: this one is a node of that name (no other writes).
+    commander = rclpy.create_node("sea_safety", context=node.context)
+    pub = commander.create_publisher(CurrentCommand, "/current_cmd", COMMAND_QOS)
     wait_for(lambda: pub.get_subscription_count() > 0, 30, "the driver's /current_cmd subscription")
     k = peer.warm_up(got, wait_for)
     peer.send(k)
@@ -189,6 +193,30 @@ def test_current_cmd_is_forwarded_with_its_tick_and_flags(driver_and_peer, wait_
     pub.publish(CurrentCommand(llc_seq=k + 4, current_a=0.2, motor_enable=True))  # a marker after it
     wait_for(lambda: len(peer.answering(k + 4)) == 2, 10, "the marker command")
     assert not peer.answering(k + 999) and proc.alive()
+
+    # A second writer on /current_cmd (the probe itself): the driver answers each tick with zero itself and
+    # forwards neither writer's command.
+    rogue = node.create_publisher(CurrentCommand, "/current_cmd", COMMAND_QOS)
+    wait_for(lambda: rogue.get_subscription_count() > 0, 30, "the driver matching the second writer")
+    state = {"n": k + 8}
+    peer.send(k + 8)
+
+    def zeroed() -> int | None:
+        # Ticks go on until the driver, having seen the second writer, answers one itself with zero.
+        answers = peer.answering(state["n"])
+        if answers and answers[0].current_a == 0.0 and answers[0].flags == 0:
+            return state["n"]
+        state["n"] += 4
+        peer.send(state["n"])
+        return None
+    n = wait_for(zeroed, 10, "the driver's own zero once a second writer exists", poll_s=0.05)
+    for writer in (pub, rogue):
+        writer.publish(CurrentCommand(llc_seq=n, current_a=1.2, motor_enable=True,
+                                      source=CurrentCommand.SOURCE_SAFETY))
+    peer.send(n + 4)
+    wait_for(lambda: peer.answering(n + 4), 10, "the zero for the next tick")
+    assert all(c.current_a == 0.0 and c.flags == 0 for c in peer.answering(n) + peer.answering(n + 4))
+    commander.destroy_node()
 
 
 @pytest.mark.parametrize("driver_and_peer", [{"cmd_timeout_s": 0.05}], indirect=True)

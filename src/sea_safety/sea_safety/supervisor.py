@@ -225,6 +225,8 @@ class Counters:
     agent_commands: int = 0
     agent_late: int = 0
     resyncs: int = 0
+    agents_contested: int = 0  # times a second agent appeared on /agent/current_cmd
+    llc_restarts: int = 0  # LLC restarts the driver reported
 
 
 @dataclass(frozen=True)
@@ -293,6 +295,7 @@ class Supervisor:
         self._agent_for_tick: _AgentRequest | None = None  # request for a tick not yet seen here
         self._agent_invalid: str | None = None
         self._agent_heard = False  # a command came since the agent was last judged stale
+        self._agents_contested: str | None = None  # why two agents are refused, while they are
 
     # ---- inputs -------------------------------------------------------------------------------------
     def on_tick(self, tick: SensorTick, now_s: float) -> Command | None:
@@ -326,7 +329,8 @@ class Supervisor:
     def on_agent_command(self, llc_seq: int, current_a: float, now_s: float) -> Command | None:
         """The agent's request for tick ``llc_seq``. Returns the command if it answers the open tick."""
         self.counters.agent_commands += 1
-        self._agent_heard = True
+        if self._agents_contested is None:
+            self._agent_heard = True  # while two agents write, no command counts as an answer
         request = _AgentRequest(llc_seq, current_a)
         if self._agent is None or _seq_diff(llc_seq, self._agent.llc_seq) > 0 or (
             _seq_diff(llc_seq, self._agent.llc_seq) <= -_RESYNC_SEQ
@@ -363,6 +367,52 @@ class Supervisor:
         if stale != self._sensors_stale:
             self._sensors_stale = stale
             self._update(now_s)
+
+    def set_agents_contested(self, reason: str | None, now_s: float) -> Command | None:
+        """More than one writer on /agent/current_cmd (reason), or one again (None).
+
+        While contested, both are refused: zero current, STALE with the reason. When one is gone, the
+        rules after STALE apply: armed again only by an agent command that comes after that.
+        Returns the command for the open tick if it must be answered now.
+        """
+        if reason == self._agents_contested:
+            return None
+        if reason is not None and self._agents_contested is None:
+            self.counters.agents_contested += 1
+        self._agents_contested = reason
+        self._agent_heard = False
+        self._agent_for_tick = None
+        self._update(now_s)
+        tick = self._tick
+        if reason is not None and tick is not None and self._unanswered(tick.llc_seq):
+            return self._answer(tick.llc_seq, 0.0)
+        return None
+
+    def latch(self, reason: str, now_s: float) -> Command | None:
+        """Latch SHUTOFF for a reason of the graph's (the LLC or this supervisor restarted).
+
+        As after /remote_shutoff, only an operator's re-arm (with the encoder confirmed) leaves it:
+        what the latch guarded (the LLC's e-stop, this node's state) was lost, so nobody may assume
+        the stand is as it was. Returns the command for the open tick if it must be answered now.
+        """
+        if not self._shutoff.active:
+            self._shutoff = _Latch(True, reason)
+            self.counters.shutoff += 1
+        else:
+            self._shutoff = _Latch(True, f"{self._shutoff.reason}; {reason}")
+        self._rearm_pending = False
+        self._update(now_s)
+        tick = self._tick
+        if tick is not None and self._unanswered(tick.llc_seq):
+            return self._answer(tick.llc_seq, 0.0)
+        return None
+
+    def llc_restarted(self, now_s: float) -> Command | None:
+        """The driver saw the LLC restart: forget its old sequence and latch (reason "LLC restarted")."""
+        self.counters.llc_restarts += 1
+        self._resync()
+        self._tick = None  # the old tick's seq means nothing to the new LLC
+        return self.latch("LLC restarted", now_s)
 
     def remote_shutoff(self, now_s: float) -> tuple[bool, str, Command | None]:
         """Latch SHUTOFF at once. Returns (accepted, message, command for the open tick if any)."""
@@ -507,6 +557,8 @@ class Supervisor:
         elif cfg.stale_enabled and self._sensors_stale:
             state, mechanism, reason = (State.STALE, Limit.STALE,
                                         f"no sensor tick for more than {cfg.sensor_timeout_s} s")
+        elif self._agents_contested is not None:
+            state, mechanism, reason = State.STALE, Limit.STALE, self._agents_contested
         elif self._agent is None:
             # Before the first agent command nothing is armed, not even the restoring current.
             state, mechanism, reason = State.DISARMED, Limit.DISARMED, "waiting for the first agent command"
@@ -533,6 +585,8 @@ class Supervisor:
 
     def _set(self, state: State, mechanism: Limit, reason: str, now_s: float) -> None:
         if state == self._state and mechanism == self._mechanism:
+            # Same state, newer reason (DISARMED: no sensor data -> no agent command yet): say the true one.
+            self._reason = reason
             return
         if state != self._state:
             self.counters.transitions += 1

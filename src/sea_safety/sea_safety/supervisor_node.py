@@ -17,20 +17,26 @@ from __future__ import annotations
 
 import math
 import sys
+import time
+from pathlib import Path
 
 import rclpy
 from builtin_interfaces.msg import Time
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
+from std_msgs.msg import UInt32
 from std_srvs.srv import Trigger
 
+from sea_common import topics
+from sea_common.commanders import CommanderGate, writers_from_graph
 from sea_common.executor import make_executor
 from sea_common.params import ParameterError, ParamSpec, declare_parameters
-from sea_common.qos import COMMAND_PUB_QOS, COMMAND_QOS, SENSOR_QOS, STATUS_QOS
+from sea_common.qos import COMMAND_PUB_QOS, COMMAND_QOS, DEFAULT_QOS, SENSOR_QOS, STATUS_QOS
 from sea_common.realtime import DEFAULT_PRIORITY, apply_realtime_priority
 from sea_common.spin import spin_until_shutdown
 from sea_msgs.msg import CurrentCommand, ForceStamped, JointDerivatives, SafetyStatus
 from sea_msgs.srv import Rearm
+from sea_safety import lifemark
 from sea_safety.supervisor import (
     SUPPLY_LIMIT_A,
     Command,
@@ -44,6 +50,9 @@ from sea_safety.supervisor import (
 )
 
 NODE_NAME = "sea_safety"
+# How long another supervisor may stay listed before it counts as alive: the DDS lease of a dead one
+# (3 s in config/fastdds_localhost.xml) and a margin [s].
+_DEAD_LEASE_S = 5.0
 
 PARAMS = [
     ParamSpec("joint_name", "sea_joint", "Joint to read q from in /joint_states"),
@@ -76,6 +85,13 @@ PARAMS = [
               low=0, high=99),
     ParamSpec("check_period_s", 0.02, "Period of the staleness check (ROS clock)", unit="s",
               low=0.001, high=0.5),
+    ParamSpec("restarted", False, "This start follows a supervisor that died (the bring-up sets it on "
+              "every respawn): come up latched in SHUTOFF, reason 'supervisor restarted'"),
+    ParamSpec("marker_dir", "", "Folder of the sea_safety.pid marker (the bring-up passes the run folder): "
+              "a marker of a dead process means restarted, of a live one a second supervisor; '' = none"),
+    ParamSpec("discovery_wait_s", 1.0, "At start, look this long (wall clock) for another supervisor on the "
+              "domain before serving (DDS discovery takes a moment); found: exit with status 2", unit="s",
+              low=0.0, high=30.0),
     ParamSpec("status_period_s", 0.1, "Liveness period of /safety/status (ROS clock); it is also "
               "published on every change", unit="s", low=0.01, high=10.0),
 ]
@@ -91,7 +107,17 @@ class SupervisorNode(Node):
             config = SafetyConfig.from_mapping(p)
         except ConfigError as exc:
             raise ParameterError(str(exc)) from exc
+        self._marker_dir = Path(p["marker_dir"]) if p["marker_dir"] else None
+        _refuse_second_supervisor(self, float(p["discovery_wait_s"]))
+        try:
+            start = lifemark.claim(self._marker_dir, bool(p["restarted"]))
+        except lifemark.SecondSupervisorError as exc:
+            raise ParameterError(f"parameter 'marker_dir': {exc}") from exc
         self._sup = Supervisor(config)
+        if start.restarted:
+            self._sup.latch("supervisor restarted", 0.0)
+            self.get_logger().error(f"supervisor restarted ({start.why}): SHUTOFF until an operator re-arms")
+        self._agent_gate = CommanderGate(topics.AGENT_COMMAND.name)
         self._ticks = TickAssembler()
         self._joint_name = str(p["joint_name"])
         self._agent_policy: tuple[int, int] = (-1, 0)  # llc_seq, policy_version of the newest request
@@ -104,7 +130,9 @@ class SupervisorNode(Node):
         self.create_subscription(JointState, "/joint_states", self.on_joint_states, SENSOR_QOS)
         self.create_subscription(ForceStamped, "/sea/force", self.on_force, SENSOR_QOS)
         self.create_subscription(JointDerivatives, "/sea/joint_derivatives", self.on_derivatives, SENSOR_QOS)
-        self.create_subscription(CurrentCommand, "/agent/current_cmd", self.on_agent_cmd, COMMAND_QOS)
+        self._sub_agent = self.create_subscription(CurrentCommand, topics.AGENT_COMMAND.name, self.on_agent_cmd,
+                                                   COMMAND_QOS)
+        self.create_subscription(UInt32, topics.LLC_RESTART.name, self.on_llc_restart, DEFAULT_QOS)
         self.create_service(Trigger, "/remote_shutoff", self.on_remote_shutoff)
         self.create_service(Rearm, "/safety/rearm", self.on_rearm)
         # On the ROS clock: simulated time in the simulated modes, so a paused graph is not "stale".
@@ -152,14 +180,34 @@ class SupervisorNode(Node):
         self._emit(self._sup.on_tick(tick, now_s), now_s)
 
     # ---- agent --------------------------------------------------------------------------------------
-    def on_agent_cmd(self, msg: CurrentCommand) -> None:
-        self._agent_policy = (msg.llc_seq, msg.policy_version)
+    def on_agent_cmd(self, msg: CurrentCommand, info: dict) -> None:
         now_s = self._now_s()
+        self._check_agents(now_s)
+        if not self._agent_gate.admit(self._sub_agent.handle.get_publisher_count()):
+            return  # two agents: neither is heard (any single agent is, whatever its node's name)
+        self._agent_policy = (msg.llc_seq, msg.policy_version)
         self._emit(self._sup.on_agent_command(msg.llc_seq, msg.current_a, now_s), now_s)
+
+    def _check_agents(self, now_s: float) -> None:
+        """Two writers on /agent/current_cmd: refuse both until one is gone (logged once each way)."""
+        gate = self._agent_gate
+        writers = writers_from_graph(self.get_publishers_info_by_topic(topics.AGENT_COMMAND.name))
+        if not gate.update(writers, self._sub_agent.handle.get_publisher_count()):
+            return
+        reason = f"{gate.describe()}: refusing all until one is gone" if gate.contested else None
+        if reason:
+            self.get_logger().error(reason)
+        self._emit(self._sup.set_agents_contested(reason, now_s), now_s)
+
+    def on_llc_restart(self, msg: UInt32) -> None:
+        now_s = self._now_s()
+        self.get_logger().error(f"the driver reports an LLC restart (#{msg.data}): SHUTOFF until re-armed")
+        self._emit(self._sup.llc_restarted(now_s), now_s)
 
     # ---- timer and services -------------------------------------------------------------------------
     def on_check_timer(self) -> None:
         now_s = self._now_s()
+        self._check_agents(now_s)
         self._sup.check_timeouts(now_s)
         self._emit(None, now_s)
 
@@ -247,6 +295,34 @@ class SupervisorNode(Node):
             logger.info(text)
 
 
+def _refuse_second_supervisor(node: Node, wait_s: float) -> None:
+    """Another node already serves /remote_shutoff or writes /current_cmd: one supervisor per domain.
+
+    Looked for before this node creates its own: discovery of a running graph takes a moment, so the
+    graph is polled for ``wait_s`` (a time, not an event: absence cannot be waited on). One found is
+    given the DDS lease (3 s in config/fastdds_localhost.xml) more to vanish: a SIGKILLed supervisor
+    stays listed until then, and its respawn must not be refused for it.
+    """
+    deadline = time.monotonic() + wait_s
+    present_since: float | None = None
+    while True:
+        now = time.monotonic()
+        servers = node.count_services(topics.REMOTE_SHUTOFF.name)
+        writers = node.count_publishers(topics.MOTOR_COMMAND.name)
+        if not (servers or writers):
+            present_since = None
+            if now >= deadline:
+                return
+        elif present_since is None:
+            present_since = now
+        elif now - present_since > _DEAD_LEASE_S:
+            raise ParameterError(
+                f"another supervisor is on this domain ({servers} server(s) of {topics.REMOTE_SHUTOFF.name}, "
+                f"{writers} writer(s) of {topics.MOTOR_COMMAND.name}): stop it first, or use another "
+                "ROS_DOMAIN_ID (one supervisor per domain)")
+        time.sleep(0.05)
+
+
 def _stamp_ns(stamp: Time) -> int:
     return stamp.sec * 1_000_000_000 + stamp.nanosec
 
@@ -269,6 +345,7 @@ def main(args: list[str] | None = None) -> None:
     executor.add_node(node)
     try:
         spin_until_shutdown(executor)
+        lifemark.release(node._marker_dir)  # a clean stop: the next start is a fresh one
     finally:
         node.destroy_node()
         executor.shutdown()

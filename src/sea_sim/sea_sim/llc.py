@@ -137,6 +137,7 @@ class LlcCounters:
     rearms_refused: int = 0
     current_limit_cycles: int = 0
     stream_resyncs: int = 0  # sequence restarted after a watchdog trip (driver restart)
+    reboots: int = 0  # injected LLC reboots (reboot()): seq and LLC clock from zero, latches lost
 
     def as_dict(self) -> dict[str, int]:
         return {f.name: getattr(self, f.name) for f in fields(self)}
@@ -154,6 +155,7 @@ class CycleOutput:
 
     state: proto.StateDatagram
     lost: bool
+    world_time_s: float = 0.0  # the plant's time: the LLC clock (state.llc_time_s) restarts on a reboot
 
     @property
     def is_tick(self) -> bool:
@@ -196,6 +198,7 @@ class SimulatedLlc:
         self._pending: deque[_Pending] = deque()
         self._time_s = 0.0
         self._cycle_index = 0
+        self._boot_cycle = 0  # cycle index of the last (re)boot: the LLC clock counts from it
         self._state_seq = 0
         self._last_rx_seq: int | None = None  # newest accepted command seq (for duplicate/order checks)
         self._last_rx_time_s = 0.0  # LLC time it was accepted
@@ -316,7 +319,7 @@ class SimulatedLlc:
         state = proto.StateDatagram(
             seq=self._state_seq,
             ack_cmd_seq=cmd.seq % proto.SEQ_MOD if cmd is not None else 0,
-            llc_time_s=now,
+            llc_time_s=(self._cycle_index - self._boot_cycle) * self.config.cycle_s,
             q_joint_rad=q,
             q_motor_rad=q_motor,
             force_n=force,
@@ -329,7 +332,29 @@ class SimulatedLlc:
             self.counters.states_lost += 1
         else:
             self.counters.states_sent += 1
-        return CycleOutput(state, lost)
+        return CycleOutput(state, lost, now)
+
+    def reboot(self) -> None:
+        """A fault: the LLC reboots between two cycles, as a real one can.
+
+        Its state sequence and clock start again from zero, and what it held in memory is lost: the
+        latched e-stop, the applied command, the command sequence it expected, the re-arm. It comes back
+        with the watchdog active (motor off) until commands arrive again. The plant goes on unchanged.
+        """
+        if self._in_cycle:
+            raise RuntimeError("reboot() inside a cycle")
+        self.counters.reboots += 1
+        self._boot_cycle = self._cycle_index
+        self._state_seq = 0
+        self._pending.clear()
+        self._last_rx_seq = None
+        self._applied = None
+        self._last_delivery_s = None
+        self._rearm_requested = False
+        self._estop_latched = False
+        self._estop_cause = 0
+        self._watchdog = True
+        self._motor_enabled = False
 
     def end_cycle(self) -> None:
         """Hold the applied setpoint (zero with the power stage off) for one cycle on the plant."""

@@ -32,7 +32,7 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
-from std_srvs.srv import SetBool
+from std_srvs.srv import SetBool, Trigger
 
 from sea_common.executor import make_executor
 from sea_common.params import ParameterError, ParamSpec, declare_parameters
@@ -155,6 +155,8 @@ class SimNode(Node):
         self._diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
         self._clock_pub = self.create_publisher(Clock, "/clock", CLOCK_QOS) if self._simulated_time else None
         self.create_service(SetBool, "/sea_sim/estop_switch", self.on_estop_switch)
+        # A fault for tests and the soak: the simulated LLC reboots (seq and clock from zero, latches lost).
+        self.create_service(Trigger, "/sea_sim/llc_reboot", self.on_llc_reboot)
 
         self._thread = threading.Thread(target=self._run, name="sea_sim_llc", daemon=True)
         self._thread.start()
@@ -164,6 +166,14 @@ class SimNode(Node):
         )
 
     # ---- ROS side ---------------------------------------------------------------------
+
+    def on_llc_reboot(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
+        """Reboot the simulated LLC between two cycles (a fault to test the graph's answer to it)."""
+        with self._lock:
+            self._llc.reboot()
+        self.get_logger().warning("simulated LLC rebooted: seq and LLC clock from zero, e-stop latch lost")
+        response.success, response.message = True, "LLC rebooted"
+        return response
 
     def on_estop_switch(self, request: SetBool.Request, response: SetBool.Response) -> SetBool.Response:
         """Flip the emergency stop switch: data=true presses it (motor power severed)."""
@@ -227,7 +237,7 @@ class SimNode(Node):
     def _on_tick(self, out: CycleOutput) -> None:
         """At each tick: /clock first (simulated modes), then ground truth (100 Hz)."""
         self._ticks += 1
-        t = out.state.llc_time_s
+        t = out.world_time_s  # not the LLC clock: it restarts on an LLC reboot, simulated time must not
         stamp = stamp_from_seconds(t) if self._simulated_time else self.get_clock().now().to_msg()
         if self._clock_pub is not None:
             self._clock_pub.publish(Clock(clock=stamp))

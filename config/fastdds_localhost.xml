@@ -1,0 +1,36 @@
+<?xml version="1.0" encoding="UTF-8" ?>
+<!-- The graph's DDS traffic on loopback only (docs/safety.md "DDS on loopback"). Every node process gets
+     it through FASTDDS_DEFAULT_PROFILES_FILE (the bring-up and the test conftest set it). A stand whose
+     LLC PC or operator is on the LAN opts in explicitly: `make stand ARGS="--dds-lan"` (README). -->
+<profiles xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
+  <transport_descriptors>
+    <transport_descriptor>
+      <transport_id>sea_udp_loopback</transport_id>
+      <type>UDPv4</type>
+      <interfaceWhiteList>
+        <address>127.0.0.1</address>
+      </interfaceWhiteList>
+    </transport_descriptor>
+    <transport_descriptor>
+      <transport_id>sea_shm</transport_id>
+      <type>SHM</type>
+    </transport_descriptor>
+  </transport_descriptors>
+  <participant profile_name="sea_loopback" is_default_profile="true">
+    <rtps>
+      <userTransports>
+        <transport_id>sea_shm</transport_id>
+        <transport_id>sea_udp_loopback</transport_id>
+      </userTransports>
+      <useBuiltinTransports>false</useBuiltinTransports>
+      <builtin>
+        <discovery_config>
+          <!-- A SIGKILLed node's endpoints leave the graph after 3 s, not Fast DDS's default 20 s: a
+               respawned supervisor or driver is not refused (or starved) by its dead predecessor. -->
+          <leaseDuration><sec>3</sec></leaseDuration>
+          <leaseAnnouncement><sec>1</sec></leaseAnnouncement>
+        </discovery_config>
+      </builtin>
+    </rtps>
+  </participant>
+</profiles>
