@@ -7,6 +7,7 @@ sea_sim's /sea_sim/ground_truth, which no node of the control path reads.
 
 from __future__ import annotations
 
+import contextlib
 import itertools
 import math
 import os
@@ -353,3 +354,37 @@ def test_sigkill_of_sea_driver_leaves_the_motor_at_zero(launch, spawn, ros_node,
         lambda c: True, lambda m: motor_at_zero(m) and not m.motor_enabled and m.status_flags & STATUS_WATCHDOG,
         "the LLC's watchdog")
     assert span_s <= 0.08 + 1e-9, f"{span_s:.3f} s at 0.1 A without sea_driver (50 ms LLC watchdog + 2 ticks allowed)"
+
+
+def test_a_rogue_commander_on_current_cmd_never_reaches_the_motor(launch, spawn, ros_node, wait_for) -> None:
+    import rclpy
+
+    from sea_common.qos import COMMAND_PUB_QOS
+    from sea_msgs.msg import CurrentCommand, ForceStamped
+
+    stand = Stand(launch, spawn, ros_node, wait_for, agent_a=0.1)
+    stand.plant(applying(0.1), "0.1 A applied")
+    # The rogue: 1.2 A, source SAFETY, the llc_seq of each tick, from a node of its own.
+    rogue_node = rclpy.create_node("rogue_commander", context=ros_node.context)
+    rogue = rogue_node.create_publisher(CurrentCommand, "/current_cmd", COMMAND_PUB_QOS)
+    live = [True]
+
+    def answer_every_tick(m) -> None:
+        if live[0]:
+            with contextlib.suppress(Exception):  # destroyed under the probe's executor thread at the end
+                rogue.publish(CurrentCommand(llc_seq=m.llc_seq, current_a=1.2, motor_enable=True,
+                                             source=CurrentCommand.SOURCE_SAFETY))
+
+    ros_node.create_subscription(ForceStamped, "/sea/force", answer_every_tick, probe_qos())
+    started_s = stand.sim_time_s()
+    stand.plant(lambda m: motor_at_zero(m) and m.commanded_current_a == 0.0, "zero while the rogue exists",
+                after_s=started_s)
+    held_s = stand.sim_time_s() + 0.5
+    stand.wait(lambda: stand.sim_time_s() > held_s, "0.5 s of simulated time with the rogue")
+    live[0] = False
+    rogue_node.destroy_node()
+    gone_s = stand.sim_time_s()
+    stand.plant(applying(0.1), "0.1 A applied again once the rogue is gone", after_s=gone_s)
+    # The motor never saw the rogue's 1.2 A, nor anything beyond the agent's limit.
+    assert max(abs(m.commanded_current_a) for m in stand.truth) <= 0.1 + 1e-9
+    assert max(abs(m.motor_current_a) for m in stand.truth) < 0.75

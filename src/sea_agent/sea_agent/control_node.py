@@ -175,7 +175,10 @@ class ControlLoopNode(Node):
         if msg.state != previous and msg.state not in (SafetyStatus.STATE_ARMED, SafetyStatus.STATE_BOUNDARY):
             if previous is not None:
                 self._event(EpisodeEvent.EVENT_PAUSE, self.next_episode_index, end_reason=msg.reason)
-            self.get_logger().warning(f"safety took over ({msg.state_name}: {msg.reason}); waiting for re-arm")
+            if previous in (SafetyStatus.STATE_ARMED, SafetyStatus.STATE_BOUNDARY):
+                self.get_logger().warning(f"safety took over ({msg.state_name}: {msg.reason}); waiting for re-arm")
+            else:  # the start, or one not-armed state after another: no take-over to warn about
+                self.get_logger().info(f"safety not armed ({msg.state_name}: {msg.reason})")
 
     def _maybe_tick(self, sample: SensorSample | None) -> None:
         if sample is None:

@@ -28,6 +28,8 @@ EXIT_USAGE = 2  # bad arguments or configuration: nothing was started
 EXIT_UNCLEAN = 3  # stopped, but a node had to be killed or failed while stopping
 
 SIGTERM_GRACE_S = 3.0  # after SIGINT's grace: SIGTERM, then this long until SIGKILL
+# How long a node's process group may take to empty after the node exited, before SIGKILL [s].
+REAP_GRACE_S = 2.0
 SAFE_STATE_TIMEOUT_S = 8.0  # a safe-state service call gives up after this long
 OUTPUT_QUEUE_LINES = 20000  # lines buffered when our stdout is slow; beyond that they are dropped
 CLEAN_EXIT_CODES = {0, -signal.SIGINT, 128 + signal.SIGINT}
@@ -572,6 +574,11 @@ class Supervisor:
     def _reap_group(self, child: _Child) -> None:
         """Kill what the node left behind in its process group (its own subprocesses)."""
         pgid = child.proc.pid
+        # A node's own children (the trainer's learner) may still be on their way out when it exits:
+        # give them a moment before calling them left behind (said at every normal finish before).
+        grace_deadline = time.monotonic() + REAP_GRACE_S
+        while _group_alive(pgid) and time.monotonic() < grace_deadline:
+            time.sleep(0.02)
         if _group_alive(pgid):
             self.say(f"{child.spec.name} left processes behind: SIGKILL to its process group")
             _signal_group(pgid, signal.SIGKILL)
