@@ -388,3 +388,47 @@ def test_a_rogue_commander_on_current_cmd_never_reaches_the_motor(launch, spawn,
     # The motor never saw the rogue's 1.2 A, nor anything beyond the agent's limit.
     assert max(abs(m.commanded_current_a) for m in stand.truth) <= 0.1 + 1e-9
     assert max(abs(m.motor_current_a) for m in stand.truth) < 0.75
+
+
+def test_an_llc_reboot_late_and_early_latches_the_supervisor_until_re_armed(launch, spawn, ros_node,
+                                                                             wait_for) -> None:
+    from std_msgs.msg import UInt32
+    from std_srvs.srv import Trigger
+
+    from sea_msgs.srv import Rearm
+
+    stand = Stand(launch, spawn, ros_node, wait_for, agent_a=0.1)
+    restarts: list = []
+    ros_node.create_subscription(UInt32, "/sea/llc_restart", restarts.append, probe_qos())
+    reboot = ros_node.create_client(Trigger, "/sea_sim/llc_reboot")
+    rearm = ros_node.create_client(Rearm, "/safety/rearm")
+    stand.wait(lambda: reboot.service_is_ready() and rearm.service_is_ready(), "the services")
+    stand.plant(applying(0.1), "0.1 A applied")
+
+    # Late: the LLC ran for seconds (hundreds of ticks) before it reboots.
+    rebooted_s = stand.sim_time_s()
+    assert stand.call(reboot, Trigger.Request()).success
+    status = stand.state("SHUTOFF")
+    assert "LLC restarted" in status.reason and not status.motor_enabled
+    stand.plant(lambda m: motor_at_zero(m) and m.commanded_current_a == 0.0, "zero after the reboot",
+                after_s=rebooted_s)
+    # Early: again 0.2 s of stand time into the new LLC's life (its seq still far below the old one).
+    stand.wait(lambda: stand.sim_time_s() > rebooted_s + 0.2, "0.2 s after the reboot")
+    assert stand.call(reboot, Trigger.Request()).success
+    stand.wait(lambda: len(restarts) >= 2, "the driver's report of the second restart")
+    assert [m.data for m in restarts] == [1, 2]
+    held_s = stand.sim_time_s() + 0.3
+    stand.wait(lambda: stand.sim_time_s() > held_s, "0.3 s latched")
+    assert all(motor_at_zero(m) for m in stand.truth if stamp_s(m) > rebooted_s + 0.1), "latched at zero"
+    assert stand.status[-1].state_name == "SHUTOFF"
+
+    # Only an operator's re-arm (encoder confirmed) brings the agent's current back.
+    refused = stand.call(rearm, Rearm.Request(area_clear=True, encoder_recalibrated=False))
+    assert not refused.success
+    accepted = stand.call(rearm, Rearm.Request(area_clear=True, encoder_recalibrated=True))
+    assert accepted.success, accepted.message
+    stand.state("ARMED")
+    stand.plant(applying(0.1), "0.1 A applied after the re-arm", after_s=stand.sim_time_s())
+    # Simulated time ran on across both reboots (the driver's stamps continue the LLC's clock).
+    stamps = [stamp_s(m) for m in stand.truth]
+    assert all(b > a for a, b in itertools.pairwise(stamps))

@@ -212,6 +212,7 @@ class SimulatedLlc:
         self._motor_enabled = False
         self._status = proto.STATUS_SIMULATED | proto.STATUS_WATCHDOG
         self._in_cycle = False
+        self._reboot_pending = False
 
     # ---- inputs ---------------------------------------------------------------------
 
@@ -342,7 +343,9 @@ class SimulatedLlc:
         with the watchdog active (motor off) until commands arrive again. The plant goes on unchanged.
         """
         if self._in_cycle:
-            raise RuntimeError("reboot() inside a cycle")
+            self._reboot_pending = True  # between this cycle's end and the next one's start
+            return
+        self._reboot_pending = False
         self.counters.reboots += 1
         self._boot_cycle = self._cycle_index
         self._state_seq = 0
@@ -365,6 +368,8 @@ class SimulatedLlc:
         self._cycle_index += 1
         self._time_s = self._cycle_index * self.config.cycle_s  # no accumulated rounding
         self._in_cycle = False
+        if self._reboot_pending:
+            self.reboot()
 
     def cycle(self) -> CycleOutput:
         """One whole LLC cycle (begin + end)."""

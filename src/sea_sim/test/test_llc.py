@@ -336,3 +336,20 @@ def test_protections_hold_for_any_input_sequence(actions: list[tuple], q0: float
             llc.end_cycle()
             if not llc.motor_enabled:
                 assert llc.truth().current_setpoint_a[0] == 0.0
+
+
+@pytest.mark.parametrize("cycles_before", [1, 9, 4000, 40_000])
+def test_a_reboot_restarts_seq_and_clock_and_loses_the_latches(cycles_before: int) -> None:
+    llc = SimulatedLlc(PlantParams(), LlcConfig(command_loss_prob=0.0, state_loss_prob=0.0, seed=1))
+    for _ in range(cycles_before):
+        out = llc.cycle()
+    world_s = out.world_time_s
+    llc._estop_latched = True  # as after a trip: the reboot forgets it
+    out = llc.begin_cycle()
+    llc.reboot()  # inside a cycle: takes effect before the next one
+    llc.end_cycle()
+    out = llc.cycle()
+    assert out.state.seq == 0 and out.state.llc_time_s == 0.0 and out.world_time_s > world_s
+    assert not llc.estop_latched and not llc.motor_enabled and llc.watchdog_active
+    assert llc.counters.reboots == 1
+    assert llc.cycle().state.seq == 1
