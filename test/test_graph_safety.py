@@ -432,3 +432,27 @@ def test_an_llc_reboot_late_and_early_latches_the_supervisor_until_re_armed(laun
     # Simulated time ran on across both reboots (the driver's stamps continue the LLC's clock).
     stamps = [stamp_s(m) for m in stand.truth]
     assert all(b > a for a, b in itertools.pairwise(stamps))
+
+
+def test_two_agents_are_both_refused_and_a_second_supervisor_does_not_start(launch, spawn, ros_node,
+                                                                             wait_for) -> None:
+    stand = Stand(launch, spawn, ros_node, wait_for, agent_a=0.1)
+    stand.plant(applying(0.1), "0.1 A applied")
+    # A second agent by mistake (0.5 A): the supervisor refuses both, zero current, the reason says why.
+    second = launch("sea_bringup", "scripted_agent", params={"use_sim_time": True, "current_a": 0.5},
+                    name="second_agent")
+    status = stand.wait(lambda: next((s for s in reversed(stand.status) if "/agent/current_cmd" in s.reason),
+                                     None), "the supervisor refusing two agents")
+    assert status.state_name == "STALE" and "2 writer(s)" in status.reason
+    refused_s = stand.sim_time_s()
+    stand.plant(lambda m: motor_at_zero(m) and m.commanded_current_a == 0.0, "zero with two agents",
+                after_s=refused_s)
+    # A second supervisor on the same domain is a start-up error (status 2), not a race.
+    other = launch("sea_safety", "supervisor", params={"use_sim_time": True}, name="second_supervisor")
+    assert other.proc.wait(60) == 2
+    assert "another supervisor" in other.output()
+    # The second agent goes: the first is heard again (after STALE: its next command arms).
+    assert second.stop() == 0
+    gone_s = stand.sim_time_s()
+    stand.plant(applying(0.1), "0.1 A applied again with one agent", after_s=gone_s)
+    assert not any(abs(m.commanded_current_a - 0.5) < 1e-9 for m in stand.truth), "0.5 A never applied"
