@@ -18,6 +18,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO
 
+from sea_bringup.respawn import RespawnPolicy, RestartLedger, restart_argv, run_folder_of
 from sea_common.dds import dds_env
 from sea_common.packages import PackageError, find_executable, share_file
 
@@ -26,6 +27,7 @@ EXIT_OK = 0  # stopped on request, or the run finished, and every node stopped c
 EXIT_NODE_DIED = 1  # a node died: the graph was put in a safe state and stopped
 EXIT_USAGE = 2  # bad arguments or configuration: nothing was started
 EXIT_UNCLEAN = 3  # stopped, but a node had to be killed or failed while stopping
+EXIT_RESTARTED = 4  # finished or stopped cleanly, after restarting dead nodes (run folder: bringup/)
 
 SIGTERM_GRACE_S = 3.0  # after SIGINT's grace: SIGTERM, then this long until SIGKILL
 # How long a node's process group may take to empty after the node exited, before SIGKILL [s].
@@ -55,6 +57,9 @@ class NodeSpec:
         stop_grace_s: How long SIGINT may take before SIGTERM.
         motor_path: Part of the path to the motor (safety, driver, simulator).
         finishes: Exit status 0 means the job is done (the trainer's budget), not a failure.
+        respawn: Restarted when it dies (sea_bringup.respawn: budget per hour, backoff).
+        restart_args: Added to its argv on a restart (the supervisor's ``-p restarted:=true``).
+        resume_dir: The trainer's run folder: a restart resumes it from its latest checkpoint.
     """
 
     name: str
@@ -63,6 +68,9 @@ class NodeSpec:
     stop_grace_s: float = 10.0
     motor_path: bool = False
     finishes: bool = False
+    respawn: bool = False
+    restart_args: tuple[str, ...] = ()
+    resume_dir: str | None = None
 
 
 @dataclass(frozen=True)
@@ -91,6 +99,7 @@ class GraphPlan:
     description: str
     nodes: list[NodeSpec]
     safe_state: list[SafeStateAction] = field(default_factory=list)
+    run_dir: str | None = None  # the run folder: the night's record goes to its bringup/
 
 
 # ---- the plan (pure: no processes) ---------------------------------------------------------------
@@ -174,15 +183,25 @@ def plan_graph(mode: str, *, realtime: bool = False, no_sim: bool = False, llc_h
         extra = list(trainer_args)
         if not simulated and "--realtime" not in extra:
             extra.append("--realtime")
+        resume = _option_value(extra, "--resume")
+        run_dir = _option_value(extra, "--run-dir") or (str(run_folder_of(resume)) if resume else None)
+        if run_dir is None:
+            # A run folder of the bring-up's choosing, so that a respawned trainer can resume it.
+            run_dir = str(Path("runs") / time.strftime("%Y%m%d-%H%M%S", time.gmtime()))
+            extra += ["--run-dir", run_dir]
+        run_root = run_dir
         nodes.append(node("trainer", "sea_agent", "trainer", "agent.yaml", extra=extra, stop_rank=0,
-                          stop_grace_s=30.0, finishes=True))
-        run_dir = _option_value(extra, "--run-dir")
+                          stop_grace_s=30.0, finishes=True, respawn=True, resume_dir=run_dir))
         nodes.append(node("recorder", "sea_data", "recorder", "recorder.yaml", stop_rank=1,
-                          stop_grace_s=20.0, params=["-p", f"run_dir:={run_dir}"] if run_dir else []))
+                          stop_grace_s=20.0, params=["-p", f"run_dir:={run_dir}"], respawn=True))
+    else:
+        run_root = None
+    # A respawned supervisor comes up latched (docs/safety.md "Restarts"); its marker lives in the run folder.
+    marker = ["-p", f"marker_dir:={Path(run_root).resolve()}"] if run_root else []
     nodes.append(node("sea_safety", "sea_safety", "supervisor", "safety.yaml", stop_rank=2, stop_grace_s=5.0,
-                      motor_path=True))
+                      motor_path=True, params=marker, respawn=True, restart_args=("-p", "restarted:=true")))
     nodes.append(node("sea_driver", "sea_driver", "driver", "driver.yaml", stop_rank=3, stop_grace_s=5.0,
-                      motor_path=True, params=["-p", f"llc_host:={llc_host}"] if llc_host else []))
+                      motor_path=True, params=["-p", f"llc_host:={llc_host}"] if llc_host else [], respawn=True))
     if not no_sim:
         clock_mode = "lockstep" if simulated else "realtime"
         nodes.append(node("sea_sim", "sea_sim", "sim", "sim.yaml", stop_rank=4, stop_grace_s=5.0,
@@ -207,7 +226,8 @@ def plan_graph(mode: str, *, realtime: bool = False, no_sim: bool = False, llc_h
         clock = "real time, real stand" + (f" at {llc_host}" if llc_host else "")
     else:
         clock = "real time, sea_sim realtime"
-    return GraphPlan(description=f"{mode} ({clock})", nodes=nodes, safe_state=safe_state)
+    return GraphPlan(description=f"{mode} ({clock})", nodes=nodes, safe_state=safe_state,
+                     run_dir=run_root)
 
 
 # ---- supervision -------------------------------------------------------------------------------
@@ -268,14 +288,18 @@ class Supervisor:
     """
 
     def __init__(self, plan: GraphPlan, out: IO[str] | None = None, env: dict[str, str] | None = None,
-                 sigterm_grace_s: float = SIGTERM_GRACE_S) -> None:
+                 sigterm_grace_s: float = SIGTERM_GRACE_S, respawn: RespawnPolicy | None = None) -> None:
         """Args:
         plan: What to start.
         out: Where the prefixed output goes (default sys.stdout).
         env: Environment of the nodes (default os.environ).
         sigterm_grace_s: After SIGTERM, how long until SIGKILL.
+        respawn: Restart budget and backoff for the nodes marked respawn (None: the default policy).
         """
         self.plan = plan
+        record = Path(plan.run_dir) / "bringup" if plan.run_dir else None
+        self.ledger = RestartLedger(respawn or RespawnPolicy(), record)
+        self._respawn_due: dict[str, float] = {}  # node -> monotonic time of its restart
         self._out = out or sys.stdout
         self._env = dict(os.environ if env is None else env)
         # Line-buffered output from every node (Python and rcutils), so prefixes land on whole lines.
@@ -414,15 +438,56 @@ class Supervisor:
             self._start_thread(self._reader, name, child.proc.stdout, name=f"out-{name}")
             self._start_thread(self._waiter, child, name=f"wait-{child.spec.name}")
 
+        self._preexec = preexec
         outcome = self._supervise()
         status = self._shutdown(outcome)
         self._finish()
         return status
 
+    def _start_child(self, spec: NodeSpec, argv: list[str]) -> None:
+        """Spawn a node again (a restart) with its output and exit watched like the first time."""
+        self.say(f"{spec.name}: {' '.join(argv)}")
+        child = self._spawn(NodeSpec(**{**spec.__dict__, "argv": argv}), self._preexec)
+        child.spec = spec  # the plan's spec: the next restart is built from it again
+        self._children[spec.name] = child
+        assert child.proc.stdout is not None
+        self._start_thread(self._reader, spec.name, child.proc.stdout, name=f"out-{spec.name}")
+        self._start_thread(self._waiter, child, name=f"wait-{spec.name}")
+
+    def _restart_or_die(self, name: str, code: int, how: str, ran_s: float) -> bool:
+        """A node died: schedule its restart (True) or not (False: the run stops as before)."""
+        spec = self._children[name].spec
+        if not spec.respawn or self.ledger.policy.max_per_hour <= 0:
+            return False
+        if not self.ledger.allowed(name):
+            self.say(f"{name} DIED ({how}) after {ran_s:.1f} s: {self.ledger.policy.max_per_hour} restarts "
+                     "within the hour already, no more")
+            self.ledger.note_fault(name, code, "restart budget spent")
+            return False
+        delay_s = self.ledger.backoff_s(name)
+        # The trainer's death aborts the episode in flight: its bag is closed incomplete by the recorder
+        # (the resumed trainer starts the next one) and it is not learned from.
+        n = self.ledger.record(name, code, delay_s, aborted_episode=name == "trainer")
+        self._respawn_due[name] = time.monotonic() + delay_s
+        self.say(f"{name} DIED ({how}) after {ran_s:.1f} s: restart #{n} in {delay_s:g} s")
+        return True
+
     def _supervise(self) -> str:
         """Wait until a node exits or a stop is requested; returns what happened."""
         while True:
-            kind, payload = self._events.get()
+            if self._respawn_due:
+                name, due_s = min(self._respawn_due.items(), key=lambda item: item[1])
+                try:
+                    kind, payload = self._events.get(timeout=max(0.0, due_s - time.monotonic()))
+                except queue.Empty:
+                    del self._respawn_due[name]
+                    spec = self._children[name].spec
+                    resume = Path(spec.resume_dir) if spec.resume_dir else None
+                    self._start_child(spec, restart_argv(spec.argv, resume_dir=resume,
+                                                         restart_args=spec.restart_args))
+                    continue
+            else:
+                kind, payload = self._events.get()
             if kind == "signal":
                 self._signals += 1
                 self.say(f"{signal.Signals(payload).name} received: stopping all nodes")  # type: ignore[arg-type]
@@ -434,8 +499,12 @@ class Supervisor:
             if child.spec.finishes and code == 0:
                 self.say(f"{name} finished (after {ran_s:.1f} s): stopping the rest")
                 return "finished"
-            self._died = name
             how = f"killed by {signal.Signals(-code).name}" if code < 0 else f"exit code {code}"
+            if self._restart_or_die(name, code, how, ran_s):
+                continue
+            self._died = name
+            if not child.spec.respawn or self.ledger.policy.max_per_hour <= 0:
+                self.ledger.note_fault(name, code, "died: the run stops")  # (a spent budget is noted already)
             self.say(f"{name} DIED ({how}) after {ran_s:.1f} s: "
                      "putting the graph in a safe state and stopping it")
             return "died"
@@ -499,8 +568,16 @@ class Supervisor:
             status, text = EXIT_NODE_DIED, f"{self._died} died"
         elif unclean:
             status, text = EXIT_UNCLEAN, "stopped, but not every node stopped cleanly"
+        elif self.ledger.restarts:
+            status, text = EXIT_RESTARTED, ("run finished" if outcome == "finished" else "stopped on request") + \
+                " after restarts"
         else:
             status, text = EXIT_OK, "run finished" if outcome == "finished" else "stopped on request"
+        summary = self.ledger.summary(status, outcome)
+        if summary["faults"]:
+            where = f" ({self.ledger.record_dir})" if self.ledger.record_dir else ""
+            self.say(f"the night: {summary['restarts_total']} restart(s) {summary['restarts']}, "
+                     f"{summary['aborted_episodes']} aborted episode(s), {summary['faults']} fault(s){where}")
         codes = ", ".join(f"{n}={c.returncode}" for n, c in self._children.items())
         self.say(f"{text}; exit codes: {codes}; bring-up exits with {status}")
         return status
@@ -615,6 +692,9 @@ def parse_args(argv: Sequence[str]) -> tuple[argparse.Namespace, list[str]]:
     parser.add_argument("--no-sim", action="store_true", help="a real stand: no sea_sim, real time")
     parser.add_argument("--llc-host", default=None, metavar="HOST",
                         help="address of the real LLC for the driver (with --no-sim)")
+    parser.add_argument("--max-restarts-per-hour", type=int, default=RespawnPolicy.max_per_hour, metavar="N",
+                        help="restart a dead trainer, recorder, supervisor or driver at most N times an hour, "
+                             "with a doubling backoff (0: a death stops the run)")
     parser.add_argument("--dds-lan", action="store_true",
                         help="DDS on every interface (a stand whose operator or LLC PC is on the LAN): anyone on "
                              "that network can then command the motor's topics; default: loopback only")
@@ -634,7 +714,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"bringup: error: {exc}", file=sys.stderr)
         return EXIT_USAGE
     # Loopback-only DDS unless the stand opts in (sea_common.dds, config/fastdds_localhost.xml).
-    return Supervisor(plan, env=dds_env(lan=args.dds_lan)).run()
+    return Supervisor(plan, env=dds_env(lan=args.dds_lan),
+                      respawn=RespawnPolicy(max_per_hour=max(0, args.max_restarts_per_hour))).run()
 
 
 if __name__ == "__main__":

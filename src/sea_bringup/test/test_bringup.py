@@ -203,13 +203,16 @@ print("sea_safety finalized", flush=True)
 DRIVER = r'''
 import json, sys
 from sea_bringup.bringup import GraphPlan, NodeSpec, SafeStateAction, Supervisor
+from sea_bringup.respawn import RespawnPolicy
 
 spec = json.loads(open(sys.argv[1]).read())
 plan = GraphPlan(spec["description"], [NodeSpec(**n) for n in spec["nodes"]],
                  [SafeStateAction(**{**a, "needs_alive": tuple(a.get("needs_alive", ())),
                                      "on_death_of": tuple(a.get("on_death_of", ()))})
                   for a in spec.get("safe_state", [])])
-sys.exit(Supervisor(plan, sigterm_grace_s=spec.get("sigterm_grace_s", 3.0)).run())
+plan.run_dir = spec.get("run_dir")
+policy = RespawnPolicy(**spec.get("respawn", {}))
+sys.exit(Supervisor(plan, sigterm_grace_s=spec.get("sigterm_grace_s", 3.0), respawn=policy).run())
 '''
 
 
@@ -292,7 +295,7 @@ def scripted(tmp_path: Path) -> Any:
     started: list[Supervised] = []
 
     def start(nodes: list[dict[str, Any]], safe_state: list[dict[str, Any]] | None = None,
-              sigterm_grace_s: float = 3.0) -> Supervised:
+              sigterm_grace_s: float = 3.0, **extra: Any) -> Supervised:
         for node in nodes:
             if "argv" not in node:
                 script = tmp_path / "fake_safety.py" if node.get("fake_safety") else child
@@ -300,7 +303,7 @@ def scripted(tmp_path: Path) -> Any:
             node.pop("fake_safety", None)
         plan = tmp_path / f"plan{len(started)}.json"
         plan.write_text(json.dumps({"description": "scripted", "nodes": nodes, "safe_state": safe_state or [],
-                                    "sigterm_grace_s": sigterm_grace_s}))
+                                    "sigterm_grace_s": sigterm_grace_s, **extra}))
         supervised = Supervised([sys.executable, str(driver), str(plan)])
         started.append(supervised)
         return supervised
@@ -497,8 +500,9 @@ def test_real_stand_without_simulator_starts_and_stops(real_stand_config: Path, 
 
 @pytest.mark.graph
 def test_real_stand_driver_death_shuts_the_motor_off(real_stand_config: Path, wait_for: Any) -> None:
+    # Without restarts (--max-restarts-per-hour 0): the safe state and the stop, as before respawn.
     run = Supervised([sys.executable, "-m", "sea_bringup.bringup", "stand", "--no-sim", "--config-dir",
-                      str(real_stand_config)])
+                      str(real_stand_config), "--max-restarts-per-hour", "0"])
     try:
         run.wait_line(r"^\[sea_safety\] \[INFO\]", 60)
         run.wait_line(r"^\[sea_driver\] \[INFO\]", 60)
@@ -515,3 +519,30 @@ def test_real_stand_driver_death_shuts_the_motor_off(real_stand_config: Path, wa
         assert_nothing_left(run, wait_for)
     finally:
         run.kill()
+
+
+@pytest.mark.graph
+def test_a_dead_node_is_restarted_within_its_budget_and_the_run_folder_says_so(scripted: Any, tmp_path: Path,
+                                                                              wait_for: Any) -> None:
+    trigger = tmp_path / "die-now"
+    run_dir = tmp_path / "run"
+    (run_dir / "checkpoints").mkdir(parents=True)
+    (run_dir / "checkpoints" / "ckpt_000002.pt").write_bytes(b"")
+    run = scripted([
+        {"name": "trainer", "behaviour": ["die_on_file", str(trigger), "3", "--run-dir", str(run_dir)],
+         "stop_rank": 0, "finishes": True, "respawn": True, "resume_dir": str(run_dir)},
+        {"name": "recorder", "behaviour": ["serve"], "stop_rank": 1, "respawn": True},
+    ], run_dir=str(run_dir), respawn={"max_per_hour": 2, "first_backoff_s": 0.1})
+    run.wait_line(r"^\[trainer\] trainer ready$")
+    trigger.touch()  # every trainer dies at once now: two restarts, then the budget is spent
+    run.wait_line(r"^\[bringup\] trainer DIED \(exit code 3\) after .*: restart #1 in 0.1 s", 30)
+    run.wait_line(r"^\[bringup\] trainer DIED \(exit code 3\) after .*: restart #2 in 0.2 s", 30)
+    run.wait_line(r"^\[bringup\] trainer DIED .*2 restarts within the hour already", 30)
+    assert run.wait() == bringup.EXIT_NODE_DIED, "\n".join(run.lines)
+    started = [line for line in run.lines if line.startswith("[bringup] trainer: ")]
+    assert len(started) == 3 and "--run-dir " + str(run_dir) in started[0]
+    assert all("--resume " + str(run_dir) in line and "--run-dir" not in line for line in started[1:])
+    summary = json.loads((run_dir / "bringup" / "summary.json").read_text())
+    assert summary["restarts"] == {"trainer": 2} and summary["aborted_episodes"] == 2
+    assert summary["exit_status"] == bringup.EXIT_NODE_DIED and summary["faults"] == 3
+    assert len((run_dir / "bringup" / "restarts.jsonl").read_text().splitlines()) == 3
