@@ -65,6 +65,10 @@ def bag_info(path: Path | str) -> BagInfo:
     try:
         info = yaml.safe_load(meta.read_text())["rosbag2_bagfile_information"]
         topics = info.get("topics_with_message_count") or []
+        if str((info.get("custom_data") or {}).get("closed", "")) == "false":
+            # The writer's provisional metadata (sea_data.writer): killed before close, no MCAP summary.
+            return BagInfo(path, False, problem="not closed: the bag was never closed (writer killed or disk "
+                                                "full); `ros2 bag info` counts what it holds")
         return BagInfo(
             path=path,
             complete=True,

@@ -4,13 +4,16 @@ from __future__ import annotations
 
 import contextlib
 import os
+import time
 from collections.abc import Mapping
+from io import StringIO
 from pathlib import Path
 from types import TracebackType
 from typing import Any
 
 from rosbags.rosbag2 import StoragePlugin, Writer
 from rosbags.rosbag2.enums import CompressionFormat, CompressionMode
+from rosbags.rosbag2.metadata import dump_qos_v8, dump_qos_v9
 from rosbags.typesys.store import Typestore
 
 from sea_data.format import (
@@ -21,6 +24,15 @@ from sea_data.format import (
     TopicSpec,
 )
 from sea_data.typestore import default_typestore
+
+# A SIGKILL loses at most this much of a bag being written [s]: the MCAP chunk in memory is written out
+# and the file flushed this often (rosbags keeps up to 1 MiB in memory otherwise: a killed recorder left
+# 0 bytes). The page cache keeps what was written when the process dies; fsync is for close().
+FLUSH_PERIOD_S = 0.5
+# custom_data key of a bag still being written (metadata.yaml at open and at every flush): "false"
+# until close() writes the MCAP summary and rosbags' own metadata.yaml (without the key) replaces it.
+# A partial bag is read by scanning (ros2 bag info, mcap's StreamReader).
+CLOSED_KEY = "closed"
 
 # ---- writing -------------------------------------------------------------------------
 
@@ -48,11 +60,13 @@ class EpisodeBagWriter:
         topics: QoS and types of topics known in advance; others must name their type.
         custom_data: initial metadata (more with set_custom_data before close).
         compression: "zstd" compresses MCAP chunks (readers decompress transparently); "none".
+        flush_period_s: write the pending chunk out and metadata.yaml anew at least this often [s].
     """
 
     def __init__(self, path: Path | str, *, typestore: Typestore | None = None,
                  topics: Mapping[str, TopicSpec] | None = None,
-                 custom_data: Mapping[str, str] | None = None, compression: str = "zstd") -> None:
+                 custom_data: Mapping[str, str] | None = None, compression: str = "zstd",
+                 flush_period_s: float = FLUSH_PERIOD_S) -> None:
         if compression not in ("zstd", "none"):
             raise BagError(f"compression must be 'zstd' or 'none', got {compression!r}")
         self.path = Path(path)
@@ -66,6 +80,8 @@ class EpisodeBagWriter:
         self._writer: Writer | None = None
         self._connections: dict[str, Any] = {}
         self._open = False
+        self.flush_period_s = flush_period_s
+        self._last_flush_s = 0.0
 
     def __enter__(self) -> EpisodeBagWriter:
         self.open()
@@ -96,6 +112,64 @@ class EpisodeBagWriter:
         writer.open()
         self._writer = writer
         self._open = True
+        self.flush()  # metadata.yaml from the start: even an empty partial bag is a bag
+
+    def flush(self) -> None:
+        """Write the MCAP chunk in memory out and metadata.yaml anew (marked not closed).
+
+        The chunk goes out whole (schemas and channels of new topics are in it, as MCAP allows), so a
+        reader scanning a file that ends without its summary finds every message up to here.
+        """
+        if not self._open or self._writer is None:
+            return
+        storage = self._writer.storage  # rosbags' McapWriter (0.11.9): its pending chunk and file
+        assert storage is not None
+        if storage.chunk.bio.tell():
+            storage.close_chunk()
+        storage.bio.flush()
+        self._write_metadata_yaml()
+        self._last_flush_s = time.monotonic()
+
+    def _write_metadata_yaml(self) -> None:
+        """metadata.yaml as rosbags writes it at close (Writer.close, rosbags 0.11.9), with closed=false."""
+        from ruamel.yaml import YAML
+
+        w = self._writer
+        assert w is not None and w.storage is not None
+        count = sum(w.counts.values())
+        start = w.min_timestamp if count else 0
+        duration = max(0, w.max_timestamp - w.min_timestamp) if count else 0
+        dump_qos = dump_qos_v9 if w.version >= 9 else dump_qos_v8
+        info = {
+            "version": w.version,
+            "storage_identifier": "mcap",
+            "relative_file_paths": [w.storage.path.name],
+            "duration": {"nanoseconds": duration},
+            "starting_time": {"nanoseconds_since_epoch": start},
+            "message_count": count,
+            "topics_with_message_count": [
+                {"topic_metadata": {"name": c.topic, "type": c.msgtype,
+                                    "serialization_format": c.ext.serialization_format,
+                                    "offered_qos_profiles": dump_qos(c.ext.offered_qos_profiles),
+                                    "type_description_hash": c.digest},
+                 "message_count": w.counts[c.id]}
+                for c in w.connections
+            ],
+            "compression_format": "",
+            "compression_mode": "",
+            "files": [{"path": w.storage.path.name, "starting_time": {"nanoseconds_since_epoch": start},
+                       "duration": {"nanoseconds": duration}, "message_count": count}],
+            "custom_data": {**self.custom_data, CLOSED_KEY: "false"},
+            "ros_distro": "rosbags",
+        }
+        yaml = YAML(typ="safe")
+        yaml.default_flow_style = False
+        text = StringIO()
+        yaml.dump({"rosbag2_bagfile_information": info}, text)
+        path = self.path / METADATA_FILE
+        tmp = path.with_suffix(".yaml.tmp")
+        tmp.write_text(text.getvalue(), "utf8")
+        tmp.replace(path)  # atomic: a kill leaves the old or the new one, never half of one
 
     def _connection(self, topic: str, msgtype: str | None) -> Any:
         conn = self._connections.get(topic)
@@ -132,6 +206,8 @@ class EpisodeBagWriter:
         assert self._writer is not None
         self._writer.write(conn, int(timestamp_ns), data)
         self.counts[topic] += 1
+        if time.monotonic() - self._last_flush_s >= self.flush_period_s:
+            self.flush()
         if self.first_ns is None or timestamp_ns < self.first_ns:
             self.first_ns = int(timestamp_ns)
         if self.last_ns is None or timestamp_ns > self.last_ns:
@@ -155,7 +231,7 @@ class EpisodeBagWriter:
         """Write the MCAP summary and metadata.yaml, and flush both to the disk."""
         if not self._open or self._writer is None:
             return
-        for key, value in self.custom_data.items():
+        for key, value in self.custom_data.items():  # no CLOSED_KEY: close's metadata.yaml replaces it
             self._writer.set_custom_data(key, value)
         self._open = False
         self._writer.close()

@@ -120,7 +120,7 @@ def test_report_of_a_run(run_dir: Path, capsys: pytest.CaptureFixture[str]) -> N
         assert pixels[..., :3].std() > 0.05, f"{name} is blank"
     text = (report / "report.md").read_text()
     assert all(f"]({name})" in text for name in PLOTS)
-    assert "episode_00200: skipped: no metadata.yaml" in text and "episode_00200" in out
+    assert "episode_00200: skipped: not closed" in text and "episode_00200" in out
     assert "wrote" in out and "report.md" in out
 
 

@@ -163,7 +163,7 @@ def record_episode(stand: StandPublisher, bags: Path, episode: int, ticks: int, 
     wait_for(stand.all_received, TIMEOUT_S, f"recorder received episode {episode}'s messages")
     if end:
         stand.publish_event(episode, EpisodeEvent.EVENT_END)
-        wait_for((bag / "metadata.yaml").is_file, TIMEOUT_S, f"bag of episode {episode} closed")
+        wait_for(lambda: bag_info(bag).complete, TIMEOUT_S, f"bag of episode {episode} closed")
 
 
 @pytest.mark.graph
@@ -210,6 +210,11 @@ def test_bags_hold_every_published_message_and_survive_sigkill(launch: Any, ros_
         assert mcap_counts(bags / name) == counts, name
     killed = bag_info(bags / "episode_00002")
     assert not killed.complete and "never closed" in killed.problem
+    # ... and still a bag: `ros2 bag info` reads it (partial) and counts no more than was published in it.
+    from sea_bringup.cli.bag_info import summarize
+
+    partial = summarize(bags / "episode_00002")
+    assert partial.partial and partial.message_count <= sum((Counter(stand.published) - after1).values())
 
     meta = bag_info(bags / "episode_00001").custom_data
     assert (meta["episode"], meta["seed"], meta["policy_version"]) == ("1", "101", "1")
@@ -298,7 +303,7 @@ def test_a_topic_outside_the_table_is_recorded_once_discovered(launch: Any, ros_
     ros_node.create_subscription(DiagnosticArray, "/diagnostics", on_diagnostics, 10)
     wait_for(lambda: received.get("/extra/chatter") == 10, TIMEOUT_S, "recorder received the chatter")
     events.publish(EpisodeEvent(run_id="x", episode=0, event=EpisodeEvent.EVENT_END))
-    wait_for((bags / "episode_00000" / "metadata.yaml").is_file, TIMEOUT_S, "episode bag closed")
+    wait_for(lambda: bag_info(bags / "episode_00000").complete, TIMEOUT_S, "episode bag closed")
     info = bag_info(bags / "episode_00000")
     assert info.counts == {EPISODE_TOPIC: 2, "/extra/chatter": 10}
     assert info.types["/extra/chatter"] == "std_msgs/msg/String"

@@ -39,6 +39,7 @@ class BagSummary:
     start_ns: int
     message_count: int
     topics: list[TopicSummary] = field(default_factory=list)
+    partial: bool = False  # the writer never closed it (killed): read by scanning, up to its last chunk
 
     @property
     def services(self) -> list[TopicSummary]:
@@ -67,12 +68,61 @@ def open_reader(path: Path) -> Reader:
     return reader
 
 
+def _not_closed(path: Path) -> bool:
+    """metadata.yaml says the writer never closed the bag (sea_data.writer's closed: 'false')."""
+    try:
+        meta = yaml.safe_load((path / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+        return str((meta.get("custom_data") or {}).get("closed", "")) == "false"
+    except (OSError, yaml.YAMLError, KeyError, TypeError, AttributeError):
+        return False
+
+
+def summarize_partial(path: Path) -> BagSummary:
+    """A bag whose writer was killed: its MCAP file has no summary; count what its chunks hold.
+
+    Foxglove's mcap StreamReader reads records in order and ends with EndOfFile where the file
+    stops; everything before is whole (the writer flushes whole chunks).
+    """
+    from mcap.exceptions import McapError
+    from mcap.records import Channel, Message, Schema
+    from mcap.stream_reader import StreamReader
+
+    files = sorted(path.glob("*.mcap"))
+    counts: dict[int, int] = {}
+    channels: dict[int, Channel] = {}
+    schemas: dict[int, Schema] = {}
+    first, last = None, None
+    for file in files:
+        with open(file, "rb") as f:
+            try:
+                for record in StreamReader(f, skip_magic=False, emit_chunks=False).records:
+                    if isinstance(record, Schema):
+                        schemas[record.id] = record
+                    elif isinstance(record, Channel):
+                        channels[record.id] = record
+                    elif isinstance(record, Message):
+                        counts[record.channel_id] = counts.get(record.channel_id, 0) + 1
+                        first = record.log_time if first is None else min(first, record.log_time)
+                        last = record.log_time if last is None else max(last, record.log_time)
+            except (McapError, EOFError, ValueError):
+                pass  # the end of what was written
+    topics = [TopicSummary(name=c.topic, msgtype=schemas[c.schema_id].name if c.schema_id in schemas else "",
+                           count=counts.get(cid, 0), serialization_format=c.message_encoding)
+              for cid, c in sorted(channels.items(), key=lambda item: item[1].topic)]
+    total = sum(counts.values())
+    return BagSummary(files=[f.name for f in files], size_bytes=sum(f.stat().st_size for f in files),
+                      storage_id="mcap", ros_distro="rosbags", duration_ns=(last - first) if total else 0,
+                      start_ns=first or 0, message_count=total, topics=topics, partial=True)
+
+
 def summarize(path: Path) -> BagSummary:
-    """Read a bag's metadata and per-topic counts.
+    """Read a bag's metadata and per-topic counts (a partial bag of a killed writer by scanning it).
 
     Raises:
         BagError: The path is not a readable bag.
     """
+    if path.is_dir() and _not_closed(path):
+        return summarize_partial(path)
     reader = open_reader(path)
     try:
         if path.is_dir():
@@ -155,4 +205,6 @@ def format_info(summary: BagSummary) -> str:
                      f"Serialization Format: {s.serialization_format}" for s in services]
     lines.append("Service information: " + (service_lines[0] if service_lines else ""))
     lines += [" " * (_LABEL_WIDTH + 2) + line for line in service_lines[1:]]
+    if summary.partial:
+        lines.append("Incomplete:        yes (writer did not close it: counted up to its last flushed chunk)")
     return "\n".join(lines)
