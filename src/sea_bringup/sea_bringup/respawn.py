@@ -117,8 +117,9 @@ def restart_argv(argv: Sequence[str], *, resume_dir: Path | None = None,
 
     The trainer (``resume_dir``, its run folder): ``--run-dir DIR`` becomes ``--resume DIR`` once DIR
     holds a checkpoint (before the first one it starts the same run afresh); ``--init-from`` goes,
-    since it excludes ``--resume``. ``restart_args`` go after ``--ros-args`` if there is one (the
-    supervisor's ``-p restarted:=true``), else at the end.
+    since it excludes ``--resume``. ``restart_args`` (the supervisor's ``-p restarted:=true``)
+    go at the very end: ROS takes the last value of a parameter, and the ``--params-file`` before
+    them sets it too (seen: a restart placed before it came up unlatched).
     """
     out = list(argv)
     if resume_dir is not None and has_checkpoint(resume_dir):
@@ -136,10 +137,7 @@ def restart_argv(argv: Sequence[str], *, resume_dir: Path | None = None,
             cleaned.append(arg)
         at = cleaned.index("--ros-args") if "--ros-args" in cleaned else len(cleaned)
         out = [*cleaned[:at], "--resume", str(resume_dir), *cleaned[at:]]
-    if restart_args:
-        at = out.index("--ros-args") + 1 if "--ros-args" in out else len(out)
-        out = [*out[:at], *restart_args, *out[at:]]
-    return out
+    return [*out, *restart_args]
 
 
 def run_folder_of(arg: str | Path) -> Path:

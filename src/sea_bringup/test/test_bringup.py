@@ -546,3 +546,35 @@ def test_a_dead_node_is_restarted_within_its_budget_and_the_run_folder_says_so(s
     assert summary["restarts"] == {"trainer": 2} and summary["aborted_episodes"] == 2
     assert summary["exit_status"] == bringup.EXIT_NODE_DIED and summary["faults"] == 3
     assert len((run_dir / "bringup" / "restarts.jsonl").read_text().splitlines()) == 3
+
+
+@pytest.mark.graph
+def test_real_stand_supervisor_killed_is_restarted_latched(real_stand_config: Path, ros_node: Any,
+                                                           wait_for: Any) -> None:
+    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+
+    from sea_msgs.msg import SafetyStatus
+
+    statuses: list[Any] = []
+    ros_node.create_subscription(SafetyStatus, "/safety/status", statuses.append, QoSProfile(
+        depth=100, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL))
+    run = Supervised([sys.executable, "-m", "sea_bringup.bringup", "stand", "--no-sim", "--config-dir",
+                      str(real_stand_config)])
+    try:
+        run.wait_line(r"^\[sea_safety\] \[INFO\]", 60)
+        wait_for(lambda: statuses, 60, "the first supervisor's status")
+        assert statuses[-1].state_name == "DISARMED"  # a fresh start is not latched
+        tree = wait_for(lambda: len(run.snapshot_tree()) >= 2 and run.tree, 10, "both nodes")
+        safety = next(p for p in tree.values() if any(a.endswith("/supervisor") for a in p.cmdline()))
+        safety.kill()
+        run.wait_line(r"^\[bringup\] sea_safety DIED \(killed by SIGKILL\) after .*: restart #1 in 1 s", 30)
+        latched = wait_for(lambda: next((s for s in reversed(statuses) if s.state_name == "SHUTOFF"), None), 60,
+                           "the restarted supervisor's SHUTOFF")
+        assert latched.reason == "supervisor restarted" and not latched.motor_enabled
+        assert any("restarted:=true" in line for line in run.lines if line.startswith("[bringup] sea_safety: "))
+        run.snapshot_tree()
+        run.proc.send_signal(signal.SIGINT)
+        assert run.wait() == bringup.EXIT_RESTARTED, "\n".join(run.lines)
+        assert_nothing_left(run, wait_for)
+    finally:
+        run.kill()

@@ -63,10 +63,9 @@ def test_trainer_restart_resumes_once_there_is_a_checkpoint(tmp_path: Path) -> N
                                                   "--ros-args", "-p", "a:=1"]
 
 
-def test_supervisor_restart_args_go_after_ros_args() -> None:
-    argv = ["supervisor", "--ros-args", "--params-file", "s.yaml"]
-    assert restart_argv(argv, restart_args=("-p", "restarted:=true")) == [
-        "supervisor", "--ros-args", "-p", "restarted:=true", "--params-file", "s.yaml"]
+def test_supervisor_restart_args_come_last_so_the_params_file_cannot_undo_them() -> None:
+    argv = ["supervisor", "--ros-args", "--params-file", "s.yaml", "-p", "use_sim_time:=true"]
+    assert restart_argv(argv, restart_args=("-p", "restarted:=true")) == [*argv, "-p", "restarted:=true"]
 
 
 def test_run_folder_of_a_checkpoint_or_a_folder(tmp_path: Path) -> None:
