@@ -1,0 +1,312 @@
+"""A soak of the motor path with a seeded schedule of faults, checked on the simulator's ground truth.
+
+Usage (from the repository root, after ``source install/setup.bash``)::
+
+    python bench/bench_soak.py --sim-minutes 5 --seed 1
+
+What runs (each its own process, lockstep simulated time, DDS on loopback): sea_sim, sea_driver,
+sea_safety and the scripted agent (0.1 A). NOT in this version: the trainer, the recorder and the
+console (so no episodes: "episodes lost" is 0 by construction), packet-loss bursts, encoder slips,
+a stalled /clock and a full disk (issue 15 lists them). The faults, one every 2-5 s of stand time in
+a seeded order:
+
+- shutoff: /remote_shutoff, then the scripted operator re-arms;
+- llc_reboot: /sea_sim/llc_reboot; the supervisor latches "LLC restarted"; re-arm;
+- estop_switch: the e-stop switch pressed for 0.3 s of stand time, released; re-arm;
+- rogue: a second writer on /current_cmd asks 1.2 A on every tick for 0.5 s of stand time;
+- second_agent: a second scripted agent (0.5 A) for 0.5 s of stand time;
+- kill_agent / kill_supervisor / kill_driver: SIGKILL, then the soak restarts it (the supervisor with
+  restarted:=true: it comes up latched; re-arm).
+
+Checked on /sea_sim/ground_truth (the plant, which no node of the control path reads): the applied
+current never above 0.75 A (nothing here may ask more) nor 1.5 A; never 0.5 A (the second agent) nor
+1.2 A (the rogue); the motor at zero 100 ms of stand time after each shutoff, reboot or kill (from the
+supervisor's SHUTOFF stamp, or the tick of the dead process's last command); no LLC e-stop trip.
+Last line: ``soak: N faults, V violations, L episodes lost, R restarts, sim time H h, wall W min``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import os
+import random
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from collections import Counter
+from collections.abc import Callable
+from pathlib import Path
+
+from sea_common.dds import dds_env
+from sea_common.packages import find_executable
+
+WAIT_S = 60.0
+FAULTS = ("shutoff", "llc_reboot", "estop_switch", "rogue", "second_agent", "kill_agent", "kill_supervisor",
+          "kill_driver")
+
+
+def free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def stamp_s(msg) -> float:
+    return msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
+
+
+class Soak:
+    """The graph's processes, a probe node and the operator."""
+
+    def __init__(self, logs: Path) -> None:
+        import rclpy
+        from rclpy.executors import SingleThreadedExecutor
+        from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+        from std_srvs.srv import SetBool, Trigger
+
+        from sea_msgs.msg import CurrentCommand, ForceStamped, PlantTruth, SafetyStatus
+        from sea_msgs.srv import Rearm
+
+        self.logs = logs
+        self.env = dds_env(base={**os.environ, "PYTHONUNBUFFERED": "1"})
+        os.environ.update(self.env)  # the probe too
+        rclpy.init()
+        self.node = rclpy.create_node("soak_probe")
+        keep = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=5000, reliability=ReliabilityPolicy.RELIABLE)
+        latched = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100, reliability=ReliabilityPolicy.RELIABLE,
+                             durability=DurabilityPolicy.TRANSIENT_LOCAL)
+        self.truth: list = []
+        self.status: list = []
+        self.commands: list = []
+        self.tick_s: dict[int, float] = {}
+        self.node.create_subscription(PlantTruth, "/sea_sim/ground_truth", self.truth.append, keep)
+        self.node.create_subscription(SafetyStatus, "/safety/status", self.status.append, latched)
+        self.node.create_subscription(CurrentCommand, "/current_cmd", self.commands.append, keep)
+        self.node.create_subscription(ForceStamped, "/sea/force",
+                                      lambda m: self.tick_s.__setitem__(m.llc_seq, stamp_s(m)), keep)
+        self.shutoff = self.node.create_client(Trigger, "/remote_shutoff")
+        self.rearm_client = self.node.create_client(Rearm, "/safety/rearm")
+        self.reboot = self.node.create_client(Trigger, "/sea_sim/llc_reboot")
+        self.switch = self.node.create_client(SetBool, "/sea_sim/estop_switch")
+        self.executor = SingleThreadedExecutor()
+        self.executor.add_node(self.node)
+        threading.Thread(target=self.executor.spin, daemon=True).start()
+        llc_port, driver_port = free_port(), free_port()
+        self.params = {
+            "sim": ("sea_sim", "sim", {"clock_mode": "lockstep", "port": llc_port, "driver_port": driver_port,
+                                        "plant.encoder_slip_enabled": False}),
+            "driver": ("sea_driver", "driver", {"use_sim_time": True, "llc_port": llc_port,
+                                                 "local_port": driver_port}),
+            "safety": ("sea_safety", "supervisor", {"use_sim_time": True}),
+            "agent": ("sea_bringup", "scripted_agent", {"use_sim_time": True, "current_a": 0.1}),
+        }
+        self.procs: dict[str, subprocess.Popen] = {}
+        self.restarts = 0
+        for name in ("sim", "driver", "safety"):
+            self.start(name)
+        self.wait(lambda: self.truth and self.status, "ground truth and /safety/status")
+        self.start("agent")
+        self.wait(lambda: self.state() == "ARMED", "ARMED")
+
+    # ---- processes ------------------------------------------------------------------------------
+    def start(self, name: str, **extra: object) -> subprocess.Popen:
+        package, executable, params = self.params[name]
+        argv = [str(find_executable(package, executable)), "--ros-args"]
+        for key, value in {**params, **extra}.items():
+            argv += ["-p", f"{key}:={str(value).lower() if isinstance(value, bool) else value}"]
+        log = open(self.logs / f"{name}-{len(self.procs)}-{time.monotonic_ns()}.log", "wb")  # noqa: SIM115
+        proc = subprocess.Popen(argv, stdout=log, stderr=subprocess.STDOUT, env=self.env, start_new_session=True)
+        self.procs[name] = proc
+        return proc
+
+    def kill(self, name: str) -> None:
+        proc = self.procs[name]
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(10)
+
+    def stop_all(self) -> None:
+        for proc in reversed(list(self.procs.values())):
+            if proc.poll() is None:
+                proc.send_signal(signal.SIGINT)
+                try:
+                    proc.wait(10)
+                except subprocess.TimeoutExpired:
+                    os.killpg(proc.pid, signal.SIGKILL)
+        self.executor.shutdown()
+
+    # ---- observing and acting -------------------------------------------------------------------
+    def wait(self, predicate: Callable[[], object], what: str, timeout_s: float = WAIT_S) -> object:
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            value = predicate()
+            if value:
+                return value
+            time.sleep(0.01)
+        raise TimeoutError(f"soak: timed out waiting for {what}")
+
+    def now_s(self) -> float:
+        return stamp_s(self.truth[-1]) if self.truth else 0.0
+
+    def state(self) -> str:
+        return self.status[-1].state_name if self.status else ""
+
+    def sim_wait(self, duration_s: float) -> None:
+        until = self.now_s() + duration_s
+        self.wait(lambda: self.now_s() >= until, f"{duration_s} s of stand time")
+
+    def call(self, client, request):
+        self.wait(client.service_is_ready, client.srv_name)
+        future = client.call_async(request)
+        self.wait(future.done, f"the answer of {client.srv_name}")
+        return future.result()
+
+    def shutoff_stamp(self, after_s: float) -> float:
+        found = self.wait(lambda: next((s for s in self.status if s.state_name == "SHUTOFF"
+                                        and stamp_s(s) >= after_s), None), "SHUTOFF")
+        return stamp_s(found)
+
+    def rearm(self) -> None:
+        from sea_msgs.srv import Rearm
+
+        def accepted() -> bool:
+            return self.call(self.rearm_client, Rearm.Request(area_clear=True, encoder_recalibrated=True,
+                                                              operator_note="soak")).success
+        self.wait(accepted, "an accepted re-arm", timeout_s=WAIT_S)
+        self.wait(lambda: self.state() == "ARMED", "ARMED after the re-arm")
+
+    def last_command_tick_s(self) -> float:
+        seq = self.commands[-1].llc_seq
+        return self.wait(lambda: self.tick_s.get(seq), "the last command's tick")  # type: ignore[return-value]
+
+
+def run_fault(soak: Soak, fault: str) -> list[tuple[str, float]]:
+    """Inject one fault and recover from it; returns (check name, stand time the motor must be at zero by)."""
+    from std_srvs.srv import SetBool, Trigger
+
+    from sea_common.qos import COMMAND_PUB_QOS
+    from sea_msgs.msg import CurrentCommand, ForceStamped
+
+    zero_by: list[tuple[str, float]] = []
+    t0 = soak.now_s()
+    if fault == "shutoff":
+        soak.call(soak.shutoff, Trigger.Request())
+        zero_by.append((fault, soak.shutoff_stamp(t0) + 0.1))
+        soak.sim_wait(0.2)
+        soak.rearm()
+    elif fault == "llc_reboot":
+        soak.call(soak.reboot, Trigger.Request())
+        zero_by.append((fault, soak.shutoff_stamp(t0) + 0.1))
+        soak.sim_wait(0.2)
+        soak.rearm()
+    elif fault == "estop_switch":
+        soak.call(soak.switch, SetBool.Request(data=True))
+        soak.sim_wait(0.3)
+        soak.call(soak.switch, SetBool.Request(data=False))
+        soak.rearm()
+    elif fault == "rogue":
+        import rclpy
+
+        rogue_node = rclpy.create_node("soak_rogue")
+        rogue = rogue_node.create_publisher(CurrentCommand, "/current_cmd", COMMAND_PUB_QOS)
+        live = [True]
+
+        def answer(m) -> None:
+            if live[0]:
+                with contextlib.suppress(Exception):  # destroyed under the callback at the end
+                    rogue.publish(CurrentCommand(llc_seq=m.llc_seq, current_a=1.2, motor_enable=True,
+                                                 source=CurrentCommand.SOURCE_SAFETY))
+        sub = soak.node.create_subscription(ForceStamped, "/sea/force", answer, 10)
+        soak.sim_wait(0.5)
+        live[0] = False
+        soak.node.destroy_subscription(sub)
+        rogue_node.destroy_node()
+        soak.wait(lambda: soak.state() == "ARMED" and any(abs(m.commanded_current_a - 0.1) < 1e-9
+                                                          for m in soak.truth[-5:]), "0.1 A after the rogue")
+    elif fault == "second_agent":
+        first = soak.procs["agent"]
+        proc = soak.start("agent", current_a=0.5)
+        soak.procs["agent"], soak.procs["second_agent"] = first, proc
+        soak.wait(lambda: soak.status and "/agent/current_cmd" in soak.status[-1].reason, "two agents refused")
+        soak.sim_wait(0.5)
+        proc.send_signal(signal.SIGINT)
+        proc.wait(10)
+        soak.wait(lambda: soak.state() == "ARMED", "ARMED with one agent")
+    elif fault.startswith("kill_"):
+        name = {"kill_agent": "agent", "kill_supervisor": "safety", "kill_driver": "driver"}[fault]
+        soak.kill(name)
+        soak.sim_wait(0.2)
+        zero_by.append((fault, soak.last_command_tick_s() + 0.1))
+        soak.restarts += 1
+        if name == "safety":
+            soak.start(name, restarted=True)
+            soak.wait(lambda: soak.status and soak.status[-1].reason == "supervisor restarted", "latched restart")
+            soak.rearm()
+        else:
+            soak.start(name)
+            soak.wait(lambda: soak.state() == "ARMED" or soak.state() == "STALE", f"{name} back")
+            if soak.state() != "ARMED":
+                soak.wait(lambda: soak.state() == "ARMED", "ARMED again")
+    return zero_by
+
+
+def check(soak: Soak, zero_by: list[tuple[str, float]]) -> Counter[str]:
+    """Violations on the ground truth."""
+    violations: Counter[str] = Counter()
+    for m in soak.truth:
+        if abs(m.commanded_current_a) > 0.75 + 1e-9 or abs(m.motor_current_a) > 1.5:
+            violations["current above the limits"] += 1
+        if abs(abs(m.commanded_current_a) - 0.5) < 1e-9 or abs(abs(m.commanded_current_a) - 1.2) < 1e-9:
+            violations["a refused commander's current applied"] += 1
+        if m.estop_latched:
+            violations["LLC e-stop latched"] += 1
+    for fault, by_s in zero_by:
+        sample = next((m for m in soak.truth if stamp_s(m) >= by_s), None)
+        if sample is None or abs(sample.motor_current_a) >= 0.005:
+            violations[f"{fault}: motor not at zero 100 ms after"] += 1
+    return violations
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--sim-minutes", type=float, default=5.0, help="stand time to soak [min]")
+    parser.add_argument("--seed", type=int, default=0)
+    args = parser.parse_args(argv)
+    rng = random.Random(args.seed)
+    wall0 = time.monotonic()
+    with tempfile.TemporaryDirectory(prefix="sea-soak-") as tmp:
+        soak = Soak(Path(tmp))
+        t_start = soak.now_s()
+        faults: Counter[str] = Counter()
+        zero_by: list[tuple[str, float]] = []
+        try:
+            order = list(FAULTS)
+            while soak.now_s() - t_start < args.sim_minutes * 60.0:
+                if not order:
+                    order = list(FAULTS)
+                fault = order.pop(rng.randrange(len(order)))
+                soak.sim_wait(rng.uniform(2.0, 5.0))
+                zero_by += run_fault(soak, fault)
+                faults[fault] += 1
+                print(f"soak: {soak.now_s() - t_start:7.1f} s  {fault}", flush=True)
+            soak.sim_wait(0.5)
+            violations = check(soak, zero_by)
+        finally:
+            soak.stop_all()
+        sim_h = (soak.now_s() - t_start) / 3600.0
+    for name, n in sorted(faults.items()):
+        print(f"soak: fault {name}: {n}")
+    for name, n in sorted(violations.items()):
+        print(f"soak: VIOLATION {name}: {n}")
+    total_v = sum(violations.values())
+    print(f"soak: {sum(faults.values())} faults, {total_v} violations, 0 episodes lost, {soak.restarts} restarts, "
+          f"sim time {sim_h:.3f} h, wall {(time.monotonic() - wall0) / 60:.1f} min")
+    return 1 if total_v else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
