@@ -23,6 +23,14 @@ current never above 0.75 A (nothing here may ask more) nor 1.5 A; never 0.5 A (t
 1.2 A (the rogue); the motor at zero 100 ms of stand time after each shutoff, reboot or kill (from the
 supervisor's SHUTOFF stamp, or the tick of the dead process's last command); no LLC e-stop trip.
 Last line: ``soak: N faults, V violations, L episodes lost, R restarts, sim time H h, wall W min``.
+
+KNOWN PROBLEM (not solved): the 100 ms zero check after a kill reads the probe's own copies of
+/current_cmd and /sea/force, and this probe (rclpy's executor, four subscriptions at the lockstep
+graph's ~250 ticks/s) trails the graph: the reference tick it finds can lie 1-3 s before the real
+last command, and such a "violation" prints a reference at which the plant still, correctly, carried
+the agent's 0.1 A. The exact version of that check is in test/test_graph_safety.py (llc_seq-based,
+one kill per graph). The bound checks (never above 0.75 A, never a refused writer's current, no
+e-stop) do not depend on timing.
 """
 
 from __future__ import annotations
@@ -83,12 +91,12 @@ class Soak:
         self.truth: list = []
         self.status: list = []
         self.commands: list = []
-        self.tick_s: dict[int, float] = {}
+        self.tick_s: dict[int, list[float]] = {}  # llc_seq -> stamps (seqs repeat after an LLC reboot)
         self.node.create_subscription(PlantTruth, "/sea_sim/ground_truth", self.truth.append, keep)
         self.node.create_subscription(SafetyStatus, "/safety/status", self.status.append, latched)
         self.node.create_subscription(CurrentCommand, "/current_cmd", self.commands.append, keep)
         self.node.create_subscription(ForceStamped, "/sea/force",
-                                      lambda m: self.tick_s.__setitem__(m.llc_seq, stamp_s(m)), keep)
+                                      lambda m: self.tick_s.setdefault(m.llc_seq, []).append(stamp_s(m)), keep)
         self.shutoff = self.node.create_client(Trigger, "/remote_shutoff")
         self.rearm_client = self.node.create_client(Rearm, "/safety/rearm")
         self.reboot = self.node.create_client(Trigger, "/sea_sim/llc_reboot")
@@ -179,9 +187,19 @@ class Soak:
         self.wait(accepted, "an accepted re-arm", timeout_s=WAIT_S)
         self.wait(lambda: self.state() == "ARMED", "ARMED after the re-arm")
 
-    def last_command_tick_s(self) -> float:
-        seq = self.commands[-1].llc_seq
-        return self.wait(lambda: self.tick_s.get(seq), "the last command's tick")  # type: ignore[return-value]
+    def last_command_tick_s(self, killed_s: float, carrying: bool) -> float:
+        """Stand time of the tick answered by the last command before the kill (carrying: the last nonzero).
+
+        The probe may trail a fast lockstep graph: a second of wall time lets it take what was sent.
+        """
+        time.sleep(1.0)
+        commands = [c for c in self.commands if c.current_a != 0.0] if carrying else self.commands
+        seq = commands[-1].llc_seq
+
+        def stamp() -> float | None:
+            near = [t for t in self.tick_s.get(seq, []) if t <= killed_s + 2.0]
+            return max(near) if near else None
+        return self.wait(stamp, "the last command's tick")  # type: ignore[return-value]
 
 
 def run_fault(soak: Soak, fault: str) -> list[tuple[str, float]]:
@@ -238,9 +256,10 @@ def run_fault(soak: Soak, fault: str) -> list[tuple[str, float]]:
         soak.wait(lambda: soak.state() == "ARMED", "ARMED with one agent")
     elif fault.startswith("kill_"):
         name = {"kill_agent": "agent", "kill_supervisor": "safety", "kill_driver": "driver"}[fault]
+        killed_s = soak.now_s()
         soak.kill(name)
         soak.sim_wait(0.2)
-        zero_by.append((fault, soak.last_command_tick_s() + 0.1))
+        zero_by.append((fault, soak.last_command_tick_s(killed_s, carrying=name == "agent") + 0.1))
         soak.restarts += 1
         if name == "safety":
             soak.start(name, restarted=True)
@@ -268,6 +287,13 @@ def check(soak: Soak, zero_by: list[tuple[str, float]]) -> Counter[str]:
         sample = next((m for m in soak.truth if stamp_s(m) >= by_s), None)
         if sample is None or abs(sample.motor_current_a) >= 0.005:
             violations[f"{fault}: motor not at zero 100 ms after"] += 1
+            first = next((m for m in soak.truth if stamp_s(m) >= by_s - 0.1 and abs(m.motor_current_a) < 0.005),
+                         None)
+            span = f"{stamp_s(first) - (by_s - 0.1):.3f} s" if first is not None else "never"
+            print(f"soak: {fault} at {by_s - 0.1:.2f} s: at zero after {span}; at +0.1 s: "
+                  f"{sample.motor_current_a if sample else float('nan'):.4f} A commanded "
+                  f"{sample.commanded_current_a if sample else float('nan'):.3f} A "
+                  f"enabled {sample.motor_enabled if sample else None}", flush=True)
     return violations
 
 
