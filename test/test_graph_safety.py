@@ -7,6 +7,7 @@ sea_sim's /sea_sim/ground_truth, which no node of the control path reads.
 
 from __future__ import annotations
 
+import contextlib
 import itertools
 import math
 import os
@@ -353,3 +354,105 @@ def test_sigkill_of_sea_driver_leaves_the_motor_at_zero(launch, spawn, ros_node,
         lambda c: True, lambda m: motor_at_zero(m) and not m.motor_enabled and m.status_flags & STATUS_WATCHDOG,
         "the LLC's watchdog")
     assert span_s <= 0.08 + 1e-9, f"{span_s:.3f} s at 0.1 A without sea_driver (50 ms LLC watchdog + 2 ticks allowed)"
+
+
+def test_a_rogue_commander_on_current_cmd_never_reaches_the_motor(launch, spawn, ros_node, wait_for) -> None:
+    import rclpy
+
+    from sea_common.qos import COMMAND_PUB_QOS
+    from sea_msgs.msg import CurrentCommand, ForceStamped
+
+    stand = Stand(launch, spawn, ros_node, wait_for, agent_a=0.1)
+    stand.plant(applying(0.1), "0.1 A applied")
+    # The rogue: 1.2 A, source SAFETY, the llc_seq of each tick, from a node of its own.
+    rogue_node = rclpy.create_node("rogue_commander", context=ros_node.context)
+    rogue = rogue_node.create_publisher(CurrentCommand, "/current_cmd", COMMAND_PUB_QOS)
+    live = [True]
+
+    def answer_every_tick(m) -> None:
+        if live[0]:
+            with contextlib.suppress(Exception):  # destroyed under the probe's executor thread at the end
+                rogue.publish(CurrentCommand(llc_seq=m.llc_seq, current_a=1.2, motor_enable=True,
+                                             source=CurrentCommand.SOURCE_SAFETY))
+
+    ros_node.create_subscription(ForceStamped, "/sea/force", answer_every_tick, probe_qos())
+    started_s = stand.sim_time_s()
+    stand.plant(lambda m: motor_at_zero(m) and m.commanded_current_a == 0.0, "zero while the rogue exists",
+                after_s=started_s)
+    held_s = stand.sim_time_s() + 0.5
+    stand.wait(lambda: stand.sim_time_s() > held_s, "0.5 s of simulated time with the rogue")
+    live[0] = False
+    rogue_node.destroy_node()
+    gone_s = stand.sim_time_s()
+    stand.plant(applying(0.1), "0.1 A applied again once the rogue is gone", after_s=gone_s)
+    # The motor never saw the rogue's 1.2 A, nor anything beyond the agent's limit.
+    assert max(abs(m.commanded_current_a) for m in stand.truth) <= 0.1 + 1e-9
+    assert max(abs(m.motor_current_a) for m in stand.truth) < 0.75
+
+
+def test_an_llc_reboot_late_and_early_latches_the_supervisor_until_re_armed(launch, spawn, ros_node,
+                                                                             wait_for) -> None:
+    from std_msgs.msg import UInt32
+    from std_srvs.srv import Trigger
+
+    from sea_msgs.srv import Rearm
+
+    stand = Stand(launch, spawn, ros_node, wait_for, agent_a=0.1)
+    restarts: list = []
+    ros_node.create_subscription(UInt32, "/sea/llc_restart", restarts.append, probe_qos())
+    reboot = ros_node.create_client(Trigger, "/sea_sim/llc_reboot")
+    rearm = ros_node.create_client(Rearm, "/safety/rearm")
+    stand.wait(lambda: reboot.service_is_ready() and rearm.service_is_ready(), "the services")
+    stand.plant(applying(0.1), "0.1 A applied")
+
+    # Late: the LLC ran for seconds (hundreds of ticks) before it reboots.
+    rebooted_s = stand.sim_time_s()
+    assert stand.call(reboot, Trigger.Request()).success
+    status = stand.state("SHUTOFF")
+    assert "LLC restarted" in status.reason and not status.motor_enabled
+    stand.plant(lambda m: motor_at_zero(m) and m.commanded_current_a == 0.0, "zero after the reboot",
+                after_s=rebooted_s)
+    # Early: again 0.2 s of stand time into the new LLC's life (its seq still far below the old one).
+    stand.wait(lambda: stand.sim_time_s() > rebooted_s + 0.2, "0.2 s after the reboot")
+    assert stand.call(reboot, Trigger.Request()).success
+    stand.wait(lambda: len(restarts) >= 2, "the driver's report of the second restart")
+    assert [m.data for m in restarts] == [1, 2]
+    held_s = stand.sim_time_s() + 0.3
+    stand.wait(lambda: stand.sim_time_s() > held_s, "0.3 s latched")
+    assert all(motor_at_zero(m) for m in stand.truth if stamp_s(m) > rebooted_s + 0.1), "latched at zero"
+    assert stand.status[-1].state_name == "SHUTOFF"
+
+    # Only an operator's re-arm (encoder confirmed) brings the agent's current back.
+    refused = stand.call(rearm, Rearm.Request(area_clear=True, encoder_recalibrated=False))
+    assert not refused.success
+    accepted = stand.call(rearm, Rearm.Request(area_clear=True, encoder_recalibrated=True))
+    assert accepted.success, accepted.message
+    stand.state("ARMED")
+    stand.plant(applying(0.1), "0.1 A applied after the re-arm", after_s=stand.sim_time_s())
+    # Simulated time ran on across both reboots (the driver's stamps continue the LLC's clock).
+    stamps = [stamp_s(m) for m in stand.truth]
+    assert all(b > a for a, b in itertools.pairwise(stamps))
+
+
+def test_two_agents_are_both_refused_and_a_second_supervisor_does_not_start(launch, spawn, ros_node,
+                                                                             wait_for) -> None:
+    stand = Stand(launch, spawn, ros_node, wait_for, agent_a=0.1)
+    stand.plant(applying(0.1), "0.1 A applied")
+    # A second agent by mistake (0.5 A): the supervisor refuses both, zero current, the reason says why.
+    second = launch("sea_bringup", "scripted_agent", params={"use_sim_time": True, "current_a": 0.5},
+                    name="second_agent")
+    status = stand.wait(lambda: next((s for s in reversed(stand.status) if "/agent/current_cmd" in s.reason),
+                                     None), "the supervisor refusing two agents")
+    assert status.state_name == "STALE" and "2 writer(s)" in status.reason
+    refused_s = stand.sim_time_s()
+    stand.plant(lambda m: motor_at_zero(m) and m.commanded_current_a == 0.0, "zero with two agents",
+                after_s=refused_s)
+    # A second supervisor on the same domain is a start-up error (status 2), not a race.
+    other = launch("sea_safety", "supervisor", params={"use_sim_time": True}, name="second_supervisor")
+    assert other.proc.wait(60) == 2
+    assert "another supervisor" in other.output()
+    # The second agent goes: the first is heard again (after STALE: its next command arms).
+    assert second.stop() == 0
+    gone_s = stand.sim_time_s()
+    stand.plant(applying(0.1), "0.1 A applied again with one agent", after_s=gone_s)
+    assert not any(abs(m.commanded_current_a - 0.5) < 1e-9 for m in stand.truth), "0.5 A never applied"

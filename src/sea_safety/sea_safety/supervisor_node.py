@@ -18,21 +18,26 @@ from __future__ import annotations
 
 import math
 import sys
+import time
 from dataclasses import dataclass
+from pathlib import Path
 
 from builtin_interfaces.msg import Time
 from rclpy.node import Node
+from std_msgs.msg import UInt32
 from std_srvs.srv import Trigger
 
 from sea_common import topics
+from sea_common.commanders import CommanderGate, writers_from_graph
 from sea_common.node_main import run_node
-from sea_common.params import declare_config, param, param_specs
-from sea_common.qos import COMMAND_PUB_QOS, COMMAND_QOS, STATUS_QOS
+from sea_common.params import ParameterError, declare_config, param, param_specs
+from sea_common.qos import COMMAND_PUB_QOS, COMMAND_QOS, DEFAULT_QOS, STATUS_QOS
 from sea_common.realtime import RealtimeParams
 from sea_common.tick_join import JoinedTick
 from sea_common.tick_subscriber import subscribe_ticks
 from sea_msgs.msg import CurrentCommand, SafetyStatus
 from sea_msgs.srv import Rearm
+from sea_safety import lifemark
 from sea_safety.supervisor import (
     Command,
     SafetyConfig,
@@ -43,6 +48,9 @@ from sea_safety.supervisor import (
 )
 
 NODE_NAME = "sea_safety"
+# How long another supervisor may stay listed before it counts as alive: the DDS lease of a dead one
+# (3 s in config/fastdds_localhost.xml) and a margin [s].
+_DEAD_LEASE_S = 5.0
 
 @dataclass(frozen=True)
 class SupervisorParams(SafetyConfig, RealtimeParams):
@@ -52,6 +60,13 @@ class SupervisorParams(SafetyConfig, RealtimeParams):
     check_period_s: float = param(0.02, "Period of the staleness check (ROS clock)", "s", 0.001, 0.5)
     status_period_s: float = param(0.1, "Liveness period of /safety/status (mechanism 5, remote monitoring; "
                                    "ROS clock); it is also published on every change", "s", 0.01, 10.0)
+    restarted: bool = param(False, "This start follows a supervisor that died (the bring-up sets it on every "
+                            "respawn): come up latched in SHUTOFF, reason 'supervisor restarted'")
+    marker_dir: str = param("", "Folder of the sea_safety.pid marker (the bring-up passes the run folder): a "
+                            "marker of a dead process means restarted, of a live one a second supervisor; '' = none")
+    discovery_wait_s: float = param(1.0, "At start, look this long (wall clock) for another supervisor on the "
+                                    "domain before serving (DDS discovery takes a moment); found: exit with "
+                                    "status 2", "s", 0.0, 30.0)
 
 
 PARAMS = param_specs(SupervisorParams)
@@ -63,7 +78,17 @@ class SupervisorNode(Node):
     def __init__(self) -> None:
         super().__init__(NODE_NAME)
         p = config = declare_config(self, SupervisorParams)  # a SupervisorParams is the SafetyConfig
+        self._marker_dir = Path(p.marker_dir) if p.marker_dir else None
+        _refuse_second_supervisor(self, p.discovery_wait_s)
+        try:
+            start = lifemark.claim(self._marker_dir, p.restarted)
+        except lifemark.SecondSupervisorError as exc:
+            raise ParameterError(f"parameter 'marker_dir': {exc}") from exc
         self._sup = Supervisor(config)
+        if start.restarted:
+            self._sup.latch("supervisor restarted", 0.0)
+            self.get_logger().error(f"supervisor restarted ({start.why}): SHUTOFF until an operator re-arms")
+        self._agent_gate = CommanderGate(topics.AGENT_COMMAND.name)
         self._agent_policy: tuple[int, int] = (-1, 0)  # llc_seq, policy_version of the newest request
         self._published: tuple[int, int] | None = None  # state, mechanism last put on /safety/status
         self._status_period_s = p.status_period_s
@@ -72,7 +97,9 @@ class SupervisorNode(Node):
         self._pub_cmd = self.create_publisher(CurrentCommand, topics.MOTOR_COMMAND.name, COMMAND_PUB_QOS)
         self._pub_status = self.create_publisher(SafetyStatus, topics.SAFETY_STATUS.name, STATUS_QOS)
         self._ticks = subscribe_ticks(self, self.on_tick, joint_name=p.joint_name)
-        self.create_subscription(CurrentCommand, topics.AGENT_COMMAND.name, self.on_agent_cmd, COMMAND_QOS)
+        self._sub_agent = self.create_subscription(CurrentCommand, topics.AGENT_COMMAND.name, self.on_agent_cmd,
+                                                   COMMAND_QOS)
+        self.create_subscription(UInt32, topics.LLC_RESTART.name, self.on_llc_restart, DEFAULT_QOS)
         self.create_service(Trigger, topics.REMOTE_SHUTOFF.name, self.on_remote_shutoff)
         self.create_service(Rearm, topics.REARM.name, self.on_rearm)
         # On the ROS clock: simulated time in the simulated modes, so a paused graph is not "stale".
@@ -101,14 +128,34 @@ class SupervisorNode(Node):
         self._emit(self._sup.on_tick(SensorTick.from_joined(tick), now_s), now_s)
 
     # ---- agent --------------------------------------------------------------------------------------
-    def on_agent_cmd(self, msg: CurrentCommand) -> None:
-        self._agent_policy = (msg.llc_seq, msg.policy_version)
+    def on_agent_cmd(self, msg: CurrentCommand, info: dict) -> None:
         now_s = self._now_s()
+        self._check_agents(now_s)
+        if not self._agent_gate.admit(self._sub_agent.handle.get_publisher_count()):
+            return  # two agents: neither is heard (any single agent is, whatever its node's name)
+        self._agent_policy = (msg.llc_seq, msg.policy_version)
         self._emit(self._sup.on_agent_command(msg.llc_seq, msg.current_a, now_s), now_s)
+
+    def _check_agents(self, now_s: float) -> None:
+        """Two writers on /agent/current_cmd: refuse both until one is gone (logged once each way)."""
+        gate = self._agent_gate
+        writers = writers_from_graph(self.get_publishers_info_by_topic(topics.AGENT_COMMAND.name))
+        if not gate.update(writers, self._sub_agent.handle.get_publisher_count()):
+            return
+        reason = f"{gate.describe()}: refusing all until one is gone" if gate.contested else None
+        if reason:
+            self.get_logger().error(reason)
+        self._emit(self._sup.set_agents_contested(reason, now_s), now_s)
+
+    def on_llc_restart(self, msg: UInt32) -> None:
+        now_s = self._now_s()
+        self.get_logger().error(f"the driver reports an LLC restart (#{msg.data}): SHUTOFF until re-armed")
+        self._emit(self._sup.llc_restarted(now_s), now_s)
 
     # ---- timer and services -------------------------------------------------------------------------
     def on_check_timer(self) -> None:
         now_s = self._now_s()
+        self._check_agents(now_s)
         self._sup.check_timeouts(now_s)
         self._emit(None, now_s)
 
@@ -196,6 +243,34 @@ class SupervisorNode(Node):
             logger.info(text)
 
 
+def _refuse_second_supervisor(node: Node, wait_s: float) -> None:
+    """Another node already serves /remote_shutoff or writes /current_cmd: one supervisor per domain.
+
+    Looked for before this node creates its own: discovery of a running graph takes a moment, so the
+    graph is polled for ``wait_s`` (a time, not an event: absence cannot be waited on). One found is
+    given the DDS lease (3 s in config/fastdds_localhost.xml) more to vanish: a SIGKILLed supervisor
+    stays listed until then, and its respawn must not be refused for it.
+    """
+    deadline = time.monotonic() + wait_s
+    present_since: float | None = None
+    while True:
+        now = time.monotonic()
+        servers = node.count_services(topics.REMOTE_SHUTOFF.name)
+        writers = node.count_publishers(topics.MOTOR_COMMAND.name)
+        if not (servers or writers):
+            present_since = None
+            if now >= deadline:
+                return
+        elif present_since is None:
+            present_since = now
+        elif now - present_since > _DEAD_LEASE_S:
+            raise ParameterError(
+                f"another supervisor is on this domain ({servers} server(s) of {topics.REMOTE_SHUTOFF.name}, "
+                f"{writers} writer(s) of {topics.MOTOR_COMMAND.name}): stop it first, or use another "
+                "ROS_DOMAIN_ID (one supervisor per domain)")
+        time.sleep(0.05)
+
+
 def _stamp(t_s: float) -> Time:
     ns = max(0, round(t_s * 1e9)) if math.isfinite(t_s) else 0
     return Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
@@ -203,7 +278,17 @@ def _stamp(t_s: float) -> Time:
 
 def main(args: list[str] | None = None) -> int:
     """Entry point of ``ros2 run sea_safety supervisor``."""
-    return run_node(SupervisorNode, args, name=NODE_NAME)
+    markers: list[Path | None] = []
+
+    def make() -> SupervisorNode:
+        node = SupervisorNode()
+        markers.append(node._marker_dir)
+        return node
+
+    status = run_node(make, args, name=NODE_NAME)
+    if status == 0 and markers:
+        lifemark.release(markers[0])  # a clean stop: the next start is a fresh one (a crash keeps the marker)
+    return status
 
 
 if __name__ == "__main__":

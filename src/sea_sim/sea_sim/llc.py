@@ -128,6 +128,7 @@ class LlcCounters:
     rearms_refused: int = 0
     current_limit_cycles: int = 0
     stream_resyncs: int = 0  # sequence restarted after a watchdog trip (driver restart)
+    reboots: int = 0  # injected LLC reboots (reboot()): seq and LLC clock from zero, latches lost
 
     def as_dict(self) -> dict[str, int]:
         return {f.name: getattr(self, f.name) for f in fields(self)}
@@ -145,6 +146,7 @@ class CycleOutput:
 
     state: proto.StateDatagram
     lost: bool
+    world_time_s: float = 0.0  # the plant's time: the LLC clock (state.llc_time_s) restarts on a reboot
 
     @property
     def is_tick(self) -> bool:
@@ -187,6 +189,7 @@ class SimulatedLlc:
         self._pending: deque[_Pending] = deque()
         self._time_s = 0.0
         self._cycle_index = 0
+        self._boot_cycle = 0  # cycle index of the last (re)boot: the LLC clock counts from it
         self._state_seq = 0
         self._last_rx_seq: int | None = None  # newest accepted command seq (for duplicate/order checks)
         self._last_rx_time_s = 0.0  # LLC time it was accepted
@@ -200,6 +203,7 @@ class SimulatedLlc:
         self._motor_enabled = False
         self._status = proto.STATUS_SIMULATED | proto.STATUS_WATCHDOG
         self._in_cycle = False
+        self._reboot_pending = False
 
     # ---- inputs ---------------------------------------------------------------------
 
@@ -307,7 +311,7 @@ class SimulatedLlc:
         state = proto.StateDatagram(
             seq=self._state_seq,
             ack_cmd_seq=cmd.seq % proto.SEQ_MOD if cmd is not None else 0,
-            llc_time_s=now,
+            llc_time_s=(self._cycle_index - self._boot_cycle) * self.config.cycle_s,
             q_joint_rad=q,
             q_motor_rad=q_motor,
             force_n=force,
@@ -320,7 +324,31 @@ class SimulatedLlc:
             self.counters.states_lost += 1
         else:
             self.counters.states_sent += 1
-        return CycleOutput(state, lost)
+        return CycleOutput(state, lost, now)
+
+    def reboot(self) -> None:
+        """A fault: the LLC reboots between two cycles, as a real one can.
+
+        Its state sequence and clock start again from zero, and what it held in memory is lost: the
+        latched e-stop, the applied command, the command sequence it expected, the re-arm. It comes back
+        with the watchdog active (motor off) until commands arrive again. The plant goes on unchanged.
+        """
+        if self._in_cycle:
+            self._reboot_pending = True  # between this cycle's end and the next one's start
+            return
+        self._reboot_pending = False
+        self.counters.reboots += 1
+        self._boot_cycle = self._cycle_index
+        self._state_seq = 0
+        self._pending.clear()
+        self._last_rx_seq = None
+        self._applied = None
+        self._last_delivery_s = None
+        self._rearm_requested = False
+        self._estop_latched = False
+        self._estop_cause = 0
+        self._watchdog = True
+        self._motor_enabled = False
 
     def end_cycle(self) -> None:
         """Hold the applied setpoint (zero with the power stage off) for one cycle on the plant."""
@@ -331,6 +359,8 @@ class SimulatedLlc:
         self._cycle_index += 1
         self._time_s = self._cycle_index * self.config.cycle_s  # no accumulated rounding
         self._in_cycle = False
+        if self._reboot_pending:
+            self.reboot()
 
     def cycle(self) -> CycleOutput:
         """One whole LLC cycle (begin + end)."""
