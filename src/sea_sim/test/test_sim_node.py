@@ -163,7 +163,7 @@ def test_lockstep_answers_datagrams_survives_garbage_and_the_watchdog_stops_the_
         launch, ros_node, wait_for, driver: FakeDriver) -> None:
     driver.current_a = 0.15  # below the breakaway: the motor carries current, the arm stays still
     # use_sim_time as a bring-up passes it to every node: the clock's source must not listen to itself.
-    sim = start_sim(launch, wait_for, driver, clock_mode="lockstep", lockstep_timeout_s=0.05, use_sim_time=True)
+    sim = start_sim(launch, wait_for, driver, clock_mode="lockstep", lockstep_timeout_s=0.2, use_sim_time=True)
     probe = Probe(ros_node)
 
     # -- lockstep: each answer releases the next 10 ms (4 cycles); LLC time runs 2.5 ms per datagram
@@ -195,7 +195,7 @@ def test_lockstep_answers_datagrams_survives_garbage_and_the_watchdog_stops_the_
     driver.wait_ticks(wait_for, 3)
     arrivals = driver.since(mark)
     gaps = [b[0] - a[0] for a, b in itertools.pairwise(arrivals) if a[1].seq % 4 == 0]
-    assert gaps and min(gaps) >= 0.04
+    assert gaps and min(gaps) >= 0.15  # 50 ms below the timeout: datagrams may arrive late under load
     driver.answering = True
 
     # -- a stream of garbage: dropped and counted, the node stays up, the setpoint does not move
