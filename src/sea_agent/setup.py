@@ -11,7 +11,8 @@ setup(
         ('share/' + package_name, ['package.xml']),
         # The parameter files live at the workspace root (config/); each package
         # installs its own so that `ros2 run` finds them from any directory.
-        ('share/' + package_name + '/config', ['../../config/agent.yaml', '../../config/recorder.yaml']),
+        ('share/' + package_name + '/config', ['../../config/agent.yaml', '../../config/recorder.yaml',
+                                             '../../config/pid_tuned.yaml', '../../config/pid_dob.yaml']),
     ],
     install_requires=['setuptools'],
     zip_safe=True,
@@ -29,6 +30,9 @@ setup(
             'pid = sea_agent.pid_node:main',
             'analyze = sea_agent.analyze:main',
             'recorder = sea_agent.recorder_node:main',
+            'tune-pid = sea_agent.tune_pid:main',
+            'identify = sea_agent.identify:main',
+            'compare = sea_agent.compare:main',
         ],
     },
 )

@@ -1,4 +1,4 @@
-"""`ros2 run sea_agent pid --trajectory {sine FREQ | chirp}`: the paper's PID baseline on the same topics."""
+"""`ros2 run sea_agent pid --trajectory SPEC [--gains paper|tuned] [--controller pid|dob]`: a baseline."""
 
 from __future__ import annotations
 
@@ -6,9 +6,12 @@ import argparse
 import sys
 from typing import Any
 
+from sea_agent.baselines import DOB_FILE, TUNED_FILE, dob_from_params
 from sea_agent.control_node import EpisodeData
+from sea_agent.dob import DobController
 from sea_agent.evaluation import EvaluationNode, add_common_options, main_for
 from sea_agent.pid import PidController, PidGains
+from sea_agent.run_dir import find_config_file
 from sea_driver.node_params import ParamSpec
 from sea_msgs.msg import CurrentCommand
 
@@ -36,7 +39,14 @@ class Pid(EvaluationNode):
         self.gains = PidGains(kp_a_per_n=v["pid.kp_a_per_n"], ki_a_per_n_s=v["pid.ki_a_per_n_s"],
                               kd_a_s_per_n=v["pid.kd_a_s_per_n"], error_filter_hz=v["pid.error_filter_hz"],
                               output_limit_a=self.cfg.formulation.current_limit_a, dt_s=1.0 / self.rate_hz)
-        self.pid = PidController(self.gains)
+        self.pid: PidController | DobController = PidController(self.gains)
+        if opts.controller == "dob":
+            # The identified model's coefficient lists are arrays, outside ParamSpec's scalar types.
+            dob = {"dob.model_a": [0.0], "dob.model_b": [1.0], "dob.q_cutoff_hz": 2.0, "dob.q_order": 2}
+            values = {name: self.declare_parameter(name, default).value for name, default in dob.items()}
+            self.pid = DobController(self.gains, dob_from_params(
+                {k: list(v) if k.startswith("dob.model") else v for k, v in values.items()}))
+        self.get_logger().info(f"{opts.controller} with gains {self.gains}")
 
     def on_episode_start(self, episode: EpisodeData) -> None:
         super().on_episode_start(episode)
@@ -49,7 +59,23 @@ class Pid(EvaluationNode):
 def main(args: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="ros2 run sea_agent pid", description=__doc__.splitlines()[0])
     add_common_options(parser)
-    return main_for(Pid, parser, args)
+    parser.add_argument("--gains", choices=("paper", "tuned"), default="paper",
+                        help=f"paper: Kp 0.02, Ki 0.002 (default); tuned: config/{TUNED_FILE} (tune-pid)")
+    parser.add_argument("--controller", choices=("pid", "dob"), default="pid",
+                        help=f"pid (default) or dob: DOB + PID from config/{DOB_FILE} (tune-pid --controller dob)")
+    argv = list(sys.argv if args is None else args)
+    known, _ = parser.parse_known_args(argv[1:])
+    extra = {"tuned": TUNED_FILE} if known.gains == "tuned" else {}
+    if known.controller == "dob":
+        extra = {"dob": DOB_FILE}  # its own PID gains come with it
+    if extra and "--params-file" not in argv:
+        try:
+            files = [find_config_file("agent.yaml"), *(find_config_file(f) for f in extra.values())]
+        except FileNotFoundError as exc:
+            print(f"[pid] error: {exc}", file=sys.stderr)
+            return 2
+        argv += ["--ros-args", *(a for f in files for a in ("--params-file", str(f)))]
+    return main_for(Pid, parser, argv)
 
 
 if __name__ == "__main__":

@@ -646,6 +646,13 @@ class SeaPlant:
         self._x[m, S_EOFF] = 0.0
         self._x[m, S_NSLIP_ENC] = 0.0
 
+    def set_encoder_offset(self, offset_rad: float, mask: np.ndarray | None = None) -> None:
+        """Put a fixed joint-encoder offset on the masked elements (an evaluation's simulated slip)."""
+        m = self._all if mask is None else np.asarray(mask, dtype=np.bool_).reshape(-1)
+        if not math.isfinite(offset_rad):
+            raise PlantError(f"encoder offset must be finite, got {offset_rad!r}")
+        self._x[m, S_EOFF] = float(offset_rad)
+
     def step(self, current_cmd_a: np.ndarray | float, duration_s: float,
              motor_enabled: np.ndarray | bool = True) -> None:
         """Hold the current setpoint for duration_s (a whole number of internal steps), then sample.
