@@ -14,6 +14,7 @@ homogeneous arrays, so it cannot sit beside ``pid:`` as data.
 
 from __future__ import annotations
 
+import os
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -37,8 +38,9 @@ class BaselineError(ValueError):
 
 
 def config_dir() -> Path:
-    """The checkout's config/ folder (tune-pid writes there; the installed copy is read by the node)."""
-    return Path(__file__).resolve().parents[3] / "config"
+    """$SEA_CONFIG_DIR if set, else the checkout's config/ (tune-pid writes there; the pid node reads share/)."""
+    env = os.environ.get("SEA_CONFIG_DIR")
+    return Path(env) if env else Path(__file__).resolve().parents[3] / "config"
 
 
 def read_provenance(path: Path) -> dict[str, Any]:

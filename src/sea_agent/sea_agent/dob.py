@@ -9,9 +9,10 @@ discrete ARX model
 (one tick of delay: a command acts over the next control period), the input that the model says
 produced F[k] is computable at tick k for tick k-1:
 
-    u_model[k-1] = (F[k] + sum a_i F[k-i] - sum_{j>=2} b_j u[k-j]) / b_1,
+    u_model[k-1] = (F[k] + sum a_i F[k-i] - sum_{j>=2} b_j u_model[k-j]) / b_1,
 
-so d[k-1] = u_model[k-1] - u[k-1]. Its estimate is d filtered by Q, a unity-gain Butterworth low-pass
+a recursion on its own past values (B^-1 runs as a filter, hence a minimum-phase B), and
+d[k-1] = u_model[k-1] - u[k-1]. Its estimate is d filtered by Q, a unity-gain Butterworth low-pass
 (order >= the model's relative degree, here the one-tick delay; bilinear with pre-warping at the
 control rate). The command is u[k] = sat(u_pid[k] - d_hat[k]). The inverse needs a minimum-phase
 numerator (the roots of b_1 z^(nb-1) + ... + b_nb inside the unit circle): ``NominalModel`` checks it.
@@ -177,14 +178,18 @@ class DobController:
         self._q = IirFilter(*butterworth_lowpass(settings.q_order, settings.q_cutoff_hz, gains.dt_s))
         m = settings.model
         self._f: deque[float] = deque(maxlen=len(m.a) + 1)  # F[k], F[k-1], ...
-        self._u: deque[float] = deque(maxlen=max(len(m.b), 1))  # u[k-1], u[k-2], ...
+        self._u_prev = 0.0  # u[k-1]: the last command
+        self._u_model: deque[float] = deque(maxlen=max(len(m.b) - 1, 1))  # u_model[k-2], u_model[k-3], ...
+        self._ticks = 0
         self.reset()
 
     def reset(self) -> None:
         self.pid.reset()
         self._q.reset()
         self._f.clear()
-        self._u.clear()
+        self._u_model.clear()
+        self._u_prev = 0.0
+        self._ticks = 0
         self.disturbance_a = 0.0
 
     def step(self, force_desired_n: float, force_measured_n: float) -> float:
@@ -194,14 +199,17 @@ class DobController:
         m = self.settings.model
         u_pid = self.pid.step(force_desired_n, force_measured_n)
         self._f.appendleft(force_measured_n)
-        if len(self._f) == self._f.maxlen and len(self._u) == self._u.maxlen:
+        self._ticks += 1
+        if len(self._f) == self._f.maxlen and self._ticks > 1:
             acc = self._f[0] + sum(m.a[i] * self._f[i + 1] for i in range(len(m.a)))
-            acc -= sum(m.b[j] * self._u[j] for j in range(1, len(m.b)))  # b_(j+1) u[k-1-j]
+            # b_(j+1) u_model[k-1-j]; until that history fills, the last command stands in for it
+            acc -= sum(m.b[j] * (self._u_model[j - 1] if j - 1 < len(self._u_model) else self._u_prev)
+                       for j in range(1, len(m.b)))
             u_model = acc / m.b[0]
-            d = u_model - self._u[0]
+            self._u_model.appendleft(u_model)
             lim = self.settings.disturbance_limit_a
-            self.disturbance_a = min(max(self._q.step(d), -lim), lim)
+            self.disturbance_a = min(max(self._q.step(u_model - self._u_prev), -lim), lim)
         limit = self.gains.output_limit_a
         out = min(max(u_pid - self.disturbance_a, -limit), limit)
-        self._u.appendleft(out)
+        self._u_prev = out
         return out
