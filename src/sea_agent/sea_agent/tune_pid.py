@@ -144,8 +144,8 @@ def main(args: list[str] | None = None) -> int:
                        "dob.model_a": list(model.a), "dob.model_b": list(model.b)})
         tuning["model_file"] = str(opts.model)
         tuning["model_fit"] = fit
-    header = (f"Written by `ros2 run sea_agent tune-pid --controller {opts.controller} --trials {opts.trials} "
-              f"--seed {opts.seed}`.\nROS parameters of the `pid` node; the commented `tuning:` block is provenance.")
+    header = (f"Written by `ros2 run sea_agent tune-pid {' '.join(argv)}`.\n"
+              "ROS parameters of the `pid` node; the commented `tuning:` block is provenance.")
     write_params(out, params, tuning, header)
     print(f"best: {params} mean MAE {result.best.cost:.2f} N; gain margin {margin.margin:g} "
           f"({margin.reason or 'no failure on the ladder'}); {result.feasible_trials}/{len(result.trials)} feasible; "
