@@ -64,6 +64,11 @@ def _read_node(path: Path) -> tuple[dict[str, Any], dict[str, Any]]:
     return dict(params), read_provenance(path)
 
 
+def read_params(path: Path) -> dict[str, Any]:
+    """The ``pid: ros__parameters:`` mapping of a baseline file."""
+    return _read_node(path)[0]
+
+
 def gains_from_params(params: Mapping[str, Any], dt_s: float = 0.01, limit_a: float = 0.75) -> PidGains:
     """PidGains from ``pid.*`` ROS parameter values (missing keys: the paper's)."""
     paper = PidGains()

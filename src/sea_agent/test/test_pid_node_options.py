@@ -55,3 +55,29 @@ def test_a_missing_tuned_file_is_one_line_and_exit_2(tmp_path: Path, monkeypatch
     err = capsys.readouterr().err.strip()
     assert "pid_tuned.yaml" in err and len(err.splitlines()) == 1
     assert not captured, "the node must not start"
+
+
+@pytest.mark.parametrize(("controller", "file", "kind"), [("pid", "pid_tuned.yaml", "PidController"),
+                                                          ("dob", "pid_dob.yaml", "DobController")])
+def test_the_node_builds_the_committed_baseline_from_its_ros_parameters(controller: str, file: str, kind: str,
+                                                                        tmp_path: Path) -> None:
+    import argparse
+
+    import rclpy
+
+    from sea_agent.baselines import dob_from_params, gains_from_params, read_params
+
+    params = read_params(ROOT / "config" / file)
+    rclpy.init(args=["pid", "--ros-args", "--params-file", str(ROOT / "config" / "agent.yaml"),
+                     "--params-file", str(ROOT / "config" / file)])
+    try:
+        opts = argparse.Namespace(trajectory=["sine", "0.1"], episodes=1, episode_seconds=1.0, out=tmp_path / "run",
+                                  realtime=True, gains="tuned", controller=controller)
+        node = pid_node.Pid(opts)
+        assert type(node.pid).__name__ == kind
+        assert node.gains == gains_from_params(params), "the ROS parameters are the file's gains"
+        if controller == "dob":
+            assert node.pid.settings == dob_from_params(params)
+        node.destroy_node()
+    finally:
+        rclpy.try_shutdown()
