@@ -14,7 +14,7 @@ from sea_agent.bags import EpisodeBagWriter, default_typestore
 A, B = (-1.5, 0.6), (20.0, 10.0)  # the "plant": F[k] = 1.5 F[k-1] - 0.6 F[k-2] + 20 u[k-1] + 10 u[k-2]
 
 
-def write_bag(path: Path, ticks: int = 3000, noise_n: float = 0.2, topics=("/sea/force", "/current_cmd")) -> None:
+def write_bag(path: Path, ticks: int = 3000, noise_n: float = 0.02, topics=("/sea/force", "/current_cmd")) -> None:
     rng = np.random.default_rng(5)
     u = np.repeat(rng.choice([-0.1, 0.1], ticks // 5 + 1), 5)[:ticks]  # PRBS held 5 ticks
     f = np.zeros(ticks)
@@ -46,7 +46,8 @@ def test_identify_recovers_a_known_transfer_function(tmp_path: Path) -> None:
     np.testing.assert_allclose(doc["model"]["a"], A, rtol=0.02)
     np.testing.assert_allclose(doc["model"]["b"], B, rtol=0.02)
     assert doc["fit"]["validation_fit_pct"] > 95.0
-    assert doc["fit"]["validation_sim_rmse_n"] < 1.0
+    assert doc["fit"]["validation_sim_rmse_n"] < 0.5
+    # (Least squares on an equation error is biased by output noise: this is why the noise is small.)
 
 
 def test_a_bag_without_the_command_topic_is_refused_in_one_line(tmp_path: Path,
