@@ -27,7 +27,7 @@ THIRD_PARTY_KEYS = {
     "numpy": "python3-numpy", "yaml": "python3-yaml", "torch": "python3-pytorch-pip",
     "torchrl": "python3-torchrl-pip", "tensordict": "python3-tensordict-pip", "numba": "python3-numba",
     "matplotlib": "python3-matplotlib", "rosbags": "python3-rosbags-pip", "ruamel": "python3-ruamel.yaml",
-    "mcap": "python3-mcap-pip",
+    "mcap": "python3-mcap-pip", "optuna": "python3-optuna-pip",
 }
 ROS_MODULES = {"rclpy", "rcl_interfaces", "std_msgs", "std_srvs", "sensor_msgs", "diagnostic_msgs", "rosgraph_msgs",
                "builtin_interfaces", "rosidl_parser", "ament_index_python", "sea_msgs", *PYTHON_PACKAGES}

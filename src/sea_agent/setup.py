@@ -11,7 +11,8 @@ setup(
         ('share/' + package_name, ['package.xml']),
         # The parameter files live at the workspace root (config/); each package
         # installs its own so that `ros2 run` finds them from any directory.
-        ('share/' + package_name + '/config', ['../../config/agent.yaml']),
+        ('share/' + package_name + '/config', ['../../config/agent.yaml', '../../config/pid_tuned.yaml',
+                                             '../../config/pid_dob.yaml']),
     ],
     install_requires=['setuptools'],
     zip_safe=True,
@@ -27,6 +28,8 @@ setup(
             'trainer = sea_agent.trainer_node:main',
             'evaluate = sea_agent.evaluate_node:main',
             'pid = sea_agent.pid_node:main',
+            'tune-pid = sea_agent.tune_pid:main',
+            'compare = sea_agent.compare:main',
         ],
     },
 )

@@ -26,6 +26,7 @@ setup(
         'console_scripts': [
             'recorder = sea_data.recorder_node:main',
             'analyze = sea_data.analyze:main',
+            'identify = sea_data.identify:main',
         ],
     },
 )

@@ -62,6 +62,8 @@ CONFIG_OWNERS = {
     "driver.yaml": "sea_driver",
     "safety.yaml": "sea_safety",
     "agent.yaml": "sea_agent",
+    "pid_tuned.yaml": "sea_agent",  # written by tune-pid
+    "pid_dob.yaml": "sea_agent",  # written by tune-pid --controller dob
     "recorder.yaml": "sea_data",
 }
 # A folder of parameter files that replaces the installed ones (the bring-up's --config-dir sets it).
@@ -71,20 +73,22 @@ CONFIG_DIR_ENV = "SEA_CONFIG_DIR"
 def config_file(name: str, config_dir: Path | None = None) -> Path:
     """The parameter file ``name`` (e.g. "agent.yaml"): the one way every node and tool finds it.
 
-    ``config_dir`` if given, else ``$SEA_CONFIG_DIR`` if set, else the installed copy in the share folder
-    of the package that owns it (CONFIG_OWNERS). A `--symlink-install` build links that copy to the
-    workspace's config/, so edits there apply without a rebuild.
+    ``config_dir`` if given (the file must be there), else ``$SEA_CONFIG_DIR/name`` if that file exists,
+    else the installed copy in the share folder of the package that owns it (CONFIG_OWNERS). A
+    `--symlink-install` build links that copy to the workspace's config/, so edits there apply without a
+    rebuild.
 
     Raises:
         PackageError: The file is not there; the message says where it was looked for.
     """
-    folder = config_dir if config_dir is not None else (
-        Path(os.environ[CONFIG_DIR_ENV]) if os.environ.get(CONFIG_DIR_ENV) else None)
-    if folder is not None:
-        path = folder / name
+    if config_dir is not None:
+        path = config_dir / name
         if not path.is_file():
             raise PackageError(f"parameter file {path} not found")
         return path
+    override = Path(os.environ.get(CONFIG_DIR_ENV, "")) / name if os.environ.get(CONFIG_DIR_ENV) else None
+    if override is not None and override.is_file():
+        return override
     owner = CONFIG_OWNERS.get(name)
     if owner is None:
         raise PackageError(f"parameter file {name}: not one of {', '.join(CONFIG_OWNERS)}")
