@@ -52,6 +52,7 @@ class NodeSpec:
         stop_grace_s: How long SIGINT may take before SIGTERM.
         motor_path: Part of the path to the motor (safety, driver, simulator).
         finishes: Exit status 0 means the job is done (the trainer's budget), not a failure.
+        optional: Not part of the graph's function (the console): its death is reported, the graph goes on.
     """
 
     name: str
@@ -60,6 +61,7 @@ class NodeSpec:
     stop_grace_s: float = 10.0
     motor_path: bool = False
     finishes: bool = False
+    optional: bool = False
 
 
 @dataclass(frozen=True)
@@ -131,7 +133,8 @@ def _option_value(args: Sequence[str], option: str) -> str | None:
 
 def plan_graph(mode: str, *, realtime: bool = False, no_sim: bool = False, llc_host: str | None = None,
                trainer_args: Sequence[str] = (), config_dir: Path | None = None,
-               resolve: Callable[[str, str], Path] = find_executable) -> GraphPlan:
+               resolve: Callable[[str, str], Path] = find_executable,
+               console_args: Sequence[str] | None = None) -> GraphPlan:
     """The processes of `stand` (sea_sim, sea_driver, sea_safety) or `train` (+ trainer, recorder).
 
     Args:
@@ -142,6 +145,7 @@ def plan_graph(mode: str, *, realtime: bool = False, no_sim: bool = False, llc_h
         trainer_args: Passed to the trainer before its ROS arguments (train only).
         config_dir: Where the parameter files are (default ./config, else the installed ones).
         resolve: Finds an executable like `ros2 run` (injectable for tests).
+        console_args: Start sea_console with these options (None: no console).
 
     Raises:
         BringupError: Inconsistent options, or an executable or parameter file missing.
@@ -167,6 +171,16 @@ def plan_graph(mode: str, *, realtime: bool = False, no_sim: bool = False, llc_h
         return NodeSpec(name=name, argv=argv, **spec)  # type: ignore[arg-type]
 
     nodes: list[NodeSpec] = []
+    if console_args is not None:
+        # Watches and calls services only; stopped first, and its death stops nothing (optional).
+        try:
+            console = resolve("sea_console", "console")
+        except PackageError as exc:
+            raise BringupError(f"sea_console: {exc} (build the workspace, or leave it out: --no-console)") from None
+        run_dir_arg = _option_value(trainer_args, "--run-dir")
+        nodes.append(NodeSpec(name="sea_console", argv=[
+            str(console), *console_args, *(["--run-dir", run_dir_arg] if run_dir_arg else []),
+            "--ros-args", *time_args], stop_rank=0, stop_grace_s=5.0, optional=True))
     if mode == "train":
         extra = list(trainer_args)
         if not simulated and "--realtime" not in extra:
@@ -428,6 +442,9 @@ class Supervisor:
             self._note_exit(name, code)
             child = self._children[name]
             ran_s = time.monotonic() - child.started_s
+            if child.spec.optional:
+                self.say(f"{name} exited (code {code}) after {ran_s:.1f} s: the graph goes on without it")
+                continue
             if child.spec.finishes and code == 0:
                 self.say(f"{name} finished (after {ran_s:.1f} s): stopping the rest")
                 return "finished"
@@ -490,7 +507,8 @@ class Supervisor:
             self._stop(group)
         if not waited:
             self._wait_actions(actions)
-        unclean = any(c.forced or (c.returncode not in CLEAN_EXIT_CODES and c.spec.name != self._died)
+        unclean = any(c.forced or (c.returncode not in CLEAN_EXIT_CODES and c.spec.name != self._died
+                                   and not (c.spec.optional and not c.stopping))
                       for c in self._children.values())
         if outcome == "died":
             status, text = EXIT_NODE_DIED, f"{self._died} died"
@@ -607,18 +625,36 @@ def parse_args(argv: Sequence[str]) -> tuple[argparse.Namespace, list[str]]:
     parser.add_argument("--no-sim", action="store_true", help="a real stand: no sea_sim, real time")
     parser.add_argument("--llc-host", default=None, metavar="HOST",
                         help="address of the real LLC for the driver (with --no-sim)")
+    parser.add_argument("--no-console", action="store_true", help="do not start the web console (sea_console)")
+    parser.add_argument("--console-host", default="127.0.0.1", metavar="ADDR",
+                        help="the console listens here (default 127.0.0.1; a phone on the LAN: 0.0.0.0 with HTTPS)")
+    parser.add_argument("--console-port", type=int, default=8600, metavar="PORT", help="the console's port")
+    parser.add_argument("--console-certfile", type=Path, default=None, metavar="PEM",
+                        help="serve the console over HTTPS with this certificate (and --console-keyfile)")
+    parser.add_argument("--console-keyfile", type=Path, default=None, metavar="PEM")
     parser.add_argument("--config-dir", type=Path, default=None, metavar="DIR",
                         help="where sim.yaml, driver.yaml, safety.yaml, agent.yaml, recorder.yaml are "
                              "(default ./config, else the installed ones)")
     return parser.parse_known_args(list(argv))
 
 
+def console_options(args: argparse.Namespace) -> list[str]:
+    """sea_console's options from ours (it checks them itself; it prints its URL with the token)."""
+    options = ["--host", args.console_host, "--port", str(args.console_port)]
+    for name in ("certfile", "keyfile"):
+        path = getattr(args, f"console_{name}")
+        if path is not None:
+            options += [f"--{name}", str(path)]
+    return options
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """`python -m sea_agent.bringup {stand,train} [options] [trainer args...]`; returns EXIT_*."""
     args, rest = parse_args(sys.argv[1:] if argv is None else argv)
+    console_args = None if args.no_console else console_options(args)
     try:
         plan = plan_graph(args.mode, realtime=args.realtime, no_sim=args.no_sim, llc_host=args.llc_host,
-                          trainer_args=rest, config_dir=args.config_dir)
+                          trainer_args=rest, config_dir=args.config_dir, console_args=console_args)
     except BringupError as exc:
         print(f"bringup: error: {exc}", file=sys.stderr)
         return EXIT_USAGE

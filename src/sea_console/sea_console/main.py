@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import ipaddress
 import logging
 import os
@@ -78,7 +79,7 @@ def main(argv: Sequence[str] | None = None) -> None:
 
     raw = list(sys.argv if argv is None else argv)
     args = parse_args(remove_ros_args(raw)[1:])
-    from sea_console.security import Guard, TokenError, check_token_strength, generate_token
+    from sea_console.security import TokenError, check_token_strength, generate_token
 
     try:
         check_args(args)
@@ -113,7 +114,7 @@ def run(args: argparse.Namespace, ros_argv: list[str], token: str, print_token: 
         from sea_console.foxglove_bridge import FoxgloveBridge
 
         def shutoff() -> tuple[bool, str]:
-            result = node.services.shutoff()
+            result = node.stand_services.shutoff()
             return result.success, result.message
 
         try:
@@ -130,10 +131,8 @@ def run(args: argparse.Namespace, ros_argv: list[str], token: str, print_token: 
     executor.add_node(node)
 
     def spin() -> None:
-        try:
+        with contextlib.suppress(KeyboardInterrupt, ExternalShutdownException):
             executor.spin()
-        except (KeyboardInterrupt, ExternalShutdownException):
-            pass
 
     thread = threading.Thread(target=spin, name="ros", daemon=True)
     thread.start()
@@ -141,7 +140,7 @@ def run(args: argparse.Namespace, ros_argv: list[str], token: str, print_token: 
     https = args.certfile is not None
     if not is_loopback(args.host) and not https:
         log.warning(f"listening on {args.host} without --certfile: the token crosses the network in clear text")
-    app = create_app(model, node.services, guard)
+    app = create_app(model, node.stand_services, guard)
     config = uvicorn.Config(app, host=args.host, port=args.port, log_level="warning", access_log=False,
                             ws_max_size=WS_MAX_MESSAGE_BYTES, timeout_graceful_shutdown=2,
                             ssl_certfile=str(args.certfile) if https else None,

@@ -143,7 +143,7 @@ class ConsoleNode(Node):
                         for topic, msg_type in DRAINED]
         self._commands = self._reader.create_subscription(CurrentCommand, "/current_cmd", _never, COMMANDS_QOS)
         self._cameras: dict[str, Any] = {}
-        self.services = RosServiceCaller(self)
+        self.stand_services = RosServiceCaller(self)
         self.create_subscription(SafetyStatus, "/safety/status", self.on_status, STATUS_QOS)
         self.create_subscription(EpisodeEvent, "/agent/episode", self.on_episode, EVENT_QOS)
         self.create_subscription(DiagnosticArray, "/diagnostics", self.on_diagnostics, DIAGNOSTICS_QOS)
@@ -189,7 +189,7 @@ class ConsoleNode(Node):
                 self.model.on_camera(topic, image.format, bytes(image.data))
 
     def on_discovery(self) -> None:
-        self.model.services = self.services.availability()
+        self.model.services = self.stand_services.availability()
         for topic, types in self.get_topic_names_and_types():
             if CAMERA_TYPE in types and topic not in self._cameras:
                 self.get_logger().info(f"camera topic {topic}: shown on the page")

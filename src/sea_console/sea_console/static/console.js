@@ -117,12 +117,11 @@ function applyStatus(s) {
 }
 
 function showDiagnostics(list) {
-  const rowsHtml = list.map((d) => {
+  $("diagnostics").innerHTML = list.map((d) => {
     const values = Object.entries(d.values).map(([k, v]) => `${k}=${v}`).join(", ");
-    return `<tr class="lvl-${d.level}"><td>${escapeHtml(d.name)}<br>${escapeHtml(d.message)}</td>` +
-      `<td>${escapeHtml(values)}</td></tr>`;
+    return `<div class="diag lvl-${d.level}"><b>${escapeHtml(d.name)}</b>: ${escapeHtml(d.message)}` +
+      `<div class="diag-values">${escapeHtml(values)}</div></div>`;
   }).join("");
-  $("diagnostics").innerHTML = `<table>${rowsHtml}</table>`;
 }
 
 function escapeHtml(text) {
@@ -175,7 +174,7 @@ function plotWidth(el) { return Math.max(200, el.clientWidth || 360); }
 function makePlot(id, series, extra) {
   const el = $(id);
   const opts = Object.assign({
-    width: plotWidth(el), height: 170, legend: { show: true },
+    width: plotWidth(el), height: 170, legend: { show: true, live: false },
     scales: { x: { time: false } },
     axes: [{ label: "s" }, {}],
     series: [{ label: "t" }, ...series],
@@ -246,6 +245,10 @@ function drawLive() {
   if (eps.length) {
     const x = eps.map((e) => e.episode);
     const v = (k) => eps.map((e) => (e[k] === undefined ? null : e[k]));
+    if ($("training-plots").hidden) {
+      $("training-plots").hidden = false;  // sized now: a hidden element has no width
+      for (const id of ["plot-reward", "plot-learner"]) plots[id].setSize({ width: plotWidth($(id)), height: 170 });
+    }
     plots["plot-reward"].setData([x, v("episode_reward"), v("mae_n")]);
     plots["plot-learner"].setData([x, v("approx_kl"), v("entropy")]);
   }

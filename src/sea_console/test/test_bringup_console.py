@@ -1,0 +1,89 @@
+"""The bring-up starts the console by default, leaves it out on --no-console, and goes on when it dies."""
+
+from __future__ import annotations
+
+import signal
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import pytest
+
+from sea_agent import bringup
+from sea_agent.bringup import plan_graph
+
+CONFIG_FILES = ["sim.yaml", "driver.yaml", "safety.yaml", "agent.yaml", "recorder.yaml"]
+
+
+@pytest.fixture
+def config_dir(tmp_path: Path) -> Path:
+    folder = tmp_path / "config"
+    folder.mkdir()
+    for name in CONFIG_FILES:
+        (folder / name).write_text(f"# {name}\n")
+    return folder
+
+
+def fake_resolve(package: str, executable: str) -> Path:
+    return Path(f"/opt/fake/{package}/lib/{executable}")
+
+
+def test_the_console_is_planned_from_the_options(config_dir: Path) -> None:
+    args, rest = bringup.parse_args(["train", "--console-host", "0.0.0.0", "--console-port", "8443",
+                                     "--console-certfile", "c.pem", "--console-keyfile", "k.pem",
+                                     "--run-dir", "runs/x"])
+    plan = plan_graph("train", config_dir=config_dir, resolve=fake_resolve, trainer_args=rest,
+                      console_args=bringup.console_options(args))
+    console = next(n for n in plan.nodes if n.name == "sea_console")
+    assert console.argv == ["/opt/fake/sea_console/lib/console", "--host", "0.0.0.0", "--port", "8443",
+                            "--certfile", "c.pem", "--keyfile", "k.pem", "--run-dir", "runs/x",
+                            "--ros-args", "-p", "use_sim_time:=true"]
+    assert console.optional and not console.motor_path and console.stop_rank == 0
+    assert not any(n.optional for n in plan.nodes if n.name != "sea_console")
+
+
+def test_no_console_leaves_it_out(config_dir: Path) -> None:
+    args, _ = bringup.parse_args(["stand", "--no-console"])
+    assert args.no_console
+    plan = plan_graph("stand", config_dir=config_dir, resolve=fake_resolve, console_args=None)
+    assert [n.name for n in plan.nodes] == ["sea_safety", "sea_driver", "sea_sim"]
+
+
+def test_a_missing_console_says_how_to_leave_it_out(config_dir: Path) -> None:
+    def without_console(package: str, executable: str) -> Path:
+        if package == "sea_console":
+            raise bringup.PackageError("package sea_console not found")
+        return fake_resolve(package, executable)
+
+    with pytest.raises(bringup.BringupError, match="--no-console"):
+        plan_graph("stand", config_dir=config_dir, resolve=without_console, console_args=[])
+
+
+SUPERVISE = textwrap.dedent("""
+    import sys
+    from sea_agent.bringup import GraphPlan, NodeSpec, Supervisor
+    serve = [sys.executable, "-c", "import signal, time; print('up', flush=True); signal.pause()"]
+    die = [sys.executable, "-c", "import sys; print('console up', flush=True); sys.exit(3)"]
+    plan = GraphPlan("scripted", [NodeSpec("sea_console", die, optional=True),
+                                  NodeSpec("stand", serve, stop_rank=2, motor_path=True)])
+    sys.exit(Supervisor(plan).run())
+""")
+
+
+@pytest.mark.graph
+def test_the_console_dying_changes_nothing_on_the_stand(tmp_path: Path) -> None:
+    proc = subprocess.Popen([sys.executable, "-c", SUPERVISE], stdout=subprocess.PIPE, text=True,
+                            start_new_session=True)
+    assert proc.stdout is not None
+    lines = []
+    for line in proc.stdout:  # an event, not a sleep: the supervisor's own report
+        lines.append(line.rstrip())
+        if "the graph goes on without it" in line:
+            break
+    assert any("sea_console exited (code 3)" in line for line in lines), lines
+    assert proc.poll() is None, "the bring-up stopped the stand when the console died"
+    proc.send_signal(signal.SIGINT)
+    rest, _ = proc.communicate(timeout=30)
+    assert proc.returncode == bringup.EXIT_OK, rest
+    assert "DIED" not in "\n".join(lines) + rest and "stopped on request" in rest
