@@ -103,3 +103,5 @@ class FoxgloveBridge:
 
     def stop(self) -> None:
         self.server.stop()
+        for channel in self._channels.values():
+            channel.close()
