@@ -13,7 +13,9 @@ setup:
 train: setup
 	@$(ENV) && exec python -m sea_agent.bringup train $(ARGS)
 
-test: setup
+# The browser test (sea_console) needs Chromium: the set-up installs it (as root) or says how.
+test:
+	@SEA_NEED_BROWSER=1 $(SETUP)
 	@$(ENV) && exec python -m pytest $(PYTEST_ARGS)
 
 test-unit: setup

@@ -99,6 +99,20 @@ if [ "$(cat "$BUILD_STAMP" 2>/dev/null || true)" != "$SRC_HASH-$WANT" ]; then
   say "built in $(( $(date +%s) - T0 )) s; in a new shell: source install/setup.bash"
 fi
 
+# ---- the browser of the console's browser test (make test asks for it) ----------------------
+# Debian's chromium and chromium-driver (Selenium drives the system browser; nothing is downloaded
+# at test time). Installed with apt when missing and running as root (CI), else one line says how.
+if [ "${SEA_NEED_BROWSER:-0}" = 1 ] && ! { command -v chromium && command -v chromedriver; } >/dev/null 2>&1; then
+  if [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1; then
+    say "installing chromium and chromium-driver for the console's browser test (about a minute)"
+    { apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium chromium-driver; } \
+        >"$ROOT/log/.apt-browser.out" 2>&1 \
+      || die "apt-get install chromium chromium-driver failed (output: log/.apt-browser.out)"
+  else
+    die "the console's browser test needs Chromium: run 'sudo apt-get install -y chromium chromium-driver', then make test again"
+  fi
+fi
+
 # ---- the `ros2` verbs on a wheel install ---------------------------------------
 # The wheels ship no ros2cli: install our stand-in, and only where no real `ros2` exists.
 if [ "$MODE" = wheels ] && [ ! -e "$VENV/bin/ros2" ]; then
