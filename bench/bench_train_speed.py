@@ -5,10 +5,11 @@ Starts the stand in lockstep, runs the trainer for a few episodes and reads the 
 samples every process's CPU time (psutil; the trainer's learner child counted apart): which process
 the lockstep tick waits on is the question behind the graph's speed.
 
-    python bench/bench_train_speed.py --episodes 4 --episode-seconds 20 [--recorder] [--executor standard]
+    python bench/bench_train_speed.py --episodes 4 --episode-seconds 20 [--recorder] [--executor standard] [--console]
 
 ``--executor`` picks the stand's and the trainer's executor (SEA_EXECUTOR, sea_driver/executor.py): the
-A/B of LeanExecutor against rclpy's SingleThreadedExecutor.
+A/B of LeanExecutor against rclpy's SingleThreadedExecutor. ``--console`` also runs sea_console with
+one WebSocket client reading every frame (a browser left open): the console's cost to the graph.
 """
 
 from __future__ import annotations
@@ -66,6 +67,41 @@ class CpuSampler:
                 pass  # exited between samples: keep the last figure
 
 
+CONSOLE_TOKEN = "bench-train-speed-console-token"
+CONSOLE_FRAMES = [0]  # frames the WebSocket client read
+
+
+def start_console(env: dict[str, str], work: Path) -> subprocess.Popen:
+    """sea_console on a free port, and a thread that reads its frames like an open browser tab."""
+    import socket
+    import threading
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    proc = start([exe("sea_console", "console"), "--port", str(port), "--no-foxglove", "--ros-args", "-p",
+                  "use_sim_time:=true"], work / "console.log", dict(env, SEA_CONSOLE_TOKEN=CONSOLE_TOKEN))
+
+    def read() -> None:
+        import websockets.sync.client as ws_client
+
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline:
+            try:
+                with ws_client.connect(f"ws://127.0.0.1:{port}/ws") as ws:
+                    ws.send(json.dumps({"token": CONSOLE_TOKEN}))
+                    while True:
+                        ws.recv()
+                        CONSOLE_FRAMES[0] += 1
+            except OSError:
+                time.sleep(0.5)  # not listening yet
+            except Exception:
+                return  # closed at the end of the run
+
+    threading.Thread(target=read, daemon=True).start()
+    return proc
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--episodes", type=int, default=4)
@@ -73,6 +109,8 @@ def main() -> int:
     ap.add_argument("--recorder", action="store_true", help="also run the recorder (bags)")
     ap.add_argument("--executor", choices=("lean", "standard"), default="lean",
                     help="the nodes' executor (SEA_EXECUTOR): LeanExecutor or rclpy's SingleThreadedExecutor")
+    ap.add_argument("--console", action="store_true",
+                    help="also run sea_console, with a WebSocket client reading its frames")
     ap.add_argument("--json", type=Path)
     args = ap.parse_args()
 
@@ -94,6 +132,9 @@ def main() -> int:
                             str(CONFIG / "recorder.yaml"), "-p", "use_sim_time:=true", "-p", f"run_dir:={run}"],
                            work / "recorder.log", env))
     names = ["sim", "driver", "supervisor"] + (["recorder"] if args.recorder else [])
+    if args.console:
+        stand.append(start_console(env, work))
+        names.append("console")
     t0 = time.monotonic()
     trainer = subprocess.Popen([exe("sea_agent", "trainer"), "--episodes", str(args.episodes), "--episode-seconds",
                                 str(args.episode_seconds), "--run-dir", str(run)], env=env,
@@ -105,6 +146,7 @@ def main() -> int:
         if time.monotonic() - t0 > 3600:
             trainer.kill()
     wall = time.monotonic() - t0
+    console_frames = CONSOLE_FRAMES[0]
     for p in stand:
         os.killpg(p.pid, signal.SIGINT)
     for p in stand:
@@ -120,7 +162,7 @@ def main() -> int:
     speeds = [float(r["speed_x_realtime"]) for r in episodes]
     result = {
         "episodes": len(episodes), "episode_seconds": args.episode_seconds, "recorder": args.recorder,
-        "executor": args.executor,
+        "executor": args.executor, "console": args.console, "console_frames_read": console_frames,
         "speed_x_realtime_median": statistics.median(speeds), "speed_x_realtime_min": min(speeds),
         "speed_x_realtime_max": max(speeds), "steps_per_episode": [int(r["steps"]) for r in episodes],
         "update_time_s_median": statistics.median(float(u["update_time_s"]) for u in updates) if updates else None,
@@ -134,7 +176,8 @@ def main() -> int:
         "load_average_1min": os.getloadavg()[0],
     }
     recorder = "with" if args.recorder else "without"
-    print(f"graph speed (lockstep, {recorder} recorder, {args.executor} executor): median "
+    console = ", with the console" if args.console else ""
+    print(f"graph speed (lockstep, {recorder} recorder{console}, {args.executor} executor): median "
           f"{result['speed_x_realtime_median']:.2f}x real time (min {min(speeds):.2f}, max {max(speeds):.2f}) over "
           f"{len(episodes)} episodes of {args.episode_seconds:.0f} s; update "
           f"{result['update_time_s_median'] or float('nan'):.1f} s per episode")

@@ -96,7 +96,8 @@ class RosServiceCaller:
         self.estop_client = node.create_client(SetBool, "/sea_sim/estop_switch")
 
     def _call(self, client: Any, request: Any) -> Any:
-        if not client.service_is_ready() and not client.wait_for_service(timeout_sec=1.0):
+        # A console that just started may not have matched the service yet: wait for it, bounded.
+        if not client.service_is_ready() and not client.wait_for_service(timeout_sec=self._timeout_s):
             raise ServiceUnavailableError(f"{client.srv_name} is not offered (is its node running?)")
         done = threading.Event()
         future = client.call_async(request)
