@@ -164,7 +164,7 @@ def _validation_reason(exc: ValidationError) -> str:
 
 
 def create_app(model: LiveModel, caller: ServiceCaller, guard: Guard, *,
-               frame_period_s: float = FRAME_PERIOD_S) -> FastAPI:
+               frame_period_s: float = FRAME_PERIOD_S, send_timeout_s: float = WS_SEND_TIMEOUT_S) -> FastAPI:
     """The app. `caller` is the only way to the motor; every call through it is logged."""
     clients: dict[int, tuple[Outbox, asyncio.Event]] = {}
 
@@ -292,7 +292,7 @@ def create_app(model: LiveModel, caller: ServiceCaller, guard: Guard, *,
 
     @app.websocket("/ws")
     async def ws(socket: WebSocket) -> None:
-        await _serve_socket(socket, model, guard, clients)
+        await _serve_socket(socket, model, guard, clients, send_timeout_s)
 
     app.mount("/static", StaticFiles(directory=STATIC_DIR), name="static")
     return app
@@ -310,7 +310,7 @@ def _parse_body(client: str, what: str, body: bytes, schema: type[BaseModel]) ->
 
 
 async def _serve_socket(socket: WebSocket, model: LiveModel, guard: Guard,
-                        clients: dict[int, tuple[Outbox, asyncio.Event]]) -> None:
+                        clients: dict[int, tuple[Outbox, asyncio.Event]], send_timeout_s: float) -> None:
     """Token first (as a message: browsers cannot set headers on a WebSocket), then frames until it goes."""
     client = client_address(socket)
     await socket.accept()
@@ -346,10 +346,10 @@ async def _serve_socket(socket: WebSocket, model: LiveModel, guard: Guard,
                 continue
             try:
                 await asyncio.wait_for(socket.send_text(json.dumps(frame, separators=(",", ":"))),
-                                       WS_SEND_TIMEOUT_S)
+                                       send_timeout_s)
             except TimeoutError:
                 logging.getLogger("sea_console").warning(
-                    f"{client}: WebSocket dropped (took no frame in {WS_SEND_TIMEOUT_S:g} s)")
+                    f"{client}: WebSocket dropped (took no frame in {send_timeout_s:g} s)")
                 break
     except (WebSocketDisconnect, RuntimeError, OSError):
         pass
