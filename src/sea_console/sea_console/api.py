@@ -235,7 +235,8 @@ def create_app(model: LiveModel, caller: ServiceCaller, guard: Guard, *,
             raise HTTPException(503, str(exc)) from None
         outcome = "done" if result.success else "refused"
         log = audit.warning if result.success else audit.error
-        log(f"{client} {what}: {outcome}: {result.message}")
+        message = result.message.removeprefix(f"{outcome}: ")  # the supervisor's refusals say "refused: ..."
+        log(f"{client} {what}: {outcome}: {message}")
         return JSONResponse({"success": result.success, "message": result.message, "state": result.state},
                             status_code=200 if result.success else 409)
 

@@ -21,6 +21,7 @@ from typing import Any
 
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.node import Node
+from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.serialization import serialize_message
 from sensor_msgs.msg import CompressedImage, JointState
@@ -135,11 +136,15 @@ class ConsoleNode(Node):
 
     def __init__(self, model: LiveModel, foxglove: Callable[[str, Any], None] | None = None) -> None:
         super().__init__(NODE_NAME)
+        # Always the system clock: every stand time shown comes from the messages' stamps, and
+        # following /clock would cost a callback per tick (300 a second in lockstep at 3x).
+        self.set_parameters([Parameter("use_sim_time", Parameter.Type.BOOL, False)])
         self.model = model
         self.foxglove_sink = foxglove
         # Not added to any executor: its readers are only drained by on_drain.
         self._reader = Node(f"{NODE_NAME}_reader", context=self.context, start_parameter_services=False,
                             enable_rosout=False)
+        self._reader.set_parameters([Parameter("use_sim_time", Parameter.Type.BOOL, False)])
         self._latest = [(topic, self._reader.create_subscription(msg_type, topic, _never, LATEST_QOS))
                         for topic, msg_type in DRAINED]
         self._commands = self._reader.create_subscription(CurrentCommand, "/current_cmd", _never, COMMANDS_QOS)
