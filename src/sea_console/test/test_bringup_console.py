@@ -77,9 +77,9 @@ def test_the_console_dying_changes_nothing_on_the_stand(tmp_path: Path) -> None:
                             start_new_session=True)
     assert proc.stdout is not None
     lines = []
-    for line in proc.stdout:  # an event, not a sleep: the supervisor's own report
+    for line in proc.stdout:  # events, not a sleep: the stand's own line and the supervisor's report
         lines.append(line.rstrip())
-        if "the graph goes on without it" in line:
+        if "[stand] up" in lines and any("the graph goes on without it" in x for x in lines):
             break
     assert any("sea_console exited (code 3)" in line for line in lines), lines
     assert proc.poll() is None, "the bring-up stopped the stand when the console died"
