@@ -241,3 +241,12 @@ def test_websocket_flood_is_closed(client) -> None:
             while True:
                 ws.receive_json()
     assert closed.value.code == WS_CLOSE_POLICY and "flood" in closed.value.reason
+
+
+def test_camera_is_404_until_an_image_arrives_then_served_with_its_type(client, model) -> None:
+    assert client.get("/api/camera", headers=AUTH).status_code == 404
+    model.on_camera("/camera/image/compressed", "jpeg", b"\xff\xd8jpeg-bytes")
+    answer = client.get("/api/camera", headers=AUTH)
+    assert answer.status_code == 200 and answer.headers["content-type"] == "image/jpeg"
+    assert answer.content == b"\xff\xd8jpeg-bytes"
+    assert model.frame()["camera_seq"] == 1  # the page fetches a new picture when this changes
