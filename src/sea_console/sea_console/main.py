@@ -147,15 +147,16 @@ def run(args: argparse.Namespace, ros_argv: list[str], token: str, print_token: 
                             ssl_keyfile=str(args.keyfile) if https else None)
     server = uvicorn.Server(config)
     log.info(f"console: {console_url(args.host, args.port, https, token if print_token else None)}")
-    try:
+    # uvicorn stops on SIGINT/SIGTERM, then raises the signal again for whoever installed a handler
+    # before it: here that is Python's default one, so a clean stop ends in KeyboardInterrupt.
+    with contextlib.suppress(KeyboardInterrupt):
         server.run()
-    finally:
-        if bridge is not None:
-            bridge.stop()
-        executor.shutdown()
-        node.destroy_node()
-        rclpy.try_shutdown()
-        thread.join(2.0)
+    if bridge is not None:
+        bridge.stop()
+    executor.shutdown(timeout_sec=2.0)  # the spin returns; only then are the node's handles destroyed
+    thread.join(2.0)
+    node.destroy_node()
+    rclpy.try_shutdown()
 
 
 if __name__ == "__main__":
