@@ -20,6 +20,7 @@ MAX_ROWS = 1200  # rows kept for a client that connects: 30 s at 20 Hz of wall t
 MAX_EPISODES = 5000  # episodes kept (an overnight run at 20 s per episode is ~2000)
 LIMIT_NONE = 0  # CurrentCommand.LIMIT_NONE
 ROW_FIELDS = ("t_s", "force_n", "desired_n", "q_rad", "requested_a", "applied_a", "limit")
+LEARNER_FIELDS = ("approx_kl", "entropy")  # from EVENT_UPDATE only
 EPISODE_FIELDS = ("episode", "used_for_learning", "end_reason", "episode_reward", "mae_n", "approx_kl",
                   "entropy", "wall_time_s", "sim_time_s")
 
@@ -172,14 +173,15 @@ class LiveModel:
                 self._training.update(episode=episode, trajectory=event.get("trajectory", ""),
                                       episode_started_wall_s=time.time(), paused=False)
             elif kind in ("END", "ABORT"):
-                self._episodes.merge(episode, event)
+                # The learner fields of an END are zeros: they come with the UPDATE that follows.
+                self._episodes.merge(episode, {k: v for k, v in event.items() if k not in LEARNER_FIELDS})
                 if kind == "END" and event.get("used_for_learning"):
                     self._training["done"] = self._training.get("done", 0) + 1
                     self._training["mean_episode_wall_s"] = _running_mean(
                         self._training.get("mean_episode_wall_s"), float(event.get("wall_time_s", 0.0)),
                         self._training["done"])
             elif kind == "UPDATE":
-                self._episodes.merge(episode, {k: event[k] for k in ("approx_kl", "entropy") if k in event})
+                self._episodes.merge(episode, {k: event[k] for k in LEARNER_FIELDS if k in event})
             elif kind in ("PAUSE", "RESUME"):
                 self._training["paused"] = kind == "PAUSE"
             self._training_changed = True

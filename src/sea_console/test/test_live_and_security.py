@@ -74,7 +74,8 @@ def test_episode_events_and_the_run_folder(tmp_path) -> None:
     m = LiveModel(run_root=tmp_path / "runs")
     m.on_episode_event({"event": "START", "episode": 2, "run_id": run.name, "trajectory": "sine 0.10 Hz"})
     m.on_episode_event({"event": "END", "episode": 2, "run_id": run.name, "used_for_learning": True,
-                        "episode_reward": -3.0, "mae_n": 30.0, "wall_time_s": 20.0})
+                        "episode_reward": -3.0, "mae_n": 30.0, "wall_time_s": 20.0, "approx_kl": 0.0})
+    assert "approx_kl" not in m.snapshot()["episodes"][2]  # an END's learner fields are not the update's
     m.on_episode_event({"event": "UPDATE", "episode": 2, "run_id": run.name, "approx_kl": 0.01, "entropy": 1.2})
     snap = m.snapshot()
     assert [e["episode"] for e in snap["episodes"]] == [0, 1, 2]
