@@ -22,6 +22,7 @@ QUICK = [
     ("recorder", ["bench/bench_recorder.py", "--seconds", "20"]),
     ("train_speed", ["bench/bench_train_speed.py", "--episodes", "3", "--episode-seconds", "20"]),
     ("hop", ["bench/bench_rclpy_hop.py", "--repeats", "2"]),
+    ("console_latency", ["bench/bench_console.py", "latency", "--repeats", "20"]),
 ]
 FULL = [
     ("plant", ["bench/bench_plant.py"]),
@@ -31,13 +32,16 @@ FULL = [
     ("train_speed", ["bench/bench_train_speed.py", "--episodes", "5", "--episode-seconds", "60", "--recorder"]),
     ("hop", ["bench/bench_rclpy_hop.py", "--round-trips", "10000", "--repeats", "5"]),
     ("learning", ["bench/bench_learning.py", "--episodes", "300", "--no-async"]),
+    ("console_latency", ["bench/bench_console.py", "latency", "--repeats", "20"]),
+    ("console_jitter", ["bench/bench_console.py", "jitter", "--phase-seconds", "15", "--phases", "6"]),
 ]
 
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--full", action="store_true", help="the long benchmarks too")
-    ap.add_argument("--only", nargs="*", help="run only these: plant policy graph recorder train_speed hop learning")
+    ap.add_argument("--only", nargs="*", help="run only these: plant policy graph recorder train_speed hop "
+                    "learning console_latency console_jitter")
     args = ap.parse_args()
     RESULTS.mkdir(parents=True, exist_ok=True)
     failed = []
