@@ -478,7 +478,7 @@ def real_stand_config(tmp_path: Path) -> Path:
 
 @pytest.mark.graph
 def test_real_stand_without_simulator_starts_and_stops(real_stand_config: Path, wait_for: Any) -> None:
-    run = Supervised([sys.executable, "-m", "sea_agent.bringup", "stand", "--no-sim", "--config-dir",
+    run = Supervised([sys.executable, "-m", "sea_agent.bringup", "stand", "--no-sim", "--no-console", "--config-dir",
                       str(real_stand_config)])
     try:
         run.wait_line(r"^\[sea_safety\] \[INFO\]", 60)
@@ -497,7 +497,7 @@ def test_real_stand_without_simulator_starts_and_stops(real_stand_config: Path, 
 
 @pytest.mark.graph
 def test_real_stand_driver_death_shuts_the_motor_off(real_stand_config: Path, wait_for: Any) -> None:
-    run = Supervised([sys.executable, "-m", "sea_agent.bringup", "stand", "--no-sim", "--config-dir",
+    run = Supervised([sys.executable, "-m", "sea_agent.bringup", "stand", "--no-sim", "--no-console", "--config-dir",
                       str(real_stand_config)])
     try:
         run.wait_line(r"^\[sea_safety\] \[INFO\]", 60)

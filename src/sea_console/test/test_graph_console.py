@@ -109,7 +109,7 @@ def test_the_page_logs_in_shows_live_values_shuts_off_and_explains_a_refused_rea
     wait(lambda: text("v-time") != first, "the live stand time to move")
     # A few seconds of plot for the picture (stand time; in lockstep that is about a second of wall time).
     wait(lambda: float(text("v-time")) > float(first) + 5.0, "5 s more of stand time on the page")
-    assert float(text("v-applied").split()[0]) == pytest.approx(0.1)
+    wait(lambda: text("v-applied") == "0.100", "the agent's 0.1 A as the applied current on the page")
     browser.save_screenshot(str(tmp_path / "console.png"))
     if os.environ.get("SEA_CONSOLE_SCREENSHOT"):  # refresh the README's picture on request only
         shutil.copyfile(tmp_path / "console.png", SCREENSHOT)
@@ -128,6 +128,8 @@ def test_the_page_logs_in_shows_live_values_shuts_off_and_explains_a_refused_rea
     browser.find_element("id", "rearm").click()
     wait(lambda: text("rearm-result").startswith("refused"), "the refusal on the page")
     assert "encoder" in text("rearm-result")
-    assert status[-1].state_name == "SHUTOFF" and status[-1].rearm_refused_count == 1
+    # The refusal reaches /safety/status with its next periodic report (the state did not change).
+    wait(lambda: status[-1].rearm_refused_count == 1, "the refused re-arm counted on /safety/status")
+    assert status[-1].state_name == "SHUTOFF"
     later = [c for c in commands[seen_cmds:] if c.limit == CurrentCommand.LIMIT_SHUTOFF]
     assert later and all(c.current_a == 0.0 for c in commands[commands.index(later[0]):])
