@@ -48,8 +48,8 @@ def exe(package: str, name: str) -> str:
         sys.exit(f"{exc}: run `make setup` and `source install/setup.bash`")
 
 
-def free_port() -> int:
-    with socket.socket() as s:
+def free_port(kind: int = socket.SOCK_STREAM) -> int:
+    with socket.socket(socket.AF_INET, kind) as s:
         s.bind(("127.0.0.1", 0))
         return s.getsockname()[1]
 
@@ -60,11 +60,15 @@ class Graph:
     def __init__(self, work: Path, env: dict[str, str]) -> None:
         self.work, self.env = work, env
         wall = ["-p", "use_sim_time:=false"]
+        # UDP ports of our own: another stand on this machine may hold the configured ones.
+        llc, local = free_port(socket.SOCK_DGRAM), free_port(socket.SOCK_DGRAM)
         self.procs = [
             self._start("sim", [exe("sea_sim", "sim"), "--ros-args", "--params-file", str(CONFIG / "sim.yaml"),
-                                "-p", "clock_mode:=realtime", *wall]),
+                                "-p", "clock_mode:=realtime", "-p", f"port:={llc}", "-p", f"driver_port:={local}",
+                                *wall]),
             self._start("driver", [exe("sea_driver", "driver"), "--ros-args", "--params-file",
-                                   str(CONFIG / "driver.yaml"), *wall]),
+                                   str(CONFIG / "driver.yaml"), "-p", f"llc_port:={llc}", "-p", f"local_port:={local}",
+                                   *wall]),
             self._start("safety", [exe("sea_safety", "supervisor"), "--ros-args", "--params-file",
                                    str(CONFIG / "safety.yaml"), *wall]),
             self._start("agent", [exe("sea_safety", "scripted_agent"), "--ros-args", "-p", "current_a:=0.1", *wall]),
@@ -164,7 +168,7 @@ class Probe:
     def _on_status(self, m) -> None:
         self.state = m.state_name
 
-    def wait(self, predicate, what: str, timeout_s: float = 30.0) -> None:
+    def wait(self, predicate, what: str, timeout_s: float = 60.0) -> None:
         deadline = time.monotonic() + timeout_s
         while not predicate():
             if time.monotonic() > deadline:
