@@ -10,7 +10,8 @@ from pathlib import Path
 import pytest
 
 SRC = Path(__file__).resolve().parents[1] / "src"
-PYTHON_PACKAGES = ("sea_common", "sea_driver", "sea_safety", "sea_sim", "sea_agent", "sea_data", "sea_bringup")
+PYTHON_PACKAGES = ("sea_common", "sea_driver", "sea_safety", "sea_sim", "sea_agent", "sea_data", "sea_bringup",
+                   "sea_console")
 
 # Who may import whom (docs/architecture.md, "Packages"): the runtime at the bottom, the bring-up on top.
 ALLOWED = {
@@ -21,13 +22,15 @@ ALLOWED = {
     "sea_agent": {"sea_common", "sea_msgs", "sea_safety", "sea_sim"},
     "sea_data": {"sea_common", "sea_msgs", "sea_agent"},
     "sea_bringup": {"sea_common", "sea_msgs", "sea_data"},
+    "sea_console": {"sea_common", "sea_msgs", "sea_data"},  # beside the graph: its topics, services, bag types
 }
 # Python module -> the package.xml key that provides it (ROS packages are their own key).
 THIRD_PARTY_KEYS = {
     "numpy": "python3-numpy", "yaml": "python3-yaml", "torch": "python3-pytorch-pip",
     "torchrl": "python3-torchrl-pip", "tensordict": "python3-tensordict-pip", "numba": "python3-numba",
     "matplotlib": "python3-matplotlib", "rosbags": "python3-rosbags-pip", "ruamel": "python3-ruamel.yaml",
-    "mcap": "python3-mcap-pip", "optuna": "python3-optuna-pip",
+    "mcap": "python3-mcap-pip", "optuna": "python3-optuna-pip", "fastapi": "python3-fastapi",
+    "uvicorn": "python3-uvicorn", "pydantic": "python3-pydantic", "foxglove": "python3-foxglove-sdk-pip",
 }
 ROS_MODULES = {"rclpy", "rcl_interfaces", "std_msgs", "std_srvs", "sensor_msgs", "diagnostic_msgs", "rosgraph_msgs",
                "builtin_interfaces", "rosidl_parser", "ament_index_python", "sea_msgs", *PYTHON_PACKAGES}

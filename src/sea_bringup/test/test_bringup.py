@@ -481,7 +481,7 @@ def real_stand_config(tmp_path: Path) -> Path:
 
 @pytest.mark.graph
 def test_real_stand_without_simulator_starts_and_stops(real_stand_config: Path, wait_for: Any) -> None:
-    run = Supervised([sys.executable, "-m", "sea_bringup.bringup", "stand", "--no-sim", "--config-dir",
+    run = Supervised([sys.executable, "-m", "sea_bringup", "stand", "--no-sim", "--no-console", "--config-dir",
                       str(real_stand_config)])
     try:
         run.wait_line(r"^\[sea_safety\] \[INFO\]", 60)
@@ -501,7 +501,7 @@ def test_real_stand_without_simulator_starts_and_stops(real_stand_config: Path, 
 @pytest.mark.graph
 def test_real_stand_driver_death_shuts_the_motor_off(real_stand_config: Path, wait_for: Any) -> None:
     # Without restarts (--max-restarts-per-hour 0): the safe state and the stop, as before respawn.
-    run = Supervised([sys.executable, "-m", "sea_bringup.bringup", "stand", "--no-sim", "--config-dir",
+    run = Supervised([sys.executable, "-m", "sea_bringup", "stand", "--no-sim", "--no-console", "--config-dir",
                       str(real_stand_config), "--max-restarts-per-hour", "0"])
     try:
         run.wait_line(r"^\[sea_safety\] \[INFO\]", 60)
