@@ -110,6 +110,10 @@ trainer:
     ppo.obs_norm_clip: 10.0
     # Steps where safety changed the action: mask (out of the policy loss, kept for the value target) or keep (learn as if sampled) (ours)
     ppo.override_handling: mask
+    # An episode cut at the time limit bootstraps from V(next obs) (ours, TorchRL truncated); false: it ends as terminated, as RLlib's ExternalEnv ran the paper
+    ppo.bootstrap_timeout: true
+    # Reshuffle the minibatches every epoch (ours, TorchRL); false: fixed unshuffled slices in batch order, as RLlib ran the paper
+    ppo.shuffle_minibatches: true
     # torch threads in the learner process (ours: 2 cores also run the 100 Hz graph)
     ppo.learner_num_threads: 1
     # Nice increment of the learner process, so the 100 Hz graph wins the CPU (ours)

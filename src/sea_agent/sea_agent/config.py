@@ -159,6 +159,11 @@ class PPOConfig:
     override_handling: str = _p("mask", "Steps where safety changed the action: mask (out of the policy "
                                 "loss, kept for the value target) or keep (learn as if sampled) (ours)",
                                 "", choices=("mask", "keep"))
+    bootstrap_timeout: bool = _p(True, "An episode cut at the time limit bootstraps from V(next obs) (ours, "
+                                 "TorchRL truncated); false: it ends as terminated, as RLlib's ExternalEnv ran "
+                                 "the paper")
+    shuffle_minibatches: bool = _p(True, "Reshuffle the minibatches every epoch (ours, TorchRL); false: fixed "
+                                   "unshuffled slices in batch order, as RLlib ran the paper")
     learner_num_threads: int = _p(1, "torch threads in the learner process (ours: 2 cores also run the "
                                   "100 Hz graph)", "", 1, 64)
     learner_nice: int = _p(10, "Nice increment of the learner process, so the 100 Hz graph wins the CPU "

@@ -54,6 +54,7 @@ from torchrl.objectives.value import GAE
 
 from sea_agent.buffer import learn_mask
 from sea_agent.config import AgentConfig
+from sea_agent.fused import METRIC_KEYS, FusedPPO, RunData, fused_supported
 from sea_agent.losses import MASK_KEY, AdaptiveKLController, SeaPPOLoss, make_loss, standardize
 from sea_agent.models import ACTION_KEY, LOC_KEY, LOG_PROB_KEY, OBS_KEY, SCALE_KEY, make_actor_critic
 from sea_agent.policy import PolicyWeights
@@ -111,6 +112,21 @@ class UpdateResult:
     metrics: UpdateMetrics
 
 
+@dataclass
+class UpdateJob:
+    """An update between ``begin_update`` and ``end_update`` (what the stacked learner hands around)."""
+
+    t0: float
+    batch: TensorDict
+    td: TensorDict
+    mask: torch.Tensor
+    lr: float
+    kl_used: float
+    episodes: int
+    backup: dict[str, Any]
+    data: RunData | None
+
+
 def _finite(x: torch.Tensor) -> bool:
     return bool(torch.isfinite(x).all())
 
@@ -118,9 +134,14 @@ def _finite(x: torch.Tensor) -> bool:
 class Learner:
     """PPO learner for complete episodes (see the module docstring)."""
 
-    def __init__(self, cfg: AgentConfig, seed: int | None = None) -> None:
+    def __init__(self, cfg: AgentConfig, seed: int | None = None, fused: bool | None = None) -> None:
         self.cfg = cfg
         p = cfg.ppo
+        # The paper preset's update runs on the fused path (fused.py); the torchrl preset through
+        # TorchRL's ClipPPOLoss. ``fused`` forces either (benchmarks, the equality tests).
+        self.use_fused = (p.preset == "paper" and fused_supported(p) is None) if fused is None else bool(fused)
+        if self.use_fused and fused_supported(p) is not None:
+            raise LearnerError(f"fused update: {fused_supported(p)}")
         seed = cfg.formulation.seed if seed is None else seed
         self.models = make_actor_critic(cfg, seed=seed)
         self.loss: SeaPPOLoss = make_loss(self.models, p)
@@ -172,53 +193,95 @@ class Learner:
 
     def update(self, batch: TensorDict, episodes: int = 1) -> UpdateMetrics:
         """One PPO update on complete episodes; see the module docstring."""
+        job = self.begin_update(batch, episodes)
+        try:
+            if self.use_fused:
+                fused = FusedPPO(self.cfg.ppo, [(self.models.policy_net, self.models.value_net)],
+                                 [self.optimizer])
+                try:
+                    (result,) = fused.update([job.data], [job.lr], [job.kl_used], [self.generator])
+                except FloatingPointError as exc:
+                    raise LearnerError(str(exc).removeprefix("run 0: ")) from exc
+                fused.export()
+            else:
+                result = self._torchrl_epochs(job)
+            self.check_weights()
+        except Exception:
+            self._restore(job.backup)
+            raise
+        return self.end_update(job, result)
+
+    def begin_update(self, batch: TensorDict, episodes: int = 1) -> UpdateJob:
+        """Checks, learn mask, lr and KL coefficient of the update, a backup; the batch as RunData."""
         t0 = time.perf_counter()
         p = self.cfg.ppo
         self._check(batch)
         td = batch.clone()
         mask = learn_mask(td, p.override_handling)
         td.set(MASK_KEY, mask)
+        if not p.bootstrap_timeout:  # RLlib's ExternalEnv: the time limit ends the episode as terminated
+            td.set(("next", "terminated"), td.get(("next", "done")).clone())
         lr = self.lr
         for group in self.optimizer.param_groups:
             group["lr"] = lr
         kl_used = self.kl.coeff
         self.loss.kl_coeff.fill_(kl_used)
-        backup = self._snapshot()
+        data = None
+        if self.use_fused:
+            with torch.no_grad():
+                norm = self.models.obs_norm
+                data = RunData(obs=norm(td.get(OBS_KEY)), next_obs=norm(td.get(("next", OBS_KEY))),
+                               action=td.get(ACTION_KEY)[:, 0], log_prob=td.get(LOG_PROB_KEY),
+                               loc=td.get(LOC_KEY)[:, 0], scale=td.get(SCALE_KEY)[:, 0],
+                               reward=td.get(("next", "reward"))[:, 0], done=td.get(("next", "done"))[:, 0],
+                               terminated=td.get(("next", "terminated"))[:, 0], learn_mask=mask)
+        return UpdateJob(t0=t0, batch=batch, td=td, mask=mask, lr=lr, kl_used=kl_used, episodes=int(episodes),
+                         backup=self._snapshot(), data=data)
+
+    def _torchrl_epochs(self, job: UpdateJob) -> dict[str, float]:
+        """The epochs through TorchRL's modules and ``SeaPPOLoss`` (the ``torchrl`` preset's path)."""
+        p = self.cfg.ppo
+        td, mask = job.td, job.mask
         n = td.numel()
         mb = min(p.minibatch_size, n)
         sums: dict[str, float] = {}
         count = 0
-        try:
-            self._advantages(td, mask)
-            for epoch in range(p.num_epochs):
-                if p.gae_every_epoch and epoch > 0:
-                    self._advantages(td, mask)
-                perm = torch.randperm(n, generator=self.generator)
-                for start in range(0, n, mb):
-                    idx = perm[start:start + mb]
-                    if idx.numel() < 2 and n >= 2:
-                        continue  # a 1-step remainder has no variance to learn from
-                    out = self.loss(td[idx])
-                    total = out["loss_objective"] + out["loss_critic"] + out["loss_kl"] + out["loss_entropy"]
-                    if not _finite(total):
-                        raise LearnerError(
-                            f"non-finite loss in epoch {epoch} (objective {out['loss_objective'].item()}, "
-                            f"value {out['loss_critic'].item()}, kl {out['kl'].item()})")
-                    self.optimizer.zero_grad(set_to_none=True)
-                    total.backward()
-                    if p.max_grad_norm > 0:
-                        torch.nn.utils.clip_grad_norm_(self.params, p.max_grad_norm)
-                    self.optimizer.step()
-                    count += 1
-                    for key in ("loss_objective", "loss_critic", "loss_kl", "loss_entropy", "entropy", "kl",
-                                "approx_kl", "clip_fraction", "explained_variance"):
-                        sums[key] = sums.get(key, 0.0) + float(out[key].detach())
-            if not all(_finite(q) for q in self.params):
-                raise LearnerError("non-finite weights after the update")
-        except Exception:
-            self._restore(backup)
-            raise
-        mean = {k: v / max(count, 1) for k, v in sums.items()}
+        self._advantages(td, mask)
+        for epoch in range(p.num_epochs):
+            if p.gae_every_epoch and epoch > 0:
+                self._advantages(td, mask)
+            perm = torch.randperm(n, generator=self.generator) if p.shuffle_minibatches else torch.arange(n)
+            for start in range(0, n, mb):
+                idx = perm[start:start + mb]
+                if idx.numel() < 2 and n >= 2:
+                    continue  # a 1-step remainder has no variance to learn from
+                out = self.loss(td[idx])
+                total = out["loss_objective"] + out["loss_critic"] + out["loss_kl"] + out["loss_entropy"]
+                if not _finite(total):
+                    raise LearnerError(
+                        f"non-finite loss in epoch {epoch} (objective {out['loss_objective'].item()}, "
+                        f"value {out['loss_critic'].item()}, kl {out['kl'].item()})")
+                self.optimizer.zero_grad(set_to_none=True)
+                total.backward()
+                if p.max_grad_norm > 0:
+                    torch.nn.utils.clip_grad_norm_(self.params, p.max_grad_norm)
+                self.optimizer.step()
+                count += 1
+                for key in METRIC_KEYS:
+                    sums[key] = sums.get(key, 0.0) + float(out[key].detach())
+        return {k: v / max(count, 1) for k, v in sums.items()} | {"grad_steps": count}
+
+    def check_weights(self) -> None:
+        if not all(_finite(q) for q in self.params):
+            raise LearnerError("non-finite weights after the update")
+
+    def end_update(self, job: UpdateJob, mean: dict[str, float]) -> UpdateMetrics:
+        """KL adaptation, observation statistics, counters; the update's metrics."""
+        p = self.cfg.ppo
+        batch = job.batch
+        count = int(mean.get("grad_steps", 0))
+        if count == 0:
+            mean = {}
         if p.use_kl_penalty and math.isfinite(mean.get("kl", math.nan)):
             self.kl.update(mean["kl"])
         self.loss.kl_coeff.fill_(self.kl.coeff)
@@ -227,16 +290,16 @@ class Learner:
         self.models.obs_norm.update(batch.get(OBS_KEY))
         lag = self.version - int(batch.get("policy_version").max())
         self.version += 1
-        self.episodes_seen += int(episodes)
+        self.episodes_seen += job.episodes
         return UpdateMetrics(
-            policy_version=self.version, episodes_seen=self.episodes_seen, steps=n,
-            learn_steps=int(mask.sum()), lr=lr, kl_coeff=self.kl.coeff, kl_coeff_used=kl_used,
+            policy_version=self.version, episodes_seen=self.episodes_seen, steps=job.td.numel(),
+            learn_steps=int(job.mask.sum()), lr=job.lr, kl_coeff=self.kl.coeff, kl_coeff_used=job.kl_used,
             loss_policy=mean.get("loss_objective", math.nan), loss_value=mean.get("loss_critic", math.nan),
             loss_kl=mean.get("loss_kl", math.nan), loss_entropy=mean.get("loss_entropy", math.nan),
             entropy=mean.get("entropy", math.nan), kl=mean.get("kl", math.nan),
             approx_kl=mean.get("approx_kl", math.nan), clip_fraction=mean.get("clip_fraction", math.nan),
             explained_variance=mean.get("explained_variance", math.nan), grad_steps=count,
-            update_time_s=time.perf_counter() - t0, policy_lag=lag,
+            update_time_s=time.perf_counter() - job.t0, policy_lag=lag,
             mean_reward=float(batch.get(("next", "reward")).mean()),
         )
 
