@@ -102,6 +102,8 @@ trainer:
     ppo.lr_end: 1.0e-07
     # Episode of lr_end (linear from lr_mid); paper Table I: 2048
     ppo.lr_end_episode: 2048
+    # Hold lr_start until this episode, then the decay above shifted by it; paper Sec. V: lr_beta delays the decay until episode 500 (0: lr_alpha, Table I)
+    ppo.lr_decay_start_episode: 0
     # Adam epsilon; RLlib: torch.optim.Adam default 1e-8
     ppo.adam_eps: 1.0e-08
     # Observation normalisation: running (mean/std over all past episodes, frozen during one, like RLlib's MeanStdFilter) or none (RLlib's default NoFilter)

@@ -150,6 +150,9 @@ class PPOConfig:
                        0.0, 1.0)
     lr_end_episode: int = _p(2048, "Episode of lr_end (linear from lr_mid); paper Table I: 2048", "",
                              1, 1 << 30)
+    lr_decay_start_episode: int = _p(0, "Hold lr_start until this episode, then the decay above shifted by "
+                                     "it; paper Sec. V: lr_beta delays the decay until episode 500 (0: "
+                                     "lr_alpha, Table I)", "", 0, 1 << 30)
     adam_eps: float = _p(1e-8, "Adam epsilon; RLlib: torch.optim.Adam default 1e-8", "", 1e-12, 1.0)
     obs_norm: str = _p("running", "Observation normalisation: running (mean/std over all past episodes, "
                        "frozen during one, like RLlib's MeanStdFilter) or none (RLlib's default NoFilter)",

@@ -187,6 +187,12 @@ class SeaEnvCore:
             form = replace(form, seed=self.run_seed)
         return training_trajectory(form, episode)
 
+    def _draw(self, b: int) -> tuple[Trajectory, int, int]:
+        """(trajectory, its seed, episode index) of element b's next episode: one running index for all."""
+        episode = self.next_episode
+        self.next_episode += 1
+        return (*self._trajectory_for(episode), episode)
+
     def _tick(self, b: int, q: float, force: float, q_dot: float, q_ddot: float) -> None:
         """Feed tick ``ticks[b]`` of element b to its supervisor; keep its own answer if any."""
         now = self.ticks[b] * self.dt
@@ -205,11 +211,9 @@ class SeaEnvCore:
         q, force = meas.q_joint_rad, meas.force_n
         q_dot, q_ddot = self.euler.update(q, m)
         for b in np.flatnonzero(m):
-            traj, seed = self._trajectory_for(self.next_episode)
+            traj, seed, self.episode_ids[b] = self._draw(b)
             self.trajectories[b] = traj
-            self.episode_ids[b] = self.next_episode
             self.episode_seeds[b] = seed
-            self.next_episode += 1
             self.step_in_episode[b] = 0
             self.ticks[b] += 1
             self.last_cmd[b] = 0.0

@@ -331,8 +331,8 @@ class FusedPPO:
         return table
 
     def update(self, data: Sequence[RunData], lrs: Sequence[float], kl_coeffs: Sequence[float],
-               generators: Sequence[torch.Generator]) -> list[dict[str, float]]:
-        """One PPO update of every run on its batch; see the module docstring."""
+               generators: Sequence[torch.Generator], shuffle: Sequence[bool] | None = None) -> list[dict[str, float]]:
+        """One PPO update of every run on its batch; ``shuffle``: per run (default ppo.shuffle_minibatches)."""
         p = self.ppo
         k = self.k
         if len(data) != k or len(lrs) != k or len(kl_coeffs) != k or len(generators) != k:
@@ -347,12 +347,13 @@ class FusedPPO:
         rows = torch.arange(k).unsqueeze(1)
         adv = self._advantages(data)
         table = self._pack(data, adv, n_max)
+        shuffle = [p.shuffle_minibatches] * k if shuffle is None else list(shuffle)
         for epoch in range(p.num_epochs):
             if p.gae_every_epoch and epoch > 0:
                 table = self._pack(data, self._advantages(data), n_max)
             idx = torch.full((k, n_max), n_max, dtype=torch.long)  # n_max: the padding row
             for i, (n, gen) in enumerate(zip(ns, generators, strict=True)):
-                idx[i, :n] = torch.randperm(n, generator=gen) if p.shuffle_minibatches else torch.arange(n)
+                idx[i, :n] = torch.randperm(n, generator=gen) if shuffle[i] else torch.arange(n)
             shuffled = table[rows, idx]
             for start in range(0, n_max, mb):
                 size = [min(mb, n - start) for n in ns]

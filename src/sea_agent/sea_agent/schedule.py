@@ -5,7 +5,8 @@ API:
 - ``LrSchedule(knots)``: piecewise-linear through ``knots`` [(episode, lr), ...], constant before the
   first and after the last knot; ``schedule(episode)`` -> lr.
 - ``LrSchedule.from_config(ppo)``: the paper's 5e-5 -> 5e-6 linear over 1,280 episodes, then
-  -> 1e-7 by episode 2,048 (or whatever the PPOConfig says).
+  -> 1e-7 by episode 2,048 (or whatever the PPOConfig says); with ``ppo.lr_decay_start_episode`` = D
+  > 0, lr_start is held until D and the same decay follows shifted by D (the paper's lr_beta: D = 500).
 
 The episode index is the number of learning episodes already consumed by earlier updates, so the
 update after the first episode uses lr(0). RLlib schedules on sampled timesteps; the paper states
@@ -40,7 +41,12 @@ class LrSchedule:
     @classmethod
     def from_config(cls, ppo: PPOConfig) -> LrSchedule:
         """The schedule of a PPOConfig: (0, lr_start), (lr_mid_episode, lr_mid), (lr_end_episode, lr_end)."""
-        return cls([(0, ppo.lr_start), (ppo.lr_mid_episode, ppo.lr_mid), (ppo.lr_end_episode, ppo.lr_end)])
+        hold = ppo.lr_decay_start_episode
+        if hold <= 0:
+            return cls([(0, ppo.lr_start), (ppo.lr_mid_episode, ppo.lr_mid), (ppo.lr_end_episode, ppo.lr_end)])
+        # The paper's lr_beta: lr_start held, then the same decay shifted by ``hold`` episodes.
+        return cls([(0, ppo.lr_start), (hold, ppo.lr_start), (hold + ppo.lr_mid_episode, ppo.lr_mid),
+                    (hold + ppo.lr_end_episode, ppo.lr_end)])
 
     def __call__(self, episode: float) -> float:
         """Learning rate for the update that follows ``episode`` consumed episodes."""

@@ -683,6 +683,24 @@ class SeaPlant:
         _step_kernel(self._x, self._rng, self._p, self._cmd, self._enabled, n_sub, self._meas)
         self._time_s += n_sub * self._dt
 
+    def seed_element(self, b: int, seed: int, spawn: int = 0) -> None:
+        """Give element b the random stream element ``spawn`` of ``SeaPlant(params, n, seed)`` would have."""
+        word = np.random.SeedSequence(int(seed), spawn_key=(int(spawn),)).generate_state(1, dtype=np.uint64)[0]
+        self._rng[b] = word if word != 0 else np.uint64(0x9E3779B97F4A7C15)
+
+    def element_state(self, b: int) -> dict[str, np.ndarray]:
+        """A copy of what stepping changes in element b (state, last sample, random stream, command)."""
+        return {"x": self._x[b].copy(), "meas": self._meas[b].copy(), "rng": self._rng[b].copy(),
+                "cmd": self._cmd[b].copy(), "enabled": self._enabled[b].copy()}
+
+    def set_element_state(self, b: int, state: Mapping[str, np.ndarray]) -> None:
+        """Put element b back to an ``element_state`` (the others are untouched)."""
+        self._x[b] = state["x"]
+        self._meas[b] = state["meas"]
+        self._rng[b] = state["rng"]
+        self._cmd[b] = state["cmd"]
+        self._enabled[b] = state["enabled"]
+
     def measure(self) -> Measurement:
         """The sensor sample taken at the end of the last step (or reset); copies."""
         m = self._meas
