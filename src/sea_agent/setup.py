@@ -1,3 +1,5 @@
+from glob import glob
+
 from setuptools import find_packages, setup
 
 package_name = 'sea_agent'
@@ -12,6 +14,7 @@ setup(
         # The parameter files live at the workspace root (config/); each package
         # installs its own so that `ros2 run` finds them from any directory.
         ('share/' + package_name + '/config', ['../../config/agent.yaml', '../../config/recorder.yaml']),
+        ('share/' + package_name + '/config/experiments', sorted(glob('../../config/experiments/*.yaml'))),
     ],
     install_requires=['setuptools'],
     zip_safe=True,
@@ -29,6 +32,7 @@ setup(
             'pid = sea_agent.pid_node:main',
             'analyze = sea_agent.analyze:main',
             'recorder = sea_agent.recorder_node:main',
+            'experiment = sea_agent.experiment:main',
         ],
     },
 )

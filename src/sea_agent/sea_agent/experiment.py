@@ -1,0 +1,389 @@
+"""`ros2 run sea_agent experiment STUDY`: a study's runs (variants x seeds) stacked in-process, on W workers.
+
+Usage::
+
+    experiment STUDY [--seeds N] [--episodes N] [--episode-seconds S] [--workers W] [--out DIR]
+    experiment --resume DIR [--episodes N] [--workers W]
+
+STUDY is a name in config/experiments/ (or a path to a study YAML; see ``study.py``). DIR (default
+runs/experiments/<study>-<date-time>) gets ``study.yaml`` (the resolved study), one folder per run
+(``config.yaml``, ``episodes.csv`` and ``updates.csv`` with the trainer's columns, ``checkpoints/state.pt``,
+``eval.json``), ``summary.csv`` and ``plots/``. Each worker is one process (one torch thread) that
+trains its share of the runs as ``stacked.StackedRuns`` (runs that cannot share a stack take turns).
+A progress line every ``progress_every`` episodes per run, with an ETA. Ctrl-C (or SIGTERM): every
+worker finishes its round, checkpoints every run and stops; ``--resume DIR`` continues exactly
+(rows past a run's checkpoint are dropped first). Bad input: one line on stderr, exit 2, nothing
+written.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import multiprocessing as mp
+import os
+import queue
+import signal
+import sys
+import time
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any, NoReturn
+
+import yaml
+
+from sea_agent.study import RunSpec, Study, StudyError, find_study, load_study, study_from_record, study_record
+
+EXIT_BAD_INPUT = 2
+EXIT_INTERRUPTED = 130
+EPISODE_COLUMNS = ("episode", "used_for_learning", "end_reason", "trajectory", "frequency_hz", "seed",
+                   "policy_version", "steps", "episode_reward", "mae_n", "max_overshoot_pct", "safety_events",
+                   "overridden_steps", "wall_time_s", "sim_time_s", "speed_x_realtime")
+EVAL_SEED = 12345  # plant seed of the final evaluation episodes (the same for every run)
+
+
+# ---- one run's folder ------------------------------------------------------------------------------
+def _episode_row(rec: Any, dt_s: float) -> dict[str, Any]:
+    m = rec.metrics
+    sim_s = m.steps * dt_s
+    return {"episode": rec.episode, "used_for_learning": True,
+            "end_reason": "terminated" if rec.terminated else "truncated", "trajectory": rec.trajectory,
+            "frequency_hz": rec.frequency_hz, "seed": rec.seed, "policy_version": rec.policy_version,
+            "steps": m.steps, "episode_reward": m.reward_sum, "mae_n": m.mae_n,
+            "max_overshoot_pct": m.max_overshoot_pct, "safety_events": int(rec.terminated),
+            "overridden_steps": rec.overridden_steps, "wall_time_s": rec.wall_time_s, "sim_time_s": sim_s,
+            "speed_x_realtime": sim_s / rec.wall_time_s if rec.wall_time_s > 0 else float("nan")}
+
+
+def _append(path: Path, row: dict[str, Any]) -> None:
+    new = not path.exists()
+    with path.open("a", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(row))
+        if new:
+            w.writeheader()
+        w.writerow(row)
+
+
+def _truncate(path: Path, episodes: int) -> None:
+    """Keep the rows of episodes < ``episodes`` (a resume drops what came after its checkpoint)."""
+    if not path.is_file():
+        return
+    with path.open(newline="") as f:
+        reader = csv.DictReader(f)
+        fields = reader.fieldnames or []
+        rows = [r for r in reader if int(r["episode"]) < episodes]
+    tmp = path.with_suffix(".tmp")
+    with tmp.open("w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=fields)
+        w.writeheader()
+        w.writerows(rows)
+    tmp.replace(path)
+
+
+def _save(path: Path, state: dict[str, Any]) -> None:
+    import torch
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(".tmp")
+    torch.save(state, tmp)
+    os.replace(tmp, path)
+
+
+def _evaluate(spec: RunSpec, weights: Any) -> dict[str, float]:
+    """Deterministic episodes of the final policy: the 0.1 Hz sine and the chirp (paper Fig. 5)."""
+    from sea_agent.env import EnvConfig, SeaEnvCore
+    from sea_agent.inprocess import run_episode
+    from sea_agent.policy import FastPolicy
+    from sea_agent.trajectory import ChirpTrajectory, SineTrajectory
+
+    f = spec.cfg.formulation
+    out = {}
+    for key, traj in (("mae_sine_0p1hz_n", SineTrajectory(0.1, f.force_amplitude_n)),
+                      ("mae_chirp_n", ChirpTrajectory(f.chirp_start_hz, f.chirp_end_hz, f.episode_seconds,
+                                                      f.force_amplitude_n))):
+        core = SeaEnvCore(spec.cfg, EnvConfig(seed=EVAL_SEED), traj)
+        rec = run_episode(core, FastPolicy(spec.cfg, weights, seed=EVAL_SEED), None, deterministic=True)
+        out[key] = rec.metrics.mae_n
+        out[key.replace("mae_", "reward_").removesuffix("_n")] = rec.metrics.reward_sum
+    return out
+
+
+# ---- the worker process --------------------------------------------------------------------------
+def _groups(specs: list[RunSpec]) -> list[list[RunSpec]]:
+    """Runs split into stacks of runs that can share one (first fit)."""
+    from sea_agent.stacked import check_stackable
+
+    groups: list[list[RunSpec]] = []
+    for spec in specs:
+        for g in groups:
+            if check_stackable([g[0].cfg, spec.cfg]) is None:
+                g.append(spec)
+                break
+        else:
+            groups.append([spec])
+    return groups
+
+
+def _worker_main(folder: str, episodes: int | None, names: list[str], messages: Any, stop: Any) -> None:
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent turns Ctrl-C into ``stop``
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    from sea_agent.policy import configure_torch_threads
+
+    configure_torch_threads(1)
+    try:
+        _work(Path(folder), episodes, names, messages, stop)
+    except BaseException as exc:  # reported to the parent, which exits non-zero
+        import traceback
+
+        messages.put(("error", os.getpid(), f"{type(exc).__name__}: {exc}\n{traceback.format_exc()}"))
+
+
+def _work(folder: Path, episodes: int | None, names: list[str], messages: Any, stop: Any) -> None:
+    from sea_agent.config import to_yaml_dict
+    from sea_agent.run_dir import git_revision
+    from sea_agent.stacked import StackedRuns
+
+    study = study_from_record(folder, episodes)
+    specs = [s for s in study.runs() if s.name in set(names)]
+    stacks = []
+    wall: dict[str, float] = {}
+    for group in _groups(specs):
+        runs = StackedRuns([s.cfg for s in group])
+        for k, spec in enumerate(group):
+            run_dir = folder / spec.name
+            ckpt = run_dir / "checkpoints" / "state.pt"
+            if ckpt.is_file():
+                import torch
+
+                state = torch.load(ckpt, weights_only=False)
+                runs.load_run_state(k, state["run"])
+                wall[spec.name] = float(state["train_wall_s"])
+                for name in ("episodes.csv", "updates.csv"):
+                    _truncate(run_dir / name, runs.rounds)
+            else:
+                (run_dir / "checkpoints").mkdir(parents=True, exist_ok=True)
+                record = {"agent": to_yaml_dict(spec.cfg), "study": study.name, "variant": spec.variant,
+                          "seed": spec.seed, "git_revision": git_revision(),
+                          "started_utc": datetime.now(UTC).isoformat()}
+                (run_dir / "config.yaml").write_text(yaml.safe_dump(record, sort_keys=False))
+                wall[spec.name] = 0.0
+        stacks.append((group, runs))
+
+    def checkpoint(group: list[RunSpec], runs: StackedRuns) -> None:
+        for k, spec in enumerate(group):
+            _save(folder / spec.name / "checkpoints" / "state.pt",
+                  {"run": runs.run_state(k), "episodes_done": runs.rounds, "train_wall_s": wall[spec.name]})
+
+    dt_s = specs[0].cfg.formulation.dt_s
+    while any(runs.rounds < study.episodes for _, runs in stacks):
+        for group, runs in stacks:
+            if stop.is_set():
+                for g, r in stacks:
+                    checkpoint(g, r)
+                messages.put(("stopped", os.getpid(), [s.name for s in specs]))
+                return
+            if runs.rounds >= study.episodes:
+                continue
+            t0 = time.perf_counter()
+            records = runs.train_round()
+            round_s = time.perf_counter() - t0
+            report = []
+            for spec, rec in zip(group, records, strict=True):
+                wall[spec.name] += round_s / len(group)
+                _append(folder / spec.name / "episodes.csv", _episode_row(rec, dt_s))
+                if rec.update is not None:
+                    _append(folder / spec.name / "updates.csv",
+                            {"episode": rec.update.episodes_seen - 1, **rec.update.as_dict()})
+                report.append((spec.name, rec.episode, rec.metrics.reward_sum,
+                               rec.update.kl if rec.update is not None else float("nan")))
+            if runs.rounds % study.checkpoint_every == 0 or runs.rounds >= study.episodes:
+                checkpoint(group, runs)
+            messages.put(("round", os.getpid(), report))
+    results = []
+    for group, runs in stacks:
+        checkpoint(group, runs)
+        for k, spec in enumerate(group):
+            ev = _evaluate(spec, runs.learners[k].policy_weights())
+            (folder / spec.name / "eval.json").write_text(json.dumps(ev, indent=2) + "\n")
+            results.append({"name": spec.name, "eval": ev, "train_wall_s": wall[spec.name]})
+    messages.put(("done", os.getpid(), results))
+
+
+# ---- the parent ------------------------------------------------------------------------------------
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str) -> NoReturn:  # one line, exit 2 (argparse's default prints usage too)
+        print(f"experiment: {message}", file=sys.stderr)
+        raise SystemExit(EXIT_BAD_INPUT)
+
+
+def _fail(message: str) -> NoReturn:
+    print(f"experiment: {message}", file=sys.stderr)
+    raise SystemExit(EXIT_BAD_INPUT)
+
+
+def _strip_ros_args(argv: list[str]) -> list[str]:
+    out, skipping = [], False
+    for arg in argv:
+        if arg == "--ros-args":
+            skipping = True
+        elif skipping and arg == "--":
+            skipping = False
+        elif not skipping:
+            out.append(arg)
+    return out
+
+
+def _fmt_s(s: float) -> str:
+    return f"{s / 60:.1f} min" if s < 5400 else f"{s / 3600:.2f} h"
+
+
+def _resolve(args: argparse.Namespace) -> tuple[Study, Path, bool]:
+    """The study and its folder, everything checked before anything is written."""
+    if args.resume is not None:
+        if args.seeds is not None or args.episode_seconds is not None:
+            _fail("--resume continues a study as it was set up: --seeds and --episode-seconds do not apply")
+        folder = args.resume
+        study = study_from_record(folder, args.episodes)
+        if args.study is not None and args.study != study.name:
+            _fail(f"{folder} holds study '{study.name}', not '{args.study}'")
+        return study, folder, True
+    if args.study is None:
+        _fail("name a STUDY (e.g. smoke, paper-lr, obs-filter) or --resume DIR")
+    study = load_study(find_study(args.study), args.seeds, args.episodes, args.episode_seconds)
+    stamp = datetime.now(UTC).strftime("%Y%m%d-%H%M%S")
+    folder = args.out if args.out is not None else Path("runs") / "experiments" / f"{study.name}-{stamp}"
+    if folder.exists() and (not folder.is_dir() or any(folder.iterdir())):
+        _fail(f"{folder} exists and is not empty: continue it with --resume {folder}, or choose another --out")
+    return study, folder, False
+
+
+def run_study(study: Study, folder: Path, workers: int, resumed: bool) -> int:
+    """Start the workers, print progress, write summary and plots; the exit code."""
+    specs = study.runs()
+    if not resumed:
+        folder.mkdir(parents=True, exist_ok=True)
+        (folder / "study.yaml").write_text(yaml.safe_dump(study_record(study), sort_keys=False))
+    else:  # the episode count may have grown with --episodes
+        (folder / "study.yaml").write_text(yaml.safe_dump(study_record(study), sort_keys=False))
+    shares = [[s.name for s in specs[i::workers]] for i in range(workers)]
+    ctx = mp.get_context("spawn")
+    messages = ctx.Queue()
+    stop = ctx.Event()
+    procs = [ctx.Process(target=_worker_main, args=(str(folder), study.episodes, share, messages, stop),
+                         name=f"sea-experiment-{i}", daemon=False) for i, share in enumerate(shares)]
+    interrupted = {"n": 0}
+
+    def on_signal(signum: int, _frame: Any) -> None:
+        interrupted["n"] += 1
+        stop.set()
+        if interrupted["n"] == 1:
+            print("[experiment] stopping: every worker finishes its round and checkpoints its runs "
+                  "(Ctrl-C again to kill them; the last periodic checkpoints stay)", flush=True)
+        else:
+            for p in procs:
+                if p.is_alive():
+                    p.kill()
+
+    old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    done_eps = {s.name: 0 for s in specs}
+    if resumed:  # rows written so far (a few past the last checkpoint at most: the worker drops those)
+        from sea_agent.study_report import read_rows
+
+        for s in specs:
+            done_eps[s.name] = len(read_rows(folder / s.name / "episodes.csv"))
+    total = study.episodes * len(specs)
+    t0 = time.monotonic()
+    start_done: int | None = None
+    last_print = 0
+    results: list[dict[str, Any]] = []
+    finished: set[int] = set()
+    errors: list[str] = []
+    print(f"[experiment] {study.name}: {len(specs)} runs ({len(study.variants)} variants x {study.seeds} seeds) x "
+          f"{study.episodes} episodes of {study.episode_seconds:g} s on {workers} worker(s) -> {folder}", flush=True)
+    for p in procs:
+        p.start()
+    try:
+        while len(finished) < len(procs):
+            try:
+                kind, pid, payload = messages.get(timeout=1.0)
+            except queue.Empty:
+                for p in procs:
+                    if not p.is_alive() and p.pid not in finished:
+                        finished.add(p.pid)
+                        if p.exitcode != 0:
+                            errors.append(f"worker {p.pid} died (exit code {p.exitcode})")
+                continue
+            if kind == "round":
+                for name, episode, _reward, _kl in payload:
+                    done_eps[name] = episode + 1
+                done = sum(done_eps.values())
+                if start_done is None:
+                    start_done = done - len(payload)
+                per_run = min(done_eps.values())
+                if done - last_print >= study.progress_every * len(specs) or per_run >= study.episodes:
+                    last_print = done
+                    elapsed = time.monotonic() - t0
+                    rate = (done - start_done) / elapsed if elapsed > 0 else 0.0
+                    eta = (total - done) / rate if rate > 0 else float("inf")
+                    rewards = [r for _, _, r, _ in payload]
+                    print(f"[experiment] {study.name}: {done}/{total} episodes ({100 * done / total:.0f} %) | "
+                          f"{_fmt_s(elapsed)} elapsed | ETA {_fmt_s(eta)} | last round's reward "
+                          f"{sum(rewards) / len(rewards):.3f}", flush=True)
+            elif kind == "done":
+                results.extend(payload)
+                finished.add(pid)
+            elif kind == "stopped":
+                finished.add(pid)
+            elif kind == "error":
+                errors.append(payload)
+                finished.add(pid)
+                stop.set()
+    finally:
+        for p in procs:
+            p.join(timeout=60)
+        for s, h in old.items():
+            signal.signal(s, h)
+    if errors:
+        print(f"[experiment] failed: {errors[0]}", file=sys.stderr)
+        return 1
+    if stop.is_set():
+        print(f"[experiment] interrupted; every run checkpointed: continue with experiment --resume {folder}",
+              flush=True)
+        return EXIT_INTERRUPTED
+    from sea_agent.study_report import write_plots, write_summary
+
+    by_name = {r["name"]: r for r in results}
+    rows = [{"variant": s.variant, "seed": s.seed, "dir": folder / s.name, "eval": by_name.get(s.name, {}).get("eval"),
+             "train_wall_s": by_name.get(s.name, {}).get("train_wall_s")} for s in specs]
+    summary = write_summary(folder, study.name, rows)
+    plots = write_plots(folder, study.name, study.plots, rows)
+    wall = time.monotonic() - t0
+    (folder / "wall_time.txt").write_text(f"{wall:.1f} s on {workers} worker(s), this session\n")
+    print(f"[experiment] {study.name} done in {_fmt_s(wall)}: {summary}, {len(plots)} plot(s) in {folder / 'plots'}",
+          flush=True)
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = _Parser(prog="experiment", description=__doc__.splitlines()[0])
+    parser.add_argument("study", nargs="?", help="study name (config/experiments/<name>.yaml) or a study YAML path")
+    parser.add_argument("--seeds", type=int, help="seeds per variant (default: the study's)")
+    parser.add_argument("--episodes", type=int, help="training episodes per run (default: the study's)")
+    parser.add_argument("--episode-seconds", type=float, help="episode length [s] (default: the study's)")
+    parser.add_argument("--workers", type=int, default=1, help="worker processes, one core each (default 1)")
+    parser.add_argument("--out", type=Path, help="study folder (default runs/experiments/<study>-<date-time>)")
+    parser.add_argument("--resume", type=Path, metavar="DIR", help="continue the study in DIR")
+    args = parser.parse_args(_strip_ros_args(list(sys.argv[1:] if argv is None else argv)))
+    try:
+        study, folder, resumed = _resolve(args)
+    except StudyError as exc:
+        _fail(str(exc))
+    n_runs = len(study.runs())
+    if args.workers < 1 or args.workers > n_runs:
+        _fail(f"--workers {args.workers}: between 1 and the study's {n_runs} runs")
+    return run_study(study, folder, args.workers, resumed)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
