@@ -205,7 +205,8 @@ def _work(folder: Path, episodes: int | None, names: list[str], messages: Any, s
         checkpoint(group, runs)
         for k, spec in enumerate(group):
             ev = _evaluate(spec, runs.learners[k].policy_weights())
-            (folder / spec.name / "eval.json").write_text(json.dumps(ev, indent=2) + "\n")
+            (folder / spec.name / "eval.json").write_text(json.dumps({**ev, "episodes_done": runs.rounds}, indent=2)
+                                                          + "\n")
             results.append({"name": spec.name, "eval": ev, "train_wall_s": wall[spec.name]})
     messages.put(("done", os.getpid(), results))
 
@@ -351,18 +352,44 @@ def run_study(study: Study, folder: Path, workers: int, resumed: bool) -> int:
         print(f"[experiment] interrupted; every run checkpointed: continue with experiment --resume {folder}",
               flush=True)
         return EXIT_INTERRUPTED
-    from sea_agent.study_report import write_plots, write_summary
-
-    by_name = {r["name"]: r for r in results}
-    rows = [{"variant": s.variant, "seed": s.seed, "dir": folder / s.name, "eval": by_name.get(s.name, {}).get("eval"),
-             "train_wall_s": by_name.get(s.name, {}).get("train_wall_s")} for s in specs]
-    summary = write_summary(folder, study.name, rows)
-    plots = write_plots(folder, study.name, study.plots, rows)
+    summary, plots = write_report(study, folder, {r["name"]: r for r in results})
     wall = time.monotonic() - t0
     (folder / "wall_time.txt").write_text(f"{wall:.1f} s on {workers} worker(s), this session\n")
     print(f"[experiment] {study.name} done in {_fmt_s(wall)}: {summary}, {len(plots)} plot(s) in {folder / 'plots'}",
           flush=True)
     return 0
+
+
+def write_report(study: Study, folder: Path, results: dict[str, dict[str, Any]] | None = None) -> tuple[Path, list]:
+    """summary.csv and plots of a study folder; runs without a current eval.json are evaluated from
+    their checkpoint first (an interrupted study reports on what it has)."""
+    import torch
+
+    from sea_agent.policy import PolicyWeights
+    from sea_agent.study_report import write_plots, write_summary
+
+    results = dict(results or {})
+    rows = []
+    for spec in study.runs():
+        run_dir = folder / spec.name
+        ckpt = run_dir / "checkpoints" / "state.pt"
+        res = results.get(spec.name)
+        if res is None and ckpt.is_file():
+            state = torch.load(ckpt, weights_only=False)
+            eval_path = run_dir / "eval.json"
+            ev = json.loads(eval_path.read_text()) if eval_path.is_file() else {}
+            if ev.get("episodes_done") != state["episodes_done"]:
+                learner = state["run"]["learner"]
+                ev = {**_evaluate(spec, PolicyWeights(learner["version"], learner["policy"])),
+                      "episodes_done": state["episodes_done"]}
+                eval_path.write_text(json.dumps(ev, indent=2) + "\n")
+            res = {"eval": ev, "train_wall_s": state["train_wall_s"]}
+            for name in ("episodes.csv", "updates.csv"):  # rows past the checkpoint are not part of it
+                _truncate(run_dir / name, int(state["episodes_done"]))
+        res = res or {}
+        rows.append({"variant": spec.variant, "seed": spec.seed, "dir": run_dir, "eval": res.get("eval"),
+                     "train_wall_s": res.get("train_wall_s")})
+    return write_summary(folder, study.name, rows), write_plots(folder, study.name, study.plots, rows)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -374,7 +401,20 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--workers", type=int, default=1, help="worker processes, one core each (default 1)")
     parser.add_argument("--out", type=Path, help="study folder (default runs/experiments/<study>-<date-time>)")
     parser.add_argument("--resume", type=Path, metavar="DIR", help="continue the study in DIR")
+    parser.add_argument("--report", type=Path, metavar="DIR",
+                        help="only write DIR's summary.csv and plots (an interrupted study: from its checkpoints)")
     args = parser.parse_args(_strip_ros_args(list(sys.argv[1:] if argv is None else argv)))
+    if args.report is not None:
+        try:
+            study = study_from_record(args.report)
+        except StudyError as exc:
+            _fail(str(exc))
+        from sea_agent.policy import configure_torch_threads
+
+        configure_torch_threads(1)
+        summary, plots = write_report(study, args.report)
+        print(f"[experiment] {study.name}: {summary}, {len(plots)} plot(s) in {args.report / 'plots'}")
+        return 0
     try:
         study, folder, resumed = _resolve(args)
     except StudyError as exc:

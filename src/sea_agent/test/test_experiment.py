@@ -1,0 +1,119 @@
+"""`ros2 run sea_agent experiment`: the smoke study end to end as an installed executable, resume, bad input."""
+
+import csv
+import subprocess
+from pathlib import Path
+
+import pytest
+import torch
+import yaml
+
+from sea_agent.experiment import main
+from sea_agent.study import StudyError, find_study, load_study
+
+ROOT = Path(__file__).resolve().parents[3]
+
+
+def rows(path: Path) -> list[dict[str, str]]:
+    with path.open(newline="") as f:
+        return list(csv.DictReader(f))
+
+
+def test_smoke_study_runs_as_the_installed_executable(tmp_path):
+    out = tmp_path / "smoke"
+    proc = subprocess.run(["ros2", "run", "sea_agent", "experiment", "smoke", "--workers", "2", "--out", str(out)],
+                          capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert "ETA" in proc.stdout
+    summary = rows(out / "summary.csv")
+    assert [(r["variant"], r["seed"], r["episodes"]) for r in summary] == [("paper", "1", "3"), ("paper", "2", "3")]
+    for r in summary:
+        assert float(r["final_reward"]) < 0 and float(r["mae_sine_0p1hz_n"]) > 0 and float(r["mae_chirp_n"]) > 0
+    assert summary[0]["final_reward"] != summary[1]["final_reward"]  # two seeds, two runs
+    for run in ("paper-s1", "paper-s2"):
+        episodes = rows(out / run / "episodes.csv")
+        updates = rows(out / run / "updates.csv")
+        assert [int(r["episode"]) for r in episodes] == [0, 1, 2]
+        assert [int(r["policy_version"]) for r in episodes] == [0, 1, 2]
+        assert [int(r["episode"]) for r in updates] == [0, 1, 2] and all(int(r["grad_steps"]) == 240 for r in updates)
+        cfg = yaml.safe_load((out / run / "config.yaml").read_text())
+        assert cfg["agent"]["trainer"]["ros__parameters"]["formulation.episode_seconds"] == 10.0
+        state = torch.load(out / run / "checkpoints" / "state.pt", weights_only=False)
+        assert state["episodes_done"] == 3 and state["run"]["learner"]["version"] == 3
+    for metric in ("episode_reward", "kl", "entropy"):
+        assert (out / "plots" / f"smoke_{metric}.png").stat().st_size > 1000
+
+
+def study_file(tmp_path: Path, **changes) -> Path:
+    doc = yaml.safe_load((ROOT / "config" / "experiments" / "smoke.yaml").read_text())
+    doc.update(changes)
+    path = tmp_path / "study.yaml"
+    path.write_text(yaml.safe_dump(doc))
+    return path
+
+
+def test_resume_continues_exactly(tmp_path):
+    """2 episodes, stop, resume to 3 == 3 episodes straight (rewards and final weights)."""
+    spec = study_file(tmp_path, seeds=1, episodes=2, episode_seconds=2.0, checkpoint_every=1,
+                      base={"ppo.hidden_units": 32, "ppo.num_epochs": 2, "ppo.train_batch_size": 150})
+    a, b = tmp_path / "a", tmp_path / "b"
+    assert main([str(spec), "--out", str(a)]) == 0
+    assert main(["--resume", str(a), "--episodes", "3"]) == 0
+    assert main([str(spec), "--episodes", "3", "--out", str(b)]) == 0
+    ra, rb = rows(a / "paper-s1" / "episodes.csv"), rows(b / "paper-s1" / "episodes.csv")
+    assert [r["episode"] for r in ra] == ["0", "1", "2"]
+    assert [r["episode_reward"] for r in ra] == [r["episode_reward"] for r in rb]
+    sa = torch.load(a / "paper-s1" / "checkpoints" / "state.pt", weights_only=False)["run"]["learner"]
+    sb = torch.load(b / "paper-s1" / "checkpoints" / "state.pt", weights_only=False)["run"]["learner"]
+    for key in sa["policy"]:
+        assert torch.equal(sa["policy"][key], sb["policy"][key]), key
+
+
+@pytest.mark.parametrize(("args", "message"), [
+    (["no-such-study"], "unknown study 'no-such-study'"),
+    (["smoke", "--workers", "3"], "--workers 3: between 1 and the study's 2 runs"),
+    (["smoke", "--seeds", "0"], "'seeds' = 0 is outside [1, 64]"),
+    (["smoke", "--episodes", "x"], "invalid int value"),
+])
+def test_bad_input_is_one_line_exit_2_and_writes_nothing(tmp_path, capsys, args, message):
+    out = tmp_path / "out"
+    with pytest.raises(SystemExit) as exc:
+        main([*args, "--out", str(out)])
+    assert exc.value.code == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and message in err, err
+    assert not out.exists()
+
+
+@pytest.mark.parametrize(("changes", "message"), [
+    ({"variants": {"x": {"ppo.clip_epsilon": -1.0}}}, "variant 'x'"),
+    ({"variants": {"x": {"ppo.no_such_key": 1}}}, "no_such_key"),
+    ({"variants": {}}, "'variants' must be a non-empty mapping"),
+    ({"episode_seconds": 0.01}, "'episode_seconds' must be a number in [1, 3600]"),
+    ({"colour": "blue"}, "unknown key(s) colour"),
+])
+def test_malformed_or_out_of_range_study_files_are_refused(tmp_path, changes, message):
+    with pytest.raises(StudyError, match=None) as exc:
+        load_study(study_file(tmp_path, **changes))
+    assert message in str(exc.value)
+
+
+def test_resume_of_a_folder_that_is_not_a_study(tmp_path, capsys):
+    (tmp_path / "run").mkdir()
+    with pytest.raises(SystemExit) as exc:
+        main(["--resume", str(tmp_path / "run")])
+    assert exc.value.code == 2
+    assert "is not a study folder" in capsys.readouterr().err
+
+
+def test_shipped_studies_parse():
+    for name in ("smoke", "paper-lr", "obs-filter", "rllib-semantics"):
+        study = load_study(find_study(name))
+        assert study.runs() and len({r.name for r in study.runs()}) == len(study.runs())
+    lr = {r.variant: r.cfg.ppo for r in load_study(find_study("paper-lr")).runs()}
+    from sea_agent.schedule import LrSchedule
+
+    assert LrSchedule.from_config(lr["constant"])(2000) == 5e-5
+    assert LrSchedule.from_config(lr["lr_alpha"])(1280) == pytest.approx(5e-6)
+    assert LrSchedule.from_config(lr["lr_beta"])(500) == 5e-5
+    assert LrSchedule.from_config(lr["lr_beta"])(1780) == pytest.approx(5e-6)
