@@ -222,15 +222,18 @@ class FusedPPO:
 
     def loss_terms(self, x: torch.Tensor, action: torch.Tensor, log_prob: torch.Tensor, loc: torch.Tensor,
                    scale: torch.Tensor, advantage: torch.Tensor, target: torch.Tensor, learn: torch.Tensor,
-                   valid: torch.Tensor, kl_coeff: torch.Tensor) -> dict[str, torch.Tensor]:
+                   valid: torch.Tensor, kl_coeff: torch.Tensor, out: torch.Tensor | None = None
+                   ) -> dict[str, torch.Tensor]:
         """Per-run loss terms [K] of one minibatch; every input [K, B] but x [K, B, 5], kl_coeff [K].
 
         ``valid``: the row belongs to the minibatch (padding otherwise); ``learn``: it also enters the
-        policy terms (``valid & learn_mask``). Value terms are means over the valid rows.
+        policy terms (``valid & learn_mask``). Value terms are means over the valid rows. ``out``: the
+        networks' output [2K, B, 2] if already computed (else the autograd forward of x).
         """
         p = self.ppo
         k = self.k
-        out = self._forward(torch.cat([x, x], 0))
+        if out is None:
+            out = self._forward(torch.cat([x, x], 0))
         new_loc = out[:k, :, 0]
         log_std = out[:k, :, 1].clamp(self.log_std_min, self.log_std_max)
         inv_scale = (-log_std).exp()
@@ -290,6 +293,122 @@ class FusedPPO:
         sq = torch.where(w, (a - mu) ** 2, 0.0).sum(1)
         std = (sq / (n - 1).clamp_min(1)).sqrt().clamp_min(torch.finfo(torch.float).resolution)
         return (a - mu) / std.unsqueeze(1)
+
+    def step_grads(self, x: torch.Tensor, action: torch.Tensor, log_prob: torch.Tensor, loc: torch.Tensor,
+                   scale: torch.Tensor, advantage: torch.Tensor, target: torch.Tensor, learn: torch.Tensor,
+                   valid: torch.Tensor, kl_coeff: torch.Tensor) -> tuple[dict[str, torch.Tensor], torch.Tensor]:
+        """``loss_terms`` and the gradient of their sum in the leaves' ``.grad`` (overwritten).
+
+        Autograd runs only from the networks' output to the loss; the MLP's backward is written out
+        (bmm into the gradient buffers, the activation's derivative from its saved output), which
+        saves the graph of the big layers. ELU goes through autograd entirely.
+        """
+        if self.ppo.activation == "elu":
+            terms = self.loss_terms(x, action, log_prob, loc, scale, advantage, target, learn, valid, kl_coeff)
+            totals = terms["loss_objective"] + terms["loss_critic"] + terms["loss_kl"] + terms["loss_entropy"]
+            for t in self.leaves:
+                t.grad.zero_()
+            totals.sum().backward()
+            return terms, totals.detach()
+        last = len(self.weights) - 1
+        with torch.no_grad():
+            hs = [torch.cat([x, x], 0)]
+            for i, (w, b) in enumerate(zip(self.weights, self.biases, strict=True)):
+                h = torch.baddbmm(b, hs[-1], w)
+                if i < last:
+                    h = h.tanh_() if self.ppo.activation == "tanh" else h.relu_()
+                hs.append(h)
+        if self.ppo.value_loss_type == "l2":
+            terms, totals, g = self._analytic(hs[-1], action, log_prob, loc, scale, advantage, target, learn, valid,
+                                              kl_coeff)
+        else:
+            out = hs[-1].requires_grad_(True)
+            terms = self.loss_terms(x, action, log_prob, loc, scale, advantage, target, learn, valid, kl_coeff,
+                                    out=out)
+            totals = terms["loss_objective"] + terms["loss_critic"] + terms["loss_kl"] + terms["loss_entropy"]
+            (g,) = torch.autograd.grad(totals.sum(), out)
+            totals = totals.detach()
+        with torch.no_grad():
+            for i in range(last, -1, -1):
+                torch.bmm(hs[i].transpose(1, 2), g, out=self.weights[i].grad)
+                torch.sum(g, 1, keepdim=True, out=self.biases[i].grad)
+                if i == 0:
+                    break
+                g = torch.bmm(g, self.weights[i].transpose(1, 2))
+                if self.ppo.activation == "tanh":  # d tanh = 1 - tanh^2, from the saved output
+                    g.mul_(1.0 - hs[i] * hs[i])
+                else:
+                    g.mul_(hs[i] > 0)
+        return terms, totals
+
+    @torch.no_grad()
+    def _analytic(self, out: torch.Tensor, action: torch.Tensor, log_prob: torch.Tensor, loc: torch.Tensor,
+                  scale: torch.Tensor, advantage: torch.Tensor, target: torch.Tensor, learn: torch.Tensor,
+                  valid: torch.Tensor, kl_coeff: torch.Tensor
+                  ) -> tuple[dict[str, torch.Tensor], torch.Tensor, torch.Tensor]:
+        """``loss_terms`` of the output ``out`` [2K, B, 2], their per-run sum and its gradient wrt ``out``.
+
+        The derivatives written out (l2 value loss): with z = (a - mu) / sigma, log pi = -z^2/2 -
+        log sigma - c, so d/dmu = z / sigma and d/dlog sigma = z^2 - 1; the surrogate min(rA, clip(r)A)
+        passes r A d(log pi) where rA is the smaller (clip's branch has no gradient); the KL term
+        0.5 (s^2/sigma^2 + (mu_old - mu)^2/sigma^2 - 1) - log s + log sigma gives (mu - mu_old)/sigma^2
+        and 1 - s^2/sigma^2 - (mu_old - mu)^2/sigma^2; masked steps get exactly zero (where, as the loss).
+        """
+        p = self.ppo
+        k = self.k
+        mu = out[:k, :, 0]
+        ls_raw = out[:k, :, 1]
+        ls = ls_raw.clamp(self.log_std_min, self.log_std_max)
+        inv2 = (-2.0 * ls).exp()
+        value = out[k:, :, 0]
+        n_learn = learn.sum(1, dtype=out.dtype).clamp_min(1).unsqueeze(1)
+        n_valid = valid.sum(1, dtype=out.dtype).clamp_min(1).unsqueeze(1)
+        if p.advantage_norm == "minibatch":
+            advantage = self._standardize_rows(advantage, learn, n_learn[:, 0])
+        diff = action - mu
+        z2 = diff * diff * inv2
+        new_log_prob = -0.5 * z2 - ls - _LOG_SQRT_2PI
+        lw = new_log_prob - log_prob
+        ratio = lw.exp()
+        gain1 = ratio * advantage
+        gain2 = ratio.clamp(self.ratio_low, self.ratio_high) * advantage
+        surrogate = torch.minimum(gain1, gain2)
+        var_ratio = scale * scale * inv2
+        d_old = loc - mu
+        t1 = d_old * d_old * inv2
+        kl = 0.5 * (var_ratio + t1 - 1.0) - scale.log() + ls
+        # d loss / d log pi_new, per step (policy terms are means over the learn mask)
+        d_lp = torch.where(gain1 <= gain2, gain1, 0.0).neg_().div_(n_learn)
+        d_mu = d_lp * diff * inv2
+        d_ls = d_lp * (z2 - 1.0)
+        if p.use_kl_penalty:
+            c = kl_coeff.unsqueeze(1) / n_learn
+            d_mu -= c * d_old * inv2
+            d_ls += c * (1.0 - var_ratio - t1)
+        if p.entropy_coeff:
+            d_ls -= p.entropy_coeff / n_learn
+        d_ls *= (ls_raw >= self.log_std_min) & (ls_raw <= self.log_std_max)
+        err = value - target
+        sq = err * err
+        d_v = (2.0 * p.value_loss_coeff) * err / n_valid
+        if p.value_clip_mode == "rllib":
+            d_v *= sq <= p.value_clip
+            sq = sq.clamp(0.0, p.value_clip)
+        g = torch.zeros_like(out)
+        g[:k, :, 0] = torch.where(learn, d_mu, 0.0)
+        g[:k, :, 1] = torch.where(learn, d_ls, 0.0)
+        g[k:, :, 0] = torch.where(valid, d_v, 0.0)
+        pol = torch.where(learn, torch.stack([surrogate, kl, ls, -lw, ((lw < self.clip_low) | (lw > self.clip_high))
+                                              .to(out.dtype)]), 0.0).sum(-1) / n_learn[:, 0]
+        loss_critic = p.value_loss_coeff * (torch.where(valid, sq, 0.0).sum(1) / n_valid[:, 0])
+        eps = torch.finfo(target.dtype).eps
+        ev = 1.0 - self._pop_var(err, valid, n_valid[:, 0]) / (self._pop_var(target, valid, n_valid[:, 0]) + eps)
+        entropy = _ENTROPY_CONST + pol[2]
+        terms = {"loss_objective": -pol[0], "loss_kl": kl_coeff * pol[1] if p.use_kl_penalty else torch.zeros(k),
+                 "loss_critic": loss_critic, "loss_entropy": -p.entropy_coeff * entropy, "entropy": entropy,
+                 "kl": pol[1], "approx_kl": pol[3], "clip_fraction": pol[4], "explained_variance": ev}
+        totals = terms["loss_objective"] + terms["loss_critic"] + terms["loss_kl"] + terms["loss_entropy"]
+        return terms, totals, g
 
     # ---- the update -------------------------------------------------------------------------------
     def _advantages(self, data: Sequence[RunData]) -> list[tuple[torch.Tensor, torch.Tensor, torch.Tensor]]:
@@ -355,20 +474,23 @@ class FusedPPO:
             for i, (n, gen) in enumerate(zip(ns, generators, strict=True)):
                 idx[i, :n] = torch.randperm(n, generator=gen) if shuffle[i] else torch.arange(n)
             shuffled = table[rows, idx]
+            # Column-major copies, once per epoch: every minibatch input below is a contiguous slice.
+            obs_all = shuffled[..., _C_OBS:_C_OBS + 5].contiguous()
+            cols = shuffled[..., _C_ACT:].permute(2, 0, 1).contiguous()  # [columns, K, N]
+            flags = cols[_C_VALID - _C_ACT] > 0, cols[_C_LEARN - _C_ACT] > 0
             for start in range(0, n_max, mb):
                 size = [min(mb, n - start) for n in ns]
                 active = [s >= 2 or (n < 2 and s > 0) for s, n in zip(size, ns, strict=True)]
                 if not any(active):
                     continue
-                part = shuffled[:, start:start + mb]
-                valid = part[..., _C_VALID] > 0
+                end = start + mb
+                act, logp, loc, scale, adv, tgt = cols[: _C_TGT - _C_ACT + 1, :, start:end].unbind(0)
+                valid = flags[0][:, start:end]
                 if not all(active):
                     valid = valid & torch.tensor(active).unsqueeze(1)
-                learn = valid & (part[..., _C_LEARN] > 0)
-                terms = self.loss_terms(part[..., _C_OBS:_C_OBS + 5], part[..., _C_ACT], part[..., _C_LOGP],
-                                        part[..., _C_LOC], part[..., _C_SCALE], part[..., _C_ADV],
-                                        part[..., _C_TGT], learn, valid, kl_t)
-                totals = terms["loss_objective"] + terms["loss_critic"] + terms["loss_kl"] + terms["loss_entropy"]
+                learn = valid & flags[1][:, start:end]
+                terms, totals = self.step_grads(obs_all[:, start:end], act, logp, loc, scale, adv, tgt, learn, valid,
+                                                kl_t)
                 if not bool(torch.isfinite(totals).all()):
                     bad = [i for i in range(k) if active[i] and not math.isfinite(float(totals[i].detach()))]
                     if bad:
@@ -377,9 +499,6 @@ class FusedPPO:
                             f"run {i}: non-finite loss in epoch {epoch} (objective "
                             f"{float(terms['loss_objective'][i])}, value {float(terms['loss_critic'][i])}, kl "
                             f"{float(terms['kl'][i])})")
-                for t in self.leaves:
-                    t.grad.zero_()
-                totals.sum().backward()
                 if p.max_grad_norm > 0:
                     self._clip_grads(p.max_grad_norm)
                 self._adam(lrs, active, same_lr)

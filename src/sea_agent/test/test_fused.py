@@ -72,9 +72,13 @@ def test_loss_terms_and_gradients_equal_sea_ppo_loss(preset):
                 "clip_fraction", "explained_variance"):
         assert float(terms[key][0].detach()) == pytest.approx(float(ref[key]), rel=1e-4, abs=1e-6), key
     total = terms["loss_objective"] + terms["loss_critic"] + terms["loss_kl"] + terms["loss_entropy"]
-    total.sum().backward()
-    for (i, p), g_ref, view in zip(enumerate(params), ref_grads, fused.grad_views[0], strict=True):
-        g = FusedPPO._from_view(view, p)
+    total.sum().backward()  # the autograd gradient of the whole fused graph
+    autograd = [FusedPPO._from_view(view, p).clone() for p, view in zip(params, fused.grad_views[0], strict=True)]
+    fused.step_grads(x, td["action"].T, td["sample_log_prob"].unsqueeze(0), td["loc"].T, td["scale"].T,
+                     td["advantage"].T, td["value_target"].T, mask, torch.ones_like(mask), torch.tensor([0.7]))
+    for (i, p), g_ref, g_auto, view in zip(enumerate(params), ref_grads, autograd, fused.grad_views[0], strict=True):
+        g = FusedPPO._from_view(view, p)  # the written-out backward of the update's steps
+        assert torch.allclose(g_auto, g_ref, rtol=1e-4, atol=1e-6), f"autograd gradient of parameter {i}"
         assert torch.allclose(g, g_ref, rtol=1e-4, atol=1e-6), f"gradient of parameter {i}"
 
 
