@@ -22,6 +22,7 @@ QUICK = [
     ("recorder", ["bench/bench_recorder.py", "--seconds", "20"]),
     ("train_speed", ["bench/bench_train_speed.py", "--episodes", "3", "--episode-seconds", "20"]),
     ("hop", ["bench/bench_rclpy_hop.py", "--repeats", "2"]),
+    ("fused", ["bench/bench_fused.py", "--pairs", "2", "--stack", "1", "4", "--stack-repeats", "1"]),
 ]
 FULL = [
     ("plant", ["bench/bench_plant.py"]),
@@ -31,6 +32,7 @@ FULL = [
     ("train_speed", ["bench/bench_train_speed.py", "--episodes", "5", "--episode-seconds", "60", "--recorder"]),
     ("hop", ["bench/bench_rclpy_hop.py", "--round-trips", "10000", "--repeats", "5"]),
     ("learning", ["bench/bench_learning.py", "--episodes", "300", "--no-async"]),
+    ("fused", ["bench/bench_fused.py"]),
 ]
 
 

@@ -4,6 +4,11 @@ API:
 
 - ``Learner(cfg)``: models, loss, GAE (``torchrl.objectives.value.GAE``), Adam, lr schedule, KL
   controller, observation statistics.
+    - ``Learner(cfg, seed=None, fused=None)``: ``fused`` None = the paper preset's update on
+      ``fused.FusedPPO`` (stacked weights, closed-form gradients, fused Adam; the same maths, tested
+      equal), the torchrl preset's through ``SeaPPOLoss``; True/False force either path.
+    - ``begin_update(batch, episodes)`` / ``end_update(job, means)``: the update's set-up and its
+      bookkeeping, apart, so that ``stacked.StackedRuns`` can run K learners' epochs in one FusedPPO.
     - ``update(batch, episodes=1) -> UpdateMetrics``: GAE over the batch (one or more complete
       episodes from ``buffer.EpisodeBuffer.to_tensordict``), advantage standardisation, then
       ``num_epochs`` x shuffled minibatches of Adam steps on the summed loss; then the KL
