@@ -67,6 +67,12 @@ def test_resume_continues_exactly(tmp_path):
     sb = torch.load(b / "paper-s1" / "checkpoints" / "state.pt", weights_only=False)["run"]["learner"]
     for key in sa["policy"]:
         assert torch.equal(sa["policy"][key], sb["policy"][key]), key
+    # --report (what an interrupted study is summarised with) evaluates from the checkpoint.
+    (a / "summary.csv").unlink()
+    (a / "paper-s1" / "eval.json").unlink()
+    assert main(["--report", str(a)]) == 0
+    (row,) = rows(a / "summary.csv")
+    assert row["episodes"] == "3" and row["mae_chirp_n"] == rows(b / "summary.csv")[0]["mae_chirp_n"]
 
 
 @pytest.mark.parametrize(("args", "message"), [
