@@ -106,8 +106,10 @@ def test_updates_equal_the_torchrl_path(preset):
             assert torch.allclose(s_ref[i][key], s_fast[i][key], rtol=1e-3, atol=1e-9), (i, key)
 
 
-@pytest.mark.parametrize("switch", [{"shuffle_minibatches": False}, {"bootstrap_timeout": False}])
+@pytest.mark.parametrize("switch", [{"shuffle_minibatches": False}, {"bootstrap_timeout": False},
+                                    {"max_grad_norm": 0.05}, {"lr_decay_start_episode": 1, "lr_start": 2e-4}])
 def test_rllib_switches_equal_on_both_paths_and_change_the_update(switch):
+    """The RLlib switches (and grad clipping, a delayed decay) on both paths: equal, and they matter."""
     cfg = small("paper", **switch)
     batch = episode(cfg)
     ref, fast, ours = Learner(cfg, fused=False), Learner(cfg, fused=True), Learner(small("paper"), fused=True)
