@@ -246,6 +246,8 @@ def _resolve(args: argparse.Namespace) -> tuple[Study, Path, bool]:
             _fail("--resume continues a study as it was set up: --seeds and --episode-seconds do not apply")
         folder = args.resume
         study = study_from_record(folder, args.episodes)
+        if _running(folder) is not None:
+            _fail(f"{folder} is still running (pid {_running(folder)})")
         if args.study is not None and args.study != study.name:
             _fail(f"{folder} holds study '{study.name}', not '{args.study}'")
         return study, folder, True
@@ -259,14 +261,32 @@ def _resolve(args: argparse.Namespace) -> tuple[Study, Path, bool]:
     return study, folder, False
 
 
+def _running(folder: Path) -> int | None:
+    """The pid of a live experiment process on this folder (its RUNNING file), else None."""
+    try:
+        pid = int((folder / "RUNNING").read_text().split()[0])
+        os.kill(pid, 0)
+    except (OSError, ValueError, IndexError):
+        return None
+    return pid
+
+
 def run_study(study: Study, folder: Path, workers: int, resumed: bool) -> int:
     """Start the workers, print progress, write summary and plots; the exit code."""
+    try:
+        return _run_study(study, folder, workers, resumed)
+    finally:
+        (folder / "RUNNING").unlink(missing_ok=True)
+
+
+def _run_study(study: Study, folder: Path, workers: int, resumed: bool) -> int:
     specs = study.runs()
     if not resumed:
         folder.mkdir(parents=True, exist_ok=True)
         (folder / "study.yaml").write_text(yaml.safe_dump(study_record(study), sort_keys=False))
     else:  # the episode count may have grown with --episodes
         (folder / "study.yaml").write_text(yaml.safe_dump(study_record(study), sort_keys=False))
+    (folder / "RUNNING").write_text(f"{os.getpid()}\n")
     shares = [[s.name for s in specs[i::workers]] for i in range(workers)]
     ctx = mp.get_context("spawn")
     messages = ctx.Queue()
@@ -384,8 +404,6 @@ def write_report(study: Study, folder: Path, results: dict[str, dict[str, Any]] 
                       "episodes_done": state["episodes_done"]}
                 eval_path.write_text(json.dumps(ev, indent=2) + "\n")
             res = {"eval": ev, "train_wall_s": state["train_wall_s"]}
-            for name in ("episodes.csv", "updates.csv"):  # rows past the checkpoint are not part of it
-                _truncate(run_dir / name, int(state["episodes_done"]))
         res = res or {}
         rows.append({"variant": spec.variant, "seed": spec.seed, "dir": run_dir, "eval": res.get("eval"),
                      "train_wall_s": res.get("train_wall_s")})
@@ -409,6 +427,8 @@ def main(argv: list[str] | None = None) -> int:
             study = study_from_record(args.report)
         except StudyError as exc:
             _fail(str(exc))
+        if _running(args.report) is not None:
+            _fail(f"{args.report} is still running (pid {_running(args.report)}): stop it first (Ctrl-C checkpoints)")
         from sea_agent.policy import configure_torch_threads
 
         configure_torch_threads(1)
