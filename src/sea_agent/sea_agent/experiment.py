@@ -110,14 +110,15 @@ def _evaluate(spec: RunSpec, weights: Any) -> dict[str, float]:
 
 
 # ---- the worker process --------------------------------------------------------------------------
-def _groups(specs: list[RunSpec]) -> list[list[RunSpec]]:
-    """Runs split into stacks of runs that can share one (first fit)."""
+def _groups(specs: list[RunSpec], done: dict[str, int]) -> list[list[RunSpec]]:
+    """Runs split into stacks of runs that can share one (first fit): stackable configs and the same
+    number of episodes done (a stack counts its rounds once for all its runs)."""
     from sea_agent.stacked import check_stackable
 
     groups: list[list[RunSpec]] = []
     for spec in specs:
         for g in groups:
-            if check_stackable([g[0].cfg, spec.cfg]) is None:
+            if done[g[0].name] == done[spec.name] and check_stackable([g[0].cfg, spec.cfg]) is None:
                 g.append(spec)
                 break
         else:
@@ -146,17 +147,22 @@ def _work(folder: Path, episodes: int | None, names: list[str], messages: Any, s
 
     study = study_from_record(folder, episodes)
     specs = [s for s in study.runs() if s.name in set(names)]
+    import torch
+
     stacks = []
     wall: dict[str, float] = {}
-    for group in _groups(specs):
+    states = {}
+    for spec in specs:
+        ckpt = folder / spec.name / "checkpoints" / "state.pt"
+        if ckpt.is_file():
+            states[spec.name] = torch.load(ckpt, weights_only=False)
+    done = {s.name: int(states[s.name]["episodes_done"]) if s.name in states else 0 for s in specs}
+    for group in _groups(specs, done):
         runs = StackedRuns([s.cfg for s in group])
         for k, spec in enumerate(group):
             run_dir = folder / spec.name
-            ckpt = run_dir / "checkpoints" / "state.pt"
-            if ckpt.is_file():
-                import torch
-
-                state = torch.load(ckpt, weights_only=False)
+            if spec.name in states:
+                state = states[spec.name]
                 runs.load_run_state(k, state["run"])
                 wall[spec.name] = float(state["train_wall_s"])
                 for name in ("episodes.csv", "updates.csv"):

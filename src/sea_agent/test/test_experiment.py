@@ -2,6 +2,7 @@
 
 import csv
 import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -123,3 +124,36 @@ def test_shipped_studies_parse():
     assert LrSchedule.from_config(lr["lr_alpha"])(1280) == pytest.approx(5e-6)
     assert LrSchedule.from_config(lr["lr_beta"])(500) == 5e-5
     assert LrSchedule.from_config(lr["lr_beta"])(1780) == pytest.approx(5e-6)
+
+
+def test_ctrl_c_checkpoints_every_run_and_resume_finishes(tmp_path):
+    import signal
+
+    spec = study_file(tmp_path, seeds=2, episodes=6, episode_seconds=2.0, checkpoint_every=1000, progress_every=1,
+                      base={"ppo.hidden_units": 32, "ppo.num_epochs": 2, "ppo.train_batch_size": 150})
+    out = tmp_path / "study"
+    proc = subprocess.Popen([sys.executable, "-m", "sea_agent.experiment", str(spec), "--workers", "2", "--out",
+                             str(out)], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        lines = []
+        for line in proc.stdout:  # the first progress line: the workers are in their rounds
+            lines.append(line)
+            if "ETA" in line:
+                break
+        proc.send_signal(signal.SIGINT)
+        rest, _ = proc.communicate(timeout=300)
+    finally:
+        proc.kill()
+    assert proc.returncode == 130, "".join(lines) + rest
+    assert "every run checkpointed" in rest
+    for run in ("paper-s1", "paper-s2"):
+        state = torch.load(out / run / "checkpoints" / "state.pt", weights_only=False)
+        assert 0 <= state["episodes_done"] < 6  # the stop's own checkpoint (the periodic one is every 1000)
+        assert len(rows(out / run / "episodes.csv")) == state["episodes_done"]
+    done = [torch.load(out / r / "checkpoints" / "state.pt", weights_only=False)["episodes_done"]
+            for r in ("paper-s1", "paper-s2")]
+    assert max(done) >= 1  # the progress line came after a finished round
+    # One worker now: runs that stopped at different episodes are stacked apart and each finishes.
+    assert main(["--resume", str(out)]) == 0
+    for run in ("paper-s1", "paper-s2"):
+        assert [int(r["episode"]) for r in rows(out / run / "episodes.csv")] == list(range(6))
