@@ -40,7 +40,7 @@ TOKEN = "bench-console-token-0123456789"
 
 
 def exe(package: str, name: str) -> str:
-    from sea_agent.cli.packages import PackageError, find_executable
+    from sea_common.packages import PackageError, find_executable
 
     try:
         return str(find_executable(package, name))

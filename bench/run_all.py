@@ -23,6 +23,7 @@ QUICK = [
     ("train_speed", ["bench/bench_train_speed.py", "--episodes", "3", "--episode-seconds", "20"]),
     ("hop", ["bench/bench_rclpy_hop.py", "--repeats", "2"]),
     ("console_latency", ["bench/bench_console.py", "latency", "--repeats", "20"]),
+    ("fused", ["bench/bench_fused.py", "--pairs", "2", "--stack", "1", "4", "--stack-repeats", "1"]),
 ]
 FULL = [
     ("plant", ["bench/bench_plant.py"]),
@@ -34,6 +35,7 @@ FULL = [
     ("learning", ["bench/bench_learning.py", "--episodes", "300", "--no-async"]),
     ("console_latency", ["bench/bench_console.py", "latency", "--repeats", "20"]),
     ("console_jitter", ["bench/bench_console.py", "jitter", "--phase-seconds", "15", "--phases", "6"]),
+    ("fused", ["bench/bench_fused.py"]),
 ]
 
 

@@ -102,6 +102,8 @@ trainer:
     ppo.lr_end: 1.0e-07
     # Episode of lr_end (linear from lr_mid); paper Table I: 2048
     ppo.lr_end_episode: 2048
+    # Hold lr_start until this episode, then the decay above shifted by it; paper Sec. V: lr_beta delays the decay until episode 500 (0: lr_alpha, Table I)
+    ppo.lr_decay_start_episode: 0
     # Adam epsilon; RLlib: torch.optim.Adam default 1e-8
     ppo.adam_eps: 1.0e-08
     # Observation normalisation: running (mean/std over all past episodes, frozen during one, like RLlib's MeanStdFilter) or none (RLlib's default NoFilter)
@@ -110,6 +112,10 @@ trainer:
     ppo.obs_norm_clip: 10.0
     # Steps where safety changed the action: mask (out of the policy loss, kept for the value target) or keep (learn as if sampled) (ours)
     ppo.override_handling: mask
+    # An episode cut at the time limit bootstraps from V(next obs) (ours, TorchRL truncated); false: it ends as terminated, as RLlib's ExternalEnv ran the paper
+    ppo.bootstrap_timeout: true
+    # Reshuffle the minibatches every epoch (ours, TorchRL); false: fixed unshuffled slices in batch order, as RLlib ran the paper
+    ppo.shuffle_minibatches: true
     # torch threads in the learner process (ours: 2 cores also run the 100 Hz graph)
     ppo.learner_num_threads: 1
     # Nice increment of the learner process, so the 100 Hz graph wins the CPU (ours)

@@ -1,3 +1,5 @@
+from glob import glob
+
 from setuptools import find_packages, setup
 
 package_name = 'sea_agent'
@@ -13,6 +15,7 @@ setup(
         # installs its own so that `ros2 run` finds them from any directory.
         ('share/' + package_name + '/config', ['../../config/agent.yaml', '../../config/pid_tuned.yaml',
                                              '../../config/pid_dob.yaml']),
+        ('share/' + package_name + '/config/experiments', sorted(glob('../../config/experiments/*.yaml'))),
     ],
     install_requires=['setuptools'],
     zip_safe=True,
@@ -30,6 +33,7 @@ setup(
             'pid = sea_agent.pid_node:main',
             'tune-pid = sea_agent.tune_pid:main',
             'compare = sea_agent.compare:main',
+            'experiment = sea_agent.experiment:main',
         ],
     },
 )

@@ -149,6 +149,9 @@ class PPOConfig:
                        0.0, 1.0)
     lr_end_episode: int = _p(2048, "Episode of lr_end (linear from lr_mid); paper Table I: 2048", "",
                              1, 1 << 30)
+    lr_decay_start_episode: int = _p(0, "Hold lr_start until this episode, then the decay above shifted by "
+                                     "it; paper Sec. V: lr_beta delays the decay until episode 500 (0: "
+                                     "lr_alpha, Table I)", "", 0, 1 << 30)
     adam_eps: float = _p(1e-8, "Adam epsilon; RLlib: torch.optim.Adam default 1e-8", "", 1e-12, 1.0)
     obs_norm: str = _p("running", "Observation normalisation: running (mean/std over all past episodes, "
                        "frozen during one, like RLlib's MeanStdFilter) or none (RLlib's default NoFilter)",
@@ -158,6 +161,11 @@ class PPOConfig:
     override_handling: str = _p("mask", "Steps where safety changed the action: mask (out of the policy "
                                 "loss, kept for the value target) or keep (learn as if sampled) (ours)",
                                 "", choices=("mask", "keep"))
+    bootstrap_timeout: bool = _p(True, "An episode cut at the time limit bootstraps from V(next obs) (ours, "
+                                 "TorchRL truncated); false: it ends as terminated, as RLlib's ExternalEnv ran "
+                                 "the paper")
+    shuffle_minibatches: bool = _p(True, "Reshuffle the minibatches every epoch (ours, TorchRL); false: fixed "
+                                   "unshuffled slices in batch order, as RLlib ran the paper")
     learner_num_threads: int = _p(1, "torch threads in the learner process (ours: 2 cores also run the "
                                   "100 Hz graph)", "", 1, 64)
     learner_nice: int = _p(10, "Nice increment of the learner process, so the 100 Hz graph wins the CPU "

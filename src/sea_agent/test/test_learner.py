@@ -189,7 +189,7 @@ def test_a_killed_learner_is_reported_not_waited_for():
     learner = AsyncLearner(cfg)
     try:
         learner.submit(batch)
-        time.sleep(0.5)
+        # At once: the fused update of this batch can end within half a second on an idle machine.
         os.kill(learner.pid, signal.SIGKILL)
         t0 = time.monotonic()
         with pytest.raises(LearnerDied, match="signal 9"):

@@ -36,6 +36,16 @@ class ForwardEuler:
         else:
             self._n[np.asarray(mask, bool)] = 0
 
+    _STATE = ("_t_s", "_q_rad", "_q_dot_rad_s", "_n")
+
+    def element_state(self, b: int) -> dict[str, float]:
+        """Element b's state (to put it back later with set_element_state: stacked runs' early ends)."""
+        return {name: getattr(self, name)[b].item() for name in self._STATE}
+
+    def set_element_state(self, b: int, state: dict[str, float]) -> None:
+        for name in self._STATE:
+            getattr(self, name)[b] = state[name]
+
     def update_batch(self, t_s: np.ndarray | float, q_rad: np.ndarray,
                      mask: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
         """(q_dot [rad/s], q_ddot [rad/s^2]) per signal for samples (t_s, q_rad); only masked ones are taken in."""
