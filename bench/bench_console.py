@@ -71,7 +71,7 @@ class Graph:
                                    *wall]),
             self._start("safety", [exe("sea_safety", "supervisor"), "--ros-args", "--params-file",
                                    str(CONFIG / "safety.yaml"), *wall]),
-            self._start("agent", [exe("sea_safety", "scripted_agent"), "--ros-args", "-p", "current_a:=0.1", *wall]),
+            self._start("agent", [exe("sea_bringup", "scripted_agent"), "--ros-args", "-p", "current_a:=0.1", *wall]),
         ]
         self.console: subprocess.Popen | None = None
         self.port = free_port()

@@ -70,8 +70,13 @@ def run_node(factory: Callable[[], N], args: list[str] | None = None, *, name: s
         if node.has_parameter(REALTIME_PARAMETER):
             apply_realtime_priority(node.get_parameter(REALTIME_PARAMETER).value, node.get_logger())
         # Single-threaded (sea_common.executor): every node's callbacks are short and share its state.
-        executor = make_executor()
-        executor.add_node(node)
+        try:
+            executor = make_executor()
+            executor.add_node(node)
+        except Exception:
+            if not rclpy.ok():  # Ctrl-C or SIGTERM just now: rclpy shut the context down under it
+                return EXIT_INTERRUPTED
+            raise
         spin_until_shutdown(executor)
     finally:
         if node is not None:

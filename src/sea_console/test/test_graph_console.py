@@ -73,7 +73,7 @@ def test_the_page_logs_in_shows_live_values_shuts_off_and_explains_a_refused_rea
         launch("sea_driver", "driver", params={"use_sim_time": True, "llc_port": llc_port,
                                                "local_port": driver_port}),
         launch("sea_safety", "supervisor", params={"use_sim_time": True}),
-        launch("sea_safety", "scripted_agent", params={"use_sim_time": True, "current_a": 0.1}),
+        launch("sea_bringup", "scripted_agent", params={"use_sim_time": True, "current_a": 0.1}),
         launch("sea_console", "console", "--port", str(web_port), "--no-foxglove", params={"use_sim_time": True},
                env={**os.environ, "SEA_CONSOLE_TOKEN": TOKEN}),
     ]
