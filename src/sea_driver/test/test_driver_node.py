@@ -172,51 +172,56 @@ def test_current_cmd_is_forwarded_with_its_tick_and_flags(driver_and_peer, wait_
     got = _subscribe(node, wait_for)
     # The driver forwards only the supervisor's writer: this one is a node of that name (no other writes).
     commander = rclpy.create_node("sea_safety", context=node.context)
-    pub = commander.create_publisher(CurrentCommand, "/current_cmd", COMMAND_QOS)
-    wait_for(lambda: pub.get_subscription_count() > 0, 30, "the driver's /current_cmd subscription")
-    k = peer.warm_up(got, wait_for)
-    peer.send(k)
-    wait_for(lambda: len(peer.answering(k)) == 1, 10, "the watchdog's zero for tick k (nothing came yet)")
-    pub.publish(CurrentCommand(llc_seq=k, current_a=0.4, motor_enable=True, llc_rearm=True,
-                               source=CurrentCommand.SOURCE_SAFETY))
-    wait_for(lambda: len(peer.answering(k)) == 2, 10, "the forwarded command for tick k")
-    cmd = peer.answering(k)[1]
-    assert cmd.current_a == 0.4 and cmd.flags == CMD_ENABLE | CMD_REARM
-    for n in range(k + 1, k + 5):
-        peer.send(n, ack=cmd.seq, flags=STATUS_ESTOP_LATCHED)  # the LLC applied it
-    wait_for(lambda: len(got["force"]) == 2, 10, "tick k + 4")
-    pub.publish(CurrentCommand(llc_seq=k + 4, current_a=float("nan"), motor_enable=True))
-    wait_for(lambda: peer.answering(k + 4), 10, "the command for tick k + 4")
-    (cmd,) = peer.answering(k + 4)  # fresh: no watchdog zero; re-arm confirmed: no CMD_REARM
-    assert cmd.current_a == 0.0 and cmd.flags == 0  # a NaN never reaches the LLC
-    pub.publish(CurrentCommand(llc_seq=k + 999, current_a=0.4, motor_enable=True))  # a tick never seen
-    pub.publish(CurrentCommand(llc_seq=k + 4, current_a=0.2, motor_enable=True))  # a marker after it
-    wait_for(lambda: len(peer.answering(k + 4)) == 2, 10, "the marker command")
-    assert not peer.answering(k + 999) and proc.alive()
+    try:
+        pub = commander.create_publisher(CurrentCommand, "/current_cmd", COMMAND_QOS)
+        wait_for(lambda: pub.get_subscription_count() > 0, 30, "the driver's /current_cmd subscription")
+        # The graph names a new writer late (first as _NODE_NAME_UNKNOWN_): a command before the driver
+        # trusts it is dropped, rightly; wait for the driver's own word.
+        wait_for(lambda: "one trusted writer" in proc.output(), 30, "the driver trusting /sea_safety's writer")
+        k = peer.warm_up(got, wait_for)
+        peer.send(k)
+        wait_for(lambda: len(peer.answering(k)) == 1, 10, "the watchdog's zero for tick k (nothing came yet)")
+        pub.publish(CurrentCommand(llc_seq=k, current_a=0.4, motor_enable=True, llc_rearm=True,
+                                   source=CurrentCommand.SOURCE_SAFETY))
+        wait_for(lambda: len(peer.answering(k)) == 2, 10, "the forwarded command for tick k")
+        cmd = peer.answering(k)[1]
+        assert cmd.current_a == 0.4 and cmd.flags == CMD_ENABLE | CMD_REARM
+        for n in range(k + 1, k + 5):
+            peer.send(n, ack=cmd.seq, flags=STATUS_ESTOP_LATCHED)  # the LLC applied it
+        wait_for(lambda: len(got["force"]) == 2, 10, "tick k + 4")
+        pub.publish(CurrentCommand(llc_seq=k + 4, current_a=float("nan"), motor_enable=True))
+        wait_for(lambda: peer.answering(k + 4), 10, "the command for tick k + 4")
+        (cmd,) = peer.answering(k + 4)  # fresh: no watchdog zero; re-arm confirmed: no CMD_REARM
+        assert cmd.current_a == 0.0 and cmd.flags == 0  # a NaN never reaches the LLC
+        pub.publish(CurrentCommand(llc_seq=k + 999, current_a=0.4, motor_enable=True))  # a tick never seen
+        pub.publish(CurrentCommand(llc_seq=k + 4, current_a=0.2, motor_enable=True))  # a marker after it
+        wait_for(lambda: len(peer.answering(k + 4)) == 2, 10, "the marker command")
+        assert not peer.answering(k + 999) and proc.alive()
 
-    # A second writer on /current_cmd (the probe itself): the driver answers each tick with zero itself and
-    # forwards neither writer's command.
-    rogue = node.create_publisher(CurrentCommand, "/current_cmd", COMMAND_QOS)
-    wait_for(lambda: rogue.get_subscription_count() > 0, 30, "the driver matching the second writer")
-    state = {"n": k + 8}
-    peer.send(k + 8)
+        # A second writer on /current_cmd (the probe itself): the driver answers each tick with zero itself and
+        # forwards neither writer's command.
+        rogue = commander.create_publisher(CurrentCommand, "/current_cmd", COMMAND_QOS)
+        wait_for(lambda: rogue.get_subscription_count() > 0, 30, "the driver matching the second writer")
+        state = {"n": k + 8}
+        peer.send(k + 8)
 
-    def zeroed() -> int | None:
-        # Ticks go on until the driver, having seen the second writer, answers one itself with zero.
-        answers = peer.answering(state["n"])
-        if answers and answers[0].current_a == 0.0 and answers[0].flags == 0:
-            return state["n"]
-        state["n"] += 4
-        peer.send(state["n"])
-        return None
-    n = wait_for(zeroed, 10, "the driver's own zero once a second writer exists", poll_s=0.05)
-    for writer in (pub, rogue):
-        writer.publish(CurrentCommand(llc_seq=n, current_a=1.2, motor_enable=True,
-                                      source=CurrentCommand.SOURCE_SAFETY))
-    peer.send(n + 4)
-    wait_for(lambda: peer.answering(n + 4), 10, "the zero for the next tick")
-    assert all(c.current_a == 0.0 and c.flags == 0 for c in peer.answering(n) + peer.answering(n + 4))
-    commander.destroy_node()
+        def zeroed() -> int | None:
+            # Ticks go on until the driver, having seen the second writer, answers one itself with zero.
+            answers = peer.answering(state["n"])
+            if answers and answers[0].current_a == 0.0 and answers[0].flags == 0:
+                return state["n"]
+            state["n"] += 4
+            peer.send(state["n"])
+            return None
+        n = wait_for(zeroed, 10, "the driver's own zero once a second writer exists", poll_s=0.05)
+        for writer in (pub, rogue):
+            writer.publish(CurrentCommand(llc_seq=n, current_a=1.2, motor_enable=True,
+                                          source=CurrentCommand.SOURCE_SAFETY))
+        peer.send(n + 4)
+        wait_for(lambda: peer.answering(n + 4), 10, "the zero for the next tick")
+        assert all(c.current_a == 0.0 and c.flags == 0 for c in peer.answering(n) + peer.answering(n + 4))
+    finally:  # never leave a /current_cmd writer behind: later supervisors would refuse to start
+        commander.destroy_node()
 
 
 @pytest.mark.parametrize("driver_and_peer", [{"cmd_timeout_s": 0.05}], indirect=True)
