@@ -149,7 +149,9 @@ def test_ctrl_c_checkpoints_every_run_and_resume_finishes(tmp_path):
     for run in ("paper-s1", "paper-s2"):
         state = torch.load(out / run / "checkpoints" / "state.pt", weights_only=False)
         assert 0 <= state["episodes_done"] < 6  # the stop's own checkpoint (the periodic one is every 1000)
-        assert len(rows(out / run / "episodes.csv")) == state["episodes_done"]
+        # A run whose worker had not finished a round yet has no episodes.csv: no rows.
+        csv_file = out / run / "episodes.csv"
+        assert (len(rows(csv_file)) if csv_file.exists() else 0) == state["episodes_done"]
     done = [torch.load(out / r / "checkpoints" / "state.pt", weights_only=False)["episodes_done"]
             for r in ("paper-s1", "paper-s2")]
     assert max(done) >= 1  # the progress line came after a finished round
