@@ -34,6 +34,7 @@ from typing import Any, NoReturn
 import yaml
 
 from sea_agent.study import RunSpec, Study, StudyError, find_study, load_study, study_from_record, study_record
+from sea_common.cli import strip_ros_args as _strip_ros_args
 
 EXIT_BAD_INPUT = 2
 EXIT_INTERRUPTED = 130
@@ -227,18 +228,6 @@ class _Parser(argparse.ArgumentParser):
 def _fail(message: str) -> NoReturn:
     print(f"experiment: {message}", file=sys.stderr)
     raise SystemExit(EXIT_BAD_INPUT)
-
-
-def _strip_ros_args(argv: list[str]) -> list[str]:
-    out, skipping = [], False
-    for arg in argv:
-        if arg == "--ros-args":
-            skipping = True
-        elif skipping and arg == "--":
-            skipping = False
-        elif not skipping:
-            out.append(arg)
-    return out
 
 
 def _fmt_s(s: float) -> str:

@@ -16,6 +16,7 @@ import numpy as np
 from sea_agent.reward import REWARD_DIVISOR, episode_metrics
 from sea_agent.trajectory import TrajectoryError, trajectory_from_label
 from sea_common import topics
+from sea_common.cli import strip_ros_args as _strip_ros_args
 from sea_data.bags import (
     EPISODE_TOPIC,
     EVENT_ABORT,
@@ -613,19 +614,6 @@ def analyze(paths: Sequence[Path | str], out_dir: Path, *, sine_hz: float = 0.1,
     (out_dir / "report.md").write_text("\n".join(text))
     report.files.append(out_dir / "report.md")
     return report
-
-
-def _strip_ros_args(argv: list[str]) -> list[str]:
-    """Drop `--ros-args ... [--]` (`ros2 run` may pass them; this tool has no ROS parameters)."""
-    out, skipping = [], False
-    for arg in argv:
-        if arg == "--ros-args":
-            skipping = True
-        elif skipping and arg == "--":
-            skipping = False
-        elif not skipping:
-            out.append(arg)
-    return out
 
 
 def main(argv: list[str] | None = None) -> int:
