@@ -48,6 +48,7 @@ from sea_agent.models import make_actor_critic
 from sea_agent.policy import PolicyOutput, PolicyWeights
 from sea_agent.reward import MetricsAccumulator
 from sea_agent.trajectory import training_trajectory
+from sea_safety.supervisor import Supervisor
 
 # PPO fields a run may set on its own; every other field must agree across a stack.
 PER_RUN_PPO = frozenset({"lr_start", "lr_mid", "lr_mid_episode", "lr_end", "lr_end_episode", "lr_decay_start_episode",
@@ -107,9 +108,21 @@ class StackedEnvCore(SeaEnvCore):
         self.plant.set_element_state(b, state["plant"])
         for n in _CORE_ARRAYS:
             getattr(self, n)[b] = state["core"][n]
-        self.euler.set_element_state(b, state["euler"])
+        euler = state["euler"]
+        if "_t_s" not in euler:  # a checkpoint of the first stacked runs: Euler state without its clock
+            # (checkpoints are taken between rounds and every element restarts its Euler at the next
+            # round's reset, so the clock only has to be a valid one)
+            euler = {"_t_s": float(self.ticks[b] * self.dt), "_q_rad": euler["q"],
+                     "_q_dot_rad_s": euler["q_dot"], "_n": euler["n"]}
+        self.euler.set_element_state(b, euler)
         for n in _CORE_LISTS:
             getattr(self, n)[b] = copy.deepcopy(state["lists"][n])
+        # A supervisor pickled by older code lacks the attributes added since: those take a new
+        # supervisor's values (its defaults), so a study started before an update still resumes.
+        saved = self.supervisors[b]
+        fresh = Supervisor(self.safety_config)
+        missing = {k: v for k, v in vars(fresh).items() if k not in vars(saved)}
+        vars(saved).update(missing)
 
 
 class StackedPolicy:
