@@ -66,3 +66,30 @@ def test_unstackable_configs_are_named():
     assert check_stackable([cfg(1), cfg(2, lr_start=1e-3)]) is None
     with pytest.raises(ValueError, match="hidden_units"):
         StackedRuns([cfg(1), cfg(2, hidden_units=16)], env_cfg())
+
+
+def test_a_checkpoint_of_the_first_stacked_code_resumes_like_a_current_one():
+    """Studies run for hours: a checkpoint written before an update (Euler state without its clock,
+    supervisors pickled before attributes were added) must resume, and exactly as a current one."""
+    import copy
+
+    run = StackedRuns([cfg(21)], env_cfg())
+    run.train_round()
+    state = run.run_state(0)
+    legacy = copy.deepcopy(state)
+    euler = legacy["env"]["euler"]
+    legacy["env"]["euler"] = {"q": euler["_q_rad"], "q_dot": euler["_q_dot_rad_s"], "n": euler["_n"]}
+    sup = legacy["env"]["lists"]["supervisors"]
+    added = [k for k in vars(sup) if k.startswith("_agents")]
+    assert added, "the test needs an attribute newer than the first stacked code"
+    for k in added:
+        delattr(sup, k)
+    resumed = []
+    for s in (state, legacy):
+        r = StackedRuns([cfg(21)], env_cfg())
+        r.load_run_state(0, s)
+        (rec,) = r.train_round()
+        resumed.append((rec.metrics.reward_sum, [p.clone() for p in r.learners[0].params]))
+    assert resumed[0][0] == resumed[1][0]
+    for x, y in zip(resumed[0][1], resumed[1][1], strict=True):
+        assert torch.equal(x, y)
