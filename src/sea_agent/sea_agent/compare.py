@@ -5,7 +5,8 @@ API:
 - ``CONDITIONS``: trajectory (0.1 Hz sine, 50 N chirp 0.05 -> 0.35 Hz, the OOD sines 0.035 and 0.5 Hz)
   x encoder offset (0, 0.1 rad) x plant (nominal, perturbed: ``scenarios.perturbed_plant``).
 - ``Contender``: a named controller: a baseline, or a PPO policy group (one checkpoint per training
-  seed: ``NAME=CKPT,CKPT`` on the command line; a run folder's newest checkpoint).
+  seed: ``NAME=CKPT,CKPT`` on the command line; a run folder's newest checkpoint; a study run's latest
+  state; ``STUDY_DIR:VARIANT`` for every seed of a study's variant).
 - ``evaluate(contenders, conditions, seeds, seconds) -> list[Row]``: every contender x condition x
   plant seed (x training seed) in-process (``scenarios.run_baseline`` / ``run_policy``).
 - ``summarise(rows) -> list[dict]``: one row per contender x condition: MAE, max overshoot (mean and
@@ -34,8 +35,9 @@ from sea_agent.baselines import BASELINES, BaselineError, baseline_controller
 from sea_agent.config import AgentConfig, from_ros_parameters, load_agent_config
 from sea_agent.env import load_plant
 from sea_agent.models import OBS_DIM
-from sea_agent.policy import FastPolicy, configure_torch_threads
+from sea_agent.policy import FastPolicy, PolicyWeights, configure_torch_threads
 from sea_agent.scenarios import Outcome, mean_ci95, perturbed_plant, run_baseline, run_policy
+from sea_agent.study import StudyError, is_study_run, load_run_policy, variant_runs
 from sea_agent.trajectory import ChirpTrajectory, SineTrajectory, chirp_for
 
 EVAL_SEED = 777_000  # first plant seed of the evaluation (bench_learning's; never a training or tuning seed)
@@ -87,30 +89,63 @@ class Contender:
     sources: list[str] = field(default_factory=list)  # run folders (for Fig. 5a's checkpoint series)
 
 
+def _load_study_run(run_dir: Path) -> tuple[Path, FastPolicy, AgentConfig]:
+    """A study run's latest policy (an experiment's DIR/<variant>-s<seed>/), with the run's own config."""
+    try:
+        run = load_run_policy(run_dir)
+    except StudyError as exc:
+        raise CompareError(str(exc)) from exc
+    _check_layout(run_dir, run.policy)
+    policy = FastPolicy(run.spec.cfg)
+    _load_weights(run_dir, policy, PolicyWeights(run.version, run.policy))
+    return run_dir, policy, run.spec.cfg
+
+
+def _check_layout(path: Path, policy_sd: dict) -> None:
+    widths = [v.shape[1] for k, v in policy_sd.items() if k.endswith("weight") and getattr(v, "ndim", 0) == 2]
+    if widths and widths[0] != OBS_DIM:
+        raise CompareError(f"{path}: its policy takes {widths[0]} observations, this code gives {OBS_DIM} "
+                           "(q, q_dot, q_ddot, F, F_d): a checkpoint of another observation layout")
+
+
+def _load_weights(path: Path, policy: FastPolicy, weights: PolicyWeights) -> None:
+    try:
+        policy.load(weights)
+    except RuntimeError as exc:
+        first = str(exc).splitlines()[0]
+        raise CompareError(f"{path}: its policy network does not fit this code's layout ({first})") from exc
+
+
 def load_policy(arg: str, base_cfg: AgentConfig) -> tuple[Path, FastPolicy, AgentConfig]:
-    """A checkpoint (or a run folder's newest) as a deterministic FastPolicy; CompareError naming the problem."""
+    """A checkpoint (or a run folder's newest, or a study run's latest) as a deterministic FastPolicy;
+    CompareError naming the problem."""
+    if is_study_run(Path(arg)):
+        return _load_study_run(Path(arg))
     try:
         path = ckpt.resolve(arg)
         state = ckpt.load(path)
     except ckpt.CheckpointError as exc:
         raise CompareError(str(exc)) from exc
-    policy_sd = state.learner["policy"]
-    widths = [v.shape[1] for k, v in policy_sd.items() if k.endswith("weight") and getattr(v, "ndim", 0) == 2]
-    if widths and widths[0] != OBS_DIM:
-        raise CompareError(f"{path}: its policy takes {widths[0]} observations, this code gives {OBS_DIM} "
-                           "(q, q_dot, q_ddot, F, F_d): a checkpoint of another observation layout")
+    _check_layout(path, state.learner["policy"])
     try:
         cfg = from_ros_parameters(state.config) if state.config else base_cfg
     except ValueError as exc:
         raise CompareError(f"{path}: its config does not fit this code ({exc}): another observation layout "
                            "or version") from exc
     policy = FastPolicy(cfg)
-    try:
-        policy.load(ckpt.policy_weights(state))
-    except RuntimeError as exc:
-        first = str(exc).splitlines()[0]
-        raise CompareError(f"{path}: its policy network does not fit this code's layout ({first})") from exc
+    _load_weights(path, policy, ckpt.policy_weights(state))
     return path, policy, cfg
+
+
+def _expand(item: str) -> list[str]:
+    """``STUDY_DIR:VARIANT`` -> that variant's run folders (its training seeds); anything else as it is."""
+    folder, sep, variant = item.rpartition(":")
+    if not sep or not folder or not (Path(folder) / "study.yaml").is_file():
+        return [item]
+    try:
+        return [str(p) for p in variant_runs(Path(folder), variant)]
+    except StudyError as exc:
+        raise CompareError(str(exc)) from exc
 
 
 def parse_policies(specs: Sequence[str], base_cfg: AgentConfig) -> list[Contender]:
@@ -118,7 +153,7 @@ def parse_policies(specs: Sequence[str], base_cfg: AgentConfig) -> list[Contende
     out: list[Contender] = []
     for spec in specs:
         name, _, paths = spec.rpartition("=")
-        items = [p for p in paths.split(",") if p]
+        items = [q for p in paths.split(",") if p for q in _expand(p)]
         if not items:
             raise CompareError(f"--policies {spec!r}: no checkpoint or run folder")
         loaded = [load_policy(p, base_cfg) for p in items]
@@ -273,10 +308,8 @@ def plot_figures(rows: Sequence[Row], contenders: Sequence[Contender], cfg: Agen
             o = run_policy(pcfg, pol, SineTrajectory(0.1, cfg.formulation.force_amplitude_n), seed, seconds,
                            keep_trace=True)
             series.append((f"PPO after {ckpt.load(p).completed} episodes", o))
-        if not series:
-            o = first(ppo[0].name, "sine 0.1")
-            if o is not None:
-                series.append((ppo[0].name, o))
+        if not series:  # no checkpoint series (a study run keeps its latest state only): each PPO's final
+            series += [(c.name, o) for c in ppo if (o := first(c.name, "sine 0.1")) is not None]
         title = f"0.1 Hz, 50 N: {ppo[0].name} after increasing training"
     else:
         title = "0.1 Hz, 50 N: the baselines (no PPO checkpoint given)"
@@ -349,7 +382,8 @@ def main(args: list[str] | None = None) -> int:
     argv = sys.argv[1:] if args is None else args
     p = argparse.ArgumentParser(prog="ros2 run sea_agent compare", description=__doc__.splitlines()[0])
     p.add_argument("--policies", nargs="*", default=[], metavar="RUN_OR_CKPT",
-                   help="checkpoints or run folders; NAME=A,B groups training seeds of one controller")
+                   help="checkpoints, run folders or study runs; NAME=A,B groups training seeds of one controller; "
+                        "STUDY_DIR:VARIANT is every seed of a study variant")
     p.add_argument("--baselines", default=",".join(BASELINES), help=f"comma-separated, of {', '.join(BASELINES)}")
     p.add_argument("--seeds", type=int, default=5, help="plant seeds per condition (default 5)")
     p.add_argument("--episode-seconds", type=float, default=60.0, help="episode length [s] (default 60)")

@@ -33,7 +33,16 @@ from typing import Any, NoReturn
 
 import yaml
 
-from sea_agent.study import RunSpec, Study, StudyError, find_study, load_study, study_from_record, study_record
+from sea_agent.study import (
+    RunSpec,
+    Study,
+    StudyError,
+    find_study,
+    load_run_policy,
+    load_study,
+    study_from_record,
+    study_record,
+)
 from sea_common.cli import strip_ros_args as _strip_ros_args
 
 EXIT_BAD_INPUT = 2
@@ -378,8 +387,6 @@ def _run_study(study: Study, folder: Path, workers: int, resumed: bool) -> int:
 def write_report(study: Study, folder: Path, results: dict[str, dict[str, Any]] | None = None) -> tuple[Path, list]:
     """summary.csv and plots of a study folder; runs without a current eval.json are evaluated from
     their checkpoint first (an interrupted study reports on what it has)."""
-    import torch
-
     from sea_agent.policy import PolicyWeights
     from sea_agent.study_report import write_plots, write_summary
 
@@ -390,15 +397,13 @@ def write_report(study: Study, folder: Path, results: dict[str, dict[str, Any]] 
         ckpt = run_dir / "checkpoints" / "state.pt"
         res = results.get(spec.name)
         if res is None and ckpt.is_file():
-            state = torch.load(ckpt, weights_only=False)
+            run = load_run_policy(run_dir)
             eval_path = run_dir / "eval.json"
             ev = json.loads(eval_path.read_text()) if eval_path.is_file() else {}
-            if ev.get("episodes_done") != state["episodes_done"]:
-                learner = state["run"]["learner"]
-                ev = {**_evaluate(spec, PolicyWeights(learner["version"], learner["policy"])),
-                      "episodes_done": state["episodes_done"]}
+            if ev.get("episodes_done") != run.episodes_done:
+                ev = {**_evaluate(spec, PolicyWeights(run.version, run.policy)), "episodes_done": run.episodes_done}
                 eval_path.write_text(json.dumps(ev, indent=2) + "\n")
-            res = {"eval": ev, "train_wall_s": state["train_wall_s"]}
+            res = {"eval": ev, "train_wall_s": run.train_wall_s}
         res = res or {}
         rows.append({"variant": spec.variant, "seed": spec.seed, "dir": run_dir, "eval": res.get("eval"),
                      "train_wall_s": res.get("train_wall_s")})

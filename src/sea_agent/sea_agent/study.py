@@ -13,6 +13,8 @@ API:
   (fields, ranges, every run's config) before anything is written; ``StudyError`` names the problem.
 - ``study_record(study)`` / ``study_from_record(record)``: the resolved study as stored in a study
   folder (``study.yaml``, key ``format: sea-rl-study/1``), for ``--resume``.
+- ``load_run_policy(run_dir)`` / ``variant_runs(study_dir, variant)``: a study run's latest policy and
+  config, and the runs of one variant (``compare --policies NAME=STUDY_DIR:VARIANT``).
 """
 
 from __future__ import annotations
@@ -220,3 +222,51 @@ def study_from_record(folder: Path, episodes: int | None = None) -> Study:
     if not isinstance(doc, Mapping) or doc.get("format") != STUDY_FORMAT:
         raise StudyError(f"{path}: not a {STUDY_FORMAT} study record")
     return parse_study(doc, str(path), episodes=episodes)
+
+
+@dataclass(frozen=True)
+class StudyRunPolicy:
+    """A study run's latest policy: what ``compare`` and the study report evaluate."""
+
+    spec: RunSpec
+    policy: dict[str, Any]  # the policy network's state dict
+    version: int
+    episodes_done: int
+    train_wall_s: float
+
+
+def is_study_run(path: Path) -> bool:
+    """A run folder an experiment wrote: DIR/<variant>-s<seed>/ with its state, inside a study folder."""
+    return (path / "checkpoints" / "state.pt").is_file() and (path.parent / "study.yaml").is_file()
+
+
+def load_run_policy(run_dir: Path) -> StudyRunPolicy:
+    """The latest policy of a study run (``checkpoints/state.pt``) with its run's config; StudyError
+    when the folder is not a study run or its state is unreadable."""
+    import torch
+
+    study = study_from_record(run_dir.parent)
+    specs = {s.name: s for s in study.runs()}
+    if run_dir.name not in specs:
+        raise StudyError(f"{run_dir}: not a run of study '{study.name}' (its runs: {', '.join(specs)})")
+    path = run_dir / "checkpoints" / "state.pt"
+    try:
+        state = torch.load(path, weights_only=False)
+        learner = state["run"]["learner"]
+        return StudyRunPolicy(specs[run_dir.name], learner["policy"], int(learner["version"]),
+                              int(state["episodes_done"]), float(state["train_wall_s"]))
+    except (OSError, RuntimeError, KeyError, TypeError, EOFError) as exc:
+        raise StudyError(f"{path}: not a readable study checkpoint ({type(exc).__name__}: {exc})") from exc
+
+
+def variant_runs(study_dir: Path, variant: str) -> list[Path]:
+    """The run folders of one variant of a study folder, by seed; StudyError naming the variants."""
+    study = study_from_record(study_dir)
+    if variant not in study.variants:
+        raise StudyError(f"{study_dir}: study '{study.name}' has no variant {variant!r} "
+                         f"(its variants: {', '.join(study.variants)})")
+    runs = [study_dir / s.name for s in study.runs() if s.variant == variant]
+    found = [r for r in runs if is_study_run(r)]
+    if not found:
+        raise StudyError(f"{study_dir}: variant {variant!r} has no run with a checkpoint yet")
+    return found

@@ -43,6 +43,18 @@ def test_smoke_study_runs_as_the_installed_executable(tmp_path):
         assert state["episodes_done"] == 3 and state["run"]["learner"]["version"] == 3
     for metric in ("episode_reward", "kl", "entropy"):
         assert (out / "plots" / f"smoke_{metric}.png").stat().st_size > 1000
+    # compare takes a study variant as one controller with a training seed per run
+    from sea_agent import compare
+
+    cmp_out = tmp_path / "cmp"
+    assert compare.main(["--policies", f"smoke={out}:paper", "--baselines", "paper-pid", "--seeds", "1",
+                         "--episode-seconds", "1.5", "--trajectories", "sine 0.1", "--out", str(cmp_out)]) == 0
+    table = [r for r in rows(cmp_out / "table.csv") if r["condition"] == "sine 0.1"]
+    by_name = {r["controller"]: r for r in table}
+    assert set(by_name) == {"smoke", "paper-pid"}
+    assert int(by_name["smoke"]["training_seeds"]) == 2 and int(by_name["paper-pid"]["training_seeds"]) == 1
+    assert by_name["smoke"]["mae_n"] != by_name["paper-pid"]["mae_n"]
+    assert compare.main(["--policies", f"{out}:lr_gamma", "--baselines", "", "--out", str(tmp_path / "x")]) == 2
 
 
 def study_file(tmp_path: Path, **changes) -> Path:
