@@ -12,8 +12,10 @@ runs/experiments/<study>-<date-time>) gets ``study.yaml`` (the resolved study), 
 trains its share of the runs as ``stacked.StackedRuns`` (runs that cannot share a stack take turns).
 A progress line every ``progress_every`` episodes per run, with an ETA. Ctrl-C (or SIGTERM): every
 worker finishes its round, checkpoints every run and stops; ``--resume DIR`` continues exactly
-(rows past a run's checkpoint are dropped first). Bad input: one line on stderr, exit 2, nothing
-written.
+(rows past a run's checkpoint are dropped first). Runs that would train exactly alike over the
+study's length (``study.identical_runs``: paper-lr's constant and lr_beta before episode 500) are
+trained once; the other gets a copy and says so in its config.yaml (``trained_as``). Bad input: one
+line on stderr, exit 2, nothing written.
 """
 
 from __future__ import annotations
@@ -38,6 +40,7 @@ from sea_agent.study import (
     Study,
     StudyError,
     find_study,
+    identical_runs,
     load_run_policy,
     load_study,
     study_from_record,
@@ -283,14 +286,49 @@ def run_study(study: Study, folder: Path, workers: int, resumed: bool) -> int:
         (folder / "RUNNING").unlink(missing_ok=True)
 
 
+def _copy_twin(folder: Path, twin: RunSpec, source: str, episodes: int) -> None:
+    """Give a run that trains exactly like ``source`` (``identical_runs``) the source's results, with
+    its own config.yaml; a later, longer resume where the two part continues from this state."""
+    import shutil
+
+    from sea_agent.config import to_yaml_dict
+    from sea_common.provenance import git_revision
+
+    src, dst = folder / source, folder / twin.name
+    if not (src / "checkpoints" / "state.pt").is_file():
+        return
+    (dst / "checkpoints").mkdir(parents=True, exist_ok=True)
+    for rel in ("episodes.csv", "updates.csv", "eval.json", "checkpoints/state.pt"):
+        if (src / rel).is_file():
+            tmp = (dst / rel).with_suffix(".tmp")
+            shutil.copyfile(src / rel, tmp)
+            os.replace(tmp, dst / rel)
+    record = {"agent": to_yaml_dict(twin.cfg), "study": twin.study, "variant": twin.variant, "seed": twin.seed,
+              "git_revision": git_revision(), "trained_as": source,
+              "why": f"identical to {source} over {episodes} episodes: same seed and config, "
+                     "the same learning rate at every update"}
+    (dst / "config.yaml").write_text(yaml.safe_dump(record, sort_keys=False))
+
+
+def _note_parted(config_path: Path) -> None:
+    record = yaml.safe_load(config_path.read_text()) if config_path.is_file() else None
+    if isinstance(record, dict) and "trained_as" in record:
+        record.pop("why", None)
+        record["copied_from"] = record.pop("trained_as")  # its episodes up to the copy are that run's
+        config_path.write_text(yaml.safe_dump(record, sort_keys=False))
+
+
 def _run_study(study: Study, folder: Path, workers: int, resumed: bool) -> int:
-    specs = study.runs()
+    twins = identical_runs(study)
+    specs = [s for s in study.runs() if s.name not in twins]
     if not resumed:
         folder.mkdir(parents=True, exist_ok=True)
         (folder / "study.yaml").write_text(yaml.safe_dump(study_record(study), sort_keys=False))
     else:  # the episode count may have grown with --episodes
         (folder / "study.yaml").write_text(yaml.safe_dump(study_record(study), sort_keys=False))
     (folder / "RUNNING").write_text(f"{os.getpid()}\n")
+    for spec in specs:  # a former copy that a longer resume now trains on its own
+        _note_parted(folder / spec.name / "config.yaml")
     shares = [[s.name for s in specs[i::workers]] for i in range(workers)]
     ctx = mp.get_context("spawn")
     messages = ctx.Queue()
@@ -324,8 +362,13 @@ def _run_study(study: Study, folder: Path, workers: int, resumed: bool) -> int:
     results: list[dict[str, Any]] = []
     finished: set[int] = set()
     errors: list[str] = []
-    print(f"[experiment] {study.name}: {len(specs)} runs ({len(study.variants)} variants x {study.seeds} seeds) x "
-          f"{study.episodes} episodes of {study.episode_seconds:g} s on {workers} worker(s) -> {folder}", flush=True)
+    print(f"[experiment] {study.name}: {len(study.runs())} runs ({len(study.variants)} variants x {study.seeds} seeds) "
+          f"x {study.episodes} episodes of {study.episode_seconds:g} s on {len(procs)} worker(s) -> {folder}",
+          flush=True)
+    if twins:
+        print(f"[experiment] {len(twins)} run(s) train exactly like another over {study.episodes} episodes, "
+              "so they are trained once and copied: " + ", ".join(f"{t} = {s}" for t, s in twins.items()),
+              flush=True)
     for p in procs:
         p.start()
     try:
@@ -372,6 +415,9 @@ def _run_study(study: Study, folder: Path, workers: int, resumed: bool) -> int:
     if errors:
         print(f"[experiment] failed: {errors[0]}", file=sys.stderr)
         return 1
+    by_name = {s.name: s for s in study.runs()}
+    for twin, source in twins.items():  # (also on Ctrl-C: a twin is as far as its source got)
+        _copy_twin(folder, by_name[twin], source, study.episodes)
     if stop.is_set():
         print(f"[experiment] interrupted; every run checkpointed: continue with experiment --resume {folder}",
               flush=True)
@@ -439,9 +485,9 @@ def main(argv: list[str] | None = None) -> int:
         study, folder, resumed = _resolve(args)
     except StudyError as exc:
         _fail(str(exc))
-    n_runs = len(study.runs())
+    n_runs = len(study.runs()) - len(identical_runs(study))
     if args.workers < 1 or args.workers > n_runs:
-        _fail(f"--workers {args.workers}: between 1 and the study's {n_runs} runs")
+        _fail(f"--workers {args.workers}: between 1 and the study's {n_runs} runs to train")
     return run_study(study, folder, args.workers, resumed)
 
 

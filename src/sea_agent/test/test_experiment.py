@@ -65,6 +65,31 @@ def study_file(tmp_path: Path, **changes) -> Path:
     return path
 
 
+def test_runs_identical_over_the_study_are_trained_once_and_part_when_resumed_longer(tmp_path, capsys):
+    """paper-lr's constant and lr_beta agree until lr_beta's decay starts: one is trained and copied; a
+    resume past that point trains the copy on from where it was."""
+    small = {"ppo.hidden_units": 32, "ppo.num_epochs": 2, "ppo.train_batch_size": 150}
+    spec = study_file(tmp_path, seeds=1, episodes=2, episode_seconds=2.0, checkpoint_every=1, base=small,
+                      variants={"constant": {"ppo.lr_mid": 5e-5, "ppo.lr_end": 5e-5},
+                                "held": {"ppo.lr_decay_start_episode": 3}})
+    out = tmp_path / "s"
+    assert main([str(spec), "--out", str(out)]) == 0
+    assert "held-s1 = constant-s1" in capsys.readouterr().out
+    const, held = out / "constant-s1", out / "held-s1"
+    assert rows(held / "episodes.csv") == rows(const / "episodes.csv") and len(rows(const / "episodes.csv")) == 2
+    assert yaml.safe_load((held / "config.yaml").read_text())["trained_as"] == "constant-s1"
+    summary = {r["variant"]: r for r in rows(out / "summary.csv")}
+    assert summary["held"]["final_reward"] == summary["constant"]["final_reward"]
+    # The update after episode 4 is the first where held's rate is below the constant 5e-5.
+    assert main(["--resume", str(out), "--episodes", "6"]) == 0
+    a, b = rows(const / "episodes.csv"), rows(held / "episodes.csv")
+    assert [r["episode"] for r in b] == ["0", "1", "2", "3", "4", "5"]
+    assert [r["episode_reward"] for r in a[:5]] == [r["episode_reward"] for r in b[:5]]
+    assert a[5]["episode_reward"] != b[5]["episode_reward"]
+    record = yaml.safe_load((held / "config.yaml").read_text())
+    assert "trained_as" not in record and record["copied_from"] == "constant-s1"
+
+
 def test_resume_continues_exactly(tmp_path):
     """2 episodes, stop, resume to 3 == 3 episodes straight (rewards and final weights)."""
     spec = study_file(tmp_path, seeds=1, episodes=2, episode_seconds=2.0, checkpoint_every=1,
@@ -90,7 +115,7 @@ def test_resume_continues_exactly(tmp_path):
 
 @pytest.mark.parametrize(("args", "message"), [
     (["no-such-study"], "unknown study 'no-such-study'"),
-    (["smoke", "--workers", "3"], "--workers 3: between 1 and the study's 2 runs"),
+    (["smoke", "--workers", "3"], "--workers 3: between 1 and the study's 2 runs to train"),
     (["smoke", "--seeds", "0"], "'seeds' = 0 is outside [1, 64]"),
     (["smoke", "--episodes", "x"], "invalid int value"),
 ])
