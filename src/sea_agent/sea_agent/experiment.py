@@ -3,7 +3,7 @@
 Usage::
 
     experiment STUDY [--seeds N] [--episodes N] [--episode-seconds S] [--workers W] [--out DIR]
-    experiment --resume DIR [--episodes N] [--workers W]
+    experiment --resume DIR [--episodes N] [--workers W] [--reuse STUDY_DIR...]
 
 STUDY is a name in config/experiments/ (or a path to a study YAML; see ``study.py``). DIR (default
 runs/experiments/<study>-<date-time>) gets ``study.yaml`` (the resolved study), one folder per run
@@ -14,8 +14,10 @@ A progress line every ``progress_every`` episodes per run, with an ETA. Ctrl-C (
 worker finishes its round, checkpoints every run and stops; ``--resume DIR`` continues exactly
 (rows past a run's checkpoint are dropped first). Runs that would train exactly alike over the
 study's length (``study.identical_runs``: paper-lr's constant and lr_beta before episode 500) are
-trained once; the other gets a copy and says so in its config.yaml (``trained_as``). Bad input: one
-line on stderr, exit 2, nothing written.
+trained once; the other gets a copy and says so in its config.yaml (``trained_as``). ``--reuse
+STUDY_DIR...`` does the same across studies: a run of another study folder that trains exactly as one
+of this study's (obs-filter's running_filter and paper-lr's lr_alpha) is copied, then trained on if it
+is shorter (``copied_from``). Bad input: one line on stderr, exit 2, nothing written.
 """
 
 from __future__ import annotations
@@ -43,6 +45,7 @@ from sea_agent.study import (
     identical_runs,
     load_run_policy,
     load_study,
+    run_key,
     study_from_record,
     study_record,
 )
@@ -278,23 +281,23 @@ def _running(folder: Path) -> int | None:
     return pid
 
 
-def run_study(study: Study, folder: Path, workers: int, resumed: bool) -> int:
-    """Start the workers, print progress, write summary and plots; the exit code."""
+def run_study(study: Study, folder: Path, workers: int, resumed: bool, reuse: list[Path] | None = None) -> int:
+    """Start the workers, print progress, write summary and plots; the exit code. ``reuse``: other
+    study folders whose runs this study may copy (``reuse_runs``)."""
     try:
-        return _run_study(study, folder, workers, resumed)
+        return _run_study(study, folder, workers, resumed, reuse or [])
     finally:
         (folder / "RUNNING").unlink(missing_ok=True)
 
 
-def _copy_twin(folder: Path, twin: RunSpec, source: str, episodes: int) -> None:
-    """Give a run that trains exactly like ``source`` (``identical_runs``) the source's results, with
-    its own config.yaml; a later, longer resume where the two part continues from this state."""
+def _copy_run(src: Path, dst: Path, spec: RunSpec, note: dict[str, Any]) -> None:
+    """Give run ``spec`` (folder ``dst``) the results and state of the run in ``src``, which trains
+    exactly as it does (equal ``study.run_key``), with its own config.yaml saying where they came from."""
     import shutil
 
     from sea_agent.config import to_yaml_dict
     from sea_common.provenance import git_revision
 
-    src, dst = folder / source, folder / twin.name
     if not (src / "checkpoints" / "state.pt").is_file():
         return
     (dst / "checkpoints").mkdir(parents=True, exist_ok=True)
@@ -303,11 +306,53 @@ def _copy_twin(folder: Path, twin: RunSpec, source: str, episodes: int) -> None:
             tmp = (dst / rel).with_suffix(".tmp")
             shutil.copyfile(src / rel, tmp)
             os.replace(tmp, dst / rel)
-    record = {"agent": to_yaml_dict(twin.cfg), "study": twin.study, "variant": twin.variant, "seed": twin.seed,
-              "git_revision": git_revision(), "trained_as": source,
-              "why": f"identical to {source} over {episodes} episodes: same seed and config, "
-                     "the same learning rate at every update"}
+    record = {"agent": to_yaml_dict(spec.cfg), "study": spec.study, "variant": spec.variant, "seed": spec.seed,
+              "git_revision": git_revision(), **note}
     (dst / "config.yaml").write_text(yaml.safe_dump(record, sort_keys=False))
+
+
+def _copy_twin(folder: Path, twin: RunSpec, source: str, episodes: int) -> None:
+    """A run identical to ``source`` over the study (``identical_runs``) gets the source's results; a
+    later, longer resume where the two part trains it on from this state."""
+    _copy_run(folder / source, folder / twin.name, twin,
+              {"trained_as": source, "why": f"identical to {source} over {episodes} episodes: same seed and "
+                                            "config, the same learning rate at every update"})
+
+
+def _done(run_dir: Path) -> int:
+    """Episodes a run folder's checkpoint holds (0 without one)."""
+    path = run_dir / "checkpoints" / "state.pt"
+    if not path.is_file():
+        return 0
+    import torch
+
+    return int(torch.load(path, weights_only=False)["episodes_done"])
+
+
+def reuse_runs(study: Study, folder: Path, specs: list[RunSpec], others: list[Path]) -> list[str]:
+    """Copy into ``folder`` the runs of other study folders that train exactly as runs of this study
+    (equal ``run_key`` over this study's length) and got further, but not past this study's length
+    (a checkpoint cannot be cut back); the lines to print."""
+    lines = []
+    candidates = []
+    for other in others:
+        for ospec in study_from_record(other).runs():
+            done = _done(other / ospec.name)
+            if done > 0:
+                candidates.append((other / ospec.name, ospec, done))
+    for spec in specs:
+        mine = _done(folder / spec.name)
+        key = run_key(spec, study.episodes)
+        best = max(((d, p) for p, o, d in candidates
+                    if mine < d <= study.episodes and run_key(o, study.episodes) == key), default=None)
+        if best is None:
+            continue
+        done, path = best
+        _copy_run(path, folder / spec.name, spec,
+                  {"copied_from": f"{path} at episode {done}",
+                   "why": "the same seed and config, the same learning rate at every update of this study"})
+        lines.append(f"{spec.name} <- {path} ({done} episodes)")
+    return lines
 
 
 def _note_parted(config_path: Path) -> None:
@@ -318,7 +363,7 @@ def _note_parted(config_path: Path) -> None:
         config_path.write_text(yaml.safe_dump(record, sort_keys=False))
 
 
-def _run_study(study: Study, folder: Path, workers: int, resumed: bool) -> int:
+def _run_study(study: Study, folder: Path, workers: int, resumed: bool, reuse: list[Path]) -> int:
     twins = identical_runs(study)
     specs = [s for s in study.runs() if s.name not in twins]
     if not resumed:
@@ -329,6 +374,8 @@ def _run_study(study: Study, folder: Path, workers: int, resumed: bool) -> int:
     (folder / "RUNNING").write_text(f"{os.getpid()}\n")
     for spec in specs:  # a former copy that a longer resume now trains on its own
         _note_parted(folder / spec.name / "config.yaml")
+    for line in reuse_runs(study, folder, specs, reuse):
+        print(f"[experiment] reused {line}", flush=True)
     shares = [[s.name for s in specs[i::workers]] for i in range(workers)]
     ctx = mp.get_context("spawn")
     messages = ctx.Queue()
@@ -350,10 +397,10 @@ def _run_study(study: Study, folder: Path, workers: int, resumed: bool) -> int:
 
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     done_eps = {s.name: 0 for s in specs}
-    if resumed:  # rows written so far (a few past the last checkpoint at most: the worker drops those)
-        from sea_agent.study_report import read_rows
+    from sea_agent.study_report import read_rows
 
-        for s in specs:
+    for s in specs:  # rows so far (resumed, reused; a few past the checkpoint at most: the worker drops those)
+        if (folder / s.name / "episodes.csv").is_file():
             done_eps[s.name] = len(read_rows(folder / s.name / "episodes.csv"))
     total = study.episodes * len(specs)
     t0 = time.monotonic()
@@ -465,6 +512,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--workers", type=int, default=1, help="worker processes, one core each (default 1)")
     parser.add_argument("--out", type=Path, help="study folder (default runs/experiments/<study>-<date-time>)")
     parser.add_argument("--resume", type=Path, metavar="DIR", help="continue the study in DIR")
+    parser.add_argument("--reuse", type=Path, nargs="+", default=[], metavar="STUDY_DIR",
+                        help="copy the runs of these study folders that train exactly as runs of this study "
+                             "(same seed and config, the same lr at every update) instead of training them")
     parser.add_argument("--report", type=Path, metavar="DIR",
                         help="only write DIR's summary.csv and plots (an interrupted study: from its checkpoints)")
     args = parser.parse_args(_strip_ros_args(list(sys.argv[1:] if argv is None else argv)))
@@ -488,7 +538,18 @@ def main(argv: list[str] | None = None) -> int:
     n_runs = len(study.runs()) - len(identical_runs(study))
     if args.workers < 1 or args.workers > n_runs:
         _fail(f"--workers {args.workers}: between 1 and the study's {n_runs} runs to train")
-    return run_study(study, folder, args.workers, resumed)
+    for other in args.reuse:
+        if not (other / "study.yaml").is_file():
+            _fail(f"--reuse {other}: not a study folder (no study.yaml): give folders an experiment wrote")
+        try:
+            study_from_record(other)
+        except StudyError as exc:
+            _fail(f"--reuse: {exc}")
+        if other.resolve() == folder.resolve():
+            _fail(f"--reuse {other}: that is this study's own folder")
+        if _running(other) is not None:
+            _fail(f"--reuse {other} is still running (pid {_running(other)}): reuse it when it has stopped")
+    return run_study(study, folder, args.workers, resumed, args.reuse)
 
 
 if __name__ == "__main__":

@@ -15,8 +15,8 @@ API:
   folder (``study.yaml``, key ``format: sea-rl-study/1``), for ``--resume``.
 - ``load_run_policy(run_dir)`` / ``variant_runs(study_dir, variant)``: a study run's latest policy and
   config, and the runs of one variant (``compare --policies NAME=STUDY_DIR:VARIANT``).
-- ``identical_runs(study)``: runs that train exactly alike over the study's length -> the first of them
-  (trained once, copied).
+- ``run_key(spec, episodes)`` / ``identical_runs(study)``: what decides a run's first episodes; runs
+  that train exactly alike over the study's length -> the first of them (trained once, copied).
 """
 
 from __future__ import annotations
@@ -274,22 +274,25 @@ def variant_runs(study_dir: Path, variant: str) -> list[Path]:
     return found
 
 
-def identical_runs(study: Study) -> dict[str, str]:
-    """Runs that train exactly alike over the study's episodes, each mapped to the first of them.
-
-    Two runs are alike when their seeds and configs agree but for the learning-rate fields, and their
-    schedules give the same rate to every update of the study (paper-lr's constant and lr_beta for
-    the 500 episodes lr_beta holds its start rate). The experiment trains the first and copies it.
-    """
+def run_key(spec: RunSpec, episodes: int) -> tuple:
+    """What decides a run's first ``episodes`` episodes: its seed, its config but for the learning-rate
+    fields, and the rate its schedule gives every update of those episodes."""
     from sea_agent.config import to_flat_dict
     from sea_agent.schedule import LrSchedule
 
+    rest = sorted((k, repr(v)) for k, v in to_flat_dict(spec.cfg).items() if not k.startswith("ppo.lr_"))
+    schedule = LrSchedule.from_config(spec.cfg.ppo)
+    return (spec.seed, tuple(rest), tuple(schedule(e) for e in range(episodes)))
+
+
+def identical_runs(study: Study) -> dict[str, str]:
+    """Runs that train exactly alike over the study's episodes (equal ``run_key``), each mapped to the
+    first of them: paper-lr's constant and lr_beta for the 500 episodes lr_beta holds its start rate.
+    The experiment trains the first and copies it."""
     first: dict[tuple, str] = {}
     out: dict[str, str] = {}
     for spec in study.runs():
-        rest = sorted((k, repr(v)) for k, v in to_flat_dict(spec.cfg).items() if not k.startswith("ppo.lr_"))
-        schedule = LrSchedule.from_config(spec.cfg.ppo)
-        key = (spec.seed, tuple(rest), tuple(schedule(e) for e in range(study.episodes)))
+        key = run_key(spec, study.episodes)
         if key in first:
             out[spec.name] = first[key]
         else:

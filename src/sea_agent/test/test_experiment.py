@@ -90,6 +90,29 @@ def test_runs_identical_over_the_study_are_trained_once_and_part_when_resumed_lo
     assert "trained_as" not in record and record["copied_from"] == "constant-s1"
 
 
+def test_reuse_copies_the_runs_of_another_study_that_train_alike_and_trains_the_rest(tmp_path, capsys):
+    small = {"ppo.hidden_units": 32, "ppo.num_epochs": 2, "ppo.train_batch_size": 150}
+    first = study_file(tmp_path, seeds=1, episodes=2, episode_seconds=2.0, checkpoint_every=1, base=small,
+                       variants={"filtered": {"ppo.obs_norm": "running"}})
+    a = tmp_path / "a"
+    assert main([str(first), "--out", str(a)]) == 0
+    second = tmp_path / "second.yaml"
+    doc = yaml.safe_load(first.read_text())
+    doc.update(study="second", episodes=3, variants={"plain": {"ppo.obs_norm": "none"}, "alpha": {}})
+    second.write_text(yaml.safe_dump(doc))
+    b = tmp_path / "b"
+    with pytest.raises(SystemExit) as exit_info:
+        main([str(second), "--out", str(b), "--reuse", str(tmp_path / "nope")])
+    assert exit_info.value.code == 2 and "--reuse" in capsys.readouterr().err and not b.exists()
+    assert main([str(second), "--out", str(b), "--reuse", str(a)]) == 0
+    out = capsys.readouterr().out
+    assert f"reused alpha-s1 <- {a / 'filtered-s1'} (2 episodes)" in out and "plain-s1 <-" not in out
+    copied, source = rows(b / "alpha-s1" / "episodes.csv"), rows(a / "filtered-s1" / "episodes.csv")
+    assert [r["episode_reward"] for r in copied[:2]] == [r["episode_reward"] for r in source]
+    assert len(copied) == 3 and len(rows(b / "plain-s1" / "episodes.csv")) == 3  # trained on / trained here
+    assert yaml.safe_load((b / "alpha-s1" / "config.yaml").read_text())["copied_from"].startswith(str(a))
+
+
 def test_resume_continues_exactly(tmp_path):
     """2 episodes, stop, resume to 3 == 3 episodes straight (rewards and final weights)."""
     spec = study_file(tmp_path, seeds=1, episodes=2, episode_seconds=2.0, checkpoint_every=1,
