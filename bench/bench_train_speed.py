@@ -40,6 +40,14 @@ def exe(package: str, name: str) -> str:
         sys.exit(f"{exc}: run `make setup` and `source install/setup.bash`")
 
 
+def free_udp_port() -> int:
+    import socket
+
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
 def start(argv: list[str], log: Path, env: dict[str, str]) -> subprocess.Popen:
     return subprocess.Popen(argv, stdout=log.open("wb"), stderr=subprocess.STDOUT, start_new_session=True, env=env)
 
@@ -118,12 +126,16 @@ def main() -> int:
                SEA_EXECUTOR=args.executor)
     work = Path(tempfile.mkdtemp(prefix="sea-speed-"))
     run = work / "run"
-    sim_params = ["-p", "clock_mode:=lockstep", "-p", "use_sim_time:=true"]
+    # UDP ports of our own: another stand on this machine may hold the configured ones.
+    llc, local = free_udp_port(), free_udp_port()
+    sim_params = ["-p", "clock_mode:=lockstep", "-p", "use_sim_time:=true", "-p", f"port:={llc}",
+                  "-p", f"driver_port:={local}"]
     stand = [
         start([exe("sea_sim", "sim"), "--ros-args", "--params-file", str(CONFIG / "sim.yaml"), *sim_params],
               work / "sim.log", env),
         start([exe("sea_driver", "driver"), "--ros-args", "--params-file", str(CONFIG / "driver.yaml"), "-p",
-               "use_sim_time:=true"], work / "driver.log", env),
+               "use_sim_time:=true", "-p", f"llc_port:={llc}", "-p", f"local_port:={local}"],
+              work / "driver.log", env),
         start([exe("sea_safety", "supervisor"), "--ros-args", "--params-file", str(CONFIG / "safety.yaml"), "-p",
                "use_sim_time:=true"], work / "safety.log", env),
     ]
