@@ -121,6 +121,9 @@ class Trainer(ControlLoopNode):
         self.last_update: dict[str, float] = {}
         self.since_checkpoint = 0
         self.checkpoint_due = False  # a checkpoint waits for the learner to be idle (_checkpoint_if_due)
+        self.checkpoint_current = False  # the newest checkpoint holds all there is (nothing learned since)
+        if resume_state is not None:  # finished episodes the learner had not taken yet: learned first
+            self.batches.extend(resume_state.extra.get("queued_batches", []))
         # The paper's pruning heuristic judges the first minutes of *training* (stand time of
         # learning episodes: simulated seconds on the simulator, real seconds on the stand).
         self.prune = PruningMonitor(self.cfg.prune)
@@ -182,6 +185,7 @@ class Trainer(ControlLoopNode):
         if used:
             self.training_s += summary.sim_time_s
             self.since_checkpoint += 1
+            self.checkpoint_current = False
             if self.since_checkpoint >= self.values["checkpoint_every"]:
                 self.checkpoint_due = True
                 self._checkpoint_if_due()
@@ -228,6 +232,7 @@ class Trainer(ControlLoopNode):
 
     def _handle_update(self, result: UpdateResult) -> None:
         self.pending = result
+        self.checkpoint_current = False
         m = result.metrics
         self.last_update = m.as_dict()
         index = m.episodes_seen - 1
@@ -277,13 +282,15 @@ class Trainer(ControlLoopNode):
               f" | {summary.end_reason}", flush=True)
 
     def _checkpoint_if_due(self) -> None:
-        """Checkpoint once the learner has taken every finished episode and is idle.
+        """Checkpoint once the learner is idle: at the end of the update that runs (or at once).
 
         Asked for while an update runs, the learner's state would come only after the update (seconds):
         on the 100 Hz thread that is a stall the supervisor answers with STALE. Idle, it is a round trip
-        of milliseconds, and the state then holds every episode the trainer's counters say is learned.
+        of milliseconds. Finished episodes still queued for the learner go into the checkpoint with it
+        (a resume learns from them first), so a run whose episodes come faster than its updates still
+        checkpoints at every update rather than only at its end.
         """
-        if self.checkpoint_due and not self.batches and not self.learner.busy:
+        if self.checkpoint_due and not self.learner.busy:
             self.checkpoint_due = False
             self.save_checkpoint()
 
@@ -296,8 +303,10 @@ class Trainer(ControlLoopNode):
         path = ckpt.save(self.run.checkpoints, ckpt.TrainerState(
             learner=state, next_episode=self.next_episode_index, completed=self.episodes.completed,
             policy_rng=self.policy.rng_state(), run_id=self.run_id,
-            extra={"training_s": self.training_s, "prune": self.prune.state_dict()}))
+            extra={"training_s": self.training_s, "prune": self.prune.state_dict(),
+                   "queued_batches": list(self.batches)}))
         self.since_checkpoint = 0
+        self.checkpoint_current = True
         self.get_logger().info(f"checkpoint {path}")
         return path
 
@@ -322,8 +331,9 @@ class Trainer(ControlLoopNode):
                     self._drain_learner()
                 except (LearnerError, TimeoutError) as exc:
                     self.get_logger().error(f"queued episodes not learned from: {exc}")
-                finally:  # whatever the drain met, keep what was learned
-                    self.save_checkpoint()
+                finally:  # whatever the drain met, keep what was learned (once: it may be saved already)
+                    if not self.checkpoint_current:
+                        self.save_checkpoint()
         finally:
             self.learner.close()
             wall = time.monotonic() - self.started_wall

@@ -1,0 +1,116 @@
+"""A night's worst case for the learner: the trainer SIGKILLed mid-episode under `python -m sea_bringup train`.
+
+The real graph in simulated time (sea_sim lockstep, driver, supervisor, recorder, trainer with its
+learner process): the bring-up restarts the trainer with --resume, the run finishes its episodes from
+the last checkpoint, the episode that was cut is in the bags and marked, and nothing is left running.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import threading
+from pathlib import Path
+
+import psutil
+import pytest
+import yaml
+
+pytestmark = pytest.mark.graph
+
+WORKSPACE = Path(__file__).resolve().parents[3]
+EPISODES, EPISODE_S = 4, 3.0
+
+
+def free_udp_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
+        sock.bind(("127.0.0.1", 0))
+        return int(sock.getsockname()[1])
+
+
+def private_config(folder: Path) -> Path:
+    """The workspace's parameter files, sim and driver on UDP ports of their own (other stands may run)."""
+    folder.mkdir()
+    llc, local = free_udp_port(), free_udp_port()
+    ports = {"sim.yaml": {"port": llc, "driver_port": local}, "driver.yaml": {"llc_port": llc, "local_port": local}}
+    for path in (WORKSPACE / "config").glob("*.yaml"):
+        doc = yaml.safe_load(path.read_text())
+        for node in doc.values() if path.name in ports else ():
+            node["ros__parameters"].update(ports[path.name])
+        (folder / path.name).write_text(yaml.safe_dump(doc, sort_keys=False))
+    return folder
+
+
+def trainer_process(bringup: psutil.Process) -> psutil.Process | None:
+    """The trainer the bring-up started (its learner is the trainer's child, not the bring-up's)."""
+    for child in bringup.children():
+        try:
+            if any(Path(arg).name == "trainer" for arg in child.cmdline()[:2]):
+                return child
+        except psutil.NoSuchProcess:
+            continue
+    return None
+
+
+def rows(path: Path) -> list[dict[str, str]]:
+    with path.open(newline="") as f:
+        return list(csv.DictReader(f))
+
+
+def test_a_sigkilled_trainer_is_restarted_and_resumes_the_run_to_its_end(tmp_path: Path, wait_for) -> None:
+    run = tmp_path / "run"
+    config = private_config(tmp_path / "config")
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "sea_bringup", "train", "--no-console", "--config-dir", str(config),
+         "--max-restarts-per-hour", "2", "--episodes", str(EPISODES), "--episode-seconds", str(EPISODE_S),
+         "--run-dir", str(run), "--ros-args", "-p", "checkpoint_every:=1"],
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, start_new_session=True, env=dict(os.environ))
+    lines: list[str] = []
+    reader = threading.Thread(target=lambda: lines.extend(iter(proc.stdout.readline, "")), daemon=True)
+    reader.start()
+    bringup = psutil.Process(proc.pid)
+    killed: list[psutil.Process] = []
+    try:
+        # Mid-episode: a checkpoint is written at a boundary once the learner is idle, so episode 2 runs.
+        wait_for(lambda: (run / "checkpoints" / "ckpt_000002.pt").is_file(), 240,
+                 "the second checkpoint\n" + "".join(lines[-40:]))
+        trainer = wait_for(lambda: trainer_process(bringup), 30, "the trainer process")
+        learners = trainer.children(recursive=True)
+        trainer.send_signal(signal.SIGKILL)
+        killed = [trainer, *learners]
+        assert proc.wait(timeout=300) == 4, "".join(lines[-60:])  # EXIT_RESTARTED: finished after a restart
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait(10)
+        reader.join(5)
+    out = "".join(lines)
+    started = [line for line in lines if line.startswith("[bringup] trainer: ")]
+    assert len(started) == 2 and f"--resume {run}" in started[1], out[-4000:]
+    summary = json.loads((run / "bringup" / "summary.json").read_text())
+    assert summary["restarts"] == {"trainer": 1}, summary
+    # The run went on from its checkpoint to the episodes asked for, each learning episode once.
+    assert sorted(p.name for p in (run / "checkpoints").glob("ckpt_*.pt"))[-1] == f"ckpt_{EPISODES:06d}.pt"
+    learned = [r for r in rows(run / "episodes.csv") if r["used_for_learning"] == "True"]
+    assert sorted(int(r["episode"]) for r in learned) == list(range(EPISODES)), learned
+    # Nothing of the killed trainer lives on (its learner process included).
+    for p in killed:
+        wait_for(lambda p=p: not p.is_running() or p.status() == psutil.STATUS_ZOMBIE, 30, f"{p.pid} gone")
+    # Every bag of the run opens, the cut episode's included.
+    from sea_data.bags import bag_info, find_bag_dirs
+
+    infos = [bag_info(b) for b in find_bag_dirs([run])]
+    assert all(i.complete and i.message_count > 0 for i in infos), [(i.path.name, i.problem) for i in infos]
+    episodes = [i.episode for i in infos if i.kind == "episode"]
+    # Episode 2 twice: the cut one (the recorder outlived the trainer) and the one the resumed run learned from.
+    assert sorted(set(episodes)) == list(range(EPISODES)) and episodes.count(2) == 2, [i.path.name for i in infos]
+    twice = [i.custom_data for i in infos if i.episode == 2]
+    ended = [d for d in twice if d["closed_by"] == "episode END"]
+    cut = [d for d in twice if d["closed_by"] != "episode END"]
+    assert len(ended) == 1 and len(cut) == 1, twice
+    assert cut[0]["complete"] == "false" and cut[0]["closed_by"] == "next episode started", cut  # marked as cut
