@@ -122,7 +122,8 @@ class LiveModel:
         self._run_root = run_root
         self._run_dir = run_dir
         self._csv_read_for: Path | None = None
-        self.services: dict[str, bool] = {}
+        self._services: dict[str, bool] = {}
+        self._services_changed = False
 
     # ---- inputs (ROS thread) --------------------------------------------------------------------
     def on_force(self, t_s: float, force_n: float) -> None:
@@ -154,6 +155,12 @@ class LiveModel:
             for status in statuses:
                 self._diagnostics[str(status["name"])] = dict(status)
             self._diag_changed = True
+
+    def on_services(self, services: Mapping[str, bool]) -> None:
+        """Which of the stand's services are offered (the page shows a control only when its service is)."""
+        with self._lock:
+            if dict(services) != self._services:
+                self._services, self._services_changed = dict(services), True
 
     def on_camera(self, topic: str, fmt: str, data: bytes) -> None:
         with self._lock:
@@ -224,6 +231,8 @@ class LiveModel:
                 out["episodes"] = changed
             if self._training_changed:
                 out["training"], self._training_changed = dict(self._training), False
+            if self._services_changed:  # a page open before the console saw a service learns of it here
+                out["services"], self._services_changed = dict(self._services), False
             out["camera_seq"] = self._camera_seq
             return out
 
@@ -234,7 +243,7 @@ class LiveModel:
                     "rows": list(self._rows), "status": self._status,
                     "diagnostics": list(self._diagnostics.values()), "episodes": self._episodes.all(),
                     "training": dict(self._training), "camera_seq": self._camera_seq,
-                    "services": dict(self.services)}
+                    "services": dict(self._services)}
 
     def status(self) -> dict[str, Any] | None:
         with self._lock:

@@ -195,7 +195,7 @@ class ConsoleNode(Node):
                 self.model.on_camera(topic, image.format, bytes(image.data))
 
     def on_discovery(self) -> None:
-        self.model.services = self.stand_services.availability()
+        self.model.on_services(self.stand_services.availability())
         for topic, types in self.get_topic_names_and_types():
             if CAMERA_TYPE in types and topic not in self._cameras:
                 self.get_logger().info(f"camera topic {topic}: shown on the page")

@@ -50,6 +50,16 @@ def test_status_and_diagnostics_are_sent_once_per_change() -> None:
     assert "status" not in second and "diagnostics" not in second
 
 
+def test_the_services_go_out_in_the_frame_after_they_change_not_only_in_the_snapshot() -> None:
+    m = LiveModel()
+    assert m.snapshot()["services"] == {}  # a page connected before the first discovery ...
+    m.on_services({"shutoff": True, "estop_switch": True})
+    assert m.frame()["services"] == {"shutoff": True, "estop_switch": True}  # ... learns of them here
+    m.on_services({"shutoff": True, "estop_switch": True})
+    assert "services" not in m.frame()
+    assert m.snapshot()["services"]["estop_switch"]
+
+
 def test_outbox_of_a_slow_client_merges_and_stays_bounded() -> None:
     box = Outbox()
     for k in range(3 * MAX_ROWS):
