@@ -21,10 +21,12 @@
   <exec_depend>python3-websockets</exec_depend>
   <exec_depend>python3-pydantic</exec_depend>
   <exec_depend>python3-foxglove-sdk-pip</exec_depend>
+  <!-- sea_console.browser only (the browser test and bench/bench_console.py drive Debian's Chromium). -->
+  <exec_depend>python3-selenium</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
   <test_depend>python3-httpx</test_depend>
-  <test_depend>python3-selenium</test_depend>
+  <test_depend>python3-pil</test_depend>
 
   <export>
     <build_type>ament_python</build_type>
