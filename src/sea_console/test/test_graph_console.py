@@ -1,26 +1,35 @@
 """The console in a real browser (Debian's headless Chromium) against a real stand in simulated time.
 
 sea_sim (lockstep) + sea_driver + sea_safety + a scripted agent at 0.1 A + sea_console, and a probe
-node that watches /safety/status and /current_cmd, which the console never publishes: what the page
-does is checked where the motor sees it.
+node that watches /safety/status, /current_cmd and the simulator's /sea_sim/ground_truth, which the
+console never publishes: what the page does is checked where the motor sees it.
 """
 
 from __future__ import annotations
 
+import io
 import os
 import shutil
 import socket
+import struct
 from pathlib import Path
 
 import pytest
+
+from sea_console.browser import PHONE_WIDTH_PX, BrowserMissingError, open_phone_browser
 
 pytestmark = pytest.mark.graph
 
 WAIT_S = 60.0  # wall-clock patience on this shared, noisy machine
 TOKEN = "graph-test-token-0123456789"
-CHROMIUM, CHROMEDRIVER = "/usr/bin/chromium", "/usr/bin/chromedriver"
 SCREENSHOT = Path(__file__).resolve().parents[3] / "docs" / "img" / "console.png"
-PHONE = (390, 1500)  # a phone's width; tall enough for the state, controls, live values and a plot
+PHONE_HEIGHT_PX = 1500  # tall enough for the state, controls, live values, the camera and a plot
+MIN_SCREENSHOT_BYTES = 10_000  # the page with its plots; a blank or login-only page is a few kB
+CAMERA_TOPIC = "/stand_camera/image/compressed"
+CAMERA_SIZE_PX = (320, 180)
+CAMERA_PERIOD_S = 0.1
+AGENT_A = 0.1  # the scripted agent's current
+NO_CURRENT_A = 0.005  # "zero" for the motor current, as bench_console judges it
 
 
 def free_port(kind: int = socket.SOCK_STREAM) -> int:
@@ -36,36 +45,55 @@ def probe_qos(latched: bool = False):
                       durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE)
 
 
+def camera_jpeg() -> bytes:
+    """A small test picture as JPEG (made here: a gradient and a pendulum-like bar)."""
+    import numpy as np
+    from PIL import Image, ImageDraw
+
+    w, h = CAMERA_SIZE_PX
+    ramp = np.linspace(40, 200, w, dtype=np.uint8)
+    pixels = np.stack([np.tile(ramp, (h, 1)), np.full((h, w), 90, np.uint8), np.tile(ramp[::-1], (h, 1))], -1)
+    image = Image.fromarray(pixels, "RGB")
+    draw = ImageDraw.Draw(image)
+    draw.line([(w // 2, 10), (w // 2 + 30, h - 40)], fill=(20, 20, 20), width=6)
+    draw.ellipse([w // 2 + 14, h - 56, w // 2 + 46, h - 24], fill=(31, 95, 191))
+    draw.text((8, h - 18), "test camera", fill=(255, 255, 255))
+    out = io.BytesIO()
+    image.save(out, "JPEG", quality=85)
+    return out.getvalue()
+
+
+def png_width_px(data: bytes) -> int:
+    """Width from a PNG's IHDR chunk (which the format puts first)."""
+    assert data[:8] == b"\x89PNG\r\n\x1a\n" and data[12:16] == b"IHDR", "not a PNG"
+    return struct.unpack(">I", data[16:20])[0]
+
+
 @pytest.fixture
 def browser():
-    # No skip: `make test` installs these (tools/bootstrap.sh); without them this test fails, saying so.
-    missing = [p for p in (CHROMIUM, CHROMEDRIVER) if not (Path(p).exists() or shutil.which(Path(p).name))]
-    if missing:
-        pytest.fail(f"{', '.join(missing)} missing: apt-get install -y chromium chromium-driver (as root), "
-                    "or run `make test`, which does it")
-    from selenium import webdriver
-    from selenium.webdriver.chrome.options import Options
-    from selenium.webdriver.chrome.service import Service
-
-    options = Options()
-    options.binary_location = CHROMIUM
-    for arg in ("--headless=new", "--no-sandbox", "--disable-dev-shm-usage", f"--window-size={PHONE[0]},{PHONE[1]}"):
-        options.add_argument(arg)
-    driver = webdriver.Chrome(options=options, service=Service(CHROMEDRIVER))
+    # No skip: `make test` installs Chromium (tools/bootstrap.sh); without it this test fails, saying so.
+    try:
+        driver = open_phone_browser(PHONE_HEIGHT_PX)
+    except BrowserMissingError as exc:
+        pytest.fail(str(exc))
     try:
         yield driver
     finally:
         driver.quit()
 
 
-def test_the_page_logs_in_shows_live_values_shuts_off_and_explains_a_refused_rearm(
+def test_the_page_logs_in_shows_live_values_and_the_camera_shuts_off_rearms_and_works_the_estop_switch(
         launch, ros_node, wait_for, browser, tmp_path) -> None:
-    from sea_msgs.msg import CurrentCommand, SafetyStatus
+    from sensor_msgs.msg import CompressedImage
+
+    from sea_msgs.msg import CurrentCommand, PlantTruth, SafetyStatus
 
     status: list = []
     commands: list = []
+    truth: list = []
     ros_node.create_subscription(SafetyStatus, "/safety/status", status.append, probe_qos(latched=True))
     ros_node.create_subscription(CurrentCommand, "/current_cmd", commands.append, probe_qos())
+    ros_node.create_subscription(PlantTruth, "/sea_sim/ground_truth", truth.append, probe_qos())
     llc_port, driver_port, web_port = free_port(socket.SOCK_DGRAM), free_port(socket.SOCK_DGRAM), free_port()
     procs = [
         launch("sea_sim", "sim", params={"clock_mode": "lockstep", "port": llc_port, "driver_port": driver_port,
@@ -73,7 +101,7 @@ def test_the_page_logs_in_shows_live_values_shuts_off_and_explains_a_refused_rea
         launch("sea_driver", "driver", params={"use_sim_time": True, "llc_port": llc_port,
                                                "local_port": driver_port}),
         launch("sea_safety", "supervisor", params={"use_sim_time": True}),
-        launch("sea_bringup", "scripted_agent", params={"use_sim_time": True, "current_a": 0.1}),
+        launch("sea_bringup", "scripted_agent", params={"use_sim_time": True, "current_a": AGENT_A}),
         launch("sea_console", "console", "--port", str(web_port), "--no-foxglove", params={"use_sim_time": True},
                env={**os.environ, "SEA_CONSOLE_TOKEN": TOKEN}),
     ]
@@ -90,13 +118,19 @@ def test_the_page_logs_in_shows_live_values_shuts_off_and_explains_a_refused_rea
     def text(element_id: str) -> str:
         return browser.find_element("id", element_id).text
 
+    def shown(element_id: str) -> bool:
+        return browser.find_element("id", element_id).is_displayed()
+
+    def motor_current_since(mark: int, pred) -> bool:
+        return any(pred(t) for t in truth[mark:])
+
     wait(lambda: status and status[-1].state_name == "ARMED", "sea_safety ARMED")
     wait(lambda: "console: http://127.0.0.1" in procs[-1].output(), "the console's URL in its output")
 
     # A wrong token gets nothing: the login page, the reason, and no data anywhere on the page.
     browser.get(url + "#token=wrong-token-0000000000")
     wait(lambda: text("login-error") == "wrong token", "the page to refuse the wrong token")
-    assert not browser.find_element("id", "app").is_displayed()
+    assert not shown("app")
     assert browser.execute_script("return document.getElementById('state-name').textContent") == "…"
     assert "ARMED" not in browser.page_source
 
@@ -105,21 +139,46 @@ def test_the_page_logs_in_shows_live_values_shuts_off_and_explains_a_refused_rea
     browser.get(url + f"#token={TOKEN}")
     wait(lambda: text("state-name") == "ARMED", "the page to show ARMED")
     assert TOKEN not in browser.current_url
+    assert browser.execute_script("return window.innerWidth") == PHONE_WIDTH_PX  # laid out at a phone's width
     first = wait(lambda: text("v-time") not in ("", "–") and text("v-time"), "a stand time on the page")
     wait(lambda: text("v-time") != first, "the live stand time to move")
+
+    # The console's discovery has seen the simulator's switch service (the control appears), and in the
+    # same pass found no CompressedImage topic: no camera panel, and the API has no image.
+    wait(lambda: shown("estop-box"), "the e-stop switch control (the console saw /sea_sim/estop_switch)")
+    wait(lambda: text("estop-state") == "released", "the switch state as the LLC reports it")
+    assert not shown("camera-box")
+    assert "404" in browser.execute_async_script(
+        "const done = arguments[0]; fetch('/api/camera').then((r) => done(String(r.status)));")
+
+    # A camera topic appears: the panel shows that very picture.
+    jpeg = camera_jpeg()
+    camera = ros_node.create_publisher(CompressedImage, CAMERA_TOPIC, 1)
+    ros_node.create_timer(CAMERA_PERIOD_S, lambda: camera.publish(CompressedImage(format="jpeg", data=jpeg)))
+    wait(lambda: shown("camera-box"), f"the camera panel for {CAMERA_TOPIC}")
+    size = wait(lambda: browser.execute_script(
+        "const i = document.getElementById('camera'); return i.complete && i.naturalWidth && "
+        "[i.naturalWidth, i.naturalHeight];"), "the camera image decoded in the page")
+    assert tuple(size) == CAMERA_SIZE_PX
+
     # A few seconds of plot for the picture (stand time; in lockstep that is about a second of wall time).
     wait(lambda: float(text("v-time")) > float(first) + 5.0, "5 s more of stand time on the page")
-    wait(lambda: text("v-applied") == "0.100", "the agent's 0.1 A as the applied current on the page")
-    browser.save_screenshot(str(tmp_path / "console.png"))
+    wait(lambda: text("v-applied") == f"{AGENT_A:.3f}", "the agent's current as the applied current on the page")
+    shot = tmp_path / "console.png"
+    assert browser.save_screenshot(str(shot))
+    data = shot.read_bytes()
+    assert png_width_px(data) == PHONE_WIDTH_PX and len(data) > MIN_SCREENSHOT_BYTES, (png_width_px(data), len(data))
     if os.environ.get("SEA_CONSOLE_SCREENSHOT"):  # refresh the README's picture on request only
-        shutil.copyfile(tmp_path / "console.png", SCREENSHOT)
+        shutil.copyfile(shot, SCREENSHOT)
 
-    # One tap on shutoff: SHUTOFF on /safety/status, zero on /current_cmd, and on the page.
-    seen_cmds = len(commands)
+    # One tap on shutoff: SHUTOFF on /safety/status, zero on /current_cmd and at the motor, and on the page.
+    seen_cmds, seen_truth = len(commands), len(truth)
     browser.find_element("id", "shutoff").click()
     wait(lambda: status[-1].state_name == "SHUTOFF", "SHUTOFF on /safety/status")
     wait(lambda: any(c.limit == CurrentCommand.LIMIT_SHUTOFF and c.current_a == 0.0 and not c.motor_enable
                      for c in commands[seen_cmds:]), "zero current, motor disabled, on /current_cmd")
+    wait(lambda: motor_current_since(seen_truth, lambda t: t.commanded_current_a == 0.0
+                                     and abs(t.motor_current_a) < NO_CURRENT_A), "no motor current at the LLC")
     wait(lambda: text("state-name") == "SHUTOFF", "the page to show SHUTOFF")
     assert status[-1].shutoff_count == 1
 
@@ -133,3 +192,34 @@ def test_the_page_logs_in_shows_live_values_shuts_off_and_explains_a_refused_rea
     assert status[-1].state_name == "SHUTOFF"
     later = [c for c in commands[seen_cmds:] if c.limit == CurrentCommand.LIMIT_SHUTOFF]
     assert later and all(c.current_a == 0.0 for c in commands[commands.index(later[0]):])
+
+    # Both confirmations: ARMED again, and the agent's current reaches the motor.
+    browser.find_element("id", "encoder-recalibrated").click()
+    seen_truth = len(truth)
+    browser.find_element("id", "rearm").click()
+    wait(lambda: status[-1].state_name == "ARMED" and status[-1].rearm_count == 1, "ARMED after the re-arm")
+    wait(lambda: motor_current_since(seen_truth, lambda t: abs(t.motor_current_a - AGENT_A) < NO_CURRENT_A),
+         "the agent's current at the motor again")
+
+    # The simulator's e-stop switch (mechanism 4, the LLC's alone): pressed, the motor has no power
+    # although the agent and the supervisor still ask for its current; the page says so from the
+    # LLC's own report. The supervisor does not see the switch: its state stays ARMED (which is why
+    # the page shows the switch apart).
+    seen_truth = len(truth)
+    browser.find_element("id", "estop-press").click()
+    wait(lambda: motor_current_since(seen_truth, lambda t: not t.power_switch_on
+                                     and abs(t.motor_current_a) < NO_CURRENT_A), "no motor power at the LLC")
+    wait(lambda: shown("power-off") and text("estop-state").startswith("PRESSED"),
+         "the page to show the pressed switch (LLC status)")
+    pressed = truth[-1]
+    assert not pressed.power_switch_on and abs(pressed.motor_current_a) < NO_CURRENT_A
+    assert pressed.commanded_current_a == pytest.approx(AGENT_A)  # what the LLC is asked for, and cannot apply
+    assert status[-1].state_name == "ARMED"
+    # Released: power again, the agent's current flows, and the page clears the warning.
+    seen_truth = len(truth)
+    browser.find_element("id", "estop-release").click()
+    wait(lambda: motor_current_since(seen_truth, lambda t: t.power_switch_on
+                                     and abs(t.motor_current_a - AGENT_A) < NO_CURRENT_A),
+         "motor power and the agent's current back at the LLC")
+    wait(lambda: not shown("power-off") and text("estop-state") == "released", "the page to show the release")
+    assert text("estop-result") == "switch released: motor power available"

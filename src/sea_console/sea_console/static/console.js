@@ -18,7 +18,6 @@ let training = {};
 let services = {};
 let cameraSeq = 0;
 let dirty = false;
-let estopPressed = false;
 
 // ---- the token: from the URL's fragment (never sent to the server), kept in a same-site cookie ----
 function readCookie() {
@@ -116,7 +115,18 @@ function applyStatus(s) {
   $("counters").innerHTML = Object.entries(c).map(([k, v]) => `<span>${k} ${v}</span>`).join("");
 }
 
+// The e-stop switch as the LLC reports it (sea_driver's "LLC status": power_switch_off), not as this
+// page last asked: the supervisor does not see the switch, so its state stays ARMED while it is pressed.
+function showPowerSwitch(list) {
+  const llc = list.find((d) => d.values && d.values.power_switch_off !== undefined);
+  if (!llc) return;
+  const pressed = llc.values.power_switch_off === "True";
+  $("power-off").hidden = !pressed;
+  $("estop-state").textContent = pressed ? "PRESSED (no motor power)" : "released";
+}
+
 function showDiagnostics(list) {
+  showPowerSwitch(list);
   $("diagnostics").innerHTML = list.map((d) => {
     const values = Object.entries(d.values).map(([k, v]) => `${k}=${v}`).join(", ");
     return `<div class="diag lvl-${d.level}"><b>${escapeHtml(d.name)}</b>: ${escapeHtml(d.message)}` +
@@ -301,13 +311,9 @@ function setupControls() {
   $("rearm").addEventListener("click", () => post("/api/rearm", {
     area_clear: $("area-clear").checked, encoder_recalibrated: $("encoder-recalibrated").checked,
   }, "rearm-result"));
-  $("estop").addEventListener("click", async () => {
-    const answer = await post("/api/estop_switch", { pressed: !estopPressed }, "estop-result");
-    if (answer) {
-      estopPressed = !estopPressed;
-      $("estop").textContent = estopPressed ? "Release e-stop switch (simulator)" : "Press e-stop switch (simulator)";
-    }
-  });
+  // Two buttons, no toggle: each says what it does whatever another client did meanwhile.
+  $("estop-press").addEventListener("click", () => post("/api/estop_switch", { pressed: true }, "estop-result"));
+  $("estop-release").addEventListener("click", () => post("/api/estop_switch", { pressed: false }, "estop-result"));
   $("login-form").addEventListener("submit", (event) => {
     event.preventDefault();
     login($("token-input").value.trim());
