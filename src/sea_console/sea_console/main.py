@@ -59,6 +59,28 @@ def check_args(args: argparse.Namespace) -> None:
         path = getattr(args, name)
         if path is not None and not path.is_file():
             raise UsageError(f"--{name} {path}: no such file")
+    if args.certfile is not None:
+        check_tls_files(args.certfile, args.keyfile)
+
+
+def check_tls_files(certfile: Path, keyfile: Path) -> None:
+    """Raises UsageError unless the two make a TLS server's certificate and key.
+
+    Checked before anything starts: uvicorn would find out only once the node runs, in a traceback.
+    """
+    import ssl
+
+    def encrypted() -> bytes:  # without this, OpenSSL would ask for a passphrase on the terminal
+        raise UsageError(f"--keyfile {keyfile}: the key is encrypted (give the console an unencrypted key)")
+
+    try:
+        ssl.SSLContext(ssl.PROTOCOL_TLS_SERVER).load_cert_chain(certfile, keyfile, password=encrypted)
+    except ssl.SSLError as exc:
+        why = "the key is not the certificate's" if "KEY_VALUES_MISMATCH" in str(exc) else \
+            "not a PEM certificate and its PEM private key"
+        raise UsageError(f"--certfile {certfile} --keyfile {keyfile}: {why} ({exc.reason or exc})") from None
+    except OSError as exc:
+        raise UsageError(f"--certfile {certfile} --keyfile {keyfile}: {exc.strerror or exc}") from None
 
 
 def is_loopback(host: str) -> bool:
