@@ -2,7 +2,7 @@
 
     python bench/bench_console.py latency [--via api|browser] [--repeats 20]
     python bench/bench_console.py jitter [--phase-seconds 15] [--phases 4]
-    python bench/bench_console.py speed [--phase-seconds 20] [--phases 6]
+    python bench/bench_console.py speed [--phase-seconds 20] [--phases 8]
 
 sea_sim with sea_driver, sea_safety and the scripted agent at 0.1 A; `realtime` clock mode (the wall
 clock, like the real stand) for latency and jitter, `lockstep` for speed.
@@ -14,11 +14,12 @@ clock, like the real stand) for latency and jitter, `lockstep` for speed.
   (`performance.timeOrigin + performance.now()`, taken in the capture phase, before the button's
   handler sends the POST), and also from just before Selenium's click.
 - jitter: the period of /sea/force stamps (driver's arrival time of each tick) and of /current_cmd
-  stamps (when the supervisor answered), in phases alternating without and with the console
-  (with one WebSocket client reading every frame, as a browser would). Ratios and percentiles.
+  stamps (when the supervisor answered), in phases without and with the console (with one WebSocket
+  client reading every frame, as a browser would), ordered without, with, with, without, ...
+  Ratios and percentiles.
 - speed: the lockstep graph's speed (simulated seconds per wall second, from sea_sim's /diagnostics
-  LLC time), in phases alternating without and with the console and a reader as above, and the
-  console's own CPU. (`python bench/bench_train_speed.py [--console]` is the same with the trainer.)
+  LLC time), in phases without and with the console and a reader as above, in the same order, and
+  the console's own CPU. (`python bench/bench_train_speed.py [--console]` is the same with the trainer.)
 """
 
 from __future__ import annotations
@@ -223,6 +224,12 @@ def _s(m) -> float:
     return m.header.stamp.sec + m.header.stamp.nanosec * 1e-9
 
 
+def phase_label(k: int) -> str:
+    """Phases in the order without, with, with, without, ...: a load that drifts through the run
+    (this machine is shared) weighs on both conditions alike, not on whichever comes second."""
+    return "with" if k % 4 in (1, 2) else "without"
+
+
 def pct(values: list[float], q: float) -> float:
     ordered = sorted(values)
     return ordered[min(len(ordered) - 1, int(q * len(ordered)))]
@@ -257,8 +264,9 @@ class PageTapper:
     def tap(self) -> tuple[float, float]:
         """Wall-clock seconds of the tap in the page, and of just before Selenium was asked to click."""
         taps = self.browser.execute_script("return window.seaTapsMs.length")
+        button = self.browser.find_element("id", "shutoff")
         before_s = time.time()
-        self.browser.find_element("id", "shutoff").click()
+        button.click()
         page_ms = self.browser.execute_script("return window.seaTapsMs[arguments[0]]", taps)
         if page_ms is None:
             sys.exit("the page recorded no tap on the shutoff button")
@@ -316,7 +324,7 @@ def speed(graph: Graph, probe: Probe, phase_s: float, phases: int) -> dict:
     probe.wait(lambda: probe.state == "ARMED", "ARMED")
     per_phase: list[dict] = []
     for k in range(phases):
-        label = "with" if k % 2 else "without"
+        label = phase_label(k)
         reader_stop, first_frame = threading.Event(), threading.Event()
         cpu = None
         if label == "with":
@@ -341,7 +349,15 @@ def speed(graph: Graph, probe: Probe, phase_s: float, phases: int) -> dict:
         graph.stop_console()
     med = {label: statistics.median(r["speed_x_realtime"] for r in per_phase if r["console"] == label)
            for label in ("without", "with")}
+    # Each block of four (without, with, with, without) compared within itself: the drift of the load cancels.
+    blocks = []
+    for i in range(0, len(per_phase) - 3, 4):
+        block = per_phase[i:i + 4]
+        mean = {label: statistics.fmean(r["speed_x_realtime"] for r in block if r["console"] == label)
+                for label in ("without", "with")}
+        blocks.append(mean["with"] / mean["without"])
     return {"phases": per_phase, "speed_x_realtime_median": med, "with_over_without": med["with"] / med["without"],
+            "with_over_without_per_block": blocks,
             "console_cpu_cores_median": statistics.median(r["console_cpu_cores"] for r in per_phase
                                                           if "console_cpu_cores" in r)}
 
@@ -352,7 +368,7 @@ def jitter(graph: Graph, probe: Probe, phase_s: float, phases: int) -> dict:
                                                   "with": {"force": [], "cmd": []}}
     per_phase: list[dict] = []
     for k in range(phases):
-        label = "with" if k % 2 else "without"
+        label = phase_label(k)
         reader_stop = threading.Event()
         if label == "with":
             graph.start_console()
@@ -388,7 +404,7 @@ def main() -> int:
                     help="latency: POST /api/shutoff, or a tap on the page's button in headless Chromium")
     ap.add_argument("--repeats", type=int, default=20)
     ap.add_argument("--phase-seconds", type=float, default=None, help="jitter: 15 by default; speed: 20")
-    ap.add_argument("--phases", type=int, default=None, help="jitter: 4 by default; speed: 6")
+    ap.add_argument("--phases", type=int, default=None, help="jitter: 4 by default; speed: 8")
     ap.add_argument("--json", type=Path)
     args = ap.parse_args()
     os.environ.update(ROS_DOMAIN_ID=os.environ.get("ROS_DOMAIN_ID", str(random.randint(120, 200))),
@@ -419,10 +435,11 @@ def main() -> int:
                     print(f"{label:7s} console, {name:5s} period: p50 {st['p50']:.2f} ms, p99 {st['p99']:.2f}, "
                           f"p99.9 {st['p999']:.2f}, max {st['max']:.2f} ms (n={st['n']})")
         else:
-            result = speed(graph, probe, args.phase_seconds or 20.0, args.phases or 6)
+            result = speed(graph, probe, args.phase_seconds or 20.0, args.phases or 8)
             med = result["speed_x_realtime_median"]
             print(f"lockstep graph speed, median of phases: without the console {med['without']:.2f}x, with it "
-                  f"{med['with']:.2f}x real time (with / without {result['with_over_without']:.3f}); the console's "
+                  f"{med['with']:.2f}x real time (with / without {result['with_over_without']:.3f}; per block of "
+                  f"four: {', '.join(f'{b:.3f}' for b in result['with_over_without_per_block'])}); the console's "
                   f"CPU {result['console_cpu_cores_median']:.3f} cores")
         result["load_average_1min"] = os.getloadavg()[0]
         print(f"load average {result['load_average_1min']:.1f}; logs in {work}")
