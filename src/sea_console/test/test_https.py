@@ -85,12 +85,16 @@ def test_https_needs_the_token_serves_the_status_and_the_websocket_and_plain_htt
     ("not PEM", "not a PEM certificate and its PEM private key"),
     ("another certificate's key", "the key is not the certificate's"),
     ("key and certificate swapped", "not a PEM certificate and its PEM private key"),
+    ("encrypted key", "the key is encrypted"),  # and no passphrase prompt: stdin is closed here
 ])
 def test_bad_tls_files_stop_the_console_with_one_line_and_exit_2(ros_executable, tmp_path, case, message) -> None:
     cert, key = make_certificate(tmp_path)
     _, other_key = make_certificate(tmp_path, "other")
     garbage = tmp_path / "garbage.pem"
     garbage.write_text("not a certificate\n")
+    encrypted = tmp_path / "encrypted.key"
+    subprocess.run(["openssl", "pkey", "-in", str(key), "-aes256", "-passout", "pass:secret", "-out", str(encrypted)],
+                   check=True, capture_output=True, timeout=30)
     options = {
         "missing certificate": ["--certfile", str(tmp_path / "none.pem"), "--keyfile", str(key)],
         "missing key": ["--certfile", str(cert), "--keyfile", str(tmp_path / "none.key")],
@@ -98,6 +102,7 @@ def test_bad_tls_files_stop_the_console_with_one_line_and_exit_2(ros_executable,
         "not PEM": ["--certfile", str(garbage), "--keyfile", str(key)],
         "another certificate's key": ["--certfile", str(cert), "--keyfile", str(other_key)],
         "key and certificate swapped": ["--certfile", str(key), "--keyfile", str(cert)],
+        "encrypted key": ["--certfile", str(cert), "--keyfile", str(encrypted)],
     }[case]
     run = subprocess.run([str(ros_executable("sea_console", "console")), "--port", str(free_port()), "--no-foxglove",
                           *options], capture_output=True, text=True, timeout=60, stdin=subprocess.DEVNULL,
