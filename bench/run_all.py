@@ -23,6 +23,7 @@ QUICK = [
     ("train_speed", ["bench/bench_train_speed.py", "--episodes", "3", "--episode-seconds", "20"]),
     ("hop", ["bench/bench_rclpy_hop.py", "--repeats", "2"]),
     ("console_latency", ["bench/bench_console.py", "latency", "--repeats", "20"]),
+    ("console_tap", ["bench/bench_console.py", "latency", "--via", "browser", "--repeats", "20"]),
     ("fused", ["bench/bench_fused.py", "--pairs", "2", "--stack", "1", "4", "--stack-repeats", "1"]),
 ]
 FULL = [
@@ -34,7 +35,9 @@ FULL = [
     ("hop", ["bench/bench_rclpy_hop.py", "--round-trips", "10000", "--repeats", "5"]),
     ("learning", ["bench/bench_learning.py", "--episodes", "300", "--no-async"]),
     ("console_latency", ["bench/bench_console.py", "latency", "--repeats", "20"]),
-    ("console_jitter", ["bench/bench_console.py", "jitter", "--phase-seconds", "15", "--phases", "6"]),
+    ("console_tap", ["bench/bench_console.py", "latency", "--via", "browser", "--repeats", "20"]),
+    ("console_jitter", ["bench/bench_console.py", "jitter", "--phase-seconds", "15", "--phases", "8"]),
+    ("console_speed", ["bench/bench_console.py", "speed", "--phase-seconds", "20", "--phases", "8"]),
     ("fused", ["bench/bench_fused.py"]),
 ]
 
@@ -43,7 +46,7 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--full", action="store_true", help="the long benchmarks too")
     ap.add_argument("--only", nargs="*", help="run only these: plant policy graph recorder train_speed hop "
-                    "learning console_latency console_jitter")
+                    "learning console_latency console_tap console_jitter console_speed")
     args = ap.parse_args()
     RESULTS.mkdir(parents=True, exist_ok=True)
     failed = []
