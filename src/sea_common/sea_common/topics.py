@@ -67,10 +67,14 @@ DIAGNOSTICS = Topic("/diagnostics", "diagnostic_msgs/msg/DiagnosticArray", DEFAU
 # The LLC restarted (data: restarts since the driver started). Volatile on purpose: a supervisor that
 # starts later is not latched by a restart it never guarded. Not recorded by default (as /diagnostics).
 LLC_RESTART = Topic("/sea/llc_restart", "std_msgs/msg/UInt32", DEFAULT, "sea_driver", False)
+# The LLC's e-stop switch (mechanism 4; data: true = pressed, motor power severed), on every change and
+# with the first datagram. Latched: a supervisor that starts while it is pressed must know. Recorded:
+# a bag shows why the motor had no power.
+LLC_ESTOP_SWITCH = Topic("/sea/llc_estop_switch", "std_msgs/msg/Bool", STATUS, "sea_driver", True)
 
 TOPICS: dict[str, Topic] = {t.name: t for t in (
     JOINT_STATES, FORCE, JOINT_DERIVATIVES, DESIRED_FORCE, AGENT_COMMAND, MOTOR_COMMAND, SAFETY_STATUS,
-    EPISODE, GROUND_TRUTH, CLOCK_TOPIC, DIAGNOSTICS, LLC_RESTART,
+    EPISODE, GROUND_TRUTH, CLOCK_TOPIC, DIAGNOSTICS, LLC_RESTART, LLC_ESTOP_SWITCH,
 )}
 RECORDED_TOPICS: tuple[str, ...] = tuple(t.name for t in TOPICS.values() if t.recorded)
 # The driver's per-tick sample: its stamp is the tick's time.

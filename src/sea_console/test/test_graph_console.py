@@ -201,25 +201,33 @@ def test_the_page_logs_in_shows_live_values_and_the_camera_shuts_off_rearms_and_
     wait(lambda: motor_current_since(seen_truth, lambda t: abs(t.motor_current_a - AGENT_A) < NO_CURRENT_A),
          "the agent's current at the motor again")
 
-    # The simulator's e-stop switch (mechanism 4, the LLC's alone): pressed, the motor has no power
-    # although the agent and the supervisor still ask for its current; the page says so from the
-    # LLC's own report. The supervisor does not see the switch: its state stays ARMED (which is why
-    # the page shows the switch apart).
+    # The simulator's e-stop switch (mechanism 4): pressed, the LLC severs motor power, and the
+    # supervisor, told by the driver, latches SHUTOFF; the page shows both.
     seen_truth = len(truth)
     browser.find_element("id", "estop-press").click()
     wait(lambda: motor_current_since(seen_truth, lambda t: not t.power_switch_on
                                      and abs(t.motor_current_a) < NO_CURRENT_A), "no motor power at the LLC")
     wait(lambda: shown("power-off") and text("estop-state").startswith("PRESSED"),
          "the page to show the pressed switch (LLC status)")
-    pressed = truth[-1]
-    assert not pressed.power_switch_on and abs(pressed.motor_current_a) < NO_CURRENT_A
-    assert pressed.commanded_current_a == pytest.approx(AGENT_A)  # what the LLC is asked for, and cannot apply
-    assert status[-1].state_name == "ARMED"
-    # Released: power again, the agent's current flows, and the page clears the warning.
+    wait(lambda: status[-1].state_name == "SHUTOFF" and "e-stop switch pressed" in status[-1].reason,
+         "SHUTOFF latched on the press")
+    wait(lambda: text("state-name") == "SHUTOFF", "the page to show SHUTOFF")
+    # Re-arm while the switch is pressed: refused, and the page says why.
+    browser.find_element("id", "rearm").click()
+    wait(lambda: "still pressed" in text("rearm-result"), "the refusal (switch pressed) on the page")
+    # Released: the motor has power again but stays at zero: a release is no restart.
     seen_truth = len(truth)
     browser.find_element("id", "estop-release").click()
-    wait(lambda: motor_current_since(seen_truth, lambda t: t.power_switch_on
-                                     and abs(t.motor_current_a - AGENT_A) < NO_CURRENT_A),
-         "motor power and the agent's current back at the LLC")
     wait(lambda: not shown("power-off") and text("estop-state") == "released", "the page to show the release")
     assert text("estop-result") == "switch released: motor power available"
+    wait(lambda: sum(t.power_switch_on for t in truth[seen_truth:]) >= 50, "half a second of power after release")
+    after = [t for t in truth[seen_truth:] if t.power_switch_on]
+    assert all(t.commanded_current_a == 0.0 and abs(t.motor_current_a) < NO_CURRENT_A for t in after[5:])
+    assert status[-1].state_name == "SHUTOFF"
+    # The operator re-arms: the agent's current flows again.
+    seen_truth = len(truth)
+    browser.find_element("id", "rearm").click()
+    wait(lambda: status[-1].state_name == "ARMED" and status[-1].rearm_count == 2, "ARMED after the second re-arm")
+    wait(lambda: motor_current_since(seen_truth, lambda t: t.power_switch_on
+                                     and abs(t.motor_current_a - AGENT_A) < NO_CURRENT_A),
+         "the agent's current at the motor after the re-arm")

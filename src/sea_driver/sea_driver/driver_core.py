@@ -145,6 +145,7 @@ class StateResult:
     tick: TickSample | None = None  # publish the three sensor topics
     command: CommandDatagram | None = None  # send this (the watchdog's zero) after publishing
     llc_restarted: bool = False  # this datagram is the first of a restarted LLC: tell the supervisor
+    estop_switch: bool | None = None  # the LLC's e-stop switch changed (or is first reported): pressed?
 
 
 @dataclass
@@ -185,6 +186,7 @@ class DriverCore:
         self._rearm_until_s: float | None = None  # LLC time until which CMD_REARM rides along
         self._rearm_first_cmd: int | None = None  # first command seq that carried it
         self.last_status_flags = 0
+        self.estop_switch_pressed: bool | None = None  # None until the first datagram says
         self.last_ack_cmd_seq = 0
         self.last_llc_time_s = math.nan
         self.last_arrival_s = math.nan
@@ -211,13 +213,16 @@ class DriverCore:
             self.counters.received += 1
             self._newest = state
             self.last_status_flags = state.status_flags
+            pressed = bool(state.status_flags & STATUS_POWER_SWITCH_OFF)
+            switch = pressed if pressed != self.estop_switch_pressed else None
+            self.estop_switch_pressed = pressed
             self.last_ack_cmd_seq = state.ack_cmd_seq
             self.last_llc_time_s = state.llc_time_s
             self.last_arrival_s = arrival
             self._check_rearm(state)
             if state.seq % TICK_DIVISOR != 0:
-                return StateResult(llc_restarted=restarted)
-            return replace(self._on_tick(state, arrival), llc_restarted=restarted)
+                return StateResult(llc_restarted=restarted, estop_switch=switch)
+            return replace(self._on_tick(state, arrival), llc_restarted=restarted, estop_switch=switch)
 
     def _accept(self, state: StateDatagram) -> bool:
         newest = self._newest

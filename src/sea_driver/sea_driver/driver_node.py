@@ -23,14 +23,14 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
-from std_msgs.msg import UInt32
+from std_msgs.msg import Bool, UInt32
 
 from sea_common import topics
 from sea_common.commanders import CommanderGate, writers_from_graph
 from sea_common.llc_protocol import CommandDatagram
 from sea_common.node_main import run_node
 from sea_common.params import ParameterError, declare_config, param, param_specs
-from sea_common.qos import COMMAND_QOS, SENSOR_PUB_QOS
+from sea_common.qos import COMMAND_QOS, SENSOR_PUB_QOS, STATUS_QOS
 from sea_common.realtime import RealtimeParams
 from sea_driver.driver_core import DriverConfig, DriverCore, TickSample
 from sea_msgs.msg import CurrentCommand, ForceStamped, JointDerivatives
@@ -99,6 +99,7 @@ class DriverNode(Node):
         self._pub_deriv = self.create_publisher(JointDerivatives, topics.JOINT_DERIVATIVES.name, SENSOR_PUB_QOS)
         self._pub_diag = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS.name, 10)
         self._pub_restart = self.create_publisher(UInt32, topics.LLC_RESTART.name, 10)
+        self._pub_switch = self.create_publisher(Bool, topics.LLC_ESTOP_SWITCH.name, STATUS_QOS)
         self._gate = CommanderGate(topics.MOTOR_COMMAND.name, trusted_node=COMMANDER_NODE)
         self._sub_cmd = self.create_subscription(CurrentCommand, topics.MOTOR_COMMAND.name, self.on_current_cmd,
                                                  COMMAND_QOS)
@@ -143,6 +144,14 @@ class DriverNode(Node):
                     # Before the tick: the supervisor latches on it (its latched state was the LLC's too).
                     self.get_logger().error("the LLC restarted (seq and clock went back): resynchronised")
                     self._pub_restart.publish(UInt32(data=self._core.counters.resyncs))
+                if result.estop_switch is not None:
+                    # Before the tick too: released, the motor has power again, and the supervisor
+                    # must have latched on the press by then.
+                    self._pub_switch.publish(Bool(data=result.estop_switch))
+                    if result.estop_switch:
+                        self.get_logger().error("the LLC's e-stop switch is pressed: motor power severed")
+                    else:
+                        self.get_logger().warning("the LLC's e-stop switch is released")
                 if result.tick is not None:
                     self._publish_tick(result.tick)
             except Exception as exc:  # the receive path must outlive any one bad publish

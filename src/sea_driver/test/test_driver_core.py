@@ -15,6 +15,7 @@ from sea_common.llc_protocol import (
     CMD_REARM,
     STATUS_ESTOP_LATCHED,
     STATUS_MOTOR_ENABLED,
+    STATUS_POWER_SWITCH_OFF,
     STATUS_SIMULATED,
     StateDatagram,
 )
@@ -332,3 +333,15 @@ def test_while_contested_every_tick_gets_zero_and_nothing_is_forwarded(steps) ->
             assert result.command is not None and result.command.current_a == 0.0
             assert result.command.flags == 0 and cmd is None
         seq += 4
+
+
+@given(pressed=st.lists(st.booleans(), min_size=1, max_size=60))
+@settings(max_examples=100, deadline=None)
+def test_the_estop_switch_is_reported_with_the_first_datagram_and_on_every_change(pressed: list[bool]) -> None:
+    core, _ = make()
+    reported = []
+    for seq, p in enumerate(pressed):
+        result = core.on_state(state(seq, flags=STATUS_POWER_SWITCH_OFF if p else 0))
+        reported.append(result.estop_switch)
+    expected = [p if i == 0 or p != pressed[i - 1] else None for i, p in enumerate(pressed)]
+    assert reported == expected  # every change, on any datagram (not only ticks): a short press is never missed

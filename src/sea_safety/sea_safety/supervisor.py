@@ -293,6 +293,7 @@ class Supervisor:
         self._agent_invalid: str | None = None
         self._agent_heard = False  # a command came since the agent was last judged stale
         self._agents_contested: str | None = None  # why two agents are refused, while they are
+        self._estop_switch_pressed = False  # the LLC's e-stop switch, as the driver last reported it
 
     # ---- inputs -------------------------------------------------------------------------------------
     def on_tick(self, tick: SensorTick, now_s: float) -> Command | None:
@@ -411,6 +412,19 @@ class Supervisor:
         self._tick = None  # the old tick's seq means nothing to the new LLC
         return self.latch("LLC restarted", now_s)
 
+    def estop_switch(self, pressed: bool, now_s: float) -> Command | None:
+        """The LLC reports its e-stop switch (mechanism 4) pressed or released.
+
+        Pressing it severs motor power in the LLC; releasing it gives the power back, and a stand must
+        not start moving on a release (resetting an e-stop is not a restart, IEC 60204-1). So a press
+        latches SHUTOFF here, and re-arm is refused while the switch is pressed.
+        """
+        was = self._estop_switch_pressed
+        self._estop_switch_pressed = bool(pressed)
+        if pressed and not was:
+            return self.latch("e-stop switch pressed (the LLC reports motor power off)", now_s)
+        return None
+
     def remote_shutoff(self, now_s: float) -> tuple[bool, str, Command | None]:
         """Latch SHUTOFF at once. Returns (accepted, message, command for the open tick if any)."""
         if not self.config.shutoff_enabled:
@@ -514,6 +528,8 @@ class Supervisor:
     def _rearm_refusal(self, area_clear: bool, encoder_recalibrated: bool) -> str | None:
         if not area_clear:
             return "refused: confirm area_clear (the stand is clear of people and obstacles)"
+        if self._estop_switch_pressed:
+            return "refused: the e-stop switch is still pressed (motor power off): release it first"
         if self._shutoff.active and not encoder_recalibrated:
             return ("refused: after a remote shutoff, recalibrate the joint encoder "
                     "and confirm encoder_recalibrated")

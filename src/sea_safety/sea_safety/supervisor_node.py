@@ -24,7 +24,7 @@ from pathlib import Path
 
 from builtin_interfaces.msg import Time
 from rclpy.node import Node
-from std_msgs.msg import UInt32
+from std_msgs.msg import Bool, UInt32
 from std_srvs.srv import Trigger
 
 from sea_common import topics
@@ -100,6 +100,7 @@ class SupervisorNode(Node):
         self._sub_agent = self.create_subscription(CurrentCommand, topics.AGENT_COMMAND.name, self.on_agent_cmd,
                                                    COMMAND_QOS)
         self.create_subscription(UInt32, topics.LLC_RESTART.name, self.on_llc_restart, DEFAULT_QOS)
+        self.create_subscription(Bool, topics.LLC_ESTOP_SWITCH.name, self.on_estop_switch, STATUS_QOS)
         self.create_service(Trigger, topics.REMOTE_SHUTOFF.name, self.on_remote_shutoff)
         self.create_service(Rearm, topics.REARM.name, self.on_rearm)
         # On the ROS clock: simulated time in the simulated modes, so a paused graph is not "stale".
@@ -151,6 +152,12 @@ class SupervisorNode(Node):
         now_s = self._now_s()
         self.get_logger().error(f"the driver reports an LLC restart (#{msg.data}): SHUTOFF until re-armed")
         self._emit(self._sup.llc_restarted(now_s), now_s)
+
+    def on_estop_switch(self, msg: Bool) -> None:
+        now_s = self._now_s()
+        if msg.data:
+            self.get_logger().error("the LLC's e-stop switch is pressed: SHUTOFF until released and re-armed")
+        self._emit(self._sup.estop_switch(msg.data, now_s), now_s)
 
     # ---- timer and services -------------------------------------------------------------------------
     def on_check_timer(self) -> None:

@@ -441,3 +441,22 @@ def test_transitions_are_reported_once_each() -> None:
         (State.DISARMED, State.ARMED), (State.ARMED, State.BOUNDARY), (State.BOUNDARY, State.ESTOP)]
     assert d.sup.pop_transitions() == []
     assert d.sup.status().counters.transitions == 3
+
+
+def test_the_estop_switch_latches_shutoff_and_its_release_is_no_restart() -> None:
+    d = Driver()
+    d.arm()
+    assert d.step(0.3).current_a == 0.3
+    d.tick()  # open tick: the press answers it
+    cmd = d.sup.estop_switch(True, d.t_s)
+    assert cmd is not None and cmd.current_a == 0.0 and not cmd.motor_enable
+    assert d.sup.state == State.SHUTOFF and "e-stop switch pressed" in d.sup.status().reason
+    assert d.sup.estop_switch(True, d.t_s) is None and d.sup.counters.shutoff == 1  # a repeat is no new press
+    result = d.sup.rearm(True, True, "", d.t_s)
+    assert not result.success and "still pressed" in result.message
+    d.sup.estop_switch(False, d.t_s)  # released: the motor has power again, the supervisor stays latched
+    for _ in range(5):
+        cmd = d.step(0.3)
+        assert cmd.current_a == 0.0 and not cmd.motor_enable and d.sup.state == State.SHUTOFF
+    assert d.sup.rearm(True, True, "switch released", d.t_s).success
+    assert d.step(0.3).current_a == 0.3

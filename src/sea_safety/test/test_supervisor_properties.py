@@ -54,6 +54,7 @@ class SupervisorMachine(RuleBasedStateMachine):
         self.agent_heard = False  # a command came since the agent was last judged stale
         self.suspect = False  # the last timer check found the newest tick too old
         self.wait_since_s: float | None = None  # first tick awaiting the agent with nothing answered since
+        self.switch_pressed = False  # the LLC's e-stop switch, as last reported
 
     # ---- the world ----------------------------------------------------------------------------------
     @rule(q=angles, force=forces, skipped=st.integers(0, 3))
@@ -105,12 +106,25 @@ class SupervisorMachine(RuleBasedStateMachine):
         self.rearm_owed = False
         self._check(cmd)
 
+    @rule(pressed=st.booleans())
+    def estop_switch(self, pressed: bool) -> None:
+        cmd = self.sup.estop_switch(pressed, self.t_s)
+        if pressed:
+            assert self.sup.state == State.SHUTOFF  # a press latches, a repeated press too
+            if not self.switch_pressed:
+                self.shutoff = True
+                self.rearm_owed = False
+        else:
+            assert cmd is None  # a release changes nothing: it is no restart
+        self.switch_pressed = pressed
+        self._check(cmd)
+
     @rule(area_clear=st.booleans(), encoder=st.booleans())
     def rearm(self, area_clear: bool, encoder: bool) -> None:
         was = self.sup.state
         result = self.sup.rearm(area_clear, encoder, "", self.t_s)
         if result.success:
-            assert area_clear
+            assert area_clear and not self.switch_pressed
             assert encoder or was != State.SHUTOFF
             assert math.isfinite(self.q_rad) and abs(self.q_rad) <= self.cfg.estop_q_rad
             assert math.isfinite(self.force_n) and abs(self.force_n) <= self.cfg.estop_force_n
