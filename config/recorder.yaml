@@ -17,6 +17,7 @@ recorder:
       - /safety/status
       - /agent/episode
       - /sea_sim/ground_truth
+      - /sea/llc_estop_switch
     # Messages outside episodes (settling, the PPO update) go to between_<NNNNN> bags.
     record_between: true
     between_split_s: 300.0        # [s] wall time; a between bag is closed and a new one begun

@@ -98,3 +98,13 @@ def test_the_architecture_page_lists_the_topic_table() -> None:
     for topic in topics.TOPICS.values():
         row = next(line for line in page.splitlines() if line.startswith(f"| {topic.name} |"))
         assert f"| {topic.qos.name}" in row, f"{topic.name}: the page's QoS is not '{topic.qos.name}'"
+
+
+def test_the_recorder_config_records_the_topic_tables_recorded_topics() -> None:
+    import yaml
+
+    from sea_common import topics
+
+    doc = yaml.safe_load((SRC.parent / "config" / "recorder.yaml").read_text())
+    listed = next(iter(doc.values()))["ros__parameters"]["topics"]
+    assert sorted(listed) == sorted(topics.RECORDED_TOPICS), "config/recorder.yaml and topics.py's recorded differ"
