@@ -26,6 +26,7 @@ sea_sim:
     state_loss_prob: 0.001
     seed: 0                    # plant noise/events and packet loss; same seed + commands = same run
     initial_q_rad: 0.0
+    encoder_offset_rad: 0.0    # [rad] joint-encoder offset from the start (compare's "offset 0.1 rad" condition)
     diagnostics_period_s: 1.0
     # ---- the plant (sea_sim/plant.py PlantParams) ------------------------------------------------
     plant:

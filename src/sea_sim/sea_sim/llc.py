@@ -170,9 +170,13 @@ class SimulatedLlc:
         params: the plant's physical parameters.
         config: the LLC's settings (seed included).
         q0_rad: initial true joint angle.
+        encoder_offset_rad: a fixed joint-encoder offset from the start (``SeaPlant.set_encoder_offset``;
+            the encoder's own slips add to it). The sample of the first cycle was taken at the reset,
+            before it: it shows from the second cycle (2.5 ms) on.
     """
 
-    def __init__(self, params: PlantParams, config: LlcConfig | None = None, q0_rad: float = 0.0) -> None:
+    def __init__(self, params: PlantParams, config: LlcConfig | None = None, q0_rad: float = 0.0,
+                 encoder_offset_rad: float = 0.0) -> None:
         self.config = config if config is not None else LlcConfig()
         steps = self.config.cycle_s / params.integration_step_s
         if abs(steps - round(steps)) > 1e-6:
@@ -182,6 +186,8 @@ class SimulatedLlc:
             )
         self.plant = SeaPlant(params, batch_size=1, seed=self.config.seed)
         self.plant.reset(q0_rad=q0_rad)
+        if encoder_offset_rad:
+            self.plant.set_encoder_offset(encoder_offset_rad)
         # Its own stream (spawn key apart from the plant's elements) so loss never shifts plant noise.
         loss_seed = np.random.SeedSequence(self.config.seed, spawn_key=(1 << 20,))
         self._loss_rng = np.random.Generator(np.random.PCG64(loss_seed))

@@ -74,6 +74,9 @@ class SimParams(LlcConfig):
     lockstep_timeout_s: float = param(0.25, "Lockstep: wall time to wait for a tick's answer before time goes "
                                       "on as if the command was lost", "s", 0.001, 10.0)
     initial_q_rad: float = param(0.0, "True joint angle at start", "rad", -0.3, 0.3)
+    encoder_offset_rad: float = param(0.0, "Joint-encoder offset put on the plant at start (an evaluation's "
+                                      "encoder slip: the LLC, the driver and every node see q plus it)", "rad",
+                                      -0.3, 0.3)
     diagnostics_period_s: float = param(1.0, "Period of /diagnostics (wall clock)", "s", 0.1, 60.0)
     plant: PlantParams = field(default_factory=PlantParams)  # parameters plant.<field>
 
@@ -94,7 +97,8 @@ class SimNode(Node):
         super().__init__(NODE_NAME)
         p = declare_config(self, SimParams)
         try:
-            self._llc = SimulatedLlc(p.plant, p, q0_rad=p.initial_q_rad)  # a SimParams is the LlcConfig
+            self._llc = SimulatedLlc(p.plant, p, q0_rad=p.initial_q_rad,  # a SimParams is the LlcConfig
+                                     encoder_offset_rad=p.encoder_offset_rad)
         except LlcError as exc:  # cycle_s against the plant's integration step: two parameters together
             raise ParameterError(str(exc)) from exc
         self._mode = p.clock_mode

@@ -172,6 +172,16 @@ def test_estop_uses_the_measured_angle_so_an_encoder_offset_counts() -> None:
     assert llc.estop_latched and abs(llc.truth().q_true_rad[0]) < 0.01
 
 
+def test_an_encoder_offset_from_the_start_is_in_every_state_after_the_first() -> None:
+    llc = SimulatedLlc(QUIET, LlcConfig(), encoder_offset_rad=0.1)
+    pc = Pc(llc)
+    states = pc.run(12)
+    assert abs(states[0].q_joint_rad) < 1e-3  # sampled at the reset, before the offset
+    assert all(s.q_joint_rad == pytest.approx(0.1, abs=1e-3) for s in states[1:])
+    assert llc.truth().encoder_offset_rad[0] == pytest.approx(0.1)
+    assert abs(llc.truth().q_true_rad[0]) < 1e-3  # the pendulum did not move: only the reading is off
+
+
 # ---- watchdog, switch -------------------------------------------------------------------------
 
 
