@@ -22,6 +22,7 @@ import pytest
 
 from sea_bringup import bringup
 from sea_bringup.bringup import BringupError, plan_graph
+from sea_common.packages import PackageError
 
 WORKSPACE = Path(__file__).resolve().parents[3]
 CONFIG_FILES = ["sim.yaml", "driver.yaml", "safety.yaml", "agent.yaml", "recorder.yaml"]
@@ -111,7 +112,7 @@ def test_missing_config_or_executable_is_refused(config_dir: Path) -> None:
 
     def without_sim(package: str, executable: str) -> Path:
         if package == "sea_sim":
-            raise bringup.PackageError("Package 'sea_sim' not found")
+            raise PackageError("Package 'sea_sim' not found")
         return fake_resolve(package, executable)
 
     with pytest.raises(BringupError, match=r"sea_sim: Package 'sea_sim' not found.*bootstrap"):

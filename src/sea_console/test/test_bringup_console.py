@@ -12,6 +12,7 @@ import pytest
 
 from sea_bringup import bringup
 from sea_bringup.bringup import plan_graph
+from sea_common.packages import PackageError
 
 CONFIG_FILES = ["sim.yaml", "driver.yaml", "safety.yaml", "agent.yaml", "recorder.yaml"]
 
@@ -53,7 +54,7 @@ def test_no_console_leaves_it_out(config_dir: Path) -> None:
 def test_a_missing_console_says_how_to_leave_it_out(config_dir: Path) -> None:
     def without_console(package: str, executable: str) -> Path:
         if package == "sea_console":
-            raise bringup.PackageError("package sea_console not found")
+            raise PackageError("package sea_console not found")
         return fake_resolve(package, executable)
 
     with pytest.raises(bringup.BringupError, match="--no-console"):

@@ -1,0 +1,215 @@
+"""The plan of a bring-up: which node processes to start, and what to do when one dies (pure: no processes).
+
+API: ``plan_graph(mode, ...) -> GraphPlan`` (``NodeSpec`` per node, ``SafeStateAction`` per safe-state
+call), ``BringupError`` for what is wrong before anything starts, ``params_file``. The launcher that runs a
+plan is ``sea_bringup.bringup.GraphLauncher``.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from sea_bringup.respawn import run_folder_of
+from sea_common import topics
+from sea_common.packages import PackageError, config_file, find_executable
+
+SAFE_STATE_TIMEOUT_S = 8.0  # a safe-state service call gives up after this long
+
+# The graph's nodes (docs/architecture.md): package, executable, parameter file, how to stop it.
+# Stop order: the trainer first (it checkpoints on SIGINT), then the recorder (it finalizes the
+# bag of the episode in progress), then the motor path from the top: safety, driver, simulator.
+MOTOR_PATH = ("sea_safety", "sea_driver", "sea_sim")
+
+
+class BringupError(RuntimeError):
+    """Bad arguments or configuration, found before anything was started."""
+
+
+@dataclass(frozen=True)
+class NodeSpec:
+    """One supervised process.
+
+    Attributes:
+        name: Node name; prefixes every line of its output.
+        argv: Command line.
+        stop_rank: Stop order (lower first); nodes of one rank stop together.
+        stop_grace_s: How long SIGINT may take before SIGTERM.
+        motor_path: Part of the path to the motor (safety, driver, simulator).
+        finishes: Exit status 0 means the job is done (the trainer's budget), not a failure.
+        respawn: Restarted when it dies (sea_bringup.respawn: budget per hour, backoff).
+        restart_args: Added to its argv on a restart (the supervisor's ``-p restarted:=true``).
+        resume_dir: The trainer's run folder: a restart resumes it from its latest checkpoint.
+        optional: Not part of the graph's function (the console): its death is reported, the graph goes on.
+    """
+
+    name: str
+    argv: list[str]
+    stop_rank: int = 0
+    stop_grace_s: float = 10.0
+    motor_path: bool = False
+    finishes: bool = False
+    respawn: bool = False
+    restart_args: tuple[str, ...] = ()
+    resume_dir: str | None = None
+    optional: bool = False
+
+
+@dataclass(frozen=True)
+class SafeStateAction:
+    """A command that puts the graph in a safe state when a node died.
+
+    It runs when every node in `needs_alive` is still up and the dead node is in `on_death_of`
+    (empty: any node).
+    """
+
+    name: str
+    argv: list[str]
+    needs_alive: tuple[str, ...] = ()
+    on_death_of: tuple[str, ...] = ()
+
+    def applies(self, dead: str, alive: set[str]) -> bool:
+        """Whether to run it after `dead` died, with `alive` still running."""
+        needed = all(n in alive for n in self.needs_alive)
+        return needed and (not self.on_death_of or dead in self.on_death_of)
+
+
+@dataclass
+class GraphPlan:
+    """What to start and what to do when something dies."""
+
+    description: str
+    nodes: list[NodeSpec]
+    safe_state: list[SafeStateAction] = field(default_factory=list)
+    run_dir: str | None = None  # the run folder: the night's record goes to its bringup/
+
+
+def params_file(filename: str, config_dir: Path | None) -> Path:
+    """The parameter file: config_dir/filename if given, else as every node finds it (config_file).
+
+    Raises:
+        BringupError: The file is not found.
+    """
+    try:
+        return config_file(filename, config_dir)
+    except PackageError as exc:
+        raise BringupError(f"{exc} (give --config-dir, or run make setup)") from None
+
+
+def _ros2cli(*args: str) -> list[str]:
+    return [sys.executable, "-m", "sea_bringup.ros2cli", *args]
+
+
+def _option_value(args: Sequence[str], option: str) -> str | None:
+    """The value of `--option VALUE` or `--option=VALUE` in args (the last one wins)."""
+    value = None
+    for i, arg in enumerate(args):
+        if arg == option and i + 1 < len(args):
+            value = args[i + 1]
+        elif arg.startswith(option + "="):
+            value = arg.split("=", 1)[1]
+    return value
+
+
+def plan_graph(mode: str, *, realtime: bool = False, no_sim: bool = False, llc_host: str | None = None,
+               trainer_args: Sequence[str] = (), config_dir: Path | None = None,
+               resolve: Callable[[str, str], Path] = find_executable,
+               console_args: Sequence[str] | None = None) -> GraphPlan:
+    """The processes of `stand` (sea_sim, sea_driver, sea_safety) or `train` (+ trainer, recorder).
+
+    Args:
+        mode: "stand" or "train".
+        realtime: sea_sim paced by the wall clock, every node on the system clock.
+        no_sim: A real stand: no sea_sim (implies real time).
+        llc_host: Address of the LLC for the driver (requires no_sim).
+        trainer_args: Passed to the trainer before its ROS arguments (train only).
+        config_dir: Where the parameter files are (default: the installed ones, see config_file).
+        resolve: Finds an executable like `ros2 run` (injectable for tests).
+        console_args: Start sea_console with these options (None: no console).
+
+    Raises:
+        BringupError: Inconsistent options, or an executable or parameter file missing.
+    """
+    if mode not in ("stand", "train"):
+        raise BringupError(f"unknown mode {mode!r}: use stand or train")
+    if llc_host is not None and not no_sim:
+        raise BringupError("--llc-host points the driver at a real LLC: add --no-sim "
+                           "(a real stand has no simulator)")
+    if trainer_args and mode != "train":
+        raise BringupError(f"unknown arguments for stand: {' '.join(trainer_args)}")
+    simulated = not (realtime or no_sim)
+    time_args = ["-p", f"use_sim_time:={'true' if simulated else 'false'}"]
+
+    def node(name: str, package: str, executable: str, config: str, *, extra: Sequence[str] = (),
+             params: Sequence[str] = (), **spec: object) -> NodeSpec:
+        try:
+            path = resolve(package, executable)
+        except PackageError as exc:
+            raise BringupError(f"{name}: {exc} (build the workspace: bash tools/bootstrap.sh)") from None
+        config_path = params_file(config, config_dir)
+        argv = [str(path), *extra, "--ros-args", "--params-file", str(config_path), *time_args, *params]
+        return NodeSpec(name=name, argv=argv, **spec)  # type: ignore[arg-type]
+
+    nodes: list[NodeSpec] = []
+    if console_args is not None:
+        # Watches and calls services only; stopped first, and its death stops nothing (optional).
+        try:
+            console = resolve("sea_console", "console")
+        except PackageError as exc:
+            raise BringupError(f"sea_console: {exc} (build the workspace, or leave it out: --no-console)") from None
+        run_dir_arg = _option_value(trainer_args, "--run-dir")
+        nodes.append(NodeSpec(name="sea_console", argv=[
+            str(console), *console_args, *(["--run-dir", run_dir_arg] if run_dir_arg else []),
+            "--ros-args", *time_args], stop_rank=0, stop_grace_s=5.0, optional=True))
+    if mode == "train":
+        extra = list(trainer_args)
+        if not simulated and "--realtime" not in extra:
+            extra.append("--realtime")
+        resume = _option_value(extra, "--resume")
+        run_dir = _option_value(extra, "--run-dir") or (str(run_folder_of(resume)) if resume else None)
+        if run_dir is None:
+            # A run folder of the bring-up's choosing, so that a respawned trainer can resume it.
+            run_dir = str(Path("runs") / time.strftime("%Y%m%d-%H%M%S", time.gmtime()))
+            extra += ["--run-dir", run_dir]
+        run_root = run_dir
+        nodes.append(node("trainer", "sea_agent", "trainer", "agent.yaml", extra=extra, stop_rank=0,
+                          stop_grace_s=30.0, finishes=True, respawn=True, resume_dir=run_dir))
+        nodes.append(node("recorder", "sea_data", "recorder", "recorder.yaml", stop_rank=1,
+                          stop_grace_s=20.0, params=["-p", f"run_dir:={run_dir}"], respawn=True))
+    else:
+        run_root = None
+    # A respawned supervisor comes up latched (docs/safety.md "Restarts"); its marker lives in the run folder.
+    marker = ["-p", f"marker_dir:={Path(run_root).resolve()}"] if run_root else []
+    nodes.append(node("sea_safety", "sea_safety", "supervisor", "safety.yaml", stop_rank=2, stop_grace_s=5.0,
+                      motor_path=True, params=marker, respawn=True, restart_args=("-p", "restarted:=true")))
+    nodes.append(node("sea_driver", "sea_driver", "driver", "driver.yaml", stop_rank=3, stop_grace_s=5.0,
+                      motor_path=True, params=["-p", f"llc_host:={llc_host}"] if llc_host else [], respawn=True))
+    if not no_sim:
+        clock_mode = "lockstep" if simulated else "realtime"
+        nodes.append(node("sea_sim", "sea_sim", "sim", "sim.yaml", stop_rank=4, stop_grace_s=5.0,
+                          motor_path=True, params=["-p", f"clock_mode:={clock_mode}"]))
+    call_timeout = str(SAFE_STATE_TIMEOUT_S - 2)  # the call reports its own timeout before we kill it
+    safe_state = [
+        # Cut the motor, latched, as an operator would from anywhere (safety mechanism 6).
+        SafeStateAction("remote_shutoff", _ros2cli("service", "call", topics.REMOTE_SHUTOFF.name,
+                                                   "std_srvs/srv/Trigger", "--timeout", call_timeout),
+                        needs_alive=("sea_safety",)),
+    ]
+    if not no_sim:
+        # The supervisor or the driver is gone: nothing gates the motor any more; sever the
+        # simulated motor power (safety mechanism 4) while the simulator is still up.
+        safe_state.append(SafeStateAction(
+            "estop_switch", _ros2cli("service", "call", topics.ESTOP_SWITCH.name, "std_srvs/srv/SetBool",
+                                     "{data: true}", "--timeout", call_timeout),
+            needs_alive=("sea_sim",), on_death_of=("sea_safety", "sea_driver")))
+    if simulated:
+        clock = "simulated time, sea_sim lockstep"
+    elif no_sim:
+        clock = "real time, real stand" + (f" at {llc_host}" if llc_host else "")
+    else:
+        clock = "real time, sea_sim realtime"
+    return GraphPlan(description=f"{mode} ({clock})", nodes=nodes, safe_state=safe_state,
+                     run_dir=run_root)
