@@ -9,7 +9,9 @@ API:
 - ``perturbed_plant(base, seed, spread=0.2)``: stiction/Coulomb friction, the series and chain
   stiffness and the three backlashes each scaled by a factor drawn uniformly in [1 - spread,
   1 + spread] from ``seed`` (one draw per plant seed, so the 95 % interval covers the spread).
-- ``Outcome``: one episode's MAE, overshoot, e-stop, boundary hits, error per frequency bin.
+- ``Outcome``: one episode's MAE, overshoot, e-stop, boundary hits, error per frequency bin;
+  ``trace_outcome(form, trajectory, desired_n, force_n, ...)``: one from its (F_d, F) pairs (the in-process
+  loop's, or a bag's: ``sea_data.graph_compare``).
 - ``run_baseline(cfg, controller_factory, trajectory, seed, ...)`` / ``run_policy(...)``: one episode
   through ``sea_agent.inprocess`` (the learner's own loop, supervisor and plant) -> ``Outcome``.
 - ``training_sines(cfg, n)``: n frequencies spread evenly over the training range.
@@ -23,10 +25,11 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from sea_agent.config import AgentConfig
+from sea_agent.config import AgentConfig, FormulationConfig
 from sea_agent.env import EnvConfig, SeaEnvCore, Trajectory
 from sea_agent.inprocess import EpisodeRecord, run_controller_episode, run_episode
 from sea_agent.policy import FastPolicy
+from sea_agent.reward import episode_metrics
 from sea_agent.trajectory import SineTrajectory
 from sea_safety.supervisor import State
 from sea_sim.plant import PlantParams
@@ -114,18 +117,32 @@ def high_frequency_rms(error_n: np.ndarray, dt_s: float, cutoff_hz: float = HF_C
     return float(np.sqrt(np.mean(np.fft.irfft(spec, len(x)) ** 2)))
 
 
-def _outcome(rec: EpisodeRecord, core: EvalCore, trajectory: Trajectory, keep_trace: bool) -> Outcome:
-    dt = core.dt
-    err = rec.desired_n - rec.force_n
-    t = np.arange(1, len(err) + 1) * dt
+def trace_outcome(form: FormulationConfig, trajectory: Trajectory, desired_n: np.ndarray, force_n: np.ndarray,
+                  estop: bool, boundary_hits: int, boundary_steps: int, first_step: int = 1,
+                  keep_trace: bool = False) -> Outcome:
+    """An Outcome from one episode's scored (F_d, F) pairs, step ``first_step`` on.
+
+    The one scoring of compare, whatever ran the episode: the in-process loop scores step t on tick
+    t + 1 (``first_step`` 1), a bag holds ticks 0 .. N - 1 with their F_d (``sea_data.graph_compare``,
+    ``first_step`` 0). Metrics: ``reward.episode_metrics`` with the formulation's amplitude and D.
+    """
+    desired = np.asarray(desired_n, float)
+    force = np.asarray(force_n, float)
+    dt = form.dt_s
+    m = episode_metrics(desired, force, form.force_amplitude_n, form.reward_divisor)
+    t = np.arange(first_step, first_step + len(desired)) * dt
     freq = np.asarray(trajectory.frequency_at_hz(t), float)
-    m = rec.metrics
     return Outcome(mae_n=m.mae_n, rmse_n=m.rmse_n, max_overshoot_pct=m.max_overshoot_pct,
-                   max_abs_force_n=m.max_abs_force_n, estop=rec.terminated, boundary_hits=core.boundary_hits,
-                   boundary_steps=core.boundary_steps, steps=m.steps,
-                   hf_error_rms_n=high_frequency_rms(err, dt),
-                   desired_n=rec.desired_n if keep_trace else None, force_n=rec.force_n if keep_trace else None,
+                   max_abs_force_n=m.max_abs_force_n, estop=bool(estop), boundary_hits=int(boundary_hits),
+                   boundary_steps=int(boundary_steps), steps=m.steps,
+                   hf_error_rms_n=high_frequency_rms(desired - force, dt),
+                   desired_n=desired if keep_trace else None, force_n=force if keep_trace else None,
                    frequency_hz=freq if keep_trace else None)
+
+
+def _outcome(rec: EpisodeRecord, core: EvalCore, trajectory: Trajectory, keep_trace: bool) -> Outcome:
+    return trace_outcome(core.cfg.formulation, trajectory, rec.desired_n, rec.force_n, rec.terminated,
+                         core.boundary_hits, core.boundary_steps, keep_trace=keep_trace)
 
 
 def _core(cfg: AgentConfig, trajectory: Trajectory, seed: int, seconds: float, plant: PlantParams | None,
