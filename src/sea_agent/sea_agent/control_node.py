@@ -51,6 +51,14 @@ class LoopParams(RealtimeParams):
                                      0.001, 0.1)
     diagnostics_period_s: float = param(1.0, "Period of the loop's /diagnostics (answer latency, deadline "
                                         "misses), steady clock", "s", 0.1, 60.0)
+    wait_for_recorder: bool = param(False, "Start no episode before the recorder node subscribes to the episode "
+                                    "events, the desired force and the force (the bring-up's evaluate graph sets "
+                                    "it: each bag holds its whole episode)")
+
+
+# What a bag needs from the start of an episode: its events, F_d and F (wait_for_recorder).
+RECORDER_NODE = "recorder"
+RECORDED_FROM_THE_START = (topics.EPISODE.name, topics.DESIRED_FORCE.name, topics.FORCE.name)
 
 
 LOOP_SPECS: list[ParamSpec] = param_specs(LoopParams)
@@ -121,6 +129,7 @@ class ControlLoopNode(Node):
         self.last_status: SafetyStatus | None = None
         self.run_id = ""
         self.ticks = 0
+        self._recorder_seen = not values["wait_for_recorder"]
 
         self.deadline = DeadlineMonitor(values["answer_deadline_s"])
         self.diag_pub = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS.name, 10)
@@ -182,7 +191,7 @@ class ControlLoopNode(Node):
     # ---- ticks (the three sensor topics joined by sea_common.tick_subscriber) ----------------
     def _maybe_tick(self, sample: JoinedTick) -> None:
         self.ticks += 1
-        decision = self.episodes.on_tick(hold_start=self.hold_start())
+        decision = self.episodes.on_tick(hold_start=self.hold_start() or not self._recorder_subscribed())
         if decision.end is not None:
             self._finish(decision.end, sample, "time limit")
         if decision.resume:
@@ -210,6 +219,15 @@ class ControlLoopNode(Node):
     def hold_start(self) -> bool:
         """Whether the next episode must wait (subclasses: the trainer's learner is behind)."""
         return False
+
+    def _recorder_subscribed(self) -> bool:
+        """wait_for_recorder: whether the recorder reads RECORDED_FROM_THE_START (looked up until it does)."""
+        if not self._recorder_seen:
+            self._recorder_seen = all(any(i.node_name == RECORDER_NODE for i in self.get_subscriptions_info_by_topic(t))
+                                      for t in RECORDED_FROM_THE_START)
+            if self._recorder_seen:
+                self.get_logger().info("the recorder subscribes: episodes may start")
+        return self._recorder_seen
 
     def _act(self, sample: JoinedTick) -> None:
         episode = self.episode
