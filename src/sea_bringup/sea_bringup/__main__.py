@@ -1,4 +1,4 @@
-"""`python -m sea_bringup {stand,train} ...`: the bring-up of `make stand` and `make train`."""
+"""`python -m sea_bringup {stand,train,evaluate} ...`: the bring-up of `make stand`, `make train`, an evaluation."""
 
 import sys
 

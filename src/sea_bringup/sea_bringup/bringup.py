@@ -1,4 +1,4 @@
-"""Bring-up of the stand or the training graph: one supervised process per node, and a safe stop."""
+"""Bring-up of the stand, the training or the evaluation graph: one supervised process per node, and a safe stop."""
 
 from __future__ import annotations
 
@@ -9,6 +9,7 @@ import ctypes.util
 import os
 import queue
 import signal
+import socket
 import subprocess
 import sys
 import threading
@@ -31,6 +32,7 @@ from sea_bringup.plan import (
 )
 from sea_bringup.respawn import RespawnPolicy, RestartLedger, restart_argv
 from sea_common.dds import dds_env
+from sea_common.packages import CONFIG_DIR_ENV
 
 # Exit status of the bring-up (docs/cli.md).
 EXIT_OK = 0  # stopped on request, or the run finished, and every node stopped cleanly
@@ -506,10 +508,18 @@ def parse_args(argv: Sequence[str]) -> tuple[argparse.Namespace, list[str]]:
     """Our options, and the rest (the trainer's)."""
     parser = argparse.ArgumentParser(
         prog="python -m sea_bringup", allow_abbrev=False,
-        description="Bring up the stand (sea_sim, sea_driver, sea_safety) or the training graph (the stand, "
-                    "trainer, recorder), each node a supervised process; Ctrl-C stops all. Arguments not "
-                    "listed here go to the trainer.")
-    parser.add_argument("mode", choices=["stand", "train"])
+        description="Bring up the stand (sea_sim, sea_driver, sea_safety), the training graph (the stand, "
+                    "trainer, recorder) or the evaluation graph (the stand, pid or evaluate, recorder: it ends "
+                    "with the controller's episodes), each node a supervised process; Ctrl-C stops all. "
+                    "Arguments not listed here go to the trainer or the controller.")
+    parser.add_argument("mode", choices=["stand", "train", "evaluate"])
+    # Not --controller: that is pid's own option (--controller dob), and it goes to the node.
+    parser.add_argument("--agent", choices=["pid", "evaluate"], default="pid",
+                        help="evaluate: `ros2 run sea_agent pid` (default) or `evaluate` (a checkpoint)")
+    parser.add_argument("--sim-param", action="append", default=[], metavar="NAME:=VALUE",
+                        help="a sea_sim parameter over sim.yaml's (seed, encoder_offset_rad, plant.*); repeatable")
+    parser.add_argument("--free-ports", action="store_true",
+                        help="sea_sim and sea_driver on free UDP ports, not driver.yaml's (graphs side by side)")
     parser.add_argument("--realtime", action="store_true",
                         help="sea_sim paced by the wall clock; every node on the system clock")
     parser.add_argument("--no-sim", action="store_true", help="a real stand: no sea_sim, real time")
@@ -534,6 +544,13 @@ def parse_args(argv: Sequence[str]) -> tuple[argparse.Namespace, list[str]]:
     return parser.parse_known_args(list(argv))
 
 
+def free_udp_port() -> int:
+    """A UDP port of 127.0.0.1 that nothing is bound to now."""
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
+        sock.bind(("127.0.0.1", 0))
+        return int(sock.getsockname()[1])
+
+
 def console_options(args: argparse.Namespace) -> list[str]:
     """sea_console's options from ours (it checks them itself; it prints its URL with the token)."""
     options = ["--host", args.console_host, "--port", str(args.console_port)]
@@ -550,12 +567,17 @@ def main(argv: Sequence[str] | None = None) -> int:
     console_args = None if args.no_console else console_options(args)
     try:
         plan = plan_graph(args.mode, realtime=args.realtime, no_sim=args.no_sim, llc_host=args.llc_host,
-                          trainer_args=rest, config_dir=args.config_dir, console_args=console_args)
+                          trainer_args=rest, config_dir=args.config_dir, console_args=console_args,
+                          agent=args.agent, sim_params=args.sim_param,
+                          udp_ports=(free_udp_port(), free_udp_port()) if args.free_ports else None)
     except BringupError as exc:
         print(f"bringup: error: {exc}", file=sys.stderr)
         return EXIT_USAGE
     # Loopback-only DDS unless the stand opts in (sea_common.dds, config/fastdds_localhost.xml).
-    return GraphLauncher(plan, env=dds_env(lan=args.dds_lan),
+    env = dds_env(lan=args.dds_lan)
+    if args.config_dir is not None:  # the files a node looks up itself (config_file) come from there too
+        env[CONFIG_DIR_ENV] = str(args.config_dir.resolve())
+    return GraphLauncher(plan, env=env,
                          respawn=RespawnPolicy(max_per_hour=max(0, args.max_restarts_per_hour))).run()
 
 

@@ -117,40 +117,50 @@ def _option_value(args: Sequence[str], option: str) -> str | None:
 def plan_graph(mode: str, *, realtime: bool = False, no_sim: bool = False, llc_host: str | None = None,
                trainer_args: Sequence[str] = (), config_dir: Path | None = None,
                resolve: Callable[[str, str], Path] = find_executable,
-               console_args: Sequence[str] | None = None) -> GraphPlan:
-    """The processes of `stand` (sea_sim, sea_driver, sea_safety) or `train` (+ trainer, recorder).
+               console_args: Sequence[str] | None = None, agent: str = "pid",
+               sim_params: Sequence[str] = (), udp_ports: tuple[int, int] | None = None) -> GraphPlan:
+    """The processes of `stand` (sea_sim, sea_driver, sea_safety), `train` (+ trainer, recorder) or `evaluate`
+    (+ `ros2 run sea_agent pid|evaluate` and the recorder: the run ends with the controller's episodes).
 
     Args:
-        mode: "stand" or "train".
+        mode: "stand", "train" or "evaluate".
         realtime: sea_sim paced by the wall clock, every node on the system clock.
         no_sim: A real stand: no sea_sim (implies real time).
         llc_host: Address of the LLC for the driver (requires no_sim).
-        trainer_args: Passed to the trainer before its ROS arguments (train only).
+        trainer_args: Passed to the trainer (train) or the controller (evaluate) before its ROS arguments.
         config_dir: Where the parameter files are (default: the installed ones, see config_file).
         resolve: Finds an executable like `ros2 run` (injectable for tests).
         console_args: Start sea_console with these options (None: no console).
+        agent: evaluate: the controller's executable, "pid" or "evaluate" (sea_agent's).
+        sim_params: ``NAME:=VALUE`` parameters of sea_sim over its file's (seed, encoder offset, plant.*).
+        udp_ports: (LLC port, driver port) of sea_sim and sea_driver instead of their files' (needs the sim).
 
     Raises:
         BringupError: Inconsistent options, or an executable or parameter file missing.
     """
-    if mode not in ("stand", "train"):
-        raise BringupError(f"unknown mode {mode!r}: use stand or train")
+    if mode not in ("stand", "train", "evaluate"):
+        raise BringupError(f"unknown mode {mode!r}: use stand, train or evaluate")
+    if mode == "evaluate" and agent not in ("pid", "evaluate"):
+        raise BringupError(f"unknown agent {agent!r}: use pid or evaluate")
+    if (sim_params or udp_ports) and no_sim:
+        raise BringupError("sea_sim parameters and ports need the simulator: leave out --no-sim")
     if llc_host is not None and not no_sim:
         raise BringupError("--llc-host points the driver at a real LLC: add --no-sim "
                            "(a real stand has no simulator)")
-    if trainer_args and mode != "train":
+    if trainer_args and mode == "stand":
         raise BringupError(f"unknown arguments for stand: {' '.join(trainer_args)}")
     simulated = not (realtime or no_sim)
     time_args = ["-p", f"use_sim_time:={'true' if simulated else 'false'}"]
 
-    def node(name: str, package: str, executable: str, config: str, *, extra: Sequence[str] = (),
+    def node(name: str, package: str, executable: str, config: str | None, *, extra: Sequence[str] = (),
              params: Sequence[str] = (), **spec: object) -> NodeSpec:
         try:
             path = resolve(package, executable)
         except PackageError as exc:
             raise BringupError(f"{name}: {exc} (build the workspace: bash tools/bootstrap.sh)") from None
-        config_path = params_file(config, config_dir)
-        argv = [str(path), *extra, "--ros-args", "--params-file", str(config_path), *time_args, *params]
+        # None: the node finds its own files (pid adds pid_tuned.yaml or pid_dob.yaml to agent.yaml).
+        files = ["--params-file", str(params_file(config, config_dir))] if config else []
+        argv = [str(path), *extra, "--ros-args", *files, *time_args, *params]
         return NodeSpec(name=name, argv=argv, **spec)  # type: ignore[arg-type]
 
     nodes: list[NodeSpec] = []
@@ -179,18 +189,37 @@ def plan_graph(mode: str, *, realtime: bool = False, no_sim: bool = False, llc_h
                           stop_grace_s=30.0, finishes=True, respawn=True, resume_dir=run_dir))
         nodes.append(node("recorder", "sea_data", "recorder", "recorder.yaml", stop_rank=1,
                           stop_grace_s=20.0, params=["-p", f"run_dir:={run_dir}"], respawn=True))
+    elif mode == "evaluate":
+        # The controller's run folder (episodes.csv, traces) is the recorder's (bags/); its episodes wait
+        # for the recorder; it is not respawned (a restart would be another episode).
+        extra = list(trainer_args)
+        run_dir = _option_value(extra, "--out")
+        if run_dir is None:
+            run_dir = str(Path("runs") / time.strftime(f"eval-%Y%m%d-%H%M%S-{agent}", time.gmtime()))
+            extra += ["--out", run_dir]
+        if not simulated and "--realtime" not in extra:
+            extra.append("--realtime")
+        run_root = run_dir
+        nodes.append(node(agent, "sea_agent", agent, None, extra=extra, stop_rank=0, finishes=True,
+                          params=["-p", "wait_for_recorder:=true"]))
+        nodes.append(node("recorder", "sea_data", "recorder", "recorder.yaml", stop_rank=1,
+                          stop_grace_s=20.0, params=["-p", f"run_dir:={run_dir}"], respawn=True))
     else:
         run_root = None
     # A respawned supervisor comes up latched (docs/safety.md "Restarts"); its marker lives in the run folder.
     marker = ["-p", f"marker_dir:={Path(run_root).resolve()}"] if run_root else []
     nodes.append(node("sea_safety", "sea_safety", "supervisor", "safety.yaml", stop_rank=2, stop_grace_s=5.0,
                       motor_path=True, params=marker, respawn=True, restart_args=("-p", "restarted:=true")))
+    ports = [f"llc_port:={udp_ports[0]}", f"local_port:={udp_ports[1]}"] if udp_ports else []
+    driver = [*([f"llc_host:={llc_host}"] if llc_host else []), *ports]
     nodes.append(node("sea_driver", "sea_driver", "driver", "driver.yaml", stop_rank=3, stop_grace_s=5.0,
-                      motor_path=True, params=["-p", f"llc_host:={llc_host}"] if llc_host else [], respawn=True))
+                      motor_path=True, params=[a for p in driver for a in ("-p", p)], respawn=True))
     if not no_sim:
         clock_mode = "lockstep" if simulated else "realtime"
+        ports = [f"port:={udp_ports[0]}", f"driver_port:={udp_ports[1]}"] if udp_ports else []
+        sim = [f"clock_mode:={clock_mode}", *ports, *sim_params]
         nodes.append(node("sea_sim", "sea_sim", "sim", "sim.yaml", stop_rank=4, stop_grace_s=5.0,
-                          motor_path=True, params=["-p", f"clock_mode:={clock_mode}"]))
+                          motor_path=True, params=[a for p in sim for a in ("-p", p)]))
     call_timeout = str(SAFE_STATE_TIMEOUT_S - 2)  # the call reports its own timeout before we kill it
     safe_state = [
         # Cut the motor, latched, as an operator would from anywhere (safety mechanism 6).

@@ -79,6 +79,27 @@ def test_train_adds_trainer_and_recorder_and_passes_trainer_args(config_dir: Pat
     assert ranks == sorted(ranks) and len(set(ranks)) == len(ranks)
 
 
+def test_evaluate_runs_one_controller_with_the_recorder_and_the_sims_parameters(config_dir: Path) -> None:
+    plan = plan_graph("evaluate", agent="pid", trainer_args=["--gains", "tuned", "--out", "/tmp/ev"],
+                      sim_params=["seed:=7", "encoder_offset_rad:=0.1"], udp_ports=(50001, 50002),
+                      config_dir=config_dir, resolve=fake_resolve)
+    assert [n.name for n in plan.nodes] == ["pid", "recorder", "sea_safety", "sea_driver", "sea_sim"]
+    pid = next(n for n in plan.nodes if n.name == "pid")
+    assert pid.finishes and not pid.respawn
+    # No parameter file: `pid --gains tuned` adds agent.yaml and pid_tuned.yaml itself.
+    assert pid.argv[:5] == ["/opt/fake/sea_agent/lib/pid", "--gains", "tuned", "--out", "/tmp/ev"]
+    assert "--params-file" not in pid.argv and "wait_for_recorder:=true" in pid.argv
+    assert "run_dir:=/tmp/ev" in argv_of(plan, "recorder")
+    sim, driver = argv_of(plan, "sea_sim"), argv_of(plan, "sea_driver")
+    assert sim.index("seed:=7") > sim.index(str(config_dir / "sim.yaml"))  # over the file's values
+    assert {"encoder_offset_rad:=0.1", "port:=50001", "driver_port:=50002"} <= set(sim)
+    assert {"llc_port:=50001", "local_port:=50002"} <= set(driver)
+    evaluate = plan_graph("evaluate", agent="evaluate", trainer_args=["--checkpoint", "c.pt"],
+                          config_dir=config_dir, resolve=fake_resolve)
+    assert evaluate.nodes[0].argv[0] == "/opt/fake/sea_agent/lib/evaluate"
+    assert "--out" in evaluate.nodes[0].argv  # a run folder of the bring-up's choosing, for the bags too
+
+
 def test_realtime_and_real_stand(config_dir: Path) -> None:
     plan = plan_graph("train", realtime=True, config_dir=config_dir, resolve=fake_resolve)
     assert "clock_mode:=realtime" in argv_of(plan, "sea_sim")
@@ -98,6 +119,8 @@ def test_realtime_and_real_stand(config_dir: Path) -> None:
     ({"mode": "stand", "llc_host": "10.0.0.2"}, "add --no-sim"),
     ({"mode": "stand", "trainer_args": ["--episodes", "2"]}, "unknown arguments for stand"),
     ({"mode": "fly"}, "unknown mode"),
+    ({"mode": "evaluate", "agent": "trainer"}, "unknown agent"),
+    ({"mode": "stand", "no_sim": True, "sim_params": ["seed:=1"]}, "need the simulator"),
 ])
 def test_inconsistent_options_are_refused(config_dir: Path, kwargs: dict[str, Any], message: str) -> None:
     mode = kwargs.pop("mode")
