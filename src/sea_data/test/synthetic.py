@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from collections.abc import Sequence
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -16,8 +17,10 @@ from sea_data.format import (
     EVENT_END,
     EVENT_START,
     EVENT_UPDATE,
+    KNOWN_TOPICS,
     SUMMARY_FIELDS,
 )
+from sea_data.recorder import EpisodeRecorder, RecorderConfig
 from sea_data.typestore import default_typestore
 
 CONTROL_PERIOD_NS = 10_000_000  # 100 Hz
@@ -142,3 +145,15 @@ def synthetic_episode_messages(
     if learning_event and learning:
         out.append((EPISODE_TOPIC, end_ns + 1, event(end_ns + 1, EVENT_UPDATE, **learning)))
     return out
+
+
+def record(bags: Path, episodes: list[list[tuple[str, int, Any]]]) -> None:
+    """Feed message streams through the recorder's bag logic, as the node would."""
+    store = default_typestore()
+    recorder = EpisodeRecorder(RecorderConfig(bags_dir=bags, topics=dict(KNOWN_TOPICS), min_free_mb=0.0,
+                                              base_metadata={"config_hash": "h", "git_revision": "r"}))
+    recorder.start()
+    for messages in episodes:
+        for topic, _, msg in messages:
+            recorder.put(topic, bytes(store.serialize_cdr(msg, msg.__msgtype__)), 0)
+    recorder.stop(60)

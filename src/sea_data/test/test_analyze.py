@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from matplotlib import image
-from synthetic import synthetic_episode_messages
+from synthetic import record, synthetic_episode_messages
 
 from sea_data.analyze import (
     AnalyzeError,
@@ -23,27 +23,13 @@ from sea_data.bags import (
     EVENT_PAUSE,
     EVENT_RESUME,
     EVENT_UPDATE,
-    KNOWN_TOPICS,
     EpisodeBagWriter,
-    EpisodeRecorder,
-    RecorderConfig,
     default_typestore,
 )
 
 TS = default_typestore()
 PLOTS = ("learning_curve.png", "tracking_sine.png", "chirp_ppo_vs_pid.png", "error_vs_frequency.png",
          "safety_timeline.png")
-
-
-def record(bags: Path, episodes: list[list[tuple[str, int, object]]]) -> None:
-    """Feed message streams through the recorder's bag logic, as the node would."""
-    recorder = EpisodeRecorder(RecorderConfig(bags_dir=bags, topics=dict(KNOWN_TOPICS), min_free_mb=0.0,
-                                              base_metadata={"config_hash": "h", "git_revision": "r"}))
-    recorder.start()
-    for messages in episodes:
-        for topic, _, msg in messages:
-            recorder.put(topic, bytes(TS.serialize_cdr(msg, msg.__msgtype__)), 0)  # type: ignore[attr-defined]
-    recorder.stop(60)
 
 
 def with_pause(messages: list[tuple[str, int, object]], at: int) -> list[tuple[str, int, object]]:
