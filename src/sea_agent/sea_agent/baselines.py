@@ -1,4 +1,5 @@
-"""The named baselines (paper-pid, tuned-pid, dob): their parameter files, loaders and controller factories.
+"""The named baselines (paper-pid, tuned-pid, dob): their parameter files, loaders and controller factories,
+and the pid node's options that run each on the graph (``PID_NODE_OPTIONS``).
 
 Files (ROS parameters of the ``pid`` node, ``pid: ros__parameters:``), written by tune-pid:
 
@@ -28,6 +29,9 @@ from sea_agent.scenarios import Controller
 from sea_common.packages import CONFIG_DIR_ENV, PackageError, config_file
 
 BASELINES = ("paper-pid", "tuned-pid", "dob")
+# Each baseline as the graph runs it: the options of `ros2 run sea_agent pid` (compare --through-graph).
+PID_NODE_OPTIONS = {"paper-pid": ("--gains", "paper"), "tuned-pid": ("--gains", "tuned"),
+                    "dob": ("--controller", "dob")}
 TUNED_FILE = "pid_tuned.yaml"
 DOB_FILE = "pid_dob.yaml"
 GAIN_KEYS = {"kp_a_per_n": "pid.kp_a_per_n", "ki_a_per_n_s": "pid.ki_a_per_n_s",

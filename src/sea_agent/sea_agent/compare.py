@@ -1,5 +1,10 @@
 """`ros2 run sea_agent compare --policies RUN_OR_CKPT... [--baselines ...]`: every controller, same plants, one table.
 
+``--through-graph`` runs the same episodes through the node graph and scores them from their bags: this
+module checks the command line, then becomes ``python -m sea_data.graph_compare`` (the same arguments),
+since sea_agent may read no bag and start no bring-up (test/test_layout.py); that module uses ``setup``,
+``Row`` and ``report`` from here.
+
 API:
 
 - ``CONDITIONS``: trajectory (0.1 Hz sine, 50 N chirp 0.05 -> 0.35 Hz, the OOD sines 0.035 and 0.5 Hz)
@@ -13,6 +18,8 @@ API:
   the error per 0.05 Hz bin; ``write_tables(summary, out)``: table.csv and table.md.
 - ``plot_figures(...)``: the paper's Fig. 5 a/b/c (fig5a_tracking_0.1hz.png, fig5b_chirp.png,
   fig5c_error_vs_frequency.png).
+- ``build_parser()``, ``setup(argv) -> Setup`` (checked options, contenders, conditions, plant seeds),
+  ``report(rows, setup)`` (tables and figures): what both modes share.
 """
 
 from __future__ import annotations
@@ -21,6 +28,8 @@ import argparse
 import csv
 import itertools
 import math
+import os
+import shlex
 import sys
 import time
 from collections.abc import Callable, Sequence
@@ -37,6 +46,7 @@ from sea_agent.models import OBS_DIM
 from sea_agent.policy import FastPolicy, configure_torch_threads
 from sea_agent.scenarios import Outcome, mean_ci95, perturbed_plant, run_baseline, run_policy
 from sea_agent.trajectory import ChirpTrajectory, SineTrajectory, chirp_for
+from sea_common.packages import PackageError, package_prefix
 
 EVAL_SEED = 777_000  # first plant seed of the evaluation (bench_learning's; never a training or tuning seed)
 ENCODER_OFFSET_RAD = 0.1  # the paper's largest encoder slip
@@ -345,8 +355,8 @@ def plot_figures(rows: Sequence[Row], contenders: Sequence[Contender], cfg: Agen
     return written
 
 
-def main(args: list[str] | None = None) -> int:
-    argv = sys.argv[1:] if args is None else args
+def build_parser() -> argparse.ArgumentParser:
+    """compare's command line (also ``sea_data.graph_compare``'s: the same options in both modes)."""
     p = argparse.ArgumentParser(prog="ros2 run sea_agent compare", description=__doc__.splitlines()[0])
     p.add_argument("--policies", nargs="*", default=[], metavar="RUN_OR_CKPT",
                    help="checkpoints or run folders; NAME=A,B groups training seeds of one controller")
@@ -355,31 +365,80 @@ def main(args: list[str] | None = None) -> int:
     p.add_argument("--episode-seconds", type=float, default=60.0, help="episode length [s] (default 60)")
     p.add_argument("--trajectories", default=",".join(TRAJECTORIES),
                    help=f"comma-separated subset of {', '.join(TRAJECTORIES)} (default all)")
+    p.add_argument("--conditions", default="all", choices=("all", "nominal"),
+                   help="all: x encoder offset x perturbed plant (default); nominal: neither")
     p.add_argument("--out", type=Path, default=Path("runs/compare"), help="output folder (default runs/compare)")
-    opts = p.parse_args(argv)
-    command = "ros2 run sea_agent compare " + " ".join(argv)
+    p.add_argument("--through-graph", action="store_true",
+                   help="run every episode through the node graph (sea_sim in lockstep, driver, supervisor, "
+                        "recorder, the controller's node) and score it from its bag (OUT/graph/)")
+    return p
+
+
+@dataclass
+class Setup:
+    """A checked command line: what to run, and the line that table.md quotes."""
+
+    opts: argparse.Namespace
+    command: str
+    cfg: AgentConfig
+    contenders: list[Contender]
+    conditions: list[Condition]
+    seeds: list[int]
+
+
+def setup(argv: Sequence[str]) -> Setup:
+    """Parse and check the command line, load the contenders; CompareError naming what is wrong."""
+    opts = build_parser().parse_args(list(argv))
     trajs = [t.strip() for t in opts.trajectories.split(",") if t.strip()]
+    if opts.seeds < 1 or not (math.isfinite(opts.episode_seconds) and opts.episode_seconds > 0):
+        raise CompareError("--seeds must be >= 1 and --episode-seconds > 0")
+    bad = [t for t in trajs if t not in TRAJECTORIES]
+    if bad or not trajs:
+        raise CompareError(f"unknown trajectory {bad[0] if bad else ''!r}: use {', '.join(TRAJECTORIES)}")
+    cfg = load_agent_config()
+    configure_torch_threads(1)
+    contenders = parse_policies(opts.policies, cfg) + (parse_baselines(opts.baselines) if opts.baselines else [])
+    if not contenders:
+        raise CompareError("nothing to compare: give --policies and/or --baselines")
+    conditions = [c for c in CONDITIONS if c.trajectory in trajs
+                  and (opts.conditions == "all" or not (c.perturbed or c.encoder_offset_rad))]
+    seeds = [EVAL_SEED + i for i in range(opts.seeds)]
+    return Setup(opts, "ros2 run sea_agent compare " + shlex.join(argv), cfg, contenders, conditions, seeds)
+
+
+def report(rows: Sequence[Row], s: Setup, max_checkpoints: int = 4) -> None:
+    """table.md, table.csv and Fig. 5 a/b/c of the episodes in OUT (the same for both modes)."""
+    write_tables(summarise(rows), s.opts.out, s.command)
+    figs = plot_figures(rows, s.contenders, s.cfg, s.opts.episode_seconds, s.seeds[0], s.opts.out,
+                        max_checkpoints=max_checkpoints)
+    print(f"wrote {s.opts.out / 'table.md'}, {s.opts.out / 'table.csv'}, " + ", ".join(str(f) for f in figs))
+
+
+GRAPH_MODULE = "sea_data.graph_compare"  # --through-graph's loop (its docstring says why it lives there)
+
+
+def exec_through_graph(argv: Sequence[str]) -> None:
+    """Replace this process by ``python -m sea_data.graph_compare ARGV`` (returns only if it cannot)."""
     try:
-        if opts.seeds < 1 or not (math.isfinite(opts.episode_seconds) and opts.episode_seconds > 0):
-            raise CompareError("--seeds must be >= 1 and --episode-seconds > 0")
-        bad = [t for t in trajs if t not in TRAJECTORIES]
-        if bad or not trajs:
-            raise CompareError(f"unknown trajectory {bad[0] if bad else ''!r}: use {', '.join(TRAJECTORIES)}")
-        cfg = load_agent_config()
-        configure_torch_threads(1)
-        contenders = parse_policies(opts.policies, cfg) + (parse_baselines(opts.baselines) if opts.baselines else [])
-        if not contenders:
-            raise CompareError("nothing to compare: give --policies and/or --baselines")
+        package_prefix("sea_data")
+    except PackageError as exc:
+        raise CompareError(f"--through-graph needs sea_data and sea_bringup: {exc} (make setup)") from None
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os.execv(sys.executable, [sys.executable, "-m", GRAPH_MODULE, *argv])
+
+
+def main(args: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if args is None else args
+    try:
+        s = setup(argv)
+        if s.opts.through_graph:
+            exec_through_graph(argv)
     except CompareError as exc:
         print(f"compare: error: {exc}", file=sys.stderr)
         return 2
-    conditions = [c for c in CONDITIONS if c.trajectory in trajs]
-    seeds = [EVAL_SEED + i for i in range(opts.seeds)]
-    rows = evaluate(contenders, conditions, seeds, opts.episode_seconds, cfg)
-    summary = summarise(rows)
-    write_tables(summary, opts.out, command)
-    figs = plot_figures(rows, contenders, cfg, opts.episode_seconds, seeds[0], opts.out)
-    print(f"wrote {opts.out / 'table.md'}, {opts.out / 'table.csv'}, " + ", ".join(str(f) for f in figs))
+    rows = evaluate(s.contenders, s.conditions, s.seeds, s.opts.episode_seconds, s.cfg)
+    report(rows, s)
     return 0
 
 
