@@ -37,6 +37,7 @@ from typing import Any, NoReturn
 
 import yaml
 
+from sea_agent.run_dir import append_csv_row
 from sea_agent.study import (
     RunSpec,
     Study,
@@ -70,15 +71,6 @@ def _episode_row(rec: Any, dt_s: float) -> dict[str, Any]:
             "max_overshoot_pct": m.max_overshoot_pct, "safety_events": int(rec.terminated),
             "overridden_steps": rec.overridden_steps, "wall_time_s": rec.wall_time_s, "sim_time_s": sim_s,
             "speed_x_realtime": sim_s / rec.wall_time_s if rec.wall_time_s > 0 else float("nan")}
-
-
-def _append(path: Path, row: dict[str, Any]) -> None:
-    new = not path.exists()
-    with path.open("a", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=list(row))
-        if new:
-            w.writeheader()
-        w.writerow(row)
 
 
 def _truncate(path: Path, episodes: int) -> None:
@@ -213,9 +205,9 @@ def _work(folder: Path, episodes: int | None, names: list[str], messages: Any, s
             report = []
             for spec, rec in zip(group, records, strict=True):
                 wall[spec.name] += round_s / len(group)
-                _append(folder / spec.name / "episodes.csv", _episode_row(rec, dt_s))
+                append_csv_row(folder / spec.name / "episodes.csv", _episode_row(rec, dt_s))
                 if rec.update is not None:
-                    _append(folder / spec.name / "updates.csv",
+                    append_csv_row(folder / spec.name / "updates.csv",
                             {"episode": rec.update.episodes_seen - 1, **rec.update.as_dict()})
                 report.append((spec.name, rec.episode, rec.metrics.reward_sum,
                                rec.update.kl if rec.update is not None else float("nan")))

@@ -14,6 +14,16 @@ import yaml
 from sea_common.provenance import config_hash, git_revision
 
 
+def append_csv_row(path: Path, row: Mapping[str, Any]) -> None:
+    """Append a row to a CSV file, the header first if the file is new (closed after: survives a crash)."""
+    new = not path.exists()
+    with path.open("a", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=list(row))
+        if new:
+            writer.writeheader()
+        writer.writerow(row)
+
+
 class RunFolderError(RuntimeError):
     """A run folder cannot be created or opened; the message says which and why."""
 
@@ -88,13 +98,7 @@ class RunFolder:
 
     def append_row(self, name: str, row: Mapping[str, Any]) -> None:
         """Append a row to a CSV in the run folder (header written once; flushed: survives a crash)."""
-        path = self.path / name
-        new = not path.exists()
-        with path.open("a", newline="") as f:
-            writer = csv.DictWriter(f, fieldnames=list(row))
-            if new:
-                writer.writeheader()
-            writer.writerow(row)
+        append_csv_row(self.path / name, row)
 
     def make_logger(self, kind: str) -> Any:
         """TorchRL's logger: CSV by default (logs/<run-id>/scalars/*.csv), TensorBoard when asked."""
