@@ -249,3 +249,53 @@ def validate_values(specs: Sequence[ParamSpec], values: Mapping[str, Any]) -> di
     for name, value in values.items():
         out[name] = by_name[name].validate(value)
     return out
+
+
+def runtime_changes(specs: Sequence[ParamSpec], runtime: Sequence[str],
+                    changes: Mapping[str, Any]) -> tuple[dict[str, Any], str]:
+    """Check a set of parameter changes asked of a running node (no ROS).
+
+    Returns (the validated values of the runtime ones, "") or ({}, the reason for refusing all of
+    them): a change of one of ``specs`` that is not in ``runtime`` is refused, because the node read
+    it at start and would silently ignore the new value; a bad value is refused with the message of
+    ``ParamSpec.validate``. Names outside ``specs`` (ROS's own, e.g. use_sim_time) are left alone.
+    """
+    by_name = {s.name: s for s in specs}
+    accepted: dict[str, Any] = {}
+    for name, value in changes.items():
+        spec = by_name.get(name)
+        if spec is None:
+            continue
+        if name not in runtime:
+            can = ", ".join(runtime) if runtime else "none"
+            return {}, f"parameter '{name}' is read at start only (restart the node); set while running: {can}"
+        try:
+            accepted[name] = spec.validate(value)
+        except ParameterError as exc:
+            return {}, str(exc)
+    return accepted, ""
+
+
+def accept_runtime_parameters(node: Node, specs: Sequence[ParamSpec], runtime: Sequence[str],
+                              apply: Any) -> None:
+    """Let ``runtime`` parameters of a running node change (``ros2 param set``); refuse the rest of ``specs``.
+
+    ``apply(values)`` gets the validated changes (a dict) and puts them into effect; an exception it
+    raises refuses the change with its message. Register after the node's start-up.
+    """
+    from rcl_interfaces.msg import SetParametersResult
+
+    def on_set(parameters: list) -> SetParametersResult:
+        accepted, reason = runtime_changes(specs, runtime, {p.name: p.value for p in parameters})
+        if reason:
+            return SetParametersResult(successful=False, reason=reason)
+        if accepted:
+            try:
+                apply(accepted)
+            except (ValueError, RuntimeError) as exc:
+                return SetParametersResult(successful=False, reason=str(exc))
+            node.get_logger().warning("parameters set while running: "
+                                      + ", ".join(f"{k}={v!r}" for k, v in accepted.items()))
+        return SetParametersResult(successful=True)
+
+    node.add_on_set_parameters_callback(on_set)

@@ -12,6 +12,7 @@ from sea_common.params import (
     config_from,
     param,
     param_specs,
+    runtime_changes,
     validate_values,
     values_of,
 )
@@ -96,3 +97,13 @@ def test_check_fields_holds_a_direct_construction_to_the_same_limits() -> None:
         Outer(rate_hz=0.5)
     with pytest.raises(ParameterError, match=r"'rate_hz'.*expected float"):
         Outer(rate_hz=True)  # type: ignore[arg-type]
+
+
+def test_runtime_changes_accept_only_the_runtime_parameters_and_check_their_values() -> None:
+    specs = [ParamSpec("loss", 0.0, "loss", low=0.0, high=1.0), ParamSpec("port", 1, "port", low=1, high=65535)]
+    assert runtime_changes(specs, ("loss",), {"loss": 1, "use_sim_time": True}) == ({"loss": 1.0}, "")
+    accepted, reason = runtime_changes(specs, ("loss",), {"loss": 0.5, "port": 2})
+    assert accepted == {} and "'port' is read at start only" in reason and "loss" in reason
+    accepted, reason = runtime_changes(specs, ("loss",), {"loss": math.nan})
+    assert accepted == {} and "'loss'" in reason and "finite" in reason
+    assert runtime_changes(specs, (), {"port": 3})[1].endswith("set while running: none")

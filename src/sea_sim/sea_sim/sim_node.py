@@ -18,6 +18,7 @@ lockstep_timeout_s of wall time, then simulate the next 10 ms as 4 LLC cycles) a
 
 from __future__ import annotations
 
+import dataclasses
 import socket
 import sys
 import threading
@@ -35,7 +36,7 @@ from std_srvs.srv import SetBool, Trigger
 
 from sea_common import topics
 from sea_common.node_main import run_node
-from sea_common.params import ParameterError, declare_config, param, param_specs
+from sea_common.params import ParameterError, accept_runtime_parameters, declare_config, param, param_specs
 from sea_common.qos import SENSOR_PUB_QOS
 from sea_msgs.msg import PlantTruth
 from sea_sim.llc import CycleOutput, LlcConfig, LlcError, SimulatedLlc
@@ -75,13 +76,17 @@ class SimParams(LlcConfig):
                                       "on as if the command was lost", "s", 0.001, 10.0)
     initial_q_rad: float = param(0.0, "True joint angle at start", "rad", -0.3, 0.3)
     encoder_offset_rad: float = param(0.0, "Joint-encoder offset put on the plant at start (an evaluation's "
-                                      "encoder slip: the LLC, the driver and every node see q plus it)", "rad",
+                                      "encoder slip: the LLC, the driver and every node see q plus it); set "
+                                      "while running, the encoder slips to it (0: recalibrated)", "rad",
                                       -0.3, 0.3)
     diagnostics_period_s: float = param(1.0, "Period of /diagnostics (wall clock)", "s", 0.1, 60.0)
     plant: PlantParams = field(default_factory=PlantParams)  # parameters plant.<field>
 
 
 PARAMS = param_specs(SimParams)
+# Faults that may be injected while the node runs (`ros2 param set /sea_sim NAME VALUE`): a burst of
+# packet loss, an encoder slip and its recalibration. Every other parameter is read at start only.
+RUNTIME_PARAMS = ("command_loss_prob", "state_loss_prob", "encoder_offset_rad")
 
 
 def stamp_from_seconds(t_s: float) -> Time:
@@ -143,6 +148,8 @@ class SimNode(Node):
         # A fault for tests and the soak: the simulated LLC reboots (seq and clock from zero, latches lost).
         self.create_service(Trigger, topics.LLC_REBOOT.name, self.on_llc_reboot)
 
+        accept_runtime_parameters(self, PARAMS, RUNTIME_PARAMS, self._apply_runtime)
+
         self._thread = threading.Thread(target=self._run, name="sea_sim_llc", daemon=True)
         self._thread.start()
         self.get_logger().info(
@@ -159,6 +166,15 @@ class SimNode(Node):
         self.get_logger().warning("simulated LLC rebooted: seq and LLC clock from zero, e-stop latch lost")
         response.success, response.message = True, "LLC rebooted"
         return response
+
+    def _apply_runtime(self, values: dict[str, Any]) -> None:
+        """A fault injected while running (RUNTIME_PARAMS), between two LLC cycles."""
+        loss = {k: v for k, v in values.items() if k in ("command_loss_prob", "state_loss_prob")}
+        with self._lock:
+            if loss:
+                self._llc.config = dataclasses.replace(self._llc.config, **loss)
+            if "encoder_offset_rad" in values:
+                self._llc.plant.set_encoder_offset(values["encoder_offset_rad"])
 
     def on_estop_switch(self, request: SetBool.Request, response: SetBool.Response) -> SetBool.Response:
         """Flip the emergency stop switch: data=true presses it (motor power severed)."""

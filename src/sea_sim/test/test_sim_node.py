@@ -265,6 +265,64 @@ def test_lockstep_answers_datagrams_survives_garbage_and_the_watchdog_stops_the_
     assert "Traceback" not in sim.output()
 
 
+def set_sim_parameters(ros_node, wait_for, **values: object) -> list:
+    """`ros2 param set /sea_sim ...` from the test's node: the SetParametersResult of each."""
+    from rcl_interfaces.srv import SetParameters
+    from rclpy.parameter import Parameter
+
+    client = ros_node.create_client(SetParameters, "/sea_sim/set_parameters")
+    assert client.wait_for_service(timeout_sec=30.0)
+    request = SetParameters.Request(parameters=[Parameter(k, value=v).to_parameter_msg() for k, v in values.items()])
+    future = client.call_async(request)
+    wait_for(future.done, 30.0, "the answer of /sea_sim/set_parameters")
+    ros_node.destroy_client(client)
+    return list(future.result().results)
+
+
+def test_faults_injected_while_running_packet_loss_and_encoder_slip(
+        launch, ros_node, wait_for, driver: FakeDriver) -> None:
+    driver.current_a = 0.15
+    sim = start_sim(launch, wait_for, driver, clock_mode="lockstep", lockstep_timeout_s=0.2)
+    probe = Probe(ros_node)
+    wait_for(lambda: (t := probe.last_truth()) is not None and t.motor_enabled, 30.0, "the motor enabled")
+
+    # -- a burst of state loss: no datagram reaches the driver while the LLC's time goes on
+    assert set_sim_parameters(ros_node, wait_for, state_loss_prob=1.0)[0].successful
+    time.sleep(0.3)  # what was on its way when the burst began has arrived
+    mark = driver.count()
+    t0 = probe.last_truth().header.stamp
+    wait_for(lambda: (t := probe.last_truth()).header.stamp.sec * 1e9 + t.header.stamp.nanosec
+             > t0.sec * 1e9 + t0.nanosec + 0.5e9, 30.0, "0.5 s of LLC time during the burst")
+    assert driver.count() == mark
+    assert set_sim_parameters(ros_node, wait_for, state_loss_prob=0.0)[0].successful
+    driver.wait_ticks(wait_for, 5)
+
+    # -- a burst of command loss: the LLC's watchdog turns the motor off, and on again after it
+    assert set_sim_parameters(ros_node, wait_for, command_loss_prob=1.0)[0].successful
+    wait_for(lambda: (t := probe.last_truth()) is not None and not t.motor_enabled
+             and t.status_flags & proto.STATUS_WATCHDOG, 30.0, "the watchdog during the command loss")
+    assert set_sim_parameters(ros_node, wait_for, command_loss_prob=0.0)[0].successful
+    wait_for(lambda: (t := probe.last_truth()) is not None and t.motor_enabled, 30.0, "the motor on again")
+
+    # -- an encoder slip: every measurement shows q plus the offset; 0 recalibrates
+    assert set_sim_parameters(ros_node, wait_for, encoder_offset_rad=0.08)[0].successful
+    truth = wait_for(lambda: (t := probe.last_truth()) is not None and t.encoder_offset_rad == pytest.approx(0.08)
+                     and t, 30.0, "the slipped encoder")
+    assert truth.q_measured_rad - truth.q_true_rad == pytest.approx(0.08, abs=2e-3)  # quantization and noise
+    state = driver.wait_ticks(wait_for, 3)
+    assert state.q_joint_rad == pytest.approx(probe.last_truth().q_true_rad + 0.08, abs=5e-3)
+    assert set_sim_parameters(ros_node, wait_for, encoder_offset_rad=0.0)[0].successful
+    wait_for(lambda: (t := probe.last_truth()) is not None and t.encoder_offset_rad == 0.0, 30.0, "recalibrated")
+
+    # -- refused: a parameter read at start only, and a value out of range (nothing changes)
+    port, loss = set_sim_parameters(ros_node, wait_for, port=47999), set_sim_parameters(
+        ros_node, wait_for, command_loss_prob=1.5)
+    assert not port[0].successful and "read at start only" in port[0].reason
+    assert not loss[0].successful and "command_loss_prob" in loss[0].reason and "maximum" in loss[0].reason
+    driver.wait_ticks(wait_for, 5)
+    assert probe.last_truth().motor_enabled and sim.alive(), sim.output()
+
+
 def test_realtime_mode_runs_and_stops_on_sigint(launch, wait_for, driver: FakeDriver) -> None:
     driver.current_a = 0.1
     sim = start_sim(launch, wait_for, driver, clock_mode="realtime")
