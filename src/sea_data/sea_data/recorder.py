@@ -47,6 +47,7 @@ class RecorderState(enum.Enum):
 
     WAITING = "waiting for messages"
     RECORDING = "recording"
+    PAUSED = "paused: disk almost full"
     FAILED = "stopped recording after an error"
     STOPPED = "stopped"
 
@@ -86,7 +87,7 @@ class RecorderConfig:
     stamp_source: str = "header"  # "header": the message's header stamp when set; "receive": arrival time
     queue_size: int = 200_000  # messages buffered between callbacks and the writer thread
     pending_limit: int = 100_000  # messages held while the run folder is not yet known
-    min_free_mb: float = 200.0  # below this free space the recorder closes its bag and stops
+    min_free_mb: float = 200.0  # below this free space the recorder closes its bag and pauses
     compression: str = "zstd"
     # After an episode boundary the previous bag stays open this long (wall time) for messages
     # stamped before the boundary that arrive after the event (other topics, other processes).
@@ -97,6 +98,12 @@ class RecorderConfig:
 
 
 _Item = tuple[str, bytes, int]
+# Paused for low disk space: recording resumes once this much more than min_free_mb is free (so that
+# it does not flap at the threshold) [MB].
+RESUME_MARGIN_MB = 50.0
+# An episode bag whose first force sample is later than this after the episode's START was begun
+# late (a recorder restarted mid-episode got the START replayed): it never counts as complete [ns].
+LATE_START_NS = 100_000_000
 _STOP: _Item = ("", b"", -1)
 _SAFE_NAME = re.compile(r"[^A-Za-z0-9._-]+")
 
@@ -110,8 +117,9 @@ class EpisodeRecorder:
     episode go to `between_<NNNNN>` bags (split every between_split_s of wall time) unless
     record_between is off. A bag is closed (summary and metadata.yaml written, flushed) as
     soon as its episode ends, so a SIGKILL loses at most the bag in progress. A disk error
-    or low free space stops recording (reported once through on_report); it never raises
-    into the caller.
+    stops recording (reported once through on_report); low free space pauses it: the bag in
+    progress is closed (readable, incomplete), and recording resumes at the next episode
+    boundary once the space is back. Nothing here raises into the caller.
 
     Without a bags_dir, messages wait in memory (at most pending_limit, oldest skipped
     first) until the first EpisodeEvent names the run; they then go to a between bag there.
@@ -159,6 +167,9 @@ class EpisodeRecorder:
         self._recorded_starts: set[tuple[str, int, int | None]] = set()
         self._replayed: tuple[str, int] | None = None
         self._last_disk_check = 0.0
+        self._skip_to_boundary = False  # resumed after a pause: nothing is written until an episode event
+        self._first_tick_ns: int | None = None  # of the episode bag in progress
+        self._episode_start_ns: int | None = None
         self._thread = threading.Thread(target=self._run, name="bag-writer", daemon=True)
         self.closed_bags: list[Path] = []
 
@@ -261,7 +272,13 @@ class EpisodeRecorder:
                 self._fail(exc, "")
 
     def _step(self, item: _Item | None) -> None:
-        if self._state in (RecorderState.FAILED, RecorderState.STOPPED):
+        if self._state is RecorderState.PAUSED:
+            try:
+                self._check_disk(force=False)
+            except Exception as exc:
+                self._fail(exc, item[0] if item is not None else "")
+                return
+        if self._state in (RecorderState.FAILED, RecorderState.STOPPED, RecorderState.PAUSED):
             if item is not None:
                 self._count_drop(item[0])
             return
@@ -294,6 +311,15 @@ class EpisodeRecorder:
             pending, self._pending = self._pending, collections.deque()
             for held in pending:
                 self._write(held[0], held[1], self._stamp(*held), self._route(held[0], held[1]))
+        if self._skip_to_boundary and event is not None and event.event in (EVENT_START, EVENT_END, EVENT_ABORT):
+            # Back from a pause, the episode that was cut is not recorded further (its bag is closed,
+            # incomplete): what is stamped before the next episode event is dropped (_write); a START
+            # opens the next bag, after an END or ABORT messages go to between bags again.
+            self._flush_delayed_before(header_stamp_ns(data))
+            self._skip_to_boundary = False
+            if event.event != EVENT_START:
+                self._count_drop(topic)
+                return
         stamp_ns = self._stamp(topic, data, recv_ns)
         if event is not None and self._on_event(event, data, stamp_ns):
             return
@@ -393,6 +419,9 @@ class EpisodeRecorder:
                     counts.written += 1
                     return
         if self._bag is None:
+            if self._skip_to_boundary:
+                counts.dropped += 1
+                return
             if not self.config.record_between:
                 counts.skipped += 1
                 return
@@ -400,6 +429,8 @@ class EpisodeRecorder:
         assert self._bag is not None
         self._bag.write_raw(topic, stamp_ns, data, spec.msgtype if spec else None)
         counts.written += 1
+        if topic == TICK_TOPIC and self._first_tick_ns is None and self._bag_kind == "episode":
+            self._first_tick_ns = stamp_ns
         if self._state is RecorderState.WAITING:
             self._state = RecorderState.RECORDING
 
@@ -460,6 +491,7 @@ class EpisodeRecorder:
         self._open_bag(name, "episode", self._episode_metadata(event, start_ns))
         self._bag_episode = (event.run_id, int(event.episode))
         self._last_episode = int(event.episode)
+        self._first_tick_ns, self._episode_start_ns = None, start_ns
 
     def _open_between(self) -> None:
         name = self._free_name(f"between_{self._between_seq:05d}")
@@ -472,7 +504,7 @@ class EpisodeRecorder:
     def _open_bag(self, name: str, kind: str, metadata: dict[str, str]) -> None:
         assert self._bags_dir is not None
         self._check_disk(force=True)
-        if self._state is RecorderState.FAILED:
+        if self._state in (RecorderState.FAILED, RecorderState.PAUSED):
             raise _StoppedError
         if self.config.run_metadata is not None:
             try:
@@ -492,7 +524,15 @@ class EpisodeRecorder:
         self._bag.set_custom_data("used_for_learning", str(bool(event.used_for_learning)).lower())
         self._bag.set_custom_data("end_reason", event.end_reason)
         self._bag.set_custom_data("summary", json.dumps(summary, sort_keys=True))
-        self._bag.set_custom_data("complete", "true")
+        first, start = self._first_tick_ns, self._episode_start_ns
+        if start and (first is None or first - start > LATE_START_NS):
+            # Its beginning is in no bag of ours (the START was replayed to a restarted recorder).
+            self._bag.set_custom_data("begun_late", "true")
+            self._report("warn", f"{self._bag.path.name}: recorded from "
+                                 f"{(first - start) / 1e9 if first else float('nan'):.2f} s after the episode's "
+                                 "start only (the recorder started late): not complete")
+        else:
+            self._bag.set_custom_data("complete", "true")
         self._retire(f"episode {EVENT_NAMES.get(event.event)}", end_ns)
 
     def _retire(self, why: str, boundary_ns: int | None) -> None:
@@ -549,12 +589,20 @@ class EpisodeRecorder:
             return
         self._last_disk_check = now
         free_mb = shutil.disk_usage(self._bags_dir).free / 1e6
+        if self._state is RecorderState.PAUSED:
+            resume_mb = self.config.min_free_mb + RESUME_MARGIN_MB
+            if free_mb >= resume_mb:
+                self._state, self._error = RecorderState.WAITING, ""
+                self._skip_to_boundary = True
+                self._report("info", f"disk space back: {free_mb:.0f} MB free under {self._bags_dir}; "
+                                     "recording resumes at the next episode boundary")
+            return
         if free_mb < self.config.min_free_mb:
             # Close while there is still room for the summary: the bag in progress stays readable.
             message = (f"disk almost full: {free_mb:.0f} MB free under {self._bags_dir} "
-                       f"(min_free_mb {self.config.min_free_mb:g}); recording stopped: free some space and "
-                       "restart the recorder")
-            self._state, self._error = RecorderState.FAILED, message
+                       f"(min_free_mb {self.config.min_free_mb:g}); recording paused until "
+                       f"{self.config.min_free_mb + RESUME_MARGIN_MB:g} MB are free")
+            self._state, self._error = RecorderState.PAUSED, message
             for topic, *_ in self._delayed:
                 self._count_drop(topic)
             self._delayed.clear()

@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import dataclasses
 import importlib
+import secrets
 import sys
 import time
 from dataclasses import dataclass
@@ -14,7 +16,13 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from sea_common.node_main import run_node
-from sea_common.params import ParameterError, declare_parameters, param, param_specs
+from sea_common.params import (
+    ParameterError,
+    accept_runtime_parameters,
+    declare_parameters,
+    param,
+    param_specs,
+)
 from sea_common.provenance import config_files_hash, config_hash, git_revision
 from sea_common.topics import DIAGNOSTICS
 from sea_data.bags import (
@@ -53,7 +61,8 @@ class RecorderParams:
     subscription_depth: int = param(1000, "History depth of the recording subscriptions (keeps samples while "
                                     "the executor is busy)", "", 10, 100_000)
     min_free_mb: float = param(200.0, "Free disk space below which the bag in progress is closed and "
-                               "recording stops", "MB", 0.0, 1e7)
+                               "recording pauses until 50 MB more are free (may be set while running)", "MB",
+                               0.0, 1e7)
     config_hash: str = param("", "Stored in each bag's metadata; empty: hash of the installed config/*.yaml")
     git_revision: str = param("", "Stored in each bag's metadata; empty: `git rev-parse HEAD` of the sources")
     diagnostics_period_s: float = param(1.0, "Period of the recorder's /diagnostics status", "s", 0.05, 60.0)
@@ -62,6 +71,7 @@ class RecorderParams:
 
 
 PARAMS = tuple(param_specs(RecorderParams))
+RUNTIME_PARAMS = ("min_free_mb",)
 
 # The graph's parameter files, hashed into the bags' metadata when config_hash is not given.
 CONFIG_PACKAGES = ("sea_sim", "sea_driver", "sea_safety", "sea_agent")
@@ -161,6 +171,9 @@ class RecorderNode(Node):
         self.recorder = EpisodeRecorder(config, typestore=self._typestore, on_report=self.on_report,
                                         clock_ns=lambda: self._clock.now().nanoseconds)
         self.recorder.start()
+        # A random id of this recorder's life: the trainer tells a restarted recorder by it.
+        self._instance = secrets.token_hex(4)
+        accept_runtime_parameters(self, PARAMS, RUNTIME_PARAMS, self._apply_runtime)
 
         self._subs: list[Any] = []
         for topic, spec in self._specs.items():
@@ -211,6 +224,10 @@ class RecorderNode(Node):
             self._subscribe(topic, spec)
             self.get_logger().info(f"recording {topic} ({msgtype})")
 
+    def _apply_runtime(self, values: dict[str, Any]) -> None:
+        """min_free_mb while running: the reserve the recorder keeps free (checked within 1 s)."""
+        self.recorder.config = dataclasses.replace(self.recorder.config, **values)
+
     def on_report(self, level: str, message: str) -> None:
         """Writer-thread reports go to the log; errors are also put on /diagnostics at once."""
         # One call site per severity: rclpy refuses a second severity from the same source line.
@@ -237,7 +254,7 @@ class RecorderNode(Node):
         stats = self.recorder.stats()
         status = DiagnosticStatus(name="recorder: episode bags", hardware_id="recorder")
         lost = sum(c.dropped for c in stats.counts.values())
-        if stats.state is RecorderState.FAILED:
+        if stats.state in (RecorderState.FAILED, RecorderState.PAUSED):
             status.level, status.message = DiagnosticStatus.ERROR, stats.error
         elif lost:
             status.level = DiagnosticStatus.WARN
@@ -245,6 +262,8 @@ class RecorderNode(Node):
         else:
             status.level, status.message = DiagnosticStatus.OK, stats.state.value
         values = {
+            "instance": self._instance,
+            "recording": str(stats.state in (RecorderState.WAITING, RecorderState.RECORDING)).lower(),
             "bags_dir": str(self.recorder.bags_dir or ""),
             "current_bag": stats.current_bag,
             "bags_closed": str(stats.bags_closed),

@@ -482,8 +482,8 @@ def test_disk_full_stops_recording_reports_and_keeps_earlier_bags(tmp_path: Path
     assert len(mcap_messages(tmp_path / "episode_00000")) == e0.message_count
 
 
-def test_low_free_space_closes_the_bag_cleanly_and_stops(tmp_path: Path,
-                                                         monkeypatch: pytest.MonkeyPatch) -> None:
+def test_low_free_space_pauses_recording_and_it_resumes_at_the_next_episode(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     reports: list[tuple[str, str]] = []
     recorder = make_recorder(tmp_path, reports, min_free_mb=100.0)
     free = {"mb": 10_000.0}
@@ -499,14 +499,53 @@ def test_low_free_space_closes_the_bag_cleanly_and_stops(tmp_path: Path,
     feed(recorder, ep[:100])
     wait_until(lambda: recorder.stats().counts["/sea/force"].written >= 10)
     free["mb"] = 50.0
-    wait_until(lambda: recorder.stats().state is RecorderState.FAILED, timeout_s=10.0)
-    for topic, _, msg in ep[100:]:
+    wait_until(lambda: recorder.stats().state is RecorderState.PAUSED, timeout_s=10.0)
+    assert "disk almost full" in recorder.stats().error and "paused" in recorder.stats().error
+    dropped_before = sum(c.dropped for c in recorder.stats().counts.values())
+    for topic, _, msg in ep[100:150]:
+        recorder.put(topic, cdr(msg), 0)  # never raises: counted as dropped
+    wait_until(lambda: sum(c.dropped for c in recorder.stats().counts.values()) >= dropped_before + 50)
+    # Space comes back, but not above the margin: still paused.
+    free["mb"] = 100.0 + recorder_module.RESUME_MARGIN_MB - 1.0
+    feed_until = synthetic_episode_messages(9, seconds=0.05, start_ns=1_500_000_000_000)
+    for topic, _, msg in feed_until:
         recorder.put(topic, cdr(msg), 0)
+    wait_until(lambda: sum(c.dropped for c in recorder.stats().counts.values())
+               >= dropped_before + 50 + len(feed_until))
+    assert recorder.stats().state is RecorderState.PAUSED
+    # Back above the margin: the rest of episode 0 is not recorded, episode 1 is, whole.
+    free["mb"] = 10_000.0
+    wait_until(lambda: recorder.stats().state is not RecorderState.PAUSED, timeout_s=10.0)
+    for topic, _, msg in ep[150:]:
+        recorder.put(topic, cdr(msg), 0)
+    ep1 = synthetic_episode_messages(1, seconds=0.3, start_ns=2_000_000_000_000)
+    feed(recorder, ep1)
     recorder.stop()
     info = bag_info(tmp_path / "episode_00000")
-    assert info.complete and info.custom_data["closed_by"] == "disk almost full"
+    assert info.complete and info.custom_data["complete"] == "false"  # closed, readable, not whole
+    assert info.custom_data["closed_by"] == "disk almost full"
     assert info.message_count == len(mcap_messages(tmp_path / "episode_00000")) >= 1
+    one = bag_info(tmp_path / "episode_00001")
+    assert one.custom_data["complete"] == "true" and one.message_count == len(ep1) == len(mcap_messages(tmp_path / "episode_00001"))
+    assert not (tmp_path / "episode_00009").exists()
     assert any(level == "error" and "disk almost full" in msg for level, msg in reports)
+    assert any(level == "info" and "recording resumes" in msg for level, msg in reports)
+
+
+def test_an_episode_recorded_from_a_late_start_is_never_complete(tmp_path: Path) -> None:
+    reports: list[tuple[str, str]] = []
+    recorder = make_recorder(tmp_path, reports)
+    recorder.start()
+    ep = synthetic_episode_messages(0, seconds=1.0)
+    start = [m for m in ep if m[0] == EPISODE_TOPIC][0]
+    late = [m for m in ep if m[0] != EPISODE_TOPIC and m[1] >= ep[0][1] + 500_000_000]
+    end = [m for m in ep if m[0] == EPISODE_TOPIC][1:]
+    feed(recorder, [start, *late, *end])  # a restarted recorder: the START replayed, 0.5 s missed
+    recorder.stop()
+    info = bag_info(tmp_path / "episode_00000")
+    assert info.custom_data["complete"] == "false" and info.custom_data.get("begun_late") == "true"
+    assert info.custom_data["end_event"] == "END"
+    assert any(level == "warn" and "started late" in msg for level, msg in reports)
 
 
 def test_queue_overflow_is_counted_as_dropped(tmp_path: Path) -> None:

@@ -313,27 +313,54 @@ def test_a_topic_outside_the_table_is_recorded_once_discovered(launch: Any, ros_
 
 
 @pytest.mark.graph
-def test_full_disk_is_reported_on_diagnostics_and_the_node_keeps_running(launch: Any, ros_node: Any,
-                                                                         wait_for: Any, tmp_path: Path) -> None:
+def test_a_full_disk_pauses_recording_and_it_resumes_when_space_is_back(launch: Any, ros_node: Any,
+                                                                       wait_for: Any, tmp_path: Path) -> None:
     from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+    from rcl_interfaces.srv import SetParameters
+    from rclpy.parameter import Parameter
+
+    from sea_msgs.msg import EpisodeEvent
 
     # Asking for 10 TB free makes any disk "almost full": the same path as a filling disk.
     recorder = launch("sea_data", "recorder", params={"run_dir": str(tmp_path / "run"), "min_free_mb": 1e7,
                                                        "diagnostics_period_s": 0.1})
     stand = StandPublisher(ros_node)
-    errors: list[str] = []
-
-    def on_diagnostics(msg: Any) -> None:
-        errors.extend(s.message for s in msg.status
-                      if s.hardware_id == "recorder" and s.level == DiagnosticStatus.ERROR)
-
-    ros_node.create_subscription(DiagnosticArray, "/diagnostics", on_diagnostics, 10)
+    statuses: list[Any] = []
+    ros_node.create_subscription(DiagnosticArray, "/diagnostics",
+                                 lambda m: statuses.extend(s for s in m.status if s.hardware_id == "recorder"), 10)
     wait_for(stand.matched, TIMEOUT_S, "recorder subscriptions on every topic")
-    stand.publish_event(0, 0)
+    stand.publish_event(0, EpisodeEvent.EVENT_START)
     stand.publish_ticks(3)
-    wait_for(lambda: errors, TIMEOUT_S, "an ERROR status from the recorder on /diagnostics")
-    assert "disk almost full" in errors[-1] and "recording stopped" in errors[-1]
+    wait_for(lambda: any(s.level == DiagnosticStatus.ERROR for s in statuses), TIMEOUT_S,
+             "an ERROR status from the recorder on /diagnostics")
+    error = next(s for s in statuses if s.level == DiagnosticStatus.ERROR)
+    values = {kv.key: kv.value for kv in error.values}
+    assert "disk almost full" in error.message and "paused" in error.message and values["recording"] == "false"
     stand.publish_ticks(3)  # still alive, still answering, dropping what it cannot write
+    stand.publish_event(0, EpisodeEvent.EVENT_END)
     wait_for(lambda: "disk almost full" in recorder.output(), TIMEOUT_S, "the error in the log")
+
+    # The operator frees space (here: lowers the reserve while it runs); a start-only parameter is refused.
+    client = ros_node.create_client(SetParameters, "/recorder/set_parameters")
+    assert client.wait_for_service(timeout_sec=TIMEOUT_S)
+    answers = []
+    for name, value in (("compression", "none"), ("min_free_mb", 0.0)):
+        future = client.call_async(SetParameters.Request(parameters=[Parameter(name, value=value).to_parameter_msg()]))
+        wait_for(future.done, TIMEOUT_S, "the answer of /recorder/set_parameters")
+        answers.append(future.result().results[0])
+    assert not answers[0].successful and "read at start only" in answers[0].reason
+    assert answers[1].successful
+    mark = len(statuses)
+    wait_for(lambda: any(s.level != DiagnosticStatus.ERROR and {kv.key: kv.value for kv in s.values}["recording"]
+                         == "true" for s in statuses[mark:]), TIMEOUT_S, "the recorder recording again")
+    assert {kv.key: kv.value for kv in statuses[-1].values}["instance"] == values["instance"]  # the same life
+    stand.publish_event(1, EpisodeEvent.EVENT_START)
+    stand.publish_ticks(5)
+    stand.publish_event(1, EpisodeEvent.EVENT_END)
+    bag = tmp_path / "run" / "bags" / "episode_00001"
+    wait_for(lambda: bag.exists() and bag_info(bag).complete, TIMEOUT_S, "episode 1's bag closed")
+    info = bag_info(bag)
+    assert info.custom_data["complete"] == "true" and info.counts["/sea/force"] == 5
+    assert not (tmp_path / "run" / "bags" / "episode_00000").exists()  # begun while the disk was full
     assert recorder.alive()
     assert recorder.stop() == 0
