@@ -526,7 +526,8 @@ def test_low_free_space_pauses_recording_and_it_resumes_at_the_next_episode(
     assert info.custom_data["closed_by"] == "disk almost full"
     assert info.message_count == len(mcap_messages(tmp_path / "episode_00000")) >= 1
     one = bag_info(tmp_path / "episode_00001")
-    assert one.custom_data["complete"] == "true" and one.message_count == len(ep1) == len(mcap_messages(tmp_path / "episode_00001"))
+    assert one.custom_data["complete"] == "true"
+    assert one.message_count == len(ep1) == len(mcap_messages(tmp_path / "episode_00001"))
     assert not (tmp_path / "episode_00009").exists()
     assert any(level == "error" and "disk almost full" in msg for level, msg in reports)
     assert any(level == "info" and "recording resumes" in msg for level, msg in reports)
@@ -537,7 +538,7 @@ def test_an_episode_recorded_from_a_late_start_is_never_complete(tmp_path: Path)
     recorder = make_recorder(tmp_path, reports)
     recorder.start()
     ep = synthetic_episode_messages(0, seconds=1.0)
-    start = [m for m in ep if m[0] == EPISODE_TOPIC][0]
+    start = next(m for m in ep if m[0] == EPISODE_TOPIC)
     late = [m for m in ep if m[0] != EPISODE_TOPIC and m[1] >= ep[0][1] + 500_000_000]
     end = [m for m in ep if m[0] == EPISODE_TOPIC][1:]
     feed(recorder, [start, *late, *end])  # a restarted recorder: the START replayed, 0.5 s missed
