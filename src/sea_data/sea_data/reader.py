@@ -28,7 +28,7 @@ class BagInfo:
     """What metadata.yaml says about a bag (or why it cannot be read)."""
 
     path: Path
-    complete: bool  # metadata.yaml present: the bag was closed
+    complete: bool  # metadata.yaml present and the bag was closed (else: counts up to its last flush)
     custom_data: dict[str, str] = field(default_factory=dict)
     counts: dict[str, int] = field(default_factory=dict)
     types: dict[str, str] = field(default_factory=dict)
@@ -65,18 +65,19 @@ def bag_info(path: Path | str) -> BagInfo:
     try:
         info = yaml.safe_load(meta.read_text())["rosbag2_bagfile_information"]
         topics = info.get("topics_with_message_count") or []
-        if str((info.get("custom_data") or {}).get("closed", "")) == "false":
-            # The writer's provisional metadata (sea_data.writer): killed before close, no MCAP summary.
-            return BagInfo(path, False, problem="not closed: the bag was never closed (writer killed or disk "
-                                                "full); `ros2 bag info` counts what it holds")
+        closed = str((info.get("custom_data") or {}).get("closed", "")) != "false"
         return BagInfo(
             path=path,
-            complete=True,
+            # Not closed: the writer's provisional metadata (sea_data.writer), killed before close, no MCAP
+            # summary; what it says holds up to the writer's last flush.
+            complete=closed,
             custom_data={str(k): str(v) for k, v in (info.get("custom_data") or {}).items()},
             counts={t["topic_metadata"]["name"]: int(t["message_count"]) for t in topics},
             types={t["topic_metadata"]["name"]: t["topic_metadata"]["type"] for t in topics},
             start_ns=int(info["starting_time"]["nanoseconds_since_epoch"]),
             duration_ns=int(info["duration"]["nanoseconds"]),
+            problem="" if closed else ("not closed: the bag was never closed (writer killed or disk full); "
+                                       "`ros2 bag info` counts what it holds"),
         )
     except (yaml.YAMLError, KeyError, TypeError, ValueError) as exc:
         return BagInfo(path, False, problem=f"unreadable metadata.yaml: {exc}")

@@ -91,7 +91,7 @@ class RecorderConfig:
     compression: str = "zstd"
     # After an episode boundary the previous bag stays open this long (wall time) for messages
     # stamped before the boundary that arrive after the event (other topics, other processes).
-    boundary_grace_s: float = 0.3
+    boundary_grace_s: float = 1.0
     # Metadata read from the run folder when a bag is opened (the trainer's config hash and git
     # revision, say); it overrides base_metadata.
     run_metadata: Callable[[Path], Mapping[str, str]] | None = None
@@ -418,6 +418,12 @@ class EpisodeRecorder:
                     retired.bag.write_raw(topic, stamp_ns, data, spec.msgtype if spec else None)
                     counts.written += 1
                     return
+        if (route_ns is not None and self._bag is not None and self._bag_kind == "episode"
+                and self._episode_start_ns and route_ns < self._episode_start_ns):
+            # Stamped before this episode began, and later than the grace kept the bag before it open
+            # (a busy or just restarted recorder): it is in no episode's bag, and lost.
+            counts.dropped += 1
+            return
         if self._bag is None:
             if self._skip_to_boundary:
                 counts.dropped += 1
@@ -533,6 +539,8 @@ class EpisodeRecorder:
                                  "start only (the recorder started late): not complete")
         else:
             self._bag.set_custom_data("complete", "true")
+            # On disk now, messages and metadata: a kill within the boundary grace leaves it whole to END.
+            self._bag.flush()
         self._retire(f"episode {EVENT_NAMES.get(event.event)}", end_ns)
 
     def _retire(self, why: str, boundary_ns: int | None) -> None:
@@ -570,7 +578,7 @@ class EpisodeRecorder:
             raise
         self._bags_closed += 1
         self.closed_bags.append(bag.path)
-        if kind == "episode" and bag.custom_data.get("complete") != "true":
+        if kind == "episode" and bag.custom_data.get("complete") != "true" and "begun_late" not in bag.custom_data:
             self._report("warn", f"{bag.path.name} closed without an END event ({why})")
 
     def _housekeeping(self) -> None:
@@ -663,7 +671,8 @@ class EpisodeRecorder:
         starts: set[tuple[str, int, int | None]] = set()
         for info in list_bags(self._bags_dir):
             data = info.custom_data
-            if info.complete and data.get("kind") == "episode":
+            # Whole to its END, closed or not (a recorder killed in the boundary grace flushed it at END).
+            if data.get("kind") == "episode" and data.get("complete") == "true":
                 stamp = int(data.get("start_stamp_ns", "0")) or None
                 starts.add((data.get("run_id", ""), int(data.get("episode", "-1")), stamp))
         return starts

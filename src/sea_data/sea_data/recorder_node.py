@@ -51,7 +51,7 @@ class RecorderParams:
     record_between: bool = param(True, "Record messages outside episodes into between_<NNNNN> bags")
     between_split_s: float = param(300.0, "Wall time after which a between-episodes bag is closed and a new "
                                    "one begun", "s", 1.0, 86400.0)
-    boundary_grace_s: float = param(0.3, "After an episode starts or ends, the previous bag stays open this "
+    boundary_grace_s: float = param(1.0, "After an episode starts or ends, the previous bag stays open this "
                                     "long for late messages stamped before the event", "s", 0.0, 10.0)
     stamp_source: str = param("header", "Bag timestamp: the message's header stamp (ROS time of the tick; "
                               "arrival time if unset) or its arrival time", choices=("header", "receive"))

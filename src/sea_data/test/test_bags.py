@@ -772,3 +772,21 @@ def test_a_command_before_its_tick_goes_with_the_tick_it_answers(tmp_path: Path)
     assert bag_info(tmp_path / "episode_00000").counts["/agent/current_cmd"] == 20
     before = [b for b in tmp_path.iterdir() if b.name.startswith("between_")]
     assert sum(bag_info(b).counts.get("/agent/current_cmd", 0) for b in before) == 1
+
+
+def test_a_message_stamped_before_its_episode_that_comes_after_the_grace_is_in_no_episode_bag(
+        tmp_path: Path) -> None:
+    recorder = make_recorder(tmp_path, boundary_grace_s=0.05)
+    recorder.start()
+    ep0 = synthetic_episode_messages(0, seconds=0.2)
+    ep1 = synthetic_episode_messages(1, seconds=0.2, start_ns=2_000_000_000_000)
+    late = [m for m in ep0 if m[0] == "/sea/force"][-1]  # a tick of episode 0
+    feed(recorder, ep0 + ep1[:1])  # episode 1's START: episode 0's bag is closed after the grace
+    wait_until(lambda: recorder.stats().bags_closed == 1)
+    assert recorder.put(late[0], cdr(late[2]), 0)  # late: the busy recorder of a restart
+    feed(recorder, ep1[1:])
+    recorder.stop()
+    one = bag_info(tmp_path / "episode_00001")
+    assert one.custom_data["complete"] == "true"
+    assert one.message_count == len(ep1)
+    assert recorder.stats().counts["/sea/force"].dropped == 1
