@@ -140,3 +140,6 @@ trainer:
     answer_deadline_s: 0.01
     # Period of the loop's /diagnostics, steady clock [s]
     diagnostics_period_s: 1.0
+    # wait_for_recorder (the bring-up sets it to true): the recorder counts as gone after this long
+    # without its /diagnostics heartbeat; the episode in flight is then aborted [s]
+    recorder_silence_s: 2.0

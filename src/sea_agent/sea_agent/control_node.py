@@ -51,17 +51,76 @@ class LoopParams(RealtimeParams):
                                      0.001, 0.1)
     diagnostics_period_s: float = param(1.0, "Period of the loop's /diagnostics (answer latency, deadline "
                                         "misses), steady clock", "s", 0.1, 60.0)
-    wait_for_recorder: bool = param(False, "Start no episode before the recorder node subscribes to the episode "
-                                    "events, the desired force and the force (the bring-up's evaluate graph sets "
-                                    "it: each bag holds its whole episode)")
+    wait_for_recorder: bool = param(False, "Start an episode only while the recorder node subscribes to the "
+                                    "episode events, the desired force and the force, and says on /diagnostics that "
+                                    "it records; abort the episode in flight when it stops recording, restarts or "
+                                    "falls silent (the bring-up sets it: every learned episode has its whole bag)")
+    recorder_silence_s: float = param(2.0, "wait_for_recorder: the recorder counts as gone after this long "
+                                      "without its /diagnostics (recorder.yaml: every 0.5 s)", "s", 0.5, 120.0)
 
 
 # What a bag needs from the start of an episode: its events, F_d and F (wait_for_recorder).
 RECORDER_NODE = "recorder"
+RECORDER_HARDWARE_ID = "recorder"  # its DiagnosticStatus
 RECORDED_FROM_THE_START = (topics.EPISODE.name, topics.DESIRED_FORCE.name, topics.FORCE.name)
 
 
 LOOP_SPECS: list[ParamSpec] = param_specs(LoopParams)
+
+
+class RecorderGate:
+    """Whether the recorder records now, from its /diagnostics heartbeats (no ROS here).
+
+    Gone: no heartbeat for ``silence_s`` of ROS time; not recording: it says so (disk almost full,
+    a disk error); restarted: another ``instance`` than at the episode's start (the bag of the
+    episode in flight would lack its beginning).
+    """
+
+    def __init__(self, silence_s: float) -> None:
+        self.silence_ns = int(silence_s * 1e9)
+        self._instance = ""
+        self._recording = False
+        self._message = ""
+        self._beat_ns: int | None = None
+        self._episode_instance = ""
+        self._waiting_for = ""
+
+    def heartbeat(self, values: dict[str, str], stamp_ns: int, message: str) -> None:
+        """One DiagnosticStatus of the recorder: its values (instance, recording), stamp and message."""
+        self._instance = values.get("instance", "")
+        self._recording = values.get("recording", "false") == "true"
+        self._message = message
+        self._beat_ns = stamp_ns
+
+    def episode_started(self) -> None:
+        self._episode_instance = self._instance
+
+    def problem(self, now_ns: int, in_episode: bool) -> str:
+        """"" while the recorder records; else what is wrong, for the log and the ABORT event."""
+        if self._beat_ns is None:
+            return "not reporting yet"
+        if now_ns - self._beat_ns > self.silence_ns:
+            return f"silent for {(now_ns - self._beat_ns) / 1e9:.1f} s"
+        if not self._recording:
+            return f"not recording ({self._message})"
+        if in_episode and self._instance != self._episode_instance:
+            return "restarted"
+        return ""
+
+    def note_waiting(self, problem: str, logger: Any) -> None:
+        """Log once why episodes wait for the recorder."""
+        if not self._waiting_for:
+            text = f"no episode starts until the recorder records: {problem}"
+            if self._beat_ns is None:  # the start-up, not a fault
+                logger.info(text)
+            else:
+                logger.warning(text)
+        self._waiting_for = problem
+
+    def note_waiting_over(self, logger: Any) -> None:
+        if self._waiting_for:
+            logger.info("the recorder records again: episodes go on")
+        self._waiting_for = ""
 
 
 @dataclass
@@ -130,6 +189,7 @@ class ControlLoopNode(Node):
         self.run_id = ""
         self.ticks = 0
         self._recorder_seen = not values["wait_for_recorder"]
+        self._recorder_gate = RecorderGate(values["recorder_silence_s"]) if values["wait_for_recorder"] else None
 
         self.deadline = DeadlineMonitor(values["answer_deadline_s"])
         self.diag_pub = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS.name, 10)
@@ -143,6 +203,8 @@ class ControlLoopNode(Node):
         self.create_subscription(SafetyStatus, topics.SAFETY_STATUS.name, self.on_safety_status, STATUS_QOS)
         # What actually went to the motor: depth 10 so a busy tick does not lose one.
         self.create_subscription(CurrentCommand, topics.MOTOR_COMMAND.name, self.on_applied_command, SENSOR_QOS)
+        if self._recorder_gate is not None:
+            self.create_subscription(DiagnosticArray, topics.DIAGNOSTICS.name, self.on_diagnostics, 50)
 
     # ---- subclass interface --------------------------------------------------------
     def choose_trajectory(self, index: int) -> tuple[Trajectory, int]:
@@ -188,10 +250,32 @@ class ControlLoopNode(Node):
             else:  # the start, or one not-armed state after another: no take-over to warn about
                 self.get_logger().info(f"safety not armed ({msg.state_name}: {msg.reason})")
 
+    def on_diagnostics(self, msg: DiagnosticArray) -> None:
+        for status in msg.status:
+            if status.hardware_id == RECORDER_HARDWARE_ID:
+                self._recorder_gate.heartbeat(  # type: ignore[union-attr]
+                    {kv.key: kv.value for kv in status.values}, stamp_ns(msg.header.stamp), status.message)
+
     # ---- ticks (the three sensor topics joined by sea_common.tick_subscriber) ----------------
     def _maybe_tick(self, sample: JoinedTick) -> None:
         self.ticks += 1
-        decision = self.episodes.on_tick(hold_start=self.hold_start() or not self._recorder_subscribed())
+        recording = True
+        if self._recorder_gate is not None:
+            recording = self._recorder_subscribed()
+            problem = (self._recorder_gate.problem(sample.stamp_ns, self.episode is not None) if recording
+                       else "not subscribed yet")
+            recording = not problem
+            if problem and self.episode is not None:
+                outcome = self.episodes.abort()
+                if outcome is not None:
+                    self.get_logger().warning(f"episode {self.episode.index} aborted: recorder {problem}; the "
+                                              "next episode starts once it records again")
+                    self._finish(outcome, None, f"recorder {problem}", sample.stamp_ns)
+            elif self.episode is None and recording:
+                self._recorder_gate.note_waiting_over(self.get_logger())
+            elif problem:
+                self._recorder_gate.note_waiting(problem, self.get_logger())
+        decision = self.episodes.on_tick(hold_start=self.hold_start() or not recording)
         if decision.end is not None:
             self._finish(decision.end, sample, "time limit")
         if decision.resume:
@@ -209,6 +293,8 @@ class ControlLoopNode(Node):
 
     # ---- episodes --------------------------------------------------------------------
     def _start(self, sample: JoinedTick) -> None:
+        if self._recorder_gate is not None:
+            self._recorder_gate.episode_started()
         index = self.next_episode_index
         trajectory, seed = self.choose_trajectory(index)
         self.episode = EpisodeData(index, trajectory, seed, 0, time.monotonic(), sample.stamp_ns)

@@ -81,10 +81,22 @@ class EpisodeController:
                 outcome = Outcome.ABORTED
                 self.aborted += 1
             self.step_in_episode = 0
-        if self.phase is not Phase.DONE:
+        if self.phase not in (Phase.DONE, Phase.WAITING):
+            # Not at the start: before the first arming nothing was paused (and nothing resumes).
             self.phase = Phase.PAUSED
             self._was_paused = True
         return outcome
+
+    def abort(self) -> Outcome | None:
+        """End the running episode as ABORTED for a reason of the caller's (the recorder went away);
+        the next one starts after the settle time, when on_tick's hold_start allows. None if none ran."""
+        if self.phase is not Phase.RUNNING:
+            return None
+        self.aborted += 1
+        self.step_in_episode = 0
+        self.phase = Phase.SETTLING
+        self._settle_left = self.settle_steps
+        return Outcome.ABORTED
 
     def on_tick(self, hold_start: bool = False) -> Decision:
         """Feed each complete sensor sample; returns what to do with it.

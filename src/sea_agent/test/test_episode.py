@@ -121,3 +121,47 @@ def test_a_held_boundary_waits_with_zero_requests_then_starts_when_released() ->
     assert not any(ctrl.on_tick(hold_start=True).act for _ in range(5))
     d = ctrl.on_tick(hold_start=False)
     assert d.start and d.act and ctrl.completed == 1
+
+
+def test_abort_ends_only_a_running_episode_and_the_next_waits_for_the_settle_and_the_hold() -> None:
+    c = EpisodeController(steps_per_episode=10, settle_steps=2)
+    assert c.abort() is None  # nothing runs yet
+    c.on_safety_state(S.STATE_ARMED)
+    for _ in range(2):
+        assert not c.on_tick().act
+    assert c.on_tick().start
+    assert c.abort() is Outcome.ABORTED and c.aborted == 1 and c.completed == 0
+    assert c.abort() is None
+    assert [c.on_tick(hold_start=True).act for _ in range(5)] == [False] * 5  # settled, then held
+    assert c.on_tick().start
+
+
+def test_recorder_gate_says_why_episodes_must_wait_or_stop() -> None:
+    from sea_agent.control_node import RecorderGate
+
+    gate = RecorderGate(silence_s=2.0)
+    s = 1_000_000_000
+    assert gate.problem(0, in_episode=False) == "not reporting yet"
+    gate.heartbeat({"instance": "a", "recording": "true"}, 10 * s, "recording")
+    assert gate.problem(11 * s, in_episode=False) == ""
+    gate.episode_started()
+    assert gate.problem(12 * s, in_episode=True) == ""
+    assert gate.problem(12 * s + 1, in_episode=True).startswith("silent for 2.0")
+    gate.heartbeat({"instance": "a", "recording": "false"}, 13 * s, "paused: disk almost full")
+    assert gate.problem(13 * s, in_episode=True) == "not recording (paused: disk almost full)"
+    gate.heartbeat({"instance": "b", "recording": "true"}, 14 * s, "recording")
+    assert gate.problem(14 * s, in_episode=True) == "restarted"  # the bag in flight lacks its beginning
+    assert gate.problem(14 * s, in_episode=False) == ""  # the next episode may start with it
+    gate.episode_started()
+    assert gate.problem(14 * s, in_episode=True) == ""
+
+
+def test_the_first_arming_is_no_resume_and_a_later_one_is() -> None:
+    c = EpisodeController(steps_per_episode=10)
+    c.on_safety_state(S.STATE_DISARMED)  # the start: waiting for the first agent command
+    c.on_safety_state(S.STATE_ARMED)
+    first = c.on_tick()
+    assert first.start and not first.resume
+    c.on_safety_state(S.STATE_SHUTOFF)
+    c.on_safety_state(S.STATE_ARMED)
+    assert c.on_tick().resume
