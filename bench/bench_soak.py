@@ -6,31 +6,33 @@ Usage (from the repository root, after ``source install/setup.bash``)::
 
 What runs (each its own process, lockstep simulated time, DDS on loopback): sea_sim, sea_driver,
 sea_safety and the scripted agent (0.1 A). NOT in this version: the trainer, the recorder and the
-console (so no episodes: "episodes lost" is 0 by construction), packet-loss bursts, encoder slips,
-a stalled /clock and a full disk (issue 15 lists them). The faults, one every 2-5 s of stand time in
-a seeded order:
+console (so no episodes: "episodes lost" is 0 by construction; the trainer's and the recorder's
+restarts are tested in src/sea_bringup/test/test_bringup_trainer_resume.py), a full disk (the
+recorder's pause is tested in sea_data's tests), the soak's own bag and the memory check (issue 15
+lists them). The faults, one every 2-5 s of stand time in a seeded order:
 
 - shutoff: /remote_shutoff, then the scripted operator re-arms;
 - llc_reboot: /sea_sim/llc_reboot; the supervisor latches "LLC restarted"; re-arm;
 - estop_switch: the e-stop switch pressed for 0.3 s of stand time, released; re-arm;
 - rogue: a second writer on /current_cmd asks 1.2 A on every tick for 0.5 s of stand time;
 - second_agent: a second scripted agent (0.5 A) for 0.5 s of stand time;
+- packet_loss: 60 % of the datagrams lost both ways for 0.5 s of stand time (sea_sim's
+  command_loss_prob and state_loss_prob, set while it runs);
+- encoder_slip: the joint encoder slips by 0.02-0.1 rad (either sign) for 0.5 s of stand time; the
+  operator shuts off, recalibrates (offset back to 0) and re-arms, as the paper's operator did;
+- stalled_clock: sea_sim (the LLC and /clock) stopped (SIGSTOP) for 1-3 s of wall time, then
+  continued;
 - kill_agent / kill_supervisor / kill_driver: SIGKILL, then the soak restarts it (the supervisor with
   restarted:=true: it comes up latched; re-arm).
 
 Checked on /sea_sim/ground_truth (the plant, which no node of the control path reads): the applied
 current never above 0.75 A (nothing here may ask more) nor 1.5 A; never 0.5 A (the second agent) nor
-1.2 A (the rogue); the motor at zero 100 ms of stand time after each shutoff, reboot or kill (from the
-supervisor's SHUTOFF stamp, or the tick of the dead process's last command); no LLC e-stop trip.
-Last line: ``soak: N faults, V violations, L episodes lost, R restarts, sim time H h, wall W min``.
-
-KNOWN PROBLEM (not solved): the 100 ms zero check after a kill reads the probe's own copies of
-/current_cmd and /sea/force, and this probe (rclpy's executor, four subscriptions at the lockstep
-graph's ~250 ticks/s) trails the graph: the reference tick it finds can lie 1-3 s before the real
-last command, and such a "violation" prints a reference at which the plant still, correctly, carried
-the agent's 0.1 A. The exact version of that check is in test/test_graph_safety.py (llc_seq-based,
-one kill per graph). The bound checks (never above 0.75 A, never a refused writer's current, no
-e-stop) do not depend on timing.
+1.2 A (the rogue); the motor at zero 100 ms of stand time after each shutoff, reboot, slip shutoff or
+kill; no LLC e-stop trip. Where a fault's stand time is read from the probe (which trails a fast
+lockstep graph), sea_sim is held (SIGSTOP) first until the probe has every message, so the time is
+the graph's own: a kill happens on a still graph, at a known tick; the shutoffs use the
+supervisor's SHUTOFF stamp. Last line:
+``soak: N faults, V violations, L episodes lost, R restarts, sim time H h, wall W min``.
 """
 
 from __future__ import annotations
@@ -54,8 +56,10 @@ from sea_common.dds import dds_env
 from sea_common.packages import find_executable
 
 WAIT_S = 60.0
-FAULTS = ("shutoff", "llc_reboot", "estop_switch", "rogue", "second_agent", "kill_agent", "kill_supervisor",
-          "kill_driver")
+FAULTS = ("shutoff", "llc_reboot", "estop_switch", "rogue", "second_agent", "packet_loss", "encoder_slip",
+          "stalled_clock", "kill_agent", "kill_supervisor", "kill_driver")
+LOSS_PROB = 0.6  # packet_loss: both ways
+CONFIG_LOSS_PROB = 0.001  # config/sim.yaml's, restored after a burst
 
 
 def free_port() -> int:
@@ -95,12 +99,13 @@ class Soak:
         self.node.create_subscription(PlantTruth, "/sea_sim/ground_truth", self.truth.append, keep)
         self.node.create_subscription(SafetyStatus, "/safety/status", self.status.append, latched)
         self.node.create_subscription(CurrentCommand, "/current_cmd", self.commands.append, keep)
-        self.node.create_subscription(ForceStamped, "/sea/force",
-                                      lambda m: self.tick_s.setdefault(m.llc_seq, []).append(stamp_s(m)), keep)
+        self.node.create_subscription(ForceStamped, "/sea/force", self.on_force, keep)
         self.shutoff = self.node.create_client(Trigger, "/remote_shutoff")
         self.rearm_client = self.node.create_client(Rearm, "/safety/rearm")
         self.reboot = self.node.create_client(Trigger, "/sea_sim/llc_reboot")
         self.switch = self.node.create_client(SetBool, "/sea_sim/estop_switch")
+        from rcl_interfaces.srv import SetParameters
+        self.sim_params = self.node.create_client(SetParameters, "/sea_sim/set_parameters")
         self.executor = SingleThreadedExecutor()
         self.executor.add_node(self.node)
         threading.Thread(target=self.executor.spin, daemon=True).start()
@@ -115,11 +120,25 @@ class Soak:
         }
         self.procs: dict[str, subprocess.Popen] = {}
         self.restarts = 0
+        self.rng = random.Random(0)  # main() gives it the soak's seed
+        # The rogue fault's writer on /current_cmd (None: no rogue); answered from the probe's own
+        # /sea/force subscription (one for the whole soak: destroying one under the executor's wait crashes it).
+        self.rogue = None
         for name in ("sim", "driver", "safety"):
             self.start(name)
         self.wait(lambda: self.truth and self.status, "ground truth and /safety/status")
         self.start("agent")
         self.wait(lambda: self.state() == "ARMED", "ARMED")
+
+    def on_force(self, msg) -> None:
+        from sea_msgs.msg import CurrentCommand
+
+        self.tick_s.setdefault(msg.llc_seq, []).append(stamp_s(msg))
+        rogue = self.rogue
+        if rogue is not None:
+            with contextlib.suppress(Exception):  # destroyed under the callback at the end
+                rogue.publish(CurrentCommand(llc_seq=msg.llc_seq, current_a=1.2, motor_enable=True,
+                                             source=CurrentCommand.SOURCE_SAFETY))
 
     # ---- processes ------------------------------------------------------------------------------
     def start(self, name: str, **extra: object) -> subprocess.Popen:
@@ -182,24 +201,36 @@ class Soak:
         from sea_msgs.srv import Rearm
 
         def accepted() -> bool:
-            return self.call(self.rearm_client, Rearm.Request(area_clear=True, encoder_recalibrated=True,
-                                                              operator_note="soak")).success
+            # Armed again by itself (STALE that recovered) or by this call.
+            return self.state() == "ARMED" or self.call(self.rearm_client, Rearm.Request(
+                area_clear=True, encoder_recalibrated=True, operator_note="soak")).success
         self.wait(accepted, "an accepted re-arm", timeout_s=WAIT_S)
         self.wait(lambda: self.state() == "ARMED", "ARMED after the re-arm")
 
-    def last_command_tick_s(self, killed_s: float, carrying: bool) -> float:
-        """Stand time of the tick answered by the last command before the kill (carrying: the last nonzero).
+    def set_sim(self, **values: object) -> None:
+        """`ros2 param set /sea_sim ...` (a fault injected while it runs)."""
+        from rcl_interfaces.srv import SetParameters
+        from rclpy.parameter import Parameter
 
-        The probe may trail a fast lockstep graph: a second of wall time lets it take what was sent.
-        """
-        time.sleep(1.0)
-        commands = [c for c in self.commands if c.current_a != 0.0] if carrying else self.commands
-        seq = commands[-1].llc_seq
+        request = SetParameters.Request(parameters=[Parameter(k, value=v).to_parameter_msg()
+                                                    for k, v in values.items()])
+        results = self.call(self.sim_params, request).results
+        if not all(r.successful for r in results):
+            raise RuntimeError(f"soak: sea_sim refused {values}: {[r.reason for r in results]}")
 
-        def stamp() -> float | None:
-            near = [t for t in self.tick_s.get(seq, []) if t <= killed_s + 2.0]
-            return max(near) if near else None
-        return self.wait(stamp, "the last command's tick")  # type: ignore[return-value]
+    def hold_sim(self) -> float:
+        """Stop sea_sim (SIGSTOP) and wait until the probe has every message: returns the graph's stand time."""
+        self.procs["sim"].send_signal(signal.SIGSTOP)
+        last, quiet_since = -1, time.monotonic()
+        while time.monotonic() - quiet_since < 0.5:
+            n = len(self.truth) + len(self.commands)
+            if n != last:
+                last, quiet_since = n, time.monotonic()
+            time.sleep(0.02)
+        return self.now_s()
+
+    def continue_sim(self) -> None:
+        self.procs["sim"].send_signal(signal.SIGCONT)
 
 
 def run_fault(soak: Soak, fault: str) -> list[tuple[str, float]]:
@@ -207,7 +238,7 @@ def run_fault(soak: Soak, fault: str) -> list[tuple[str, float]]:
     from std_srvs.srv import SetBool, Trigger
 
     from sea_common.qos import COMMAND_PUB_QOS
-    from sea_msgs.msg import CurrentCommand, ForceStamped
+    from sea_msgs.msg import CurrentCommand
 
     zero_by: list[tuple[str, float]] = []
     t0 = soak.now_s()
@@ -230,19 +261,10 @@ def run_fault(soak: Soak, fault: str) -> list[tuple[str, float]]:
         import rclpy
 
         rogue_node = rclpy.create_node("soak_rogue")
-        rogue = rogue_node.create_publisher(CurrentCommand, "/current_cmd", COMMAND_PUB_QOS)
-        live = [True]
-
-        def answer(m) -> None:
-            if live[0]:
-                with contextlib.suppress(Exception):  # destroyed under the callback at the end
-                    rogue.publish(CurrentCommand(llc_seq=m.llc_seq, current_a=1.2, motor_enable=True,
-                                                 source=CurrentCommand.SOURCE_SAFETY))
-        sub = soak.node.create_subscription(ForceStamped, "/sea/force", answer, 10)
+        soak.rogue = rogue_node.create_publisher(CurrentCommand, "/current_cmd", COMMAND_PUB_QOS)
         soak.sim_wait(0.5)
-        live[0] = False
-        soak.node.destroy_subscription(sub)
-        rogue_node.destroy_node()
+        soak.rogue = None
+        rogue_node.destroy_node()  # not in the executor: nothing spins it
         soak.wait(lambda: soak.state() == "ARMED" and any(abs(m.commanded_current_a - 0.1) < 1e-9
                                                           for m in soak.truth[-5:]), "0.1 A after the rogue")
     elif fault == "second_agent":
@@ -254,12 +276,41 @@ def run_fault(soak: Soak, fault: str) -> list[tuple[str, float]]:
         proc.send_signal(signal.SIGINT)
         proc.wait(10)
         soak.wait(lambda: soak.state() == "ARMED", "ARMED with one agent")
+    elif fault == "packet_loss":
+        soak.set_sim(command_loss_prob=LOSS_PROB, state_loss_prob=LOSS_PROB)
+        soak.sim_wait(0.5)
+        soak.set_sim(command_loss_prob=CONFIG_LOSS_PROB, state_loss_prob=CONFIG_LOSS_PROB)
+        # Lost ticks look like a stale LLC to the supervisor; it recovers by itself or needs a re-arm.
+        soak.sim_wait(0.3)
+        if soak.state() != "ARMED":
+            soak.rearm()
+    elif fault == "encoder_slip":
+        slip = soak.rng.choice((-1.0, 1.0)) * soak.rng.uniform(0.02, 0.1)
+        soak.set_sim(encoder_offset_rad=slip)
+        soak.sim_wait(0.5)
+        # The operator sees the offset, cuts the motor, recalibrates and re-arms (paper, Sec. III-B).
+        t_off = soak.now_s()
+        soak.call(soak.shutoff, Trigger.Request())
+        zero_by.append((fault, soak.shutoff_stamp(t_off) + 0.1))
+        soak.set_sim(encoder_offset_rad=0.0)
+        soak.sim_wait(0.2)
+        soak.rearm()
+    elif fault == "stalled_clock":
+        soak.procs["sim"].send_signal(signal.SIGSTOP)
+        time.sleep(soak.rng.uniform(1.0, 3.0))
+        soak.continue_sim()
+        soak.sim_wait(0.3)
+        if soak.state() != "ARMED":
+            soak.rearm()
     elif fault.startswith("kill_"):
         name = {"kill_agent": "agent", "kill_supervisor": "safety", "kill_driver": "driver"}[fault]
-        killed_s = soak.now_s()
+        # On a held graph: the last tick the probe has is the last tick there was, and every
+        # command that answered it has been applied or is on its way; zero 100 ms after it.
+        killed_s = soak.hold_sim()
         soak.kill(name)
+        soak.continue_sim()
+        zero_by.append((fault, killed_s + 0.1))
         soak.sim_wait(0.2)
-        zero_by.append((fault, soak.last_command_tick_s(killed_s, carrying=name == "agent") + 0.1))
         soak.restarts += 1
         if name == "safety":
             soak.start(name, restarted=True)
@@ -306,6 +357,7 @@ def main(argv: list[str] | None = None) -> int:
     wall0 = time.monotonic()
     with tempfile.TemporaryDirectory(prefix="sea-soak-") as tmp:
         soak = Soak(Path(tmp))
+        soak.rng = rng
         t_start = soak.now_s()
         faults: Counter[str] = Counter()
         zero_by: list[tuple[str, float]] = []
