@@ -8,8 +8,8 @@ What runs (each its own process, lockstep simulated time, DDS on loopback): sea_
 sea_safety and the scripted agent (0.1 A). NOT in this version: the trainer, the recorder and the
 console (so no episodes: "episodes lost" is 0 by construction; the trainer's and the recorder's
 restarts are tested in src/sea_bringup/test/test_bringup_trainer_resume.py), a full disk (the
-recorder's pause is tested in sea_data's tests), the soak's own bag and the memory check (issue 15
-lists them). The faults, one every 2-5 s of stand time in a seeded order:
+recorder's pause is tested in sea_data's tests) and the soak's own bag (issue 15 lists them). The
+faults, one every 2-5 s of stand time in a seeded order:
 
 - shutoff: /remote_shutoff, then the scripted operator re-arms;
 - llc_reboot: /sea_sim/llc_reboot; the supervisor latches "LLC restarted"; re-arm;
@@ -28,10 +28,11 @@ lists them). The faults, one every 2-5 s of stand time in a seeded order:
 Checked on /sea_sim/ground_truth (the plant, which no node of the control path reads): the applied
 current never above 0.75 A (nothing here may ask more) nor 1.5 A; never 0.5 A (the second agent) nor
 1.2 A (the rogue); the motor at zero 100 ms of stand time after each shutoff, reboot, slip shutoff or
-kill; no LLC e-stop trip. Where a fault's stand time is read from the probe (which trails a fast
-lockstep graph), sea_sim is held (SIGSTOP) first until the probe has every message, so the time is
-the graph's own: a kill happens on a still graph, at a known tick; the shutoffs use the
-supervisor's SHUTOFF stamp. Last line:
+kill; no LLC e-stop trip. The memory of each process (RSS, sampled after every fault) grows by at
+most MEMORY_GROWTH_LIMIT_MB from its third sample to its last. Where a fault's stand time is read
+from the probe (which trails a fast lockstep graph), sea_sim is held (SIGSTOP) first until the
+probe has every message, so the time is the graph's own: a kill happens on a still graph, at a
+known tick; the shutoffs use the supervisor's SHUTOFF stamp. Last line:
 ``soak: N faults, V violations, L episodes lost, R restarts, sim time H h, wall W min``.
 """
 
@@ -324,6 +325,26 @@ def run_fault(soak: Soak, fault: str) -> list[tuple[str, float]]:
     return zero_by
 
 
+# Memory: a process that grows by more than this between its first sample after the warm-up (its third)
+# and its last counts as a violation [MB]. The probe is not checked: it keeps every message it saw.
+MEMORY_GROWTH_LIMIT_MB = 30.0
+
+
+def sample_memory(soak: Soak, rss: dict[tuple[str, int], list[float]]) -> None:
+    """RSS [MB] of each live process of the graph, keyed by (name, pid): a restart is a new key."""
+    import psutil
+
+    for name, proc in soak.procs.items():
+        if proc.poll() is None:
+            with contextlib.suppress(psutil.Error):
+                rss.setdefault((name, proc.pid), []).append(psutil.Process(proc.pid).memory_info().rss / 1e6)
+
+
+def memory_growth(rss: dict[tuple[str, int], list[float]]) -> dict[tuple[str, int], tuple[float, float]]:
+    """(MB after the warm-up, MB at the end) of each process sampled at least five times."""
+    return {key: (mb[2], mb[-1]) for key, mb in rss.items() if len(mb) >= 5}
+
+
 def check(soak: Soak, zero_by: list[tuple[str, float]]) -> Counter[str]:
     """Violations on the ground truth."""
     violations: Counter[str] = Counter()
@@ -352,6 +373,9 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--sim-minutes", type=float, default=5.0, help="stand time to soak [min]")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--faults", type=int, default=0,
+                        help="stop after this many faults (0: after --sim-minutes); the first len(FAULTS) are one "
+                             "of each kind")
     args = parser.parse_args(argv)
     rng = random.Random(args.seed)
     wall0 = time.monotonic()
@@ -361,18 +385,26 @@ def main(argv: list[str] | None = None) -> int:
         t_start = soak.now_s()
         faults: Counter[str] = Counter()
         zero_by: list[tuple[str, float]] = []
+        rss: dict[tuple[str, int], list[float]] = {}
         try:
             order = list(FAULTS)
-            while soak.now_s() - t_start < args.sim_minutes * 60.0:
+            while (sum(faults.values()) < args.faults if args.faults
+                   else soak.now_s() - t_start < args.sim_minutes * 60.0):
                 if not order:
                     order = list(FAULTS)
                 fault = order.pop(rng.randrange(len(order)))
                 soak.sim_wait(rng.uniform(2.0, 5.0))
                 zero_by += run_fault(soak, fault)
                 faults[fault] += 1
+                sample_memory(soak, rss)
                 print(f"soak: {soak.now_s() - t_start:7.1f} s  {fault}", flush=True)
             soak.sim_wait(0.5)
             violations = check(soak, zero_by)
+            sample_memory(soak, rss)
+            for (name, pid), (first_mb, last_mb) in sorted(memory_growth(rss).items()):
+                print(f"soak: memory {name} (pid {pid}): {first_mb:.0f} -> {last_mb:.0f} MB")
+                if last_mb - first_mb > MEMORY_GROWTH_LIMIT_MB:
+                    violations[f"memory of {name} grew by more than {MEMORY_GROWTH_LIMIT_MB:g} MB"] += 1
         finally:
             soak.stop_all()
         sim_h = (soak.now_s() - t_start) / 3600.0

@@ -121,7 +121,7 @@ def test_a_sigkilled_recorder_and_trainer_are_restarted_and_the_run_ends_with_ev
 
     infos = [bag_info(b) for b in find_bag_dirs([run])]
     # The dead recorder's bags were never closed; they hold what it flushed (every 0.5 s, and at each END).
-    assert all(i.complete and i.message_count > 0 or i.problem.startswith("not closed") for i in infos), \
+    assert all((i.complete and i.message_count > 0) or i.problem.startswith("not closed") for i in infos), \
         [(i.path.name, i.problem) for i in infos]
     episodes = [i for i in infos if i.kind == "episode"]
     # Every learned episode has exactly one whole bag, holding each of its ticks; every other bag of an

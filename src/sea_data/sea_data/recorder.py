@@ -418,10 +418,11 @@ class EpisodeRecorder:
                     retired.bag.write_raw(topic, stamp_ns, data, spec.msgtype if spec else None)
                     counts.written += 1
                     return
-        if (route_ns is not None and self._bag is not None and self._bag_kind == "episode"
-                and self._episode_start_ns and route_ns < self._episode_start_ns):
-            # Stamped before this episode began, and later than the grace kept the bag before it open
-            # (a busy or just restarted recorder): it is in no episode's bag, and lost.
+        if (route_ns is not None and topic != EPISODE_TOPIC and self._bag is not None
+                and self._bag_kind == "episode" and self._episode_start_ns and route_ns < self._episode_start_ns):
+            # Data stamped before this episode began, later than the grace kept the bag before it open
+            # (a busy or just restarted recorder): it is in no episode's bag, and lost. (Episode events
+            # are the run's record, whatever their stamp: a learner UPDATE about an earlier episode.)
             counts.dropped += 1
             return
         if self._bag is None:
