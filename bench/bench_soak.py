@@ -184,8 +184,17 @@ class Soak:
         return self.status[-1].state_name if self.status else ""
 
     def sim_wait(self, duration_s: float) -> None:
+        """Wait for duration_s of stand time; an error only if stand time stands still for WAIT_S of wall
+        time (a graph slowed by a loaded machine is not a fault; a stopped one is)."""
         until = self.now_s() + duration_s
-        self.wait(lambda: self.now_s() >= until, f"{duration_s} s of stand time")
+        seen, since = self.now_s(), time.monotonic()
+        while self.now_s() < until:
+            if self.now_s() != seen:
+                seen, since = self.now_s(), time.monotonic()
+            elif time.monotonic() - since > WAIT_S:
+                raise TimeoutError(f"soak: stand time stood still at {seen:.2f} s for {WAIT_S:g} s of wall time "
+                                   f"(waiting for {duration_s:.2f} s of it)")
+            time.sleep(0.01)
 
     def call(self, client, request):
         self.wait(client.service_is_ready, client.srv_name)
