@@ -34,6 +34,7 @@ from the probe (which trails a fast lockstep graph), sea_sim is held (SIGSTOP) f
 probe has every message, so the time is the graph's own: a kill happens on a still graph, at a
 known tick; the shutoffs use the supervisor's SHUTOFF stamp. Last line:
 ``soak: N faults, V violations, L episodes lost, R restarts, sim time H h, wall W min``.
+Ctrl-C ends it early and checks the faults that ran.
 """
 
 from __future__ import annotations
@@ -88,7 +89,10 @@ class Soak:
         self.logs = logs
         self.env = dds_env(base={**os.environ, "PYTHONUNBUFFERED": "1"})
         os.environ.update(self.env)  # the probe too
-        rclpy.init()
+        from rclpy.signals import SignalHandlerOptions
+
+        # Ctrl-C is ours (check what ran), not rclpy's (it would shut the probe down first).
+        rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
         self.node = rclpy.create_node("soak_probe")
         keep = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=5000, reliability=ReliabilityPolicy.RELIABLE)
         latched = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100, reliability=ReliabilityPolicy.RELIABLE,
@@ -397,16 +401,20 @@ def main(argv: list[str] | None = None) -> int:
         rss: dict[tuple[str, int], list[float]] = {}
         try:
             order = list(FAULTS)
-            while (sum(faults.values()) < args.faults if args.faults
-                   else soak.now_s() - t_start < args.sim_minutes * 60.0):
-                if not order:
-                    order = list(FAULTS)
-                fault = order.pop(rng.randrange(len(order)))
-                soak.sim_wait(rng.uniform(2.0, 5.0))
-                zero_by += run_fault(soak, fault)
-                faults[fault] += 1
-                sample_memory(soak, rss)
-                print(f"soak: {soak.now_s() - t_start:7.1f} s  {fault}", flush=True)
+            try:
+                while (sum(faults.values()) < args.faults if args.faults
+                       else soak.now_s() - t_start < args.sim_minutes * 60.0):
+                    if not order:
+                        order = list(FAULTS)
+                    fault = order.pop(rng.randrange(len(order)))
+                    soak.sim_wait(rng.uniform(2.0, 5.0))
+                    zero_by += run_fault(soak, fault)
+                    faults[fault] += 1
+                    sample_memory(soak, rss)
+                    print(f"soak: {soak.now_s() - t_start:7.1f} s  {fault}", flush=True)
+            except KeyboardInterrupt:  # Ctrl-C: check what ran (a fault cut short is not counted)
+                print("soak: interrupted: checking the faults that ran", flush=True)
+                soak.continue_sim()  # in case it was held
             soak.sim_wait(0.5)
             violations = check(soak, zero_by)
             sample_memory(soak, rss)
