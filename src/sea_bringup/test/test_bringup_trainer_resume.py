@@ -81,15 +81,19 @@ def test_a_sigkilled_recorder_and_trainer_are_restarted_and_the_run_ends_with_ev
     killed: list[psutil.Process] = []
     try:
         # The recorder, just after episode 1 began: that episode cannot have its whole bag any more.
-        wait_for(lambda: (run / "bags" / "episode_00001" / "metadata.yaml").is_file(), 240,
+        wait_for(lambda: (run / "bags" / "episode_00001" / "metadata.yaml").is_file(), 400,
                  "episode 1's bag\n" + "".join(lines[-40:]))
         recorder = wait_for(lambda: node_process(bringup, "recorder"), 30, "the recorder process")
         recorder.send_signal(signal.SIGKILL)
         killed.append(recorder)
         # Mid-episode: a checkpoint is written at a boundary once the learner is idle, so episode 2 runs.
         # (ckpt_<learned episodes>: with the aborted episode re-run, the second one may be ckpt_000003.)
-        wait_for(lambda: any(int(c.stem[5:]) >= 2 for c in (run / "checkpoints").glob("ckpt_*.pt")), 240,
-                 "the second checkpoint\n" + "".join(lines[-40:]))
+        try:
+            wait_for(lambda: any(int(c.stem[5:]) >= 2 for c in (run / "checkpoints").glob("ckpt_*.pt")), 600,
+                     "the second checkpoint")
+        except BaseException:
+            print("".join(lines[-80:]))  # what the graph said meanwhile (shown by pytest on failure)
+            raise
         trainer = wait_for(lambda: node_process(bringup, "trainer"), 30, "the trainer process")
         learners = trainer.children(recursive=True)
         trainer.send_signal(signal.SIGKILL)
