@@ -36,8 +36,9 @@ from sea_data.format import (
     TopicSpec,
 )
 from sea_data.reader import list_bags
+from sea_data.repair import REPAIR_IDLE_S, close_partial_bag, partial_custom_data
 from sea_data.typestore import default_typestore
-from sea_data.writer import EpisodeBagWriter
+from sea_data.writer import CLOSED_KEY, EpisodeBagWriter
 
 # ---- the recorder's bag logic (no ROS: fed raw messages by the node) --------------------------------
 
@@ -72,6 +73,7 @@ class RecorderStats:
     bags_closed: int
     queue_depth: int
     counts: dict[str, TopicCounts] = field(default_factory=dict)
+    whole_episodes: tuple[str, ...] = ()  # "run_id:episode" of the newest whole episode bags, oldest first
 
 
 @dataclass(frozen=True)
@@ -98,6 +100,19 @@ class RecorderConfig:
 
 
 _Item = tuple[str, bytes, int]
+# How many of the newest whole episode bags the recorder names on /diagnostics (whole_episodes).
+WHOLE_KEPT = 16
+
+
+def whole_key(run_id: str, episode: int, start_ns: int | None) -> str:
+    """How the recorder names a whole episode bag to the trainer: "run_id:episode:START stamp [ns]" (a
+    resumed run may number an episode again; the START stamp tells the two apart)."""
+    return f"{run_id}:{episode}:{start_ns or 0}"
+
+
+# How long a restarted recorder waits for a partial bag's old writer to fall quiet before leaving it [s].
+REPAIR_WAIT_S = 60.0
+
 # Paused for low disk space: recording resumes once this much more than min_free_mb is free (so that
 # it does not flap at the threshold) [MB].
 RESUME_MARGIN_MB = 50.0
@@ -129,11 +144,14 @@ class EpisodeRecorder:
         typestore: types of the topics; default: default_typestore().
         on_report: called as on_report(level, message) with level "info", "warn" or "error",
             from the writer thread.
+        on_whole: called as on_whole(key) from the writer thread once an episode's bag is whole on
+            disk to its END (see whole_key): the trainer learns an episode only then.
         clock_ns: receive-time source for stamp_source "receive" and for missing stamps.
     """
 
     def __init__(self, config: RecorderConfig, *, typestore: Typestore | None = None,
                  on_report: Callable[[str, str], None] | None = None,
+                 on_whole: Callable[[str], None] | None = None,
                  clock_ns: Callable[[], int] = time.time_ns) -> None:
         if config.stamp_source not in ("header", "receive"):
             raise BagError(f"stamp_source must be 'header' or 'receive', got {config.stamp_source!r}")
@@ -142,6 +160,9 @@ class EpisodeRecorder:
         self.config = config
         self.typestore = typestore or default_typestore()
         self._on_report = on_report
+        self._on_whole = on_whole
+        # The newest whole episode bags (this recorder's and, after a restart, those found on disk).
+        self._whole: collections.deque[str] = collections.deque(maxlen=WHOLE_KEPT)
         self._clock_ns = clock_ns
         self._queue: queue.Queue[_Item] = queue.Queue(maxsize=config.queue_size)
         self._counts = {topic: TopicCounts() for topic in config.topics}
@@ -171,6 +192,7 @@ class EpisodeRecorder:
         self._first_tick_ns: int | None = None  # of the episode bag in progress
         self._episode_start_ns: int | None = None
         self._thread = threading.Thread(target=self._run, name="bag-writer", daemon=True)
+        self._repairer: threading.Thread | None = None
         self.closed_bags: list[Path] = []
 
     def _report(self, level: str, message: str) -> None:
@@ -241,6 +263,7 @@ class EpisodeRecorder:
             bags_closed=self._bags_closed, queue_depth=self._queue.qsize() + len(self._delayed),
             counts={t: TopicCounts(c.received, c.written, c.skipped, c.dropped)
                     for t, c in list(self._counts.items())},
+            whole_episodes=tuple(self._whole),
         )
 
     # -- writer thread ------------------------------------------------------------------
@@ -407,6 +430,29 @@ class EpisodeRecorder:
         self._between_seq = self._next_between_seq()
         self._recorded_starts = self._scan_recorded_starts()
         self._report("info", f"recording to {bags_dir}")
+        # Bags a killed recorder left open are closed in place, beside the recording (sea_data.repair).
+        partial = [i.path for i in list_bags(bags_dir) if i.custom_data.get(CLOSED_KEY) == "false"]
+        if partial:
+            self._repairer = threading.Thread(target=self._repair, args=(partial,), name="bag-repair", daemon=True)
+            self._repairer.start()
+
+    def _repair(self, paths: list[Path]) -> None:
+        """Close each partial bag once its old writer has been quiet for REPAIR_IDLE_S (repair thread)."""
+        for path in paths:
+            deadline = time.monotonic() + REPAIR_WAIT_S
+            while True:
+                try:
+                    kept = close_partial_bag(path, typestore=self.typestore, reason="closed by a restarted recorder")
+                except BagError as exc:
+                    self._report("warn", f"{path.name} left partial: {exc}")
+                    break
+                if kept is not None:
+                    self._report("info", f"{path.name}: closed the bag a killed recorder left open "
+                                         f"({kept} messages kept)")
+                    break
+                if partial_custom_data(path) is None or time.monotonic() > deadline:
+                    break  # closed meanwhile, or a writer that stays alive: not ours to touch
+                time.sleep(REPAIR_IDLE_S / 3)
 
     def _write(self, topic: str, data: bytes, stamp_ns: int, route_ns: int | None = None) -> None:
         counts = self._counts[topic]
@@ -542,6 +588,7 @@ class EpisodeRecorder:
             self._bag.set_custom_data("complete", "true")
             # On disk now, messages and metadata: a kill within the boundary grace leaves it whole to END.
             self._bag.flush()
+            self._note_whole(whole_key(event.run_id, int(event.episode), start))
         self._retire(f"episode {EVENT_NAMES.get(event.event)}", end_ns)
 
     def _retire(self, why: str, boundary_ns: int | None) -> None:
@@ -587,6 +634,10 @@ class EpisodeRecorder:
             self._flush_delayed(due_only=True)
         if self._closing:
             self._close_retired(force=False)
+        # A stream that pauses (a stalled graph) leaves nothing in memory for longer than the flush period.
+        for bag in (self._bag, *(c.bag for c in self._closing)):
+            if bag is not None:
+                bag.flush_if_due()
         if (self._bag is not None and self._bag_kind == "between"
                 and time.monotonic() - self._bag_opened_mono > self.config.between_split_s):
             self._close("split")
@@ -652,6 +703,12 @@ class EpisodeRecorder:
         if topic and topic in self._counts:
             self._counts[topic].dropped += 1
 
+    def _note_whole(self, key: str) -> None:
+        self._whole.append(key)
+        if self._on_whole is not None:
+            with contextlib.suppress(Exception):  # a failing publisher must not stop the writer
+                self._on_whole(key)
+
     def _free_name(self, name: str) -> str:
         assert self._bags_dir is not None
         if not (self._bags_dir / name).exists():
@@ -676,6 +733,8 @@ class EpisodeRecorder:
             if data.get("kind") == "episode" and data.get("complete") == "true":
                 stamp = int(data.get("start_stamp_ns", "0")) or None
                 starts.add((data.get("run_id", ""), int(data.get("episode", "-1")), stamp))
+                # Confirmed again after a restart: the trainer may still wait for this bag.
+                self._whole.append(whole_key(data.get("run_id", ""), int(data.get("episode", "-1")), stamp))
         return starts
 
 

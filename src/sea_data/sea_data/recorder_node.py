@@ -169,6 +169,7 @@ class RecorderNode(Node):
             run_metadata=run_metadata,
         )
         self.recorder = EpisodeRecorder(config, typestore=self._typestore, on_report=self.on_report,
+                                        on_whole=self.on_whole,
                                         clock_ns=lambda: self._clock.now().nanoseconds)
         self.recorder.start()
         # A random id of this recorder's life: the trainer tells a restarted recorder by it.
@@ -241,6 +242,11 @@ class RecorderNode(Node):
         if level == "error" and self.context.ok():
             self.publish_diagnostics()
 
+    def on_whole(self, key: str) -> None:
+        """An episode's bag is whole on disk: say so at once (the trainer learns the episode only then)."""
+        if self.context.ok() and hasattr(self, "_diag_pub"):
+            self.publish_diagnostics()
+
     def on_diagnostics_timer(self) -> None:
         """Periodic status on /diagnostics; a state change is logged."""
         stats = self.recorder.stats()
@@ -268,6 +274,8 @@ class RecorderNode(Node):
             "current_bag": stats.current_bag,
             "bags_closed": str(stats.bags_closed),
             "queue_depth": str(stats.queue_depth),
+            # The trainer's confirmation that an episode it ended may be learned (RecorderGate).
+            "whole_episodes": ",".join(stats.whole_episodes),
         }
         for topic, c in sorted(stats.counts.items()):
             key = f"{topic} received/written/skipped/dropped"

@@ -82,6 +82,7 @@ class EpisodeBagWriter:
         self._open = False
         self.flush_period_s = flush_period_s
         self._last_flush_s = 0.0
+        self._unflushed = False  # messages written since the last flush
 
     def __enter__(self) -> EpisodeBagWriter:
         self.open()
@@ -129,6 +130,13 @@ class EpisodeBagWriter:
         storage.bio.flush()
         self._write_metadata_yaml()
         self._last_flush_s = time.monotonic()
+        self._unflushed = False
+
+    def flush_if_due(self) -> None:
+        """flush() if messages wait in memory since more than flush_period_s ago (call it when idle, too:
+        the last messages before a pause in the stream are then on disk within the period)."""
+        if self._unflushed and time.monotonic() - self._last_flush_s >= self.flush_period_s:
+            self.flush()
 
     def _write_metadata_yaml(self) -> None:
         """metadata.yaml as rosbags writes it at close (Writer.close, rosbags 0.11.9), with closed=false."""
@@ -206,8 +214,8 @@ class EpisodeBagWriter:
         assert self._writer is not None
         self._writer.write(conn, int(timestamp_ns), data)
         self.counts[topic] += 1
-        if time.monotonic() - self._last_flush_s >= self.flush_period_s:
-            self.flush()
+        self._unflushed = True
+        self.flush_if_due()
         if self.first_ns is None or timestamp_ns < self.first_ns:
             self.first_ns = int(timestamp_ns)
         if self.last_ns is None or timestamp_ns > self.last_ns:

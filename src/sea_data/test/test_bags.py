@@ -430,6 +430,43 @@ def test_replayed_history_after_a_restart_is_not_recorded_twice(tmp_path: Path) 
     assert bag_info(tmp_path / "episode_00001").custom_data["complete"] == "true"
 
 
+def test_an_episode_is_named_whole_only_once_its_bag_is_whole_on_disk_and_again_after_a_restart(
+        tmp_path: Path) -> None:
+    from sea_data.recorder import whole_key
+
+    named: list[tuple[str, dict[str, str], dict[str, int]]] = []
+
+    def on_whole(key: str) -> None:  # what is on disk at the moment the trainer is told
+        info = bag_info(tmp_path / "episode_00000")
+        named.append((key, dict(info.custom_data), dict(info.counts)))
+
+    config = RecorderConfig(bags_dir=tmp_path, topics=dict(KNOWN_TOPICS), min_free_mb=0.0)
+    recorder = EpisodeRecorder(config, on_whole=on_whole)
+    recorder.start()
+    ep0 = synthetic_episode_messages(0, seconds=0.3)
+    cut = synthetic_episode_messages(1, seconds=0.2, start_ns=2_000_000_000_000)[:-1]  # no END
+    again = synthetic_episode_messages(0, seconds=0.2, start_ns=3_000_000_000_000)  # index 0 once more
+    sent0 = feed(recorder, ep0)
+    feed(recorder, cut)
+    feed(recorder, again)
+    recorder.stop()
+    start_of = {id(msgs): next(stamp for topic, stamp, _ in msgs if topic == EPISODE_TOPIC)
+                for msgs in (ep0, cut, again)}
+    key0, key_again = (whole_key("synthetic", 0, start_of[id(ep0)]), whole_key("synthetic", 0, start_of[id(again)]))
+    assert key0 != key_again  # a resumed run may number an episode again: the START stamp tells them apart
+    assert [k for k, _, _ in named] == [key0, key_again]
+    _, on_disk, counts = named[0]
+    assert on_disk["complete"] == "true" and on_disk["end_event"] == "END"
+    assert counts == {t: n for t, n in sent0.items()}  # every message of the episode, at the moment it was named
+    assert recorder.stats().whole_episodes == (key0, key_again)
+    # A restarted recorder names the whole bags it finds (the trainer may still wait for one), not the cut one.
+    restarted = EpisodeRecorder(config)
+    restarted.start()
+    restarted.stop()
+    assert sorted(restarted.stats().whole_episodes) == sorted([key0, key_again])
+    assert whole_key("synthetic", 1, start_of[id(cut)]) not in restarted.stats().whole_episodes
+
+
 def test_same_episode_index_again_gets_a_new_folder(tmp_path: Path) -> None:
     recorder = make_recorder(tmp_path)
     recorder.start()

@@ -67,3 +67,97 @@ def test_sigkill_mid_bag_loses_at_most_the_last_flush_period(tmp_path: Path) -> 
     except EndOfFile:
         pass  # no footer: the writer was killed
     assert seen == readable
+
+
+def killed_writer_bag(tmp_path: Path, name: str = "episode_00007") -> tuple[Path, int]:
+    """A bag whose writer was SIGKILLed after at least two flushes; and how many messages it wrote."""
+    bag = tmp_path / name
+    proc = subprocess.Popen([sys.executable, "-c", CHILD, str(bag)], stdout=subprocess.PIPE, text=True)
+    written: list[float] = []
+    assert proc.stdout is not None
+    for line in proc.stdout:
+        written.append(float(line.split()[1]))
+        if written[-1] - written[0] > 2 * FLUSH_PERIOD_S + 0.5:
+            break
+    proc.send_signal(signal.SIGKILL)
+    proc.wait(10)
+    return bag, len(written)
+
+
+def test_a_killed_writers_bag_is_closed_in_place_with_every_message_it_holds(tmp_path: Path) -> None:
+    from sea_data.bags import bag_info, read_messages
+    from sea_data.repair import close_partial_bag
+
+    bag, written = killed_writer_bag(tmp_path)
+    readable = summarize(bag).message_count
+    assert close_partial_bag(bag, idle_s=3600.0) is None  # just written to: its writer may live
+    assert close_partial_bag(bag, idle_s=0.0) == readable
+    info = bag_info(bag)
+    assert info.complete and info.counts == {"/x": readable}, info
+    assert info.custom_data["complete"] == "false"  # what the writer said of it stays
+    assert info.custom_data["repaired"].endswith(f"{readable} messages kept")
+    # rosbags reads it now (it did not before: no MCAP summary), every message in order.
+    values = [m.data for _, _, m in read_messages(bag)]
+    assert values == [float(i) for i in range(readable)] and readable <= written
+    assert sorted(p.name for p in tmp_path.iterdir()) == [bag.name]  # nothing left beside it
+    assert close_partial_bag(bag, idle_s=0.0) is None  # closed: nothing to do
+
+
+# A recorder that ends episode 0 (flushed whole at END, still in its grace) and begins episode 1, then
+# waits to be killed.
+RECORDER_CHILD = r"""
+import sys, time
+sys.path.insert(0, sys.argv[2])
+from pathlib import Path
+from synthetic import synthetic_episode_messages
+from sea_data.format import KNOWN_TOPICS
+from sea_data.typestore import default_typestore
+ts = default_typestore()
+def cdr(msg):
+    return bytes(ts.serialize_cdr(msg, msg.__msgtype__))
+from sea_data.recorder import EpisodeRecorder, RecorderConfig
+rec = EpisodeRecorder(RecorderConfig(bags_dir=Path(sys.argv[1]), topics=dict(KNOWN_TOPICS), min_free_mb=0.0,
+                                     boundary_grace_s=30.0))
+rec.start()
+ep1 = synthetic_episode_messages(1, seconds=0.3, start_ns=2_000_000_000_000)[:-1]
+for topic, _, msg in [*synthetic_episode_messages(0, seconds=0.3), *ep1]:
+    rec.put(topic, cdr(msg), 0)
+while not rec.stats().whole_episodes or rec.stats().queue_depth:
+    time.sleep(0.05)
+time.sleep(1.5)  # a flush of episode 1's bag
+print("ready", flush=True)
+time.sleep(3600)
+"""
+
+
+def test_a_restarted_recorder_closes_the_bags_its_killed_predecessor_left_open(tmp_path: Path) -> None:
+    from sea_data.bags import bag_info, read_messages
+    from sea_data.format import KNOWN_TOPICS
+    from sea_data.recorder import EpisodeRecorder, RecorderConfig
+
+    bags = tmp_path / "bags"
+    here = str(Path(__file__).resolve().parent)
+    proc = subprocess.Popen([sys.executable, "-c", RECORDER_CHILD, str(bags), here], stdout=subprocess.PIPE,
+                            text=True)
+    assert proc.stdout is not None and proc.stdout.readline().strip() == "ready"
+    proc.send_signal(signal.SIGKILL)
+    proc.wait(10)
+    before = {p.name: bag_info(p) for p in bags.iterdir()}
+    assert not before["episode_00000"].complete and not before["episode_00001"].complete  # both left open
+    assert before["episode_00000"].custom_data["complete"] == "true"  # whole to its END
+
+    reports: list[tuple[str, str]] = []
+    restarted = EpisodeRecorder(RecorderConfig(bags_dir=bags, topics=dict(KNOWN_TOPICS), min_free_mb=0.0),
+                                on_report=lambda level, msg: reports.append((level, msg)))
+    restarted.start()
+    assert restarted._repairer is not None
+    restarted._repairer.join(120)  # the bags were last written over REPAIR_IDLE_S ago only just now
+    restarted.stop()
+    after = {p.name: bag_info(p) for p in bags.iterdir()}
+    assert sorted(after) == ["episode_00000", "episode_00001"], sorted(after)
+    assert all(i.complete for i in after.values()), {k: i.problem for k, i in after.items()}
+    whole, cut = after["episode_00000"], after["episode_00001"]
+    assert whole.custom_data["complete"] == "true" and cut.custom_data["complete"] == "false"
+    assert whole.counts == before["episode_00000"].counts  # nothing of the whole episode lost
+    assert sum(1 for _ in read_messages(bags / "episode_00001")) == cut.message_count > 0
+    assert sum("closed the bag a killed recorder left open" in msg for _, msg in reports) == 2, reports
