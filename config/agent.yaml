@@ -143,3 +143,10 @@ trainer:
     # wait_for_recorder (the bring-up sets it to true): the recorder counts as gone after this long
     # without its /diagnostics heartbeat; the episode in flight is then aborted [s]
     recorder_silence_s: 2.0
+    # wait_for_recorder: an ended episode is learned from once the recorder names its bag whole on
+    # /diagnostics (at once, as it flushes it at END); not within this long, it is recorded as aborted
+    # and one more episode runs. A restarted recorder names the whole bags it finds on disk [s]
+    bag_confirm_timeout_s: 30.0
+    # The supervisor counts as gone after this long without /safety/status (it publishes every 0.1 s):
+    # the episode in flight is aborted, as when safety takes over [s]
+    safety_silence_s: 0.5

@@ -57,6 +57,13 @@ class LoopParams(RealtimeParams):
                                     "falls silent (the bring-up sets it: every learned episode has its whole bag)")
     recorder_silence_s: float = param(2.0, "wait_for_recorder: the recorder counts as gone after this long "
                                       "without its /diagnostics (recorder.yaml: every 0.5 s)", "s", 0.5, 120.0)
+    safety_silence_s: float = param(0.5, "The supervisor counts as gone after this long of ROS time without "
+                                    "/safety/status (it publishes every 0.1 s): the episode in flight is aborted, "
+                                    "as when safety takes over", "s", 0.2, 60.0)
+    bag_confirm_timeout_s: float = param(30.0, "wait_for_recorder: an ended episode is learned only once the "
+                                         "recorder names its bag whole on /diagnostics; not within this long of ROS "
+                                         "time (a restarted recorder names those it finds on disk), it is not "
+                                         "learned from", "s", 1.0, 3600.0)
 
 
 # What a bag needs from the start of an episode: its events, F_d and F (wait_for_recorder).
@@ -84,13 +91,30 @@ class RecorderGate:
         self._beat_ns: int | None = None
         self._episode_instance = ""
         self._waiting_for = ""
+        self._whole: frozenset[str] = frozenset()
 
     def heartbeat(self, values: dict[str, str], stamp_ns: int, message: str) -> None:
-        """One DiagnosticStatus of the recorder: its values (instance, recording), stamp and message."""
+        """One DiagnosticStatus of the recorder: its values (instance, recording, whole_episodes), stamp and
+        message."""
         self._instance = values.get("instance", "")
         self._recording = values.get("recording", "false") == "true"
         self._message = message
         self._beat_ns = stamp_ns
+        self._whole = frozenset(k for k in values.get("whole_episodes", "").split(",") if k)
+
+    def whole(self, key: str) -> bool:
+        """The recorder's last heartbeat names this episode's bag whole (key: sea_data's whole_key)."""
+        return key in self._whole
+
+    @property
+    def instance(self) -> str:
+        """The id of the recorder's life in its last heartbeat ("" before one)."""
+        return self._instance
+
+    @property
+    def recording(self) -> bool:
+        """Its last heartbeat says it records (waiting or writing); False before one."""
+        return self._beat_ns is not None and self._recording
 
     def episode_started(self) -> None:
         self._episode_instance = self._instance
@@ -121,6 +145,57 @@ class RecorderGate:
         if self._waiting_for:
             logger.info("the recorder records again: episodes go on")
         self._waiting_for = ""
+
+
+def whole_key(run_id: str, episode: int, start_ns: int) -> str:
+    """An episode as the recorder names its whole bag (sea_data.recorder.whole_key; no import of sea_data
+    here: the agent does not depend on the recorder's package)."""
+    return f"{run_id}:{episode}:{start_ns or 0}"
+
+
+@dataclass
+class AwaitedBag:
+    """An ended episode waiting for the recorder to name its bag whole before it is learned from."""
+
+    key: str
+    deadline_ns: int
+    instance: str  # the recorder's life when the episode ended
+    commit: Callable[[], None]
+    refuse: Callable[[str], None]
+
+
+class BagConfirmations:
+    """Ended episodes held until the recorder confirms their bags (no ROS here).
+
+    ``settle`` commits each episode the gate names whole, in the order they ended, and refuses one that
+    cannot become whole any more: the recorder restarted (a new life names only the whole bags it found
+    on disk) or stopped recording (it drops what comes), or its time ran out.
+    """
+
+    def __init__(self, timeout_s: float) -> None:
+        self.timeout_ns = int(timeout_s * 1e9)
+        self.awaited: list[AwaitedBag] = []
+
+    def expect(self, key: str, now_ns: int, instance: str, commit: Callable[[], None],
+               refuse: Callable[[str], None]) -> None:
+        self.awaited.append(AwaitedBag(key, now_ns + self.timeout_ns, instance, commit, refuse))
+
+    def settle(self, gate: RecorderGate, now_ns: int) -> None:
+        for bag in list(self.awaited):
+            why = ""
+            if gate.whole(bag.key):
+                self.awaited.remove(bag)
+                bag.commit()
+                continue
+            if gate.instance and bag.instance and gate.instance != bag.instance:
+                why = "the recorder restarted before it had the bag whole"
+            elif gate.instance and not gate.recording:
+                why = "the recorder stopped recording before it had the bag whole"
+            elif now_ns > bag.deadline_ns:
+                why = f"the recorder did not name its bag whole within {self.timeout_ns / 1e9:g} s"
+            if why:
+                self.awaited.remove(bag)
+                bag.refuse(why)
 
 
 @dataclass
@@ -190,6 +265,11 @@ class ControlLoopNode(Node):
         self.ticks = 0
         self._recorder_seen = not values["wait_for_recorder"]
         self._recorder_gate = RecorderGate(values["recorder_silence_s"]) if values["wait_for_recorder"] else None
+        self._bags = BagConfirmations(values["bag_confirm_timeout_s"])
+        self._status_ns = 0
+        self._tick_ns = 0
+        self._safety_silent = False
+        self._safety_silence_ns = int(values["safety_silence_s"] * 1e9)
 
         self.deadline = DeadlineMonitor(values["answer_deadline_s"])
         self.diag_pub = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS.name, 10)
@@ -236,7 +316,12 @@ class ControlLoopNode(Node):
 
     def on_safety_status(self, msg: SafetyStatus) -> None:
         previous = self.last_status.state if self.last_status is not None else None
+        if self._safety_silent:
+            previous = SafetyStatus.STATE_STALE  # what the silence counted as
+            self._safety_silent = False
         self.last_status = msg
+        # Stand time of the newest tick when it came: a restarted supervisor stamps 0 before its first /clock.
+        self._status_ns = self._tick_ns
         outcome = self.episodes.on_safety_state(msg.state)
         if self.episode is not None and msg.state != previous and msg.state == SafetyStatus.STATE_BOUNDARY:
             self.episode.safety_events += 1
@@ -255,10 +340,46 @@ class ControlLoopNode(Node):
             if status.hardware_id == RECORDER_HARDWARE_ID:
                 self._recorder_gate.heartbeat(  # type: ignore[union-attr]
                     {kv.key: kv.value for kv in status.values}, stamp_ns(msg.header.stamp), status.message)
+                if self._bags.awaited:
+                    self._bags.settle(self._recorder_gate, stamp_ns(msg.header.stamp))  # type: ignore[arg-type]
+
+    def when_bag_whole(self, episode: EpisodeData, commit: Callable[[], None],
+                       refuse: Callable[[str], None]) -> None:
+        """Run commit once the recorder names the ended episode's bag whole (at once without
+        wait_for_recorder), or refuse(why) when it does not within bag_confirm_timeout_s."""
+        if self._recorder_gate is None:
+            commit()
+            return
+        self._bags.expect(whole_key(self.run_id, episode.index, episode.started_stamp_ns),
+                          self.get_clock().now().nanoseconds, self._recorder_gate.instance, commit, refuse)
+        self._bags.settle(self._recorder_gate, self.get_clock().now().nanoseconds)
+
+    @property
+    def bags_awaited(self) -> int:
+        """Ended episodes waiting for the recorder's word on their bags."""
+        return len(self._bags.awaited)
+
+    def _check_safety_alive(self, now_ns: int) -> None:
+        """A supervisor that fell silent (killed, hung) gates nothing: what the agent sends reaches no motor,
+        so the episode in flight is aborted as if safety took over; its next status decides again."""
+        if (self.last_status is None or self._safety_silent or not self._status_ns
+                or now_ns - self._status_ns <= self._safety_silence_ns):
+            return
+        self._safety_silent = True
+        silent_s = (now_ns - self._status_ns) / 1e9
+        outcome = self.episodes.on_safety_state(SafetyStatus.STATE_STALE)
+        if outcome is not None:
+            self._finish(outcome, None, f"supervisor silent for {silent_s:.1f} s", now_ns)
+        if self.episodes.phase.name != "DONE":
+            self._event(EpisodeEvent.EVENT_PAUSE, self.next_episode_index, end_reason="supervisor silent")
+        self.get_logger().warning(f"no /safety/status for {silent_s:.1f} s: the supervisor is gone; "
+                                  "waiting for it and a re-arm")
 
     # ---- ticks (the three sensor topics joined by sea_common.tick_subscriber) ----------------
     def _maybe_tick(self, sample: JoinedTick) -> None:
         self.ticks += 1
+        self._tick_ns = sample.stamp_ns
+        self._check_safety_alive(sample.stamp_ns)
         recording = True
         if self._recorder_gate is not None:
             recording = self._recorder_subscribed()
@@ -275,6 +396,8 @@ class ControlLoopNode(Node):
                 self._recorder_gate.note_waiting_over(self.get_logger())
             elif problem:
                 self._recorder_gate.note_waiting(problem, self.get_logger())
+        if self._bags.awaited:  # a deadline passes while no heartbeat comes, too
+            self._bags.settle(self._recorder_gate, sample.stamp_ns)  # type: ignore[arg-type]
         decision = self.episodes.on_tick(hold_start=self.hold_start() or not recording)
         if decision.end is not None:
             self._finish(decision.end, sample, "time limit")

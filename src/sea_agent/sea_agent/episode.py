@@ -98,6 +98,15 @@ class EpisodeController:
         self._settle_left = self.settle_steps
         return Outcome.ABORTED
 
+    def unlearn(self) -> None:
+        """An ended episode counted as learned is not learned from after all (its bag was never confirmed
+        whole): it counts as aborted, and if the run was done, one more episode runs."""
+        self.completed = max(0, self.completed - 1)
+        self.aborted += 1
+        if self.phase is Phase.DONE:
+            self.phase = Phase.SETTLING
+            self._settle_left = self.settle_steps
+
     def on_tick(self, hold_start: bool = False) -> Decision:
         """Feed each complete sensor sample; returns what to do with it.
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 import csv
 import time
 from collections.abc import Mapping
+from dataclasses import dataclass
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
@@ -22,6 +23,25 @@ def append_csv_row(path: Path, row: Mapping[str, Any]) -> None:
         if new:
             writer.writeheader()
         writer.writerow(row)
+
+
+@dataclass(frozen=True)
+class ResumePoint:
+    """Where a resumed run goes on, from its checkpoint and its episodes.csv."""
+
+    next_episode: int
+    """The first index not used yet: episodes are never numbered twice (their bags and rows are unique)."""
+    rolled_back: list[int]
+    """Episodes learned after the checkpoint (their update is not in it): in the bags and episodes.csv,
+    but not in the weights; the run learns as many new ones in their place."""
+
+
+def resume_point(rows: list[dict[str, str]], checkpoint_next_episode: int) -> ResumePoint:
+    """Where to go on after a restart from a checkpoint taken before episode ``checkpoint_next_episode``."""
+    indices = [int(r["episode"]) for r in rows if r.get("episode", "").lstrip("-").isdigit()]
+    rolled = sorted(int(r["episode"]) for r in rows if r.get("used_for_learning") == "True"
+                    and r.get("episode", "").isdigit() and int(r["episode"]) >= checkpoint_next_episode)
+    return ResumePoint(max([checkpoint_next_episode, *(i + 1 for i in indices)]), rolled)
 
 
 class RunFolderError(RuntimeError):
@@ -99,6 +119,14 @@ class RunFolder:
     def append_row(self, name: str, row: Mapping[str, Any]) -> None:
         """Append a row to a CSV in the run folder (header written once; flushed: survives a crash)."""
         append_csv_row(self.path / name, row)
+
+    def rows(self, name: str) -> list[dict[str, str]]:
+        """The rows of a CSV in the run folder ([] if it does not exist yet)."""
+        path = self.path / name
+        if not path.is_file():
+            return []
+        with path.open(newline="") as f:
+            return list(csv.DictReader(f))
 
     def make_logger(self, kind: str) -> Any:
         """TorchRL's logger: CSV by default (logs/<run-id>/scalars/*.csv), TensorBoard when asked."""

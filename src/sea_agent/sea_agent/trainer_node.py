@@ -31,7 +31,7 @@ from sea_agent.learner import AsyncLearner, LearnerError, UpdateResult
 from sea_agent.metrics import PruningMonitor
 from sea_agent.policy import FastPolicy, configure_torch_threads
 from sea_agent.reward import step_reward
-from sea_agent.run_dir import RunFolder
+from sea_agent.run_dir import RunFolder, resume_point
 from sea_agent.trajectory import training_trajectory
 from sea_common.params import param, param_specs
 from sea_msgs.msg import CurrentCommand, EpisodeEvent
@@ -106,11 +106,16 @@ class Trainer(ControlLoopNode):
         learner_state, weights_only = None, False
         if resume_state is not None:
             learner_state = resume_state.learner
-            self.next_episode_index = resume_state.next_episode
             self.episodes.completed = resume_state.completed
             self.policy.set_rng_state(resume_state.policy_rng)
         elif opts.init_from:
             learner_state, weights_only = ckpt.load(ckpt.resolve(opts.init_from)).learner, True
+        # Resumed, or started again in a folder with episodes but no checkpoint yet (a restart before the
+        # first one): numbering goes on after every logged episode, and what the restart rolled back is said.
+        logged = self.run.rows("episodes.csv")
+        if resume_state is not None or logged:
+            self._note_restart(logged, resume_state.next_episode if resume_state is not None else 0,
+                               str(opts.resume or ""), resume_state.completed if resume_state is not None else 0)
         self.learner = AsyncLearner(self.cfg, state=learner_state, weights_only=weights_only)
         self.policy.load(self.learner.initial_weights)
         self.pending: UpdateResult | None = None
@@ -140,6 +145,20 @@ class Trainer(ControlLoopNode):
         what = "resumed" if resume_state is not None else "started"
         self.get_logger().info(f"run {self.run_id} {what} in {self.run.path}: episode {self.next_episode_index}, "
                                f"{total} learning episodes of {self.steps_per_episode} steps")
+
+    def _note_restart(self, logged: list[dict[str, str]], checkpoint_next: int, checkpoint: str,
+                      completed: int) -> None:
+        point = resume_point(logged, checkpoint_next)
+        self.next_episode_index = point.next_episode
+        if point.rolled_back:
+            since = f"the checkpoint before episode {checkpoint_next}" if checkpoint else "no checkpoint"
+            self.get_logger().warning(
+                f"started from {since}: the updates of episodes {point.rolled_back} came after it and are not "
+                f"in the weights (their bags stay); {len(point.rolled_back)} more episodes run in their place")
+        self.run.append_row("resumes.csv", {
+            "utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()), "checkpoint": checkpoint,
+            "checkpoint_next_episode": checkpoint_next, "next_episode": point.next_episode, "completed": completed,
+            "rolled_back": " ".join(map(str, point.rolled_back)), "updates_before": len(self.run.rows("updates.csv"))})
 
     # ---- the loop --------------------------------------------------------------------------
     def choose_trajectory(self, index: int):
@@ -171,16 +190,30 @@ class Trainer(ControlLoopNode):
         episode.policy_version = self.policy.version
 
     def on_episode_end(self, episode: EpisodeData, summary: EpisodeEvent) -> None:
-        used = episode.outcome is not Outcome.ABORTED and len(self.buffer) > 0
-        if used:
+        batch = None
+        if episode.outcome is not Outcome.ABORTED and len(self.buffer) > 0:
             try:
                 self.buffer.finish(terminated=episode.outcome is Outcome.TERMINATED,
                                    truncated=episode.outcome is Outcome.TRUNCATED)
-                self.batches.append(self.buffer.to_tensordict())
-                self._feed_learner()
-            except (EpisodeBufferError, LearnerError) as exc:
+                batch = self.buffer.to_tensordict()  # a copy: the next episode reuses the buffer
+            except EpisodeBufferError as exc:
                 self.get_logger().error(f"episode {episode.index} not learned from: {exc}")
-                used = False
+        if batch is None:
+            self._log_episode(episode, summary, False)
+            self._done_if_all_learned()
+            return
+        # Learned only once its bag is whole on disk (the bring-up's wait_for_recorder; at once without).
+        self.when_bag_whole(episode, lambda: self._learn(episode, summary, batch),
+                            lambda why: self._not_learned(episode, summary, why))
+
+    def _learn(self, episode: EpisodeData, summary: EpisodeEvent, batch: TensorDict) -> None:
+        used = True
+        try:
+            self.batches.append(batch)
+            self._feed_learner()
+        except LearnerError as exc:
+            self.get_logger().error(f"episode {episode.index} not learned from: {exc}")
+            used = False
         self._log_episode(episode, summary, used)
         if used:
             self.training_s += summary.sim_time_s
@@ -189,7 +222,19 @@ class Trainer(ControlLoopNode):
             if self.since_checkpoint >= self.values["checkpoint_every"]:
                 self.checkpoint_due = True
                 self._checkpoint_if_due()
-        if self.episodes.phase.name == "DONE":
+        self._done_if_all_learned()
+
+    def _not_learned(self, episode: EpisodeData, summary: EpisodeEvent, why: str) -> None:
+        """The recorder never named the episode's bag whole: recorded as aborted, and one more episode runs."""
+        self.get_logger().warning(f"episode {episode.index} not learned from: {why}")
+        summary.end_reason = episode.end_reason = f"aborted: {why}"
+        summary.used_for_learning = False
+        self.episodes.unlearn()
+        self._log_episode(episode, summary, False)
+        self._done_if_all_learned()
+
+    def _done_if_all_learned(self) -> None:
+        if self.episodes.phase.name == "DONE" and not self.bags_awaited and not self.finishing:
             self.get_logger().info(f"all {self.episodes.episodes} episodes done")
             self._finish_run()
 
@@ -216,6 +261,7 @@ class Trainer(ControlLoopNode):
             result = self.learner.poll()
             if result is None:
                 self._feed_learner()
+                self._checkpoint_if_due()  # one that waited for a bag's confirmation
                 self._exit_if_drained()
                 return
         except LearnerError as exc:
@@ -290,7 +336,7 @@ class Trainer(ControlLoopNode):
         (a resume learns from them first), so a run whose episodes come faster than its updates still
         checkpoints at every update rather than only at its end.
         """
-        if self.checkpoint_due and not self.learner.busy:
+        if self.checkpoint_due and not self.learner.busy and not self.bags_awaited:
             self.checkpoint_due = False
             self.save_checkpoint()
 
@@ -301,7 +347,8 @@ class Trainer(ControlLoopNode):
             self.get_logger().error(f"checkpoint skipped: {exc}")
             return None
         path = ckpt.save(self.run.checkpoints, ckpt.TrainerState(
-            learner=state, next_episode=self.next_episode_index, completed=self.episodes.completed,
+            # An episode still waiting for its bag's confirmation is not learned yet: not counted.
+            learner=state, next_episode=self.next_episode_index, completed=self.episodes.completed - self.bags_awaited,
             policy_rng=self.policy.rng_state(), run_id=self.run_id,
             extra={"training_s": self.training_s, "prune": self.prune.state_dict(),
                    "queued_batches": list(self.batches)}))

@@ -165,3 +165,58 @@ def test_the_first_arming_is_no_resume_and_a_later_one_is() -> None:
     c.on_safety_state(S.STATE_SHUTOFF)
     c.on_safety_state(S.STATE_ARMED)
     assert c.on_tick().resume
+
+
+def test_unlearn_counts_the_episode_aborted_and_a_done_run_runs_one_more() -> None:
+    c = EpisodeController(steps_per_episode=3, settle_steps=1, episodes=1)
+    c.on_safety_state(S.STATE_ARMED)
+    decisions = [c.on_tick() for _ in range(5)]
+    assert decisions[-1].end is Outcome.TRUNCATED and c.phase is Phase.DONE and c.completed == 1
+    c.unlearn()  # its bag was never confirmed whole
+    assert (c.completed, c.aborted, c.phase) == (0, 1, Phase.SETTLING)
+    assert not c.on_tick().act  # the settle tick
+    assert c.on_tick().start
+
+
+def test_bag_confirmations_commit_in_order_only_the_bags_named_whole_and_refuse_the_late_ones() -> None:
+    from sea_agent.control_node import BagConfirmations, RecorderGate, whole_key
+
+    s = 1_000_000_000
+    gate, bags = RecorderGate(silence_s=2.0), BagConfirmations(timeout_s=5.0)
+    gate.heartbeat({"instance": "a", "recording": "true", "whole_episodes": ""}, 120 * s, "")
+    done: list[str] = []
+    for episode, start_ns in ((3, 100 * s), (4, 110 * s), (5, 115 * s)):
+        bags.expect(whole_key("run", episode, start_ns), 121 * s, gate.instance,
+                    lambda e=episode: done.append(f"learn {e}"),
+                    lambda why, e=episode: done.append(f"refuse {e}: {why}"))
+    # Episode 3 of an earlier life of the run (another START stamp) is whole: not ours.
+    gate.heartbeat({"instance": "a", "recording": "true", "whole_episodes": f"run:3:{90 * s},run:4:{110 * s}"},
+                   122 * s, "")
+    bags.settle(gate, 122 * s)
+    assert done == ["learn 4"] and len(bags.awaited) == 2
+    bags.settle(gate, 126 * s)  # not yet past 121 s + 5 s
+    assert done == ["learn 4"]
+    bags.settle(gate, 126 * s + 1)
+    assert done[1:] == ["refuse 3: the recorder did not name its bag whole within 5 s",
+                        "refuse 5: the recorder did not name its bag whole within 5 s"] and not bags.awaited
+
+
+def test_a_bag_that_cannot_become_whole_any_more_is_refused_at_once() -> None:
+    from sea_agent.control_node import BagConfirmations, RecorderGate, whole_key
+
+    s = 1_000_000_000
+    gate, bags = RecorderGate(silence_s=2.0), BagConfirmations(timeout_s=30.0)
+    done: list[str] = []
+    gate.heartbeat({"instance": "a", "recording": "true"}, 10 * s, "")
+    for episode in (1, 2):
+        bags.expect(whole_key("run", episode, episode * s), 11 * s, gate.instance,
+                    lambda e=episode: done.append(f"learn {e}"), lambda why, e=episode: done.append(f"{e}: {why}"))
+    # A restarted recorder names the whole bags it found on disk: episode 1's is, episode 2's is not.
+    gate.heartbeat({"instance": "b", "recording": "true", "whole_episodes": f"run:1:{s}"}, 12 * s, "")
+    bags.settle(gate, 12 * s)
+    assert done == ["learn 1", "2: the recorder restarted before it had the bag whole"]
+    bags.expect(whole_key("run", 3, 3 * s), 13 * s, gate.instance, lambda: done.append("learn 3"),
+                lambda why: done.append(f"3: {why}"))
+    gate.heartbeat({"instance": "b", "recording": "false"}, 13 * s, "paused: disk almost full")
+    bags.settle(gate, 13 * s)  # a paused recorder drops what comes: the END too
+    assert done[-1] == "3: the recorder stopped recording before it had the bag whole"
