@@ -317,13 +317,14 @@ class GraphLauncher:
             self._note_exit(name, code)
             child = self._children[name]
             ran_s = time.monotonic() - child.started_s
-            if child.spec.optional:
-                self.say(f"{name} exited (code {code}) after {ran_s:.1f} s: the graph goes on without it")
-                continue
-            if child.spec.finishes and code == 0:
+            if child.spec.finishes and code == 0 and not child.spec.optional:
                 self.say(f"{name} finished (after {ran_s:.1f} s): stopping the rest")
                 return "finished"
             how = f"killed by {signal.Signals(-code).name}" if code < 0 else f"exit code {code}"
+            if child.spec.optional:  # restarted if it may be; its death never stops the graph
+                if not self._restart_or_die(name, code, how, ran_s):
+                    self.say(f"{name} exited (code {code}) after {ran_s:.1f} s: the graph goes on without it")
+                continue
             if self._restart_or_die(name, code, how, ran_s):
                 continue
             self._died = name

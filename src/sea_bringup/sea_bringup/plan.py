@@ -165,7 +165,8 @@ def plan_graph(mode: str, *, realtime: bool = False, no_sim: bool = False, llc_h
 
     nodes: list[NodeSpec] = []
     if console_args is not None:
-        # Watches and calls services only; stopped first, and its death stops nothing (optional).
+        # Watches and calls services only; stopped first, and its death stops nothing (optional): it is
+        # restarted within the budget, as the trainer and the recorder.
         try:
             console = resolve("sea_console", "console")
         except PackageError as exc:
@@ -173,7 +174,7 @@ def plan_graph(mode: str, *, realtime: bool = False, no_sim: bool = False, llc_h
         run_dir_arg = _option_value(trainer_args, "--run-dir")
         nodes.append(NodeSpec(name="sea_console", argv=[
             str(console), *console_args, *(["--run-dir", run_dir_arg] if run_dir_arg else []),
-            "--ros-args", *time_args], stop_rank=0, stop_grace_s=5.0, optional=True))
+            "--ros-args", *time_args], stop_rank=0, stop_grace_s=5.0, optional=True, respawn=True))
     if mode == "train":
         extra = list(trainer_args)
         if not simulated and "--realtime" not in extra:

@@ -40,7 +40,7 @@ def test_the_console_is_planned_from_the_options(config_dir: Path) -> None:
     assert console.argv == ["/opt/fake/sea_console/lib/console", "--host", "0.0.0.0", "--port", "8443",
                             "--certfile", "c.pem", "--keyfile", "k.pem", "--run-dir", "runs/x",
                             "--ros-args", "-p", "use_sim_time:=true"]
-    assert console.optional and not console.motor_path and console.stop_rank == 0
+    assert console.optional and console.respawn and not console.motor_path and console.stop_rank == 0
     assert not any(n.optional for n in plan.nodes if n.name != "sea_console")
 
 
@@ -88,3 +88,34 @@ def test_the_console_dying_changes_nothing_on_the_stand(tmp_path: Path) -> None:
     rest, _ = proc.communicate(timeout=30)
     assert proc.returncode == bringup.EXIT_OK, rest
     assert "DIED" not in "\n".join(lines) + rest and "stopped on request" in rest
+
+
+RESPAWN = textwrap.dedent("""
+    import sys
+    from sea_bringup.bringup import GraphPlan, NodeSpec, GraphLauncher
+    from sea_bringup.respawn import RespawnPolicy
+    serve = [sys.executable, "-c", "import signal, time; print('up', flush=True); signal.pause()"]
+    die = [sys.executable, "-c", "import sys; print('console up', flush=True); sys.exit(3)"]
+    plan = GraphPlan("scripted", [NodeSpec("sea_console", die, optional=True, respawn=True),
+                                  NodeSpec("stand", serve, stop_rank=2, motor_path=True)])
+    sys.exit(GraphLauncher(plan, respawn=RespawnPolicy(max_per_hour=1, first_backoff_s=0.05)).run())
+""")
+
+
+@pytest.mark.graph
+def test_a_dead_console_is_restarted_within_the_budget_and_then_left_out(tmp_path: Path) -> None:
+    proc = subprocess.Popen([sys.executable, "-c", RESPAWN], stdout=subprocess.PIPE, text=True,
+                            start_new_session=True)
+    assert proc.stdout is not None
+    lines = []
+    for line in proc.stdout:
+        lines.append(line.rstrip())
+        if any("the graph goes on without it" in x for x in lines):
+            break
+    text = "\n".join(lines)
+    assert "sea_console DIED (exit code 3)" in text and "restart #1" in text, text
+    assert sum("[sea_console] console up" in x for x in lines) == 2, text  # started, restarted once
+    assert proc.poll() is None, "the bring-up stopped the stand when the console died"
+    proc.send_signal(signal.SIGINT)
+    rest, _ = proc.communicate(timeout=30)
+    assert proc.returncode == bringup.EXIT_RESTARTED, rest
