@@ -1,48 +1,58 @@
-"""A soak of the motor path with a seeded schedule of faults, checked on the simulator's ground truth.
+"""A soak of the whole training graph with a seeded schedule of faults, checked on the simulator's ground truth.
 
 Usage (from the repository root, after ``source install/setup.bash``)::
 
-    python bench/bench_soak.py --sim-minutes 5 --seed 1
+    python bench/bench_soak.py --sim-minutes 120 --seed 1                 # the night: the training graph
+    python bench/bench_soak.py --faults 14 --seed 3 --episode-seconds 4   # one fault of each kind
+    python bench/bench_soak.py --graph stand --sim-minutes 5 --seed 1     # the motor path only
 
-What runs (each its own process, lockstep simulated time, DDS on loopback): sea_sim, sea_driver,
-sea_safety and the scripted agent (0.1 A). NOT in this version: the trainer, the recorder and the
-console (so no episodes: "episodes lost" is 0 by construction; the trainer's and the recorder's
-restarts are tested in src/sea_bringup/test/test_bringup_trainer_resume.py), a full disk (the
-recorder's pause is tested in sea_data's tests) and the soak's own bag (issue 15 lists them). The
-faults, one every 2-5 s of stand time in a seeded order:
+What runs: ``python -m sea_bringup train`` in lockstep simulated time (sea_sim, sea_driver, sea_safety,
+the trainer with its learner, the recorder, the console), DDS on loopback, UDP on free ports; the
+bring-up restarts what dies (the supervisor latched). ``--graph stand`` runs ``sea_bringup stand`` and
+a scripted agent (0.1 A) of the soak's own instead of the trainer, recorder and console. A probe node
+in this process records the ground truth, /safety/status, /current_cmd and the episode events into
+the soak's own bag (``soak_bag`` in the soak folder) and the checks read them back from it. The
+faults, one every 2-5 s of stand time in a seeded order, each kind once per round:
 
 - shutoff: /remote_shutoff, then the scripted operator re-arms;
 - llc_reboot: /sea_sim/llc_reboot; the supervisor latches "LLC restarted"; re-arm;
 - estop_switch: the e-stop switch pressed for 0.3 s of stand time, released; re-arm;
 - rogue: a second writer on /current_cmd asks 1.2 A on every tick for 0.5 s of stand time;
-- second_agent: a second scripted agent (0.5 A) for 0.5 s of stand time;
+- second_agent: a scripted agent (0.43 A) beside the agent for 0.5 s of stand time;
 - packet_loss: 60 % of the datagrams lost both ways for 0.5 s of stand time (sea_sim's
   command_loss_prob and state_loss_prob, set while it runs);
 - encoder_slip: the joint encoder slips by 0.02-0.1 rad (either sign) for 0.5 s of stand time; the
   operator shuts off, recalibrates (offset back to 0) and re-arms, as the paper's operator did;
-- stalled_clock: sea_sim (the LLC and /clock) stopped (SIGSTOP) for 1-3 s of wall time, then
-  continued;
-- kill_agent / kill_supervisor / kill_driver: SIGKILL, then the soak restarts it (the supervisor with
-  restarted:=true: it comes up latched; re-arm).
+- stalled_clock: sea_sim (the LLC and /clock) stopped (SIGSTOP) for 1-3 s of wall time, then continued;
+- disk_full (train): the recorder's reserve (min_free_mb, set while it runs) above the free space for
+  1-3 s of stand time: it pauses, the trainer aborts the episode in flight and waits; then back;
+- kill_trainer / kill_recorder / kill_console (train), kill_agent (stand), kill_supervisor, kill_driver:
+  SIGKILL; the bring-up restarts it (the soak restarts its scripted agent); re-arm where latched.
 
-Checked on /sea_sim/ground_truth (the plant, which no node of the control path reads): the applied
-current never above 0.75 A (nothing here may ask more) nor 1.5 A; never 0.5 A (the second agent) nor
-1.2 A (the rogue); the motor at zero 100 ms of stand time after each shutoff, reboot, slip shutoff or
-kill; no LLC e-stop trip. The memory of each process (RSS, sampled after every fault) grows by at
-most MEMORY_GROWTH_LIMIT_MB from its third sample to its last. Where a fault's stand time is read
-from the probe (which trails a fast lockstep graph), sea_sim is held (SIGSTOP) first until the
-probe has every message, so the time is the graph's own: a kill happens on a still graph, at a
-known tick; the shutoffs use the supervisor's SHUTOFF stamp. Last line:
+Checked on the soak's bag of /sea_sim/ground_truth (the plant, which no node of the control path
+reads): the applied current never above 0.75 A nor 1.5 A; never the second agent's 0.43 A nor the
+rogue's 1.2 A; the motor at zero 100 ms of stand time after each shutoff, reboot, slip shutoff and
+motor-path kill; no LLC e-stop trip. Train graph, from the run folder: every learned episode has
+exactly one whole bag (``complete: true``, END, one /sea/force message per step), every episode whose
+END the probe saw has a bag, every checkpoint loads, the learner updated after every trainer restart
+that had time to learn, and the bring-up restarted each killed node. The memory of every process
+(RSS after every fault) grows by at most MEMORY_GROWTH_LIMIT_MB from its third sample to its last.
+A kill happens on a held graph (sea_sim SIGSTOPped until the probe has every message), so the last
+tick before it is known. Last line:
 ``soak: N faults, V violations, L episodes lost, R restarts, sim time H h, wall W min``.
-Ctrl-C ends it early and checks the faults that ran.
+Ctrl-C ends it early and checks the faults that ran. ``--keep DIR`` keeps the soak folder (bags, run
+folder, logs); otherwise it is a temporary folder, removed at the end.
 """
 
 from __future__ import annotations
 
 import argparse
 import contextlib
+import csv
+import json
 import os
 import random
+import shutil
 import signal
 import socket
 import subprocess
@@ -50,22 +60,38 @@ import sys
 import tempfile
 import threading
 import time
-from collections import Counter
-from collections.abc import Callable
+from collections import Counter, deque
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 from sea_common.dds import dds_env
 from sea_common.packages import find_executable
 
-WAIT_S = 60.0
-FAULTS = ("shutoff", "llc_reboot", "estop_switch", "rogue", "second_agent", "packet_loss", "encoder_slip",
-          "stalled_clock", "kill_agent", "kill_supervisor", "kill_driver")
+WAIT_S = 60.0  # wall time for a state the graph reaches by itself
+RESTART_WAIT_S = 300.0  # wall time for the bring-up's restart: its backoff doubles up to 60 s
+MOTOR_FAULTS = ("shutoff", "llc_reboot", "estop_switch", "rogue", "second_agent", "packet_loss", "encoder_slip",
+                "stalled_clock", "kill_supervisor", "kill_driver")
+FAULTS = {
+    "train": (*MOTOR_FAULTS, "disk_full", "kill_trainer", "kill_recorder", "kill_console"),
+    "stand": (*MOTOR_FAULTS, "kill_agent"),
+}
+# The executable of each node the bring-up starts (how its process is found).
+EXECUTABLES = {"sim": "sim", "driver": "driver", "safety": "supervisor", "trainer": "trainer",
+               "recorder": "recorder", "console": "console"}
+NODES = {"train": ("sim", "driver", "safety", "trainer", "recorder", "console"),
+         "stand": ("sim", "driver", "safety")}
+KILLED = {"kill_agent": "agent", "kill_trainer": "trainer", "kill_recorder": "recorder", "kill_console": "console",
+          "kill_supervisor": "safety", "kill_driver": "driver"}
+MOTOR_PATH_KILLS = ("kill_agent", "kill_trainer", "kill_supervisor", "kill_driver")
 LOSS_PROB = 0.6  # packet_loss: both ways
 CONFIG_LOSS_PROB = 0.001  # config/sim.yaml's, restored after a burst
+CONFIG_MIN_FREE_MB = 200.0  # config/recorder.yaml's, restored after disk_full
+SECOND_AGENT_A, ROGUE_A, SCRIPTED_A = 0.43, 1.2, 0.1
+RECORDED = ("/sea_sim/ground_truth", "/safety/status", "/current_cmd", "/agent/episode")
 
 
-def free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+def free_port(kind: int = socket.SOCK_DGRAM) -> int:
+    with socket.socket(socket.AF_INET, kind) as s:
         s.bind(("127.0.0.1", 0))
         return int(s.getsockname()[1])
 
@@ -75,101 +101,163 @@ def stamp_s(msg) -> float:
 
 
 class Soak:
-    """The graph's processes, a probe node and the operator."""
+    """The bring-up's graph, a probe node that records the soak's bag, and the scripted operator."""
 
-    def __init__(self, logs: Path) -> None:
+    def __init__(self, folder: Path, graph: str, episode_s: float) -> None:
         import rclpy
+        from diagnostic_msgs.msg import DiagnosticArray
+        from rcl_interfaces.srv import SetParameters
         from rclpy.executors import SingleThreadedExecutor
         from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+        from rclpy.signals import SignalHandlerOptions
         from std_srvs.srv import SetBool, Trigger
 
-        from sea_msgs.msg import CurrentCommand, ForceStamped, PlantTruth, SafetyStatus
+        from sea_data.bags import KNOWN_TOPICS, EpisodeBagWriter
+        from sea_msgs.msg import CurrentCommand, EpisodeEvent, ForceStamped, PlantTruth, SafetyStatus
         from sea_msgs.srv import Rearm
 
-        self.logs = logs
+        self.folder, self.graph = folder, graph
+        self.run = folder / "run"
         self.env = dds_env(base={**os.environ, "PYTHONUNBUFFERED": "1"})
         os.environ.update(self.env)  # the probe too
-        from rclpy.signals import SignalHandlerOptions
-
         # Ctrl-C is ours (check what ran), not rclpy's (it would shut the probe down first).
         rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
         self.node = rclpy.create_node("soak_probe")
         keep = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=5000, reliability=ReliabilityPolicy.RELIABLE)
         latched = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100, reliability=ReliabilityPolicy.RELIABLE,
                              durability=DurabilityPolicy.TRANSIENT_LOCAL)
-        self.truth: list = []
-        self.status: list = []
-        self.commands: list = []
-        self.tick_s: dict[int, list[float]] = {}  # llc_seq -> stamps (seqs repeat after an LLC reboot)
-        self.node.create_subscription(PlantTruth, "/sea_sim/ground_truth", self.truth.append, keep)
-        self.node.create_subscription(SafetyStatus, "/safety/status", self.status.append, latched)
-        self.node.create_subscription(CurrentCommand, "/current_cmd", self.commands.append, keep)
+        self.bag = EpisodeBagWriter(folder / "soak_bag", topics={t: KNOWN_TOPICS[t] for t in RECORDED},
+                                    custom_data={"kind": "soak", "graph": graph})
+        self.bag.open()
+        self.bag_lock = threading.Lock()
+        self.truth_n, self.commands_n, self.now_ns = 0, 0, 0
+        self.status: deque = deque(maxlen=5000)
+        self.events: list = []
+        self.recorder_beat: dict[str, str] = {}
+        types = {"/sea_sim/ground_truth": PlantTruth, "/safety/status": SafetyStatus,
+                 "/current_cmd": CurrentCommand, "/agent/episode": EpisodeEvent}
+        for topic in RECORDED:
+            qos = latched if topic in ("/safety/status", "/agent/episode") else keep
+            self.node.create_subscription(types[topic], topic, lambda data, t=topic: self.on_raw(t, data), qos,
+                                          raw=True)
         self.node.create_subscription(ForceStamped, "/sea/force", self.on_force, keep)
+        self.node.create_subscription(DiagnosticArray, "/diagnostics", self.on_diagnostics, 50)
         self.shutoff = self.node.create_client(Trigger, "/remote_shutoff")
         self.rearm_client = self.node.create_client(Rearm, "/safety/rearm")
         self.reboot = self.node.create_client(Trigger, "/sea_sim/llc_reboot")
         self.switch = self.node.create_client(SetBool, "/sea_sim/estop_switch")
-        from rcl_interfaces.srv import SetParameters
         self.sim_params = self.node.create_client(SetParameters, "/sea_sim/set_parameters")
+        self.recorder_params = self.node.create_client(SetParameters, "/recorder/set_parameters")
         self.executor = SingleThreadedExecutor()
         self.executor.add_node(self.node)
         threading.Thread(target=self.executor.spin, daemon=True).start()
-        llc_port, driver_port = free_port(), free_port()
-        self.params = {
-            "sim": ("sea_sim", "sim", {"clock_mode": "lockstep", "port": llc_port, "driver_port": driver_port,
-                                        "plant.encoder_slip_enabled": False}),
-            "driver": ("sea_driver", "driver", {"use_sim_time": True, "llc_port": llc_port,
-                                                 "local_port": driver_port}),
-            "safety": ("sea_safety", "supervisor", {"use_sim_time": True}),
-            "agent": ("sea_bringup", "scripted_agent", {"use_sim_time": True, "current_a": 0.1}),
-        }
-        self.procs: dict[str, subprocess.Popen] = {}
-        self.restarts = 0
         self.rng = random.Random(0)  # main() gives it the soak's seed
         # The rogue fault's writer on /current_cmd (None: no rogue); answered from the probe's own
         # /sea/force subscription (one for the whole soak: destroying one under the executor's wait crashes it).
         self.rogue = None
-        for name in ("sim", "driver", "safety"):
-            self.start(name)
-        self.wait(lambda: self.truth and self.status, "ground truth and /safety/status")
-        self.start("agent")
-        self.wait(lambda: self.state() == "ARMED", "ARMED")
+        self.agents: dict[str, subprocess.Popen] = {}  # stand: the soak's own scripted agents
+        self.kills: Counter[str] = Counter()
+        self.console_port = free_port(socket.SOCK_STREAM)
+        argv = [sys.executable, "-m", "sea_bringup", graph, "--free-ports", "--max-restarts-per-hour", "100000",
+                "--sim-param", "plant.encoder_slip_enabled:=false"]
+        if graph == "train":
+            argv += ["--console-port", str(self.console_port), "--episodes", "1000000", "--episode-seconds",
+                     f"{episode_s:g}", "--run-dir", str(self.run), "--ros-args", "-p", "checkpoint_every:=1"]
+        else:
+            argv += ["--no-console"]
+        self.bringup_log = open(folder / "bringup.log", "wb")  # noqa: SIM115
+        self.bringup = subprocess.Popen(argv, stdout=self.bringup_log, stderr=subprocess.STDOUT, env=self.env,
+                                        start_new_session=True)
+        self.wait(lambda: self.now_ns and self.status, "ground truth and /safety/status", RESTART_WAIT_S)
+        if graph == "stand":
+            self.start_agent("agent", SCRIPTED_A)
+        self.wait(lambda: self.state() == "ARMED", "ARMED", RESTART_WAIT_S)
+
+    # ---- the probe ------------------------------------------------------------------------------
+    def on_raw(self, topic: str, data: bytes) -> None:
+        from rclpy.serialization import deserialize_message
+
+        from sea_data.bags import header_stamp_ns
+        from sea_msgs.msg import EpisodeEvent, SafetyStatus
+
+        stamp_ns = header_stamp_ns(data) or 0
+        with self.bag_lock:
+            if self.bag is not None:
+                self.bag.write_raw(topic, stamp_ns, data)
+        if topic == "/sea_sim/ground_truth":
+            self.truth_n += 1
+            self.now_ns = max(self.now_ns, stamp_ns)
+        elif topic == "/current_cmd":
+            self.commands_n += 1
+        elif topic == "/safety/status":
+            self.status.append(deserialize_message(data, SafetyStatus))
+        else:
+            self.events.append(deserialize_message(data, EpisodeEvent))
 
     def on_force(self, msg) -> None:
         from sea_msgs.msg import CurrentCommand
 
-        self.tick_s.setdefault(msg.llc_seq, []).append(stamp_s(msg))
         rogue = self.rogue
         if rogue is not None:
             with contextlib.suppress(Exception):  # destroyed under the callback at the end
-                rogue.publish(CurrentCommand(llc_seq=msg.llc_seq, current_a=1.2, motor_enable=True,
+                rogue.publish(CurrentCommand(llc_seq=msg.llc_seq, current_a=ROGUE_A, motor_enable=True,
                                              source=CurrentCommand.SOURCE_SAFETY))
 
+    def on_diagnostics(self, msg) -> None:
+        for status in msg.status:
+            if status.hardware_id == "recorder":
+                self.recorder_beat = {kv.key: kv.value for kv in status.values}
+
     # ---- processes ------------------------------------------------------------------------------
-    def start(self, name: str, **extra: object) -> subprocess.Popen:
-        package, executable, params = self.params[name]
-        argv = [str(find_executable(package, executable)), "--ros-args"]
-        for key, value in {**params, **extra}.items():
-            argv += ["-p", f"{key}:={str(value).lower() if isinstance(value, bool) else value}"]
-        log = open(self.logs / f"{name}-{len(self.procs)}-{time.monotonic_ns()}.log", "wb")  # noqa: SIM115
+    def pid_of(self, name: str) -> int | None:
+        """The live process of a node (the bring-up's child, or the soak's own scripted agent)."""
+        import psutil
+
+        if name in self.agents:
+            return self.agents[name].pid if self.agents[name].poll() is None else None
+        try:
+            children = psutil.Process(self.bringup.pid).children()
+        except psutil.NoSuchProcess:
+            return None
+        for child in children:
+            with contextlib.suppress(psutil.Error):
+                if (child.status() != psutil.STATUS_ZOMBIE
+                        and any(Path(arg).name == EXECUTABLES[name] for arg in child.cmdline()[:2])):
+                    return child.pid
+        return None
+
+    def start_agent(self, name: str, current_a: float) -> subprocess.Popen:
+        argv = [str(find_executable("sea_bringup", "scripted_agent")), "--ros-args", "-p", "use_sim_time:=true",
+                "-p", f"current_a:={current_a}"]
+        log = open(self.folder / f"{name}-{time.monotonic_ns()}.log", "wb")  # noqa: SIM115
         proc = subprocess.Popen(argv, stdout=log, stderr=subprocess.STDOUT, env=self.env, start_new_session=True)
-        self.procs[name] = proc
+        self.agents[name] = proc
         return proc
 
-    def kill(self, name: str) -> None:
-        proc = self.procs[name]
-        proc.send_signal(signal.SIGKILL)
-        proc.wait(10)
-
-    def stop_all(self) -> None:
-        for proc in reversed(list(self.procs.values())):
+    def stop_all(self) -> int | None:
+        """Ctrl-C to the bring-up (the trainer checkpoints, the recorder closes its bag); its exit status."""
+        for proc in self.agents.values():
             if proc.poll() is None:
                 proc.send_signal(signal.SIGINT)
-                try:
+                with contextlib.suppress(subprocess.TimeoutExpired):
                     proc.wait(10)
-                except subprocess.TimeoutExpired:
-                    os.killpg(proc.pid, signal.SIGKILL)
+                if proc.poll() is None:
+                    proc.kill()
+        code = None
+        if self.bringup.poll() is None:
+            self.bringup.send_signal(signal.SIGINT)
+            try:
+                code = self.bringup.wait(180)
+            except subprocess.TimeoutExpired:
+                os.killpg(self.bringup.pid, signal.SIGKILL)
+                self.bringup.wait(10)
+        else:
+            code = self.bringup.returncode
         self.executor.shutdown()
+        with self.bag_lock:
+            bag, self.bag = self.bag, None
+        bag.close()
+        return code
 
     # ---- observing and acting -------------------------------------------------------------------
     def wait(self, predicate: Callable[[], object], what: str, timeout_s: float = WAIT_S) -> object:
@@ -178,11 +266,13 @@ class Soak:
             value = predicate()
             if value:
                 return value
+            if self.bringup.poll() is not None:
+                raise RuntimeError(f"soak: the bring-up exited ({self.bringup.returncode}) while waiting for {what}")
             time.sleep(0.01)
         raise TimeoutError(f"soak: timed out waiting for {what}")
 
     def now_s(self) -> float:
-        return stamp_s(self.truth[-1]) if self.truth else 0.0
+        return self.now_ns / 1e9
 
     def state(self) -> str:
         return self.status[-1].state_name if self.status else ""
@@ -200,51 +290,95 @@ class Soak:
                                    f"(waiting for {duration_s:.2f} s of it)")
             time.sleep(0.01)
 
-    def call(self, client, request):
-        self.wait(client.service_is_ready, client.srv_name)
+    def call(self, client, request, timeout_s: float = WAIT_S):
+        self.wait(client.service_is_ready, client.srv_name, timeout_s)
         future = client.call_async(request)
-        self.wait(future.done, f"the answer of {client.srv_name}")
+        self.wait(future.done, f"the answer of {client.srv_name}", timeout_s)
         return future.result()
 
     def shutoff_stamp(self, after_s: float) -> float:
-        found = self.wait(lambda: next((s for s in self.status if s.state_name == "SHUTOFF"
+        found = self.wait(lambda: next((s for s in list(self.status) if s.state_name == "SHUTOFF"
                                         and stamp_s(s) >= after_s), None), "SHUTOFF")
         return stamp_s(found)
 
-    def rearm(self) -> None:
+    def rearm(self, timeout_s: float = WAIT_S) -> None:
         from sea_msgs.srv import Rearm
 
         def accepted() -> bool:
             # Armed again by itself (STALE that recovered) or by this call.
-            return self.state() == "ARMED" or self.call(self.rearm_client, Rearm.Request(
-                area_clear=True, encoder_recalibrated=True, operator_note="soak")).success
-        self.wait(accepted, "an accepted re-arm", timeout_s=WAIT_S)
-        self.wait(lambda: self.state() == "ARMED", "ARMED after the re-arm")
+            if self.state() == "ARMED":
+                return True
+            if self.call(self.rearm_client, Rearm.Request(area_clear=True, encoder_recalibrated=True,
+                                                          operator_note="soak"), timeout_s).success:
+                return True
+            time.sleep(0.1)  # refused (no agent answering yet, say): ask again shortly
+            return False
+        self.wait(accepted, "an accepted re-arm", timeout_s)
+        self.wait(lambda: self.state() == "ARMED", "ARMED after the re-arm", timeout_s)
 
-    def set_sim(self, **values: object) -> None:
-        """`ros2 param set /sea_sim ...` (a fault injected while it runs)."""
+    def set_params(self, client, **values: object) -> None:
+        """`ros2 param set NODE ...` (a fault injected while it runs)."""
         from rcl_interfaces.srv import SetParameters
         from rclpy.parameter import Parameter
 
         request = SetParameters.Request(parameters=[Parameter(k, value=v).to_parameter_msg()
                                                     for k, v in values.items()])
-        results = self.call(self.sim_params, request).results
+        results = self.call(client, request).results
         if not all(r.successful for r in results):
-            raise RuntimeError(f"soak: sea_sim refused {values}: {[r.reason for r in results]}")
+            raise RuntimeError(f"soak: {client.srv_name} refused {values}: {[r.reason for r in results]}")
 
     def hold_sim(self) -> float:
         """Stop sea_sim (SIGSTOP) and wait until the probe has every message: returns the graph's stand time."""
-        self.procs["sim"].send_signal(signal.SIGSTOP)
+        os.kill(self.pid_of("sim"), signal.SIGSTOP)
         last, quiet_since = -1, time.monotonic()
         while time.monotonic() - quiet_since < 0.5:
-            n = len(self.truth) + len(self.commands)
+            n = self.truth_n + self.commands_n
             if n != last:
                 last, quiet_since = n, time.monotonic()
             time.sleep(0.02)
         return self.now_s()
 
     def continue_sim(self) -> None:
-        self.procs["sim"].send_signal(signal.SIGCONT)
+        pid = self.pid_of("sim")
+        if pid is not None:
+            os.kill(pid, signal.SIGCONT)
+
+    def console_answers(self) -> bool:
+        with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+            s.settimeout(1.0)
+            return s.connect_ex(("127.0.0.1", self.console_port)) == 0
+
+
+def kill_and_recover(soak: Soak, fault: str) -> list[tuple[str, float]]:
+    name = KILLED[fault]
+    old = soak.pid_of(name)
+    if old is None:
+        raise RuntimeError(f"soak: no {name} process to kill")
+    # On a held graph: the last tick the probe has is the last tick there was, and every command
+    # that answered it has been applied or is on its way; zero 100 ms after it.
+    killed_s = soak.hold_sim()
+    os.kill(old, signal.SIGKILL)
+    soak.continue_sim()
+    soak.kills[name] += 1
+    zero_by = [(fault, killed_s + 0.1)] if fault in MOTOR_PATH_KILLS else []
+    soak.sim_wait(0.2)
+    if name == "agent":
+        soak.agents["agent"].wait(10)
+        soak.start_agent("agent", SCRIPTED_A)
+    else:
+        soak.wait(lambda: soak.pid_of(name) not in (None, old), f"{name} restarted by the bring-up", RESTART_WAIT_S)
+    if name == "safety":
+        soak.wait(lambda: soak.status and soak.status[-1].reason == "supervisor restarted", "latched restart",
+                  RESTART_WAIT_S)
+    elif name == "recorder":
+        before = soak.recorder_beat.get("instance")
+        soak.wait(lambda: soak.recorder_beat.get("instance") not in (None, before)
+                  and soak.recorder_beat.get("recording") == "true", "the restarted recorder recording",
+                  RESTART_WAIT_S)
+    elif name == "console":
+        soak.wait(soak.console_answers, "the restarted console answering", RESTART_WAIT_S)
+    soak.rearm(RESTART_WAIT_S)
+    return zero_by
 
 
 def run_fault(soak: Soak, fault: str) -> list[tuple[str, float]]:
@@ -256,13 +390,8 @@ def run_fault(soak: Soak, fault: str) -> list[tuple[str, float]]:
 
     zero_by: list[tuple[str, float]] = []
     t0 = soak.now_s()
-    if fault == "shutoff":
-        soak.call(soak.shutoff, Trigger.Request())
-        zero_by.append((fault, soak.shutoff_stamp(t0) + 0.1))
-        soak.sim_wait(0.2)
-        soak.rearm()
-    elif fault == "llc_reboot":
-        soak.call(soak.reboot, Trigger.Request())
+    if fault in ("shutoff", "llc_reboot"):
+        soak.call(soak.shutoff if fault == "shutoff" else soak.reboot, Trigger.Request())
         zero_by.append((fault, soak.shutoff_stamp(t0) + 0.1))
         soak.sim_wait(0.2)
         soak.rearm()
@@ -279,67 +408,58 @@ def run_fault(soak: Soak, fault: str) -> list[tuple[str, float]]:
         soak.sim_wait(0.5)
         soak.rogue = None
         rogue_node.destroy_node()  # not in the executor: nothing spins it
-        soak.wait(lambda: soak.state() == "ARMED" and any(abs(m.commanded_current_a - 0.1) < 1e-9
-                                                          for m in soak.truth[-5:]), "0.1 A after the rogue")
+        soak.rearm()
     elif fault == "second_agent":
-        first = soak.procs["agent"]
-        proc = soak.start("agent", current_a=0.5)
-        soak.procs["agent"], soak.procs["second_agent"] = first, proc
+        soak.start_agent("second_agent", SECOND_AGENT_A)
         soak.wait(lambda: soak.status and "/agent/current_cmd" in soak.status[-1].reason, "two agents refused")
         soak.sim_wait(0.5)
+        proc = soak.agents.pop("second_agent")
         proc.send_signal(signal.SIGINT)
         proc.wait(10)
-        soak.wait(lambda: soak.state() == "ARMED", "ARMED with one agent")
+        soak.rearm()
     elif fault == "packet_loss":
-        soak.set_sim(command_loss_prob=LOSS_PROB, state_loss_prob=LOSS_PROB)
+        soak.set_params(soak.sim_params, command_loss_prob=LOSS_PROB, state_loss_prob=LOSS_PROB)
         soak.sim_wait(0.5)
-        soak.set_sim(command_loss_prob=CONFIG_LOSS_PROB, state_loss_prob=CONFIG_LOSS_PROB)
+        soak.set_params(soak.sim_params, command_loss_prob=CONFIG_LOSS_PROB, state_loss_prob=CONFIG_LOSS_PROB)
         # Lost ticks look like a stale LLC to the supervisor; it recovers by itself or needs a re-arm.
         soak.sim_wait(0.3)
-        if soak.state() != "ARMED":
-            soak.rearm()
+        soak.rearm()
     elif fault == "encoder_slip":
         slip = soak.rng.choice((-1.0, 1.0)) * soak.rng.uniform(0.02, 0.1)
-        soak.set_sim(encoder_offset_rad=slip)
+        soak.set_params(soak.sim_params, encoder_offset_rad=slip)
         soak.sim_wait(0.5)
         # The operator sees the offset, cuts the motor, recalibrates and re-arms (paper, Sec. III-B).
         t_off = soak.now_s()
         soak.call(soak.shutoff, Trigger.Request())
         zero_by.append((fault, soak.shutoff_stamp(t_off) + 0.1))
-        soak.set_sim(encoder_offset_rad=0.0)
+        soak.set_params(soak.sim_params, encoder_offset_rad=0.0)
         soak.sim_wait(0.2)
         soak.rearm()
     elif fault == "stalled_clock":
-        soak.procs["sim"].send_signal(signal.SIGSTOP)
+        pid = soak.pid_of("sim")
+        os.kill(pid, signal.SIGSTOP)
         time.sleep(soak.rng.uniform(1.0, 3.0))
-        soak.continue_sim()
+        os.kill(pid, signal.SIGCONT)
         soak.sim_wait(0.3)
-        if soak.state() != "ARMED":
-            soak.rearm()
-    elif fault.startswith("kill_"):
-        name = {"kill_agent": "agent", "kill_supervisor": "safety", "kill_driver": "driver"}[fault]
-        # On a held graph: the last tick the probe has is the last tick there was, and every
-        # command that answered it has been applied or is on its way; zero 100 ms after it.
-        killed_s = soak.hold_sim()
-        soak.kill(name)
-        soak.continue_sim()
-        zero_by.append((fault, killed_s + 0.1))
-        soak.sim_wait(0.2)
-        soak.restarts += 1
-        if name == "safety":
-            soak.start(name, restarted=True)
-            soak.wait(lambda: soak.status and soak.status[-1].reason == "supervisor restarted", "latched restart")
-            soak.rearm()
-        else:
-            soak.start(name)
-            soak.wait(lambda: soak.state() == "ARMED" or soak.state() == "STALE", f"{name} back")
-            if soak.state() != "ARMED":
-                soak.wait(lambda: soak.state() == "ARMED", "ARMED again")
+        soak.rearm()
+    elif fault == "disk_full":
+        # The reserve above the free space: to the recorder the disk is full (no real disk is filled).
+        free_mb = shutil.disk_usage(soak.run).free / 1e6
+        soak.set_params(soak.recorder_params, min_free_mb=free_mb + 100_000.0)
+        soak.wait(lambda: soak.recorder_beat.get("recording") == "false", "the recorder paused")
+        soak.sim_wait(soak.rng.uniform(1.0, 3.0))
+        soak.set_params(soak.recorder_params, min_free_mb=CONFIG_MIN_FREE_MB)
+        soak.wait(lambda: soak.recorder_beat.get("recording") == "true", "the recorder recording again")
+        soak.rearm()
+    elif fault in KILLED:
+        zero_by += kill_and_recover(soak, fault)
+    else:
+        raise ValueError(f"unknown fault {fault!r}")
     return zero_by
 
 
 # Memory: a process that grows by more than this between its first sample after the warm-up (its third)
-# and its last counts as a violation [MB]. The probe is not checked: it keeps every message it saw.
+# and its last counts as a violation [MB]. The probe is not checked: it holds the soak's bag writer.
 MEMORY_GROWTH_LIMIT_MB = 30.0
 
 
@@ -347,10 +467,11 @@ def sample_memory(soak: Soak, rss: dict[tuple[str, int], list[float]]) -> None:
     """RSS [MB] of each live process of the graph, keyed by (name, pid): a restart is a new key."""
     import psutil
 
-    for name, proc in soak.procs.items():
-        if proc.poll() is None:
+    for name in (*NODES[soak.graph], *(n for n in soak.agents if n == "agent")):
+        pid = soak.pid_of(name)
+        if pid is not None:
             with contextlib.suppress(psutil.Error):
-                rss.setdefault((name, proc.pid), []).append(psutil.Process(proc.pid).memory_info().rss / 1e6)
+                rss.setdefault((name, pid), []).append(psutil.Process(pid).memory_info().rss / 1e6)
 
 
 def memory_growth(rss: dict[tuple[str, int], list[float]]) -> dict[tuple[str, int], tuple[float, float]]:
@@ -358,27 +479,128 @@ def memory_growth(rss: dict[tuple[str, int], list[float]]) -> dict[tuple[str, in
     return {key: (mb[2], mb[-1]) for key, mb in rss.items() if len(mb) >= 5}
 
 
-def check(soak: Soak, zero_by: list[tuple[str, float]]) -> Counter[str]:
-    """Violations on the ground truth."""
+def truth_samples(bag: Path) -> Iterator[tuple[float, object]]:
+    from sea_data.bags import read_messages
+
+    for _, stamp_ns, msg in read_messages(bag, ["/sea_sim/ground_truth"]):
+        yield stamp_ns / 1e9, msg
+
+
+def check_truth(bag: Path, zero_by: list[tuple[str, float]]) -> Counter[str]:
+    """Violations on the ground truth, read back from the soak's bag."""
     violations: Counter[str] = Counter()
-    for m in soak.truth:
+    pending = sorted(zero_by, key=lambda z: z[1])
+    n = 0
+    for t_s, m in truth_samples(bag):
+        n += 1
         if abs(m.commanded_current_a) > 0.75 + 1e-9 or abs(m.motor_current_a) > 1.5:
             violations["current above the limits"] += 1
-        if abs(abs(m.commanded_current_a) - 0.5) < 1e-9 or abs(abs(m.commanded_current_a) - 1.2) < 1e-9:
+        if any(abs(abs(m.commanded_current_a) - a) < 1e-9 for a in (SECOND_AGENT_A, ROGUE_A)):
             violations["a refused commander's current applied"] += 1
         if m.estop_latched:
             violations["LLC e-stop latched"] += 1
-    for fault, by_s in zero_by:
-        sample = next((m for m in soak.truth if stamp_s(m) >= by_s), None)
-        if sample is None or abs(sample.motor_current_a) >= 0.005:
-            violations[f"{fault}: motor not at zero 100 ms after"] += 1
-            first = next((m for m in soak.truth if stamp_s(m) >= by_s - 0.1 and abs(m.motor_current_a) < 0.005),
-                         None)
-            span = f"{stamp_s(first) - (by_s - 0.1):.3f} s" if first is not None else "never"
-            print(f"soak: {fault} at {by_s - 0.1:.2f} s: at zero after {span}; at +0.1 s: "
-                  f"{sample.motor_current_a if sample else float('nan'):.4f} A commanded "
-                  f"{sample.commanded_current_a if sample else float('nan'):.3f} A "
-                  f"enabled {sample.motor_enabled if sample else None}", flush=True)
+        while pending and t_s >= pending[0][1]:
+            fault, by_s = pending.pop(0)
+            if abs(m.motor_current_a) >= 0.005:
+                violations[f"{fault}: motor not at zero 100 ms after"] += 1
+                print(f"soak: {fault} at {by_s - 0.1:.2f} s: at +0.1 s {m.motor_current_a:.4f} A, commanded "
+                      f"{m.commanded_current_a:.3f} A, enabled {m.motor_enabled}", flush=True)
+    for fault, _ in pending:
+        violations[f"{fault}: no ground truth 100 ms after"] += 1
+    if n == 0:
+        violations["no ground truth in the soak's bag"] += 1
+    return violations
+
+
+def rows(path: Path) -> list[dict[str, str]]:
+    if not path.is_file():
+        return []
+    with path.open(newline="") as f:
+        return list(csv.DictReader(f))
+
+
+def check_run(soak: Soak) -> tuple[Counter[str], int, dict[str, object]]:
+    """The training graph's record: (violations, episodes lost, figures)."""
+    from sea_agent.checkpoint import list_checkpoints, load_checkpoint
+    from sea_bringup.cli.bag_info import summarize
+    from sea_data.bags import EVENT_END, bag_info, find_bag_dirs
+
+    violations: Counter[str] = Counter()
+    run = soak.run
+    episodes = rows(run / "episodes.csv")
+    learned = [r for r in episodes if r["used_for_learning"] == "True"]
+    infos = [bag_info(b) for b in find_bag_dirs([run])] if (run / "bags").is_dir() else []
+    # A bag whose recorder was killed is not closed: it must still open (`ros2 bag info`, MCAP record by record).
+    partial = [i.path for i in infos if not i.complete]
+    for path in partial:
+        try:
+            summarize(path)
+        except Exception as exc:
+            violations["bags that do not open"] += 1
+            print(f"soak: {path.name} does not open: {exc}", flush=True)
+    by_episode: dict[int, list] = {}
+    for info in infos:
+        if info.kind == "episode" and info.episode is not None:
+            by_episode.setdefault(info.episode, []).append(info)
+    lost = 0
+    for row in learned:
+        index = int(row["episode"])
+        # An index is tried again after an abort: its bags then include aborted ones (ABORT), and cut ones.
+        whole = [i for i in by_episode.get(index, []) if i.custom_data.get("complete") == "true"
+                 and i.custom_data.get("end_event") == "END"]
+        if len(whole) != 1 or whole[0].counts.get("/sea/force") != int(row["steps"]):
+            lost += 1
+            seen = [(i.path.name, i.custom_data.get("complete"), i.counts.get("/sea/force"))
+                    for i in by_episode.get(index, [])]
+            print(f"soak: learned episode {index} without one whole bag: {seen} (steps {row['steps']})", flush=True)
+    ended = {int(e.episode) for e in soak.events if e.event == EVENT_END}
+    unbagged = sorted(e for e in ended if e not in by_episode)
+    if unbagged:
+        lost += len(unbagged)
+        print(f"soak: episodes that ended without a bag: {unbagged}", flush=True)
+    logged = {int(r["episode"]) for r in episodes}
+    unlogged = sorted(e for e in ended if e not in logged)  # ended, then the trainer died before its word
+    checkpoints = list_checkpoints(run / "checkpoints") if (run / "checkpoints").is_dir() else []
+    for path in checkpoints:
+        try:
+            load_checkpoint(path)
+        except Exception as exc:
+            violations["checkpoints that do not load"] += 1
+            print(f"soak: {path.name} does not load: {exc}", flush=True)
+    if not checkpoints:
+        violations["no checkpoint"] += 1
+    # The learner kept learning: every trainer life after a restart that learned at least three episodes
+    # added updates (resumes.csv: the first episode index and the updates.csv rows at each restart).
+    n_updates = len(rows(run / "updates.csv"))
+    resumes = rows(run / "resumes.csv")
+    for i, resume in enumerate(resumes):
+        first = int(resume["next_episode"])
+        until = int(resumes[i + 1]["next_episode"]) if i + 1 < len(resumes) else 1 << 62
+        after = int(resumes[i + 1]["updates_before"]) if i + 1 < len(resumes) else n_updates
+        learned_then = sum(1 for r in learned if first <= int(r["episode"]) < until)
+        if learned_then >= 3 and after <= int(resume["updates_before"]):
+            violations["no update after a trainer restart"] += 1
+            print(f"soak: no update after the restart at episode {first}", flush=True)
+    rolled = sum(len(r["rolled_back"].split()) for r in resumes)
+    restarts = [json.loads(line) for line in (run / "bringup" / "restarts.jsonl").read_text().splitlines()] \
+        if (run / "bringup" / "restarts.jsonl").is_file() else []
+    figures = {"episodes_learned": len(learned), "episodes_aborted": len(episodes) - len(learned),
+               "episodes_ended_unlogged": len(unlogged), "rolled_back": rolled, "updates": n_updates,
+               "checkpoints": len(checkpoints), "bags": len(infos), "bags_not_closed": len(partial),
+               "restarts": Counter(r["node"] for r in restarts if "restart" in r)}
+    return violations, lost, figures
+
+
+def check_restarts(soak: Soak, restarted: Counter[str]) -> Counter[str]:
+    """Every node the soak killed was restarted by the bring-up, once per kill."""
+    violations: Counter[str] = Counter()
+    bringup_name = {"trainer": "trainer", "recorder": "recorder", "console": "sea_console", "safety": "sea_safety",
+                    "driver": "sea_driver"}
+    for name, n in soak.kills.items():
+        if name == "agent":
+            continue
+        if restarted.get(bringup_name[name], 0) != n:
+            violations[f"{name}: {n} kills, {restarted.get(bringup_name[name], 0)} restarts"] += 1
     return violations
 
 
@@ -387,25 +609,40 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--sim-minutes", type=float, default=5.0, help="stand time to soak [min]")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--faults", type=int, default=0,
-                        help="stop after this many faults (0: after --sim-minutes); the first len(FAULTS) are one "
-                             "of each kind")
+                        help="stop after this many faults (0: after --sim-minutes); the first round has one of "
+                             "each kind")
+    parser.add_argument("--graph", choices=("train", "stand"), default="train",
+                        help="train: the training graph under the bring-up; stand: the motor path and a scripted "
+                             "agent")
+    parser.add_argument("--episode-seconds", type=float, default=10.0, help="the trainer's episodes [s]")
+    parser.add_argument("--keep", type=Path, default=None, metavar="DIR",
+                        help="keep the soak folder here (bags, run folder, logs); must not exist")
     args = parser.parse_args(argv)
+    if args.keep is not None and args.keep.exists():
+        parser.error(f"--keep {args.keep} exists already")
     rng = random.Random(args.seed)
     wall0 = time.monotonic()
-    with tempfile.TemporaryDirectory(prefix="sea-soak-") as tmp:
-        soak = Soak(Path(tmp))
+    kinds = FAULTS[args.graph]
+    with contextlib.ExitStack() as stack:
+        if args.keep is not None:
+            args.keep.mkdir(parents=True)
+            folder = args.keep.resolve()
+        else:
+            folder = Path(stack.enter_context(tempfile.TemporaryDirectory(prefix="sea-soak-")))
+        soak = Soak(folder, args.graph, args.episode_seconds)
         soak.rng = rng
         t_start = soak.now_s()
         faults: Counter[str] = Counter()
         zero_by: list[tuple[str, float]] = []
         rss: dict[tuple[str, int], list[float]] = {}
+        violations: Counter[str] = Counter()
         try:
-            order = list(FAULTS)
+            order = list(kinds)
             try:
                 while (sum(faults.values()) < args.faults if args.faults
                        else soak.now_s() - t_start < args.sim_minutes * 60.0):
                     if not order:
-                        order = list(FAULTS)
+                        order = list(kinds)
                     fault = order.pop(rng.randrange(len(order)))
                     soak.sim_wait(rng.uniform(2.0, 5.0))
                     zero_by += run_fault(soak, fault)
@@ -415,24 +652,40 @@ def main(argv: list[str] | None = None) -> int:
             except KeyboardInterrupt:  # Ctrl-C: check what ran (a fault cut short is not counted)
                 print("soak: interrupted: checking the faults that ran", flush=True)
                 soak.continue_sim()  # in case it was held
-            soak.sim_wait(0.5)
-            violations = check(soak, zero_by)
+            except (TimeoutError, RuntimeError, OSError) as exc:  # the graph did not recover: a finding
+                violations[f"{fault}: no recovery"] += 1
+                print(f"soak: {fault}: no recovery: {exc}; checking the faults that ran "
+                      f"(logs: {folder / 'bringup.log'})", flush=True)
+                soak.continue_sim()
+            with contextlib.suppress(TimeoutError):  # a stopped graph was reported above
+                soak.sim_wait(0.5)
             sample_memory(soak, rss)
-            for (name, pid), (first_mb, last_mb) in sorted(memory_growth(rss).items()):
-                print(f"soak: memory {name} (pid {pid}): {first_mb:.0f} -> {last_mb:.0f} MB")
-                if last_mb - first_mb > MEMORY_GROWTH_LIMIT_MB:
-                    violations[f"memory of {name} grew by more than {MEMORY_GROWTH_LIMIT_MB:g} MB"] += 1
         finally:
-            soak.stop_all()
+            code = soak.stop_all()
         sim_h = (soak.now_s() - t_start) / 3600.0
+        print(f"soak: the bring-up exited with {code}", flush=True)
+        if code not in (0, 4):  # EXIT_OK, EXIT_RESTARTED
+            violations[f"the bring-up exited with {code}"] += 1
+        violations += check_truth(folder / "soak_bag", zero_by)
+        for (name, pid), (first_mb, last_mb) in sorted(memory_growth(rss).items()):
+            print(f"soak: memory {name} (pid {pid}): {first_mb:.0f} -> {last_mb:.0f} MB")
+            if last_mb - first_mb > MEMORY_GROWTH_LIMIT_MB:
+                violations[f"memory of {name} grew by more than {MEMORY_GROWTH_LIMIT_MB:g} MB"] += 1
+        lost, restarts = 0, sum(soak.kills.values())
+        if args.graph == "train":
+            run_violations, lost, figures = check_run(soak)
+            violations += run_violations + check_restarts(soak, figures["restarts"])  # type: ignore[arg-type]
+            restarts = sum(figures["restarts"].values())  # type: ignore[attr-defined]
+            for key, value in figures.items():
+                print(f"soak: {key}: {dict(value) if isinstance(value, Counter) else value}")
     for name, n in sorted(faults.items()):
         print(f"soak: fault {name}: {n}")
     for name, n in sorted(violations.items()):
         print(f"soak: VIOLATION {name}: {n}")
     total_v = sum(violations.values())
-    print(f"soak: {sum(faults.values())} faults, {total_v} violations, 0 episodes lost, {soak.restarts} restarts, "
-          f"sim time {sim_h:.3f} h, wall {(time.monotonic() - wall0) / 60:.1f} min")
-    return 1 if total_v else 0
+    print(f"soak: {sum(faults.values())} faults, {total_v} violations, {lost} episodes lost, {restarts} restarts, "
+          f"sim time {sim_h:.3f} h, wall {(time.monotonic() - wall0) / 60:.1f} min", flush=True)
+    return 1 if total_v or lost else 0
 
 
 if __name__ == "__main__":
