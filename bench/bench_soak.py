@@ -519,6 +519,18 @@ def rows(path: Path) -> list[dict[str, str]]:
         return list(csv.DictReader(f))
 
 
+def failures(paths: list[Path], opener: Callable[[Path], object]) -> int:
+    """How many of the files do not open with opener (each one named)."""
+    n = 0
+    for path in paths:
+        try:
+            opener(path)
+        except Exception as exc:
+            n += 1
+            print(f"soak: {path.name} does not open: {exc}", flush=True)
+    return n
+
+
 def check_run(soak: Soak) -> tuple[Counter[str], int, dict[str, object]]:
     """The training graph's record: (violations, episodes lost, figures)."""
     from sea_agent.checkpoint import list_checkpoints, load_checkpoint
@@ -532,12 +544,7 @@ def check_run(soak: Soak) -> tuple[Counter[str], int, dict[str, object]]:
     infos = [bag_info(b) for b in find_bag_dirs([run])] if (run / "bags").is_dir() else []
     # A bag whose recorder was killed is not closed: it must still open (`ros2 bag info`, MCAP record by record).
     partial = [i.path for i in infos if not i.complete]
-    for path in partial:
-        try:
-            summarize(path)
-        except Exception as exc:
-            violations["bags that do not open"] += 1
-            print(f"soak: {path.name} does not open: {exc}", flush=True)
+    violations["bags that do not open"] += failures(partial, summarize)
     by_episode: dict[int, list] = {}
     for info in infos:
         if info.kind == "episode" and info.episode is not None:
@@ -561,12 +568,7 @@ def check_run(soak: Soak) -> tuple[Counter[str], int, dict[str, object]]:
     logged = {int(r["episode"]) for r in episodes}
     unlogged = sorted(e for e in ended if e not in logged)  # ended, then the trainer died before its word
     checkpoints = list_checkpoints(run / "checkpoints") if (run / "checkpoints").is_dir() else []
-    for path in checkpoints:
-        try:
-            load_checkpoint(path)
-        except Exception as exc:
-            violations["checkpoints that do not load"] += 1
-            print(f"soak: {path.name} does not load: {exc}", flush=True)
+    violations["checkpoints that do not load"] += failures(checkpoints, load_checkpoint)
     if not checkpoints:
         violations["no checkpoint"] += 1
     # The learner kept learning: every trainer life after a restart that learned at least three episodes
@@ -680,7 +682,7 @@ def main(argv: list[str] | None = None) -> int:
                 print(f"soak: {key}: {dict(value) if isinstance(value, Counter) else value}")
     for name, n in sorted(faults.items()):
         print(f"soak: fault {name}: {n}")
-    for name, n in sorted(violations.items()):
+    for name, n in sorted((+violations).items()):  # + drops the kinds that counted none
         print(f"soak: VIOLATION {name}: {n}")
     total_v = sum(violations.values())
     print(f"soak: {sum(faults.values())} faults, {total_v} violations, {lost} episodes lost, {restarts} restarts, "
