@@ -95,14 +95,17 @@ class Stand:
             "clock_mode": "lockstep", "port": llc_port, "driver_port": driver_port,
             # No simulated packet loss and no encoder slips: every assertion below is exact.
             "command_loss_prob": 0.0, "state_loss_prob": 0.0, "plant.encoder_slip_enabled": False})
-        self.procs["driver"] = launch("sea_driver", "driver", params={
-            "use_sim_time": True, "llc_port": llc_port, "local_port": driver_port})
+        self.driver_params = {"use_sim_time": True, "llc_port": llc_port, "local_port": driver_port}
+        self.start_driver()
         self.start_safety()
         # The agent last, once the probe sees the plant and the supervisor: it watches all it does.
         self.wait(lambda: self.truth and self.status, "ground truth and /safety/status at the probe")
         self.start_agent(agent_a, **(agent or {}))
 
     # ---- processes ------------------------------------------------------------------------------
+    def start_driver(self) -> None:
+        self.procs["driver"] = self._launch("sea_driver", "driver", params=self.driver_params)
+
     def start_safety(self) -> None:
         self.procs["safety"] = self._launch("sea_safety", "supervisor", params=self.safety_params)
 
@@ -432,6 +435,14 @@ def test_an_llc_reboot_late_and_early_latches_the_supervisor_until_re_armed(laun
     # Simulated time ran on across both reboots (the driver's stamps continue the LLC's clock).
     stamps = [stamp_s(m) for m in stand.truth]
     assert all(b > a for a, b in itertools.pairwise(stamps))
+    # A driver started after the reboots stamps its ticks in simulated time too, not on the rebooted LLC's
+    # clock (which began again at the reboot): the soak found a restarted driver's ticks 821 s behind /clock.
+    stand.kill("driver")
+    stand.tick_stamp_s.clear()
+    stand.start_driver()
+    stand.wait(lambda: len(stand.tick_stamp_s) > 20, "ticks from the restarted driver")
+    newest_tick_s, now_s = max(stand.tick_stamp_s.values()), stand.sim_time_s()
+    assert abs(now_s - newest_tick_s) < 0.5, (newest_tick_s, now_s, stand.procs["driver"].output()[-1500:])
 
 
 def test_two_agents_are_both_refused_and_a_second_supervisor_does_not_start(launch, spawn, ros_node,

@@ -65,6 +65,10 @@ class DriverParams(DriverConfig, RealtimeParams):
 PARAMS = param_specs(DriverParams)
 
 
+# An LLC clock further than this from ROS time at the driver's first tick restarted before it [s].
+LLC_CLOCK_RESYNC_S = 1.0
+
+
 def stamp_from_seconds(t_s: float) -> Time:
     """A builtin_interfaces/Time from seconds (rounded to the nanosecond; negative clamps to 0)."""
     ns = max(0, round(t_s * 1e9))
@@ -81,6 +85,7 @@ class DriverNode(Node):
         self._core = DriverCore(p)  # a DriverParams is the core's DriverConfig
         use_sim_time = bool(self.get_parameter("use_sim_time").value)
         self._stamp_llc = p.stamp_source == "llc_time" or (p.stamp_source == "auto" and use_sim_time)
+        self._llc_offset_s: float | None = None  # LLC time -> ROS time (_llc_stamp_offset_s)
         self._llc_address = (p.llc_host, p.llc_port)
         self._last_counters: dict[str, int] = {}
 
@@ -162,8 +167,31 @@ class DriverNode(Node):
             if result.command is not None:
                 self._send(result.command)
 
+    def _llc_stamp_offset_s(self, llc_time_s: float) -> float | None:
+        """LLC time -> ROS time, fixed at the first tick that comes with a clock (None before: no /clock
+        yet). In simulated time the LLC clock is the simulated clock (offset 0) until the LLC reboots: its
+        clock starts again from zero (this driver's core keeps its stamps running on), so a driver started
+        after a reboot would stamp ticks far behind /clock (seen in the soak: 821 s behind). It then takes
+        the offset to ROS time."""
+        if self._llc_offset_s is None:
+            now_ns = self.get_clock().now().nanoseconds
+            if now_ns == 0:
+                return None
+            behind_s = now_ns / 1e9 - llc_time_s
+            self._llc_offset_s = round(behind_s, 3) if abs(behind_s) > LLC_CLOCK_RESYNC_S else 0.0
+            if self._llc_offset_s:
+                self.get_logger().warning(f"the LLC clock is {self._llc_offset_s:.3f} s off ROS time (it "
+                                          "restarted before this driver): stamps are shifted by that much")
+        return self._llc_offset_s
+
     def _publish_tick(self, tick: TickSample) -> None:
-        stamp = stamp_from_seconds(tick.llc_time_s) if self._stamp_llc else self.get_clock().now().to_msg()
+        if self._stamp_llc:
+            offset_s = self._llc_stamp_offset_s(tick.llc_time_s)
+            if offset_s is None:
+                return  # no /clock yet (the first ticks of a start): its stamp would be a guess
+            stamp = stamp_from_seconds(tick.llc_time_s + offset_s)
+        else:
+            stamp = self.get_clock().now().to_msg()
         joint = self._msg_joint
         joint.header.stamp = stamp
         joint.position[0] = tick.q_rad
