@@ -548,6 +548,27 @@ class AsyncLearner:
         _, payload = self._receive(seq, timeout_s, "state")
         return _unpack(payload)
 
+    def request_state(self) -> int:
+        """Ask for the learner's full state without waiting (after any update submitted before); collect it
+        with ``poll_state``. Returns the request number."""
+        if not self._proc.is_alive():
+            raise self._died()
+        self._seq += 1
+        self._requests.put(("state", self._seq))
+        return self._seq
+
+    def poll_state(self, seq: int) -> dict[str, Any] | None:
+        """The state asked for by ``request_state(seq)``, if it came (never blocks)."""
+        while self._pump(0):
+            pass
+        if seq not in self._stash:
+            if not self._proc.is_alive() and not self._pump(0.05):
+                raise self._died()
+            if seq not in self._stash:
+                return None
+        _, payload = self._take(seq, "state")
+        return _unpack(payload)
+
     def close(self, timeout_s: float = 10.0) -> None:
         """Stop the process (politely, then by force)."""
         if self._proc.is_alive():

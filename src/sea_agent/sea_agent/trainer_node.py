@@ -12,6 +12,7 @@ from __future__ import annotations
 import argparse
 import math
 import sys
+import threading
 import time
 from collections import deque
 from dataclasses import dataclass
@@ -127,6 +128,8 @@ class Trainer(ControlLoopNode):
         self.since_checkpoint = 0
         self.checkpoint_due = False  # a checkpoint waits for the learner to be idle (_checkpoint_if_due)
         self.checkpoint_current = False  # the newest checkpoint holds all there is (nothing learned since)
+        self._state_request: tuple[int, dict[str, Any]] | None = None  # (request, trainer fields) in flight
+        self._saver: threading.Thread | None = None  # writing the newest checkpoint
         if resume_state is not None:  # finished episodes the learner had not taken yet: learned first
             self.batches.extend(resume_state.extra.get("queued_batches", []))
         # The paper's pruning heuristic judges the first minutes of *training* (stand time of
@@ -259,6 +262,7 @@ class Trainer(ControlLoopNode):
     def on_poll_learner(self) -> None:
         try:
             result = self.learner.poll()
+            self._collect_checkpoint()
             if result is None:
                 self._feed_learner()
                 self._checkpoint_if_due()  # one that waited for a bag's confirmation
@@ -330,28 +334,73 @@ class Trainer(ControlLoopNode):
     def _checkpoint_if_due(self) -> None:
         """Checkpoint once the learner is idle: at the end of the update that runs (or at once).
 
-        Asked for while an update runs, the learner's state would come only after the update (seconds):
-        on the 100 Hz thread that is a stall the supervisor answers with STALE. Idle, it is a round trip
-        of milliseconds. Finished episodes still queued for the learner go into the checkpoint with it
-        (a resume learns from them first), so a run whose episodes come faster than its updates still
-        checkpoints at every update rather than only at its end.
+        Nothing of it waits on the 100 Hz thread: the learner's state is asked for here and collected by
+        the learner poll (a niced learner on a busy machine took 0.34 s to answer: the ticks of that time
+        went unanswered), and the file is written and fsynced on a thread of its own. Asked for while an
+        update runs, the state would come only after the update, so it waits for an idle learner. Finished
+        episodes still queued for the learner go into the checkpoint with it (a resume learns from them
+        first), so a run whose episodes come faster than its updates still checkpoints at every update.
         """
-        if self.checkpoint_due and not self.learner.busy and not self.bags_awaited:
-            self.checkpoint_due = False
-            self.save_checkpoint()
+        if (not self.checkpoint_due or self.learner.busy or self.bags_awaited or self._state_request is not None
+                or (self._saver is not None and self._saver.is_alive())):
+            return
+        self.checkpoint_due = False
+        try:
+            seq = self.learner.request_state()
+        except LearnerError as exc:
+            self.get_logger().error(f"checkpoint skipped: {exc}")
+            return
+        self._state_request = (seq, self._trainer_state_fields())
+        self.since_checkpoint = 0
+        self.checkpoint_current = True  # until something is learned after this request
+
+    def _trainer_state_fields(self) -> dict[str, Any]:
+        """The trainer's side of a checkpoint, as it stands now (the learner's state comes with it)."""
+        # An episode still waiting for its bag's confirmation is not learned yet: not counted.
+        return {"next_episode": self.next_episode_index, "completed": self.episodes.completed - self.bags_awaited,
+                "policy_rng": self.policy.rng_state(), "run_id": self.run_id,
+                "extra": {"training_s": self.training_s, "prune": self.prune.state_dict(),
+                          "queued_batches": list(self.batches)}}
+
+    def _collect_checkpoint(self) -> None:
+        """The learner's state asked for by _checkpoint_if_due: written on the saver thread once it came."""
+        if self._state_request is None:
+            return
+        seq, fields = self._state_request
+        try:
+            learner_state = self.learner.poll_state(seq)
+        except LearnerError as exc:
+            self._state_request = None
+            self.checkpoint_current = False
+            self.get_logger().error(f"checkpoint skipped: {exc}")
+            return
+        if learner_state is None:
+            return
+        self._state_request = None
+        state = ckpt.TrainerState(learner=learner_state, **fields)
+        self._saver = threading.Thread(target=self._write_checkpoint, args=(state,), name="checkpoint", daemon=True)
+        self._saver.start()
+
+    def _write_checkpoint(self, state: ckpt.TrainerState) -> None:
+        try:
+            path = ckpt.save(self.run.checkpoints, state)
+        except ckpt.CheckpointError as exc:
+            self.checkpoint_current = False
+            self.get_logger().error(f"checkpoint not written: {exc}")
+            return
+        self.get_logger().info(f"checkpoint {path}")
 
     def save_checkpoint(self) -> Path | None:
+        """A checkpoint now, waiting for the learner and the file (the way out: nothing ticks any more)."""
+        if self._saver is not None:
+            self._saver.join()
+        self._state_request = None  # its reply, if it comes, is left unread
         try:
             state = self.learner.state_dict(self.values["learner_timeout_s"])
         except LearnerError as exc:
             self.get_logger().error(f"checkpoint skipped: {exc}")
             return None
-        path = ckpt.save(self.run.checkpoints, ckpt.TrainerState(
-            # An episode still waiting for its bag's confirmation is not learned yet: not counted.
-            learner=state, next_episode=self.next_episode_index, completed=self.episodes.completed - self.bags_awaited,
-            policy_rng=self.policy.rng_state(), run_id=self.run_id,
-            extra={"training_s": self.training_s, "prune": self.prune.state_dict(),
-                   "queued_batches": list(self.batches)}))
+        path = ckpt.save(self.run.checkpoints, ckpt.TrainerState(learner=state, **self._trainer_state_fields()))
         self.since_checkpoint = 0
         self.checkpoint_current = True
         self.get_logger().info(f"checkpoint {path}")

@@ -181,6 +181,16 @@ def test_async_learner_equals_the_in_process_update_and_survives_a_bad_request()
             assert time.monotonic() < deadline, "poll never delivered"
             time.sleep(0.05)
         assert res.weights.version == 2
+        # A state asked for without waiting comes after the update submitted before it, and other
+        # replies (the update's) are not taken for it.
+        learner.submit(batch)
+        seq = learner.request_state()
+        deadline = time.monotonic() + 120
+        while (asked := learner.poll_state(seq)) is None:
+            assert time.monotonic() < deadline, "poll_state never delivered"
+            time.sleep(0.05)
+        assert asked["version"] == 3 and asked["episodes_seen"] == 3
+        assert learner.poll().weights.version == 3  # the update's reply waited in the stash
 
 
 def test_a_killed_learner_is_reported_not_waited_for():
@@ -199,6 +209,8 @@ def test_a_killed_learner_is_reported_not_waited_for():
             learner.submit(batch)
         with pytest.raises(LearnerDied):
             learner.state_dict(timeout_s=5)
+        with pytest.raises(LearnerDied):
+            learner.request_state()
     finally:
         learner.close()
 
