@@ -20,6 +20,7 @@
   <exec_depend>python3-matplotlib</exec_depend>
   <exec_depend>python3-pytorch-pip</exec_depend>
   <exec_depend>python3-rosbags-pip</exec_depend>
+  <exec_depend>python3-mcap-pip</exec_depend>
   <exec_depend>ament_index_python</exec_depend>
   <exec_depend>python3-tensordict-pip</exec_depend>
   <exec_depend>python3-ruamel.yaml</exec_depend>
