@@ -376,6 +376,9 @@ def _learner_main(cfg: AgentConfig, state: bytes | None, weights_only: bool, req
     # Ctrl-C goes to the whole process group: the parent decides when we stop (after the final
     # checkpoint has fetched our state), so the learner must not die of the same SIGINT.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    # SIGTERM too (the bring-up's second word to a trainer that is slow to stop goes to its group): the
+    # trainer still needs our state for its checkpoint; it closes us itself (SIGKILL if we hang).
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
     try:
         torch.set_num_threads(cfg.ppo.learner_num_threads)
         if cfg.ppo.learner_nice:
@@ -577,10 +580,7 @@ class AsyncLearner:
                 self._requests.put(("stop", self._seq))
             self._proc.join(timeout_s)
         if self._proc.is_alive():
-            self._proc.terminate()
-            self._proc.join(5.0)
-        if self._proc.is_alive():
-            self._proc.kill()
+            self._proc.kill()  # it ignores SIGTERM (see _learner_main)
             self._proc.join(5.0)
         for q in (self._requests, self._replies):
             q.close()

@@ -424,7 +424,17 @@ class Trainer(ControlLoopNode):
         try:
             if self.learner.alive():
                 try:
-                    self._drain_learner()
+                    if self.finishing:
+                        self._drain_learner()
+                    elif self.learner.busy:
+                        # Stopped (Ctrl-C, SIGTERM): only the update in flight is waited for; the finished
+                        # episodes still queued go into the checkpoint and a resume learns them first (a drain
+                        # of several updates outlasted the bring-up's stop grace on a slow machine, and its
+                        # SIGTERM took the learner, and with it the checkpoint).
+                        self._handle_update(self.learner.wait(self.values["learner_timeout_s"]))
+                    if self.batches:
+                        self.get_logger().info(f"{len(self.batches)} finished episodes go into the checkpoint "
+                                               "unlearned: a resume learns from them first")
                 except (LearnerError, TimeoutError) as exc:
                     self.get_logger().error(f"queued episodes not learned from: {exc}")
                 finally:  # whatever the drain met, keep what was learned (once: it may be saved already)

@@ -189,7 +189,7 @@ def plan_graph(mode: str, *, realtime: bool = False, no_sim: bool = False, llc_h
         # Every learned episode has its whole bag: episodes wait for the recorder, and one in flight
         # when it stops recording or dies is aborted (docs/cli.md).
         nodes.append(node("trainer", "sea_agent", "trainer", "agent.yaml", extra=extra, stop_rank=0,
-                          stop_grace_s=30.0, finishes=True, respawn=True, resume_dir=run_dir,
+                          stop_grace_s=60.0, finishes=True, respawn=True, resume_dir=run_dir,
                           params=["-p", "wait_for_recorder:=true"]))
         nodes.append(node("recorder", "sea_data", "recorder", "recorder.yaml", stop_rank=1,
                           stop_grace_s=20.0, params=["-p", f"run_dir:={run_dir}"], respawn=True))
