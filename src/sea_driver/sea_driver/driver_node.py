@@ -85,7 +85,8 @@ class DriverNode(Node):
         self._core = DriverCore(p)  # a DriverParams is the core's DriverConfig
         use_sim_time = bool(self.get_parameter("use_sim_time").value)
         self._stamp_llc = p.stamp_source == "llc_time" or (p.stamp_source == "auto" and use_sim_time)
-        self._llc_offset_s: float | None = None  # LLC time -> ROS time (_llc_stamp_offset_s)
+        # LLC time -> ROS time in simulated time (_llc_stamp_offset_s); the LLC clock as it is otherwise.
+        self._llc_offset_s: float | None = None if use_sim_time else 0.0
         self._llc_address = (p.llc_host, p.llc_port)
         self._last_counters: dict[str, int] = {}
 
