@@ -438,7 +438,9 @@ class Trainer(ControlLoopNode):
                 except (LearnerError, TimeoutError) as exc:
                     self.get_logger().error(f"queued episodes not learned from: {exc}")
                 finally:  # whatever the drain met, keep what was learned (once: it may be saved already)
-                    if not self.checkpoint_current:
+                    if self._saver is not None:
+                        self._saver.join()  # the checkpoint being written counts only once it is on disk
+                    if not self.checkpoint_current or self._state_request is not None:  # asked for, not written
                         self.save_checkpoint()
         finally:
             self.learner.close()
