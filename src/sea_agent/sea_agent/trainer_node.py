@@ -114,6 +114,9 @@ class Trainer(ControlLoopNode):
         # Resumed, or started again in a folder with episodes but no checkpoint yet (a restart before the
         # first one): numbering goes on after every logged episode, and what the restart rolled back is said.
         logged = self.run.rows("episodes.csv")
+        # An episode that ended just before a kill has its bag but no row yet: its index is taken too.
+        logged += [{"episode": name[8:13]} for name in sorted(p.name for p in self.run.bags.glob("episode_*"))
+                   if name[8:13].isdigit()]
         if resume_state is not None or logged:
             self._note_restart(logged, resume_state.next_episode if resume_state is not None else 0,
                                str(opts.resume or ""), resume_state.completed if resume_state is not None else 0)
