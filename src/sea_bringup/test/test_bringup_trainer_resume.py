@@ -106,7 +106,9 @@ def test_a_sigkilled_trainer_is_restarted_and_resumes_the_run_to_its_end_with_ev
     assert sorted(p.name for p in (run / "checkpoints").glob("ckpt_*.pt"))[-1] == f"ckpt_{EPISODES:06d}.pt"
     episode_rows = rows(run / "episodes.csv")
     learned = [r for r in episode_rows if r["used_for_learning"] == "True"]
-    assert sorted(int(r["episode"]) for r in learned) == list(range(EPISODES)), learned
+    # Indices are never used twice: one that ended just before the kill (its bag whole, no row yet) is skipped.
+    indices = [int(r["episode"]) for r in learned]
+    assert len(indices) == len(set(indices)) == EPISODES and max(indices) <= EPISODES, learned
     # Nothing of the killed trainer lives on (its learner process included).
     for p in killed:
         wait_for(lambda p=p: not p.is_running() or p.status() == psutil.STATUS_ZOMBIE, 30, f"{p.pid} gone")
@@ -126,5 +128,5 @@ def test_a_sigkilled_trainer_is_restarted_and_resumes_the_run_to_its_end_with_ev
         # CI run here had 298 of 300): a handful, never a stretch of the episode.
         assert int(row["steps"]) - 3 <= whole[0].counts["/sea/force"] <= int(row["steps"]) + 30, (whole[0].counts, row)
     cut = [i for i in episodes if i.custom_data["complete"] != "true"]
-    assert len(cut) == len(episodes) - EPISODES == 1, [i.path.name for i in episodes]
+    assert len(cut) == 1 and len(episodes) - EPISODES in (1, 2), [i.path.name for i in episodes]
     assert any(i.custom_data.get("closed_by") == "next episode started" for i in cut), [i.custom_data for i in cut]
