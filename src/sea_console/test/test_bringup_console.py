@@ -61,20 +61,27 @@ def test_a_missing_console_says_how_to_leave_it_out(config_dir: Path) -> None:
         plan_graph("stand", config_dir=config_dir, resolve=without_console, console_args=[])
 
 
-SUPERVISE = textwrap.dedent("""
-    import sys
-    from sea_bringup.bringup import GraphPlan, NodeSpec, GraphLauncher
-    serve = [sys.executable, "-c", "import signal, time; print('up', flush=True); signal.pause()"]
-    die = [sys.executable, "-c", "import sys; print('console up', flush=True); sys.exit(3)"]
-    plan = GraphPlan("scripted", [NodeSpec("sea_console", die, optional=True),
-                                  NodeSpec("stand", serve, stop_rank=2, motor_path=True)])
-    sys.exit(GraphLauncher(plan).run())
-""")
+def scripted_bringup(respawn: bool) -> str:
+    """A bring-up script: a console that exits with code 3 beside a stand that serves until stopped.
+
+    respawn: the console is restarted, at most once an hour.
+    """
+    policy = "RespawnPolicy(max_per_hour=1, first_backoff_s=0.05)" if respawn else "None"
+    return textwrap.dedent(f"""
+        import sys
+        from sea_bringup.bringup import GraphPlan, NodeSpec, GraphLauncher
+        from sea_bringup.respawn import RespawnPolicy
+        serve = [sys.executable, "-c", "import signal, time; print('up', flush=True); signal.pause()"]
+        die = [sys.executable, "-c", "import sys; print('console up', flush=True); sys.exit(3)"]
+        plan = GraphPlan("scripted", [NodeSpec("sea_console", die, optional=True, respawn={respawn}),
+                                      NodeSpec("stand", serve, stop_rank=2, motor_path=True)])
+        sys.exit(GraphLauncher(plan, respawn={policy}).run())
+    """)
 
 
 @pytest.mark.graph
 def test_the_console_dying_changes_nothing_on_the_stand(tmp_path: Path) -> None:
-    proc = subprocess.Popen([sys.executable, "-c", SUPERVISE], stdout=subprocess.PIPE, text=True,
+    proc = subprocess.Popen([sys.executable, "-c", scripted_bringup(respawn=False)], stdout=subprocess.PIPE, text=True,
                             start_new_session=True)
     assert proc.stdout is not None
     lines = []
@@ -90,21 +97,9 @@ def test_the_console_dying_changes_nothing_on_the_stand(tmp_path: Path) -> None:
     assert "DIED" not in "\n".join(lines) + rest and "stopped on request" in rest
 
 
-RESPAWN = textwrap.dedent("""
-    import sys
-    from sea_bringup.bringup import GraphPlan, NodeSpec, GraphLauncher
-    from sea_bringup.respawn import RespawnPolicy
-    serve = [sys.executable, "-c", "import signal, time; print('up', flush=True); signal.pause()"]
-    die = [sys.executable, "-c", "import sys; print('console up', flush=True); sys.exit(3)"]
-    plan = GraphPlan("scripted", [NodeSpec("sea_console", die, optional=True, respawn=True),
-                                  NodeSpec("stand", serve, stop_rank=2, motor_path=True)])
-    sys.exit(GraphLauncher(plan, respawn=RespawnPolicy(max_per_hour=1, first_backoff_s=0.05)).run())
-""")
-
-
 @pytest.mark.graph
 def test_a_dead_console_is_restarted_within_the_budget_and_then_left_out(tmp_path: Path) -> None:
-    proc = subprocess.Popen([sys.executable, "-c", RESPAWN], stdout=subprocess.PIPE, text=True,
+    proc = subprocess.Popen([sys.executable, "-c", scripted_bringup(respawn=True)], stdout=subprocess.PIPE, text=True,
                             start_new_session=True)
     assert proc.stdout is not None
     lines = []

@@ -30,17 +30,23 @@ while True:
 """
 
 
-def test_sigkill_mid_bag_loses_at_most_the_last_flush_period(tmp_path: Path) -> None:
+def killed_writer_bag(tmp_path: Path, run_s: float) -> tuple[Path, list[float]]:
+    """A bag whose writer was SIGKILLed after writing for run_s; and when (monotonic) each message was written."""
     bag = tmp_path / "episode_00007"
     proc = subprocess.Popen([sys.executable, "-c", CHILD, str(bag)], stdout=subprocess.PIPE, text=True)
     written: list[float] = []
     assert proc.stdout is not None
     for line in proc.stdout:
         written.append(float(line.split()[1]))
-        if written[-1] - written[0] > 3 * FLUSH_PERIOD_S + 1.0:
+        if written[-1] - written[0] > run_s:
             break
     proc.send_signal(signal.SIGKILL)
     proc.wait(10)
+    return bag, written
+
+
+def test_sigkill_mid_bag_loses_at_most_the_last_flush_period(tmp_path: Path) -> None:
+    bag, written = killed_writer_bag(tmp_path, 3 * FLUSH_PERIOD_S + 1.0)
 
     # metadata.yaml is there from the start, marks the bag not closed and counts what was flushed.
     meta = yaml.safe_load((bag / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
@@ -69,26 +75,12 @@ def test_sigkill_mid_bag_loses_at_most_the_last_flush_period(tmp_path: Path) -> 
     assert seen == readable
 
 
-def killed_writer_bag(tmp_path: Path, name: str = "episode_00007") -> tuple[Path, int]:
-    """A bag whose writer was SIGKILLed after at least two flushes; and how many messages it wrote."""
-    bag = tmp_path / name
-    proc = subprocess.Popen([sys.executable, "-c", CHILD, str(bag)], stdout=subprocess.PIPE, text=True)
-    written: list[float] = []
-    assert proc.stdout is not None
-    for line in proc.stdout:
-        written.append(float(line.split()[1]))
-        if written[-1] - written[0] > 2 * FLUSH_PERIOD_S + 0.5:
-            break
-    proc.send_signal(signal.SIGKILL)
-    proc.wait(10)
-    return bag, len(written)
-
-
 def test_a_killed_writers_bag_is_closed_in_place_with_every_message_it_holds(tmp_path: Path) -> None:
     from sea_data.bags import bag_info, read_messages
     from sea_data.repair import close_partial_bag
 
-    bag, written = killed_writer_bag(tmp_path)
+    bag, times = killed_writer_bag(tmp_path, 2 * FLUSH_PERIOD_S + 0.5)
+    written = len(times)
     readable = summarize(bag).message_count
     assert close_partial_bag(bag, idle_s=3600.0) is None  # just written to: its writer may live
     assert close_partial_bag(bag, idle_s=0.0) == readable
