@@ -14,6 +14,10 @@ EPISODE_TOPIC = topics.EPISODE.name
 TICK_TOPIC = topics.TICK_TOPIC  # the driver's per-tick sample: its stamp is the tick's time
 LLC_SEQ_PERIOD_NS = 2_500_000  # the LLC's datagrams are numbered at 400 Hz (a tick every 4)
 LLC_SEQ_EXTRAPOLATION = 400  # sequence numbers (1 s) over which a tick's stamp is extrapolated
+# Published on every tick whatever the episode (the driver's, the supervisor's, the simulator's): once
+# each of them has brought a message stamped at or past a boundary, the bag before it has all of its own.
+STREAM_TOPICS = (topics.FORCE.name, topics.JOINT_STATES.name, topics.JOINT_DERIVATIVES.name,
+                 topics.MOTOR_COMMAND.name, topics.GROUND_TRUTH.name)
 METADATA_FILE = "metadata.yaml"
 BAGS_SUBDIR = "bags"
 

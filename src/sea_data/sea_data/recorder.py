@@ -30,12 +30,13 @@ from sea_data.format import (
     EVENT_START,
     LLC_SEQ_EXTRAPOLATION,
     LLC_SEQ_PERIOD_NS,
+    STREAM_TOPICS,
     SUMMARY_FIELDS,
     TICK_TOPIC,
     BagError,
     TopicSpec,
 )
-from sea_data.reader import list_bags
+from sea_data.reader import BagInfo, list_bags
 from sea_data.repair import REPAIR_IDLE_S, close_partial_bag, partial_custom_data
 from sea_data.typestore import default_typestore
 from sea_data.writer import CLOSED_KEY, EpisodeBagWriter
@@ -92,7 +93,9 @@ class RecorderConfig:
     min_free_mb: float = 200.0  # below this free space the recorder closes its bag and pauses
     compression: str = "zstd"
     # After an episode boundary the previous bag stays open this long (wall time) for messages
-    # stamped before the boundary that arrive after the event (other topics, other processes).
+    # stamped before the boundary that arrive after the event (other topics, other processes),
+    # counted from when the per-tick streams have passed the boundary (a busy recorder may take
+    # the event seconds before the last ticks it ends).
     boundary_grace_s: float = 1.0
     # Metadata read from the run folder when a bag is opened (the trainer's config hash and git
     # revision, say); it overrides base_metadata.
@@ -119,6 +122,9 @@ RESUME_MARGIN_MB = 50.0
 # An episode bag whose first force sample is later than this after the episode's START was begun
 # late (a recorder restarted mid-episode got the START replayed): it never counts as complete [ns].
 LATE_START_NS = 100_000_000
+# A retired bag waits for its per-tick streams to pass its boundary at most this long, and for a tick
+# stream that has fallen silent (a dead driver, a stalled clock) twice the grace [s].
+PASSAGE_CAP_S = 60.0
 _STOP: _Item = ("", b"", -1)
 _SAFE_NAME = re.compile(r"[^A-Za-z0-9._-]+")
 
@@ -145,7 +151,10 @@ class EpisodeRecorder:
         on_report: called as on_report(level, message) with level "info", "warn" or "error",
             from the writer thread.
         on_whole: called as on_whole(key) from the writer thread once an episode's bag is whole on
-            disk to its END (see whole_key): the trainer learns an episode only then.
+            disk to its END (see whole_key): the trainer learns an episode only then. That is once
+            every per-tick stream the bag holds (STREAM_TOPICS) has brought a message stamped at or
+            after the END, not at the END event: a busy recorder may take the event seconds before
+            the episode's last ticks.
         clock_ns: receive-time source for stamp_source "receive" and for missing stamps.
     """
 
@@ -180,6 +189,9 @@ class EpisodeRecorder:
         self._bag_opened_mono = 0.0
         self._bag_episode: tuple[str, int] | None = None
         self._closing: list[_ClosingBag] = []  # retired bags in their grace period, oldest first
+        # Per-tick streams: the newest route stamp each has brought, and when the tick topic last spoke.
+        self._stream_newest_ns: dict[str, int] = {}
+        self._tick_heard_mono = 0.0
         # Messages held for boundary_grace_s: (topic, data, stamp_ns, route_ns, arrival monotonic).
         self._delayed: collections.deque[tuple[str, bytes, int, int | None, float]] = collections.deque()
         self._bags_closed = 0
@@ -351,7 +363,24 @@ class EpisodeRecorder:
             return
         # Held for the grace period: an episode event that arrives meanwhile, stamped before this
         # message, moves it to the bag after the boundary (see _flush_delayed).
-        self._delayed.append((topic, data, stamp_ns, self._route(topic, data), time.monotonic()))
+        route_ns = self._route(topic, data)
+        self._delayed.append((topic, data, stamp_ns, route_ns, time.monotonic()))
+        if route_ns is not None and topic in STREAM_TOPICS:
+            self._note_stream(topic, route_ns)
+
+    def _note_stream(self, topic: str, route_ns: int) -> None:
+        """A per-tick stream brought a message of the tick route_ns: bags it passed stop waiting for it."""
+        now = time.monotonic()
+        # The latest, not the largest: one writer delivers in order, and stamps that jump back (an LLC
+        # restart on the wall clock) are the stream's time from then on.
+        self._stream_newest_ns[topic] = route_ns
+        if topic == TICK_TOPIC:
+            self._tick_heard_mono = now
+        for retired in self._closing:
+            if topic in retired.waiting and route_ns >= retired.boundary_ns:
+                retired.waiting.discard(topic)
+                if topic == TICK_TOPIC:
+                    retired.tick_passed_mono = now
 
     def _route(self, topic: str, data: bytes) -> int | None:
         """The stamp that decides which side of an episode boundary a message is on.
@@ -428,10 +457,11 @@ class EpisodeRecorder:
         bags_dir.mkdir(parents=True, exist_ok=True)
         self._bags_dir = bags_dir
         self._between_seq = self._next_between_seq()
-        self._recorded_starts = self._scan_recorded_starts()
+        found = list_bags(bags_dir)
+        self._recorded_starts = self._scan_recorded_starts(found)
         self._report("info", f"recording to {bags_dir}")
         # Bags a killed recorder left open are closed in place, beside the recording (sea_data.repair).
-        partial = [i.path for i in list_bags(bags_dir) if i.custom_data.get(CLOSED_KEY) == "false"]
+        partial = [i.path for i in found if i.custom_data.get(CLOSED_KEY) == "false"]
         if partial:
             self._repairer = threading.Thread(target=self._repair, args=(partial,), name="bag-repair", daemon=True)
             self._repairer.start()
@@ -584,31 +614,61 @@ class EpisodeRecorder:
             self._report("warn", f"{self._bag.path.name}: recorded from "
                                  f"{(first - start) / 1e9 if first else float('nan'):.2f} s after the episode's "
                                  "start only (the recorder started late): not complete")
+            whole = None
         else:
-            self._bag.set_custom_data("complete", "true")
-            # On disk now, messages and metadata: a kill within the boundary grace leaves it whole to END.
-            self._bag.flush()
-            self._note_whole(whole_key(event.run_id, int(event.episode), start))
-        self._retire(f"episode {EVENT_NAMES.get(event.event)}", end_ns)
+            whole = whole_key(event.run_id, int(event.episode), start)
+        self._retire(f"episode {EVENT_NAMES.get(event.event)}", end_ns, whole)
 
-    def _retire(self, why: str, boundary_ns: int | None) -> None:
-        """End the current bag at a boundary: closed after the grace period, or now if unstamped."""
+    def _mark_whole(self, bag: EpisodeBagWriter, key: str) -> None:
+        bag.set_custom_data("complete", "true")
+        # On disk now, messages and metadata: a kill within the boundary grace leaves it whole to END.
+        bag.flush()
+        self._note_whole(key)
+
+    def _retire(self, why: str, boundary_ns: int | None, whole: str | None = None) -> None:
+        """End the current bag at a boundary: closed once its streams passed it and the grace ran out, or
+        now if unstamped. whole: the key to name it by (on_whole) once it holds every tick before the
+        boundary."""
         if self._bag is None:
             return
         if boundary_ns is None or self.config.boundary_grace_s <= 0:
+            if whole is not None:
+                self._mark_whole(self._bag, whole)
             self._close(why)
             return
-        # Twice the grace: a late message is held for one grace period before it is written.
-        self._closing.append(_ClosingBag(self._bag, self._bag_kind, why, boundary_ns,
-                                         time.monotonic() + 2 * self.config.boundary_grace_s + 0.05))
+        waiting = {t for t in STREAM_TOPICS
+                   if self._bag.counts.get(t) and self._stream_newest_ns.get(t, -1) < boundary_ns}
+        now = time.monotonic()
+        passed = None if TICK_TOPIC in waiting else now
+        self._closing.append(_ClosingBag(self._bag, self._bag_kind, why, boundary_ns, now, whole, waiting, passed))
         self._closing.sort(key=lambda c: c.boundary_ns)
         self._bag, self._bag_kind, self._bag_episode = None, "", None
 
     def _close_retired(self, force: bool) -> None:
         now = time.monotonic()
-        for retired in [c for c in self._closing if force or c.deadline_mono <= now]:
-            self._closing.remove(retired)
-            self._finalize(retired.bag, retired.kind, retired.why)
+        grace = 2 * self.config.boundary_grace_s + 0.05  # a late message is held one grace before it is written
+        for retired in list(self._closing):
+            if retired.deadline_mono is None:
+                passed = not retired.waiting or (
+                    retired.tick_passed_mono is not None and now - retired.tick_passed_mono >= grace)
+                silent = now - max(retired.retired_mono, self._tick_heard_mono) >= grace
+                capped = now - retired.retired_mono >= PASSAGE_CAP_S
+                if not (force or passed or silent or capped):
+                    continue
+                # Every tick before the boundary is in: write those still held, then name the bag.
+                self._flush_delayed_before(retired.boundary_ns)
+                if retired.whole is not None:
+                    if capped and not (passed or silent):
+                        retired.bag.set_custom_data("incomplete_reason", "the recorder's tick stream did not reach "
+                                                    f"the END within {PASSAGE_CAP_S:g} s")
+                        self._report("warn", f"{retired.bag.path.name}: not named whole (the tick stream did not "
+                                             f"reach its END within {PASSAGE_CAP_S:g} s)")
+                    else:
+                        self._mark_whole(retired.bag, retired.whole)
+                retired.deadline_mono = now + grace
+            if force or retired.deadline_mono <= now:
+                self._closing.remove(retired)
+                self._finalize(retired.bag, retired.kind, retired.why)
 
     def _close(self, why: str) -> None:
         bag, self._bag = self._bag, None
@@ -724,10 +784,10 @@ class EpisodeRecorder:
                 if (m := re.match(r"between_(\d+)", p.name))]
         return max(seqs, default=-1) + 1
 
-    def _scan_recorded_starts(self) -> set[tuple[str, int, int | None]]:
-        assert self._bags_dir is not None
+    def _scan_recorded_starts(self, found: list[BagInfo]) -> set[tuple[str, int, int | None]]:
+        """(run_id, episode, START stamp) of the whole episode bags among those found on disk."""
         starts: set[tuple[str, int, int | None]] = set()
-        for info in list_bags(self._bags_dir):
+        for info in found:
             data = info.custom_data
             # Whole to its END, closed or not (a recorder killed in the boundary grace flushed it at END).
             if data.get("kind") == "episode" and data.get("complete") == "true":
@@ -746,7 +806,11 @@ class _ClosingBag:
     kind: str
     why: str
     boundary_ns: int
-    deadline_mono: float
+    retired_mono: float
+    whole: str | None  # the key it is named by once its ticks are in (an episode bag ended whole)
+    waiting: set[str]  # per-tick streams it holds that have not yet brought a message past the boundary
+    tick_passed_mono: float | None  # when the tick topic passed the boundary
+    deadline_mono: float | None = None  # closed then; set once its ticks are in
 
 
 class _StoppedError(Exception):

@@ -827,3 +827,64 @@ def test_a_message_stamped_before_its_episode_that_comes_after_the_grace_is_in_n
     assert one.custom_data["complete"] == "true"
     assert one.message_count == len(ep1)
     assert recorder.stats().counts["/sea/force"].dropped == 1
+
+
+def backlogged_episode(late_ticks: int) -> tuple[list[Any], list[Any], list[Any], Any]:
+    """Episode 0 as a recorder that fell behind takes it: (START and the early ticks, the END event,
+    its last late_ticks ticks, taken after the END, and a tick after the END)."""
+    messages = synthetic_episode_messages(0, seconds=0.5)
+    start, *ticks, end = messages
+    stamps = sorted({stamp for _, stamp, _ in ticks})
+    cut = stamps[-late_ticks]
+    after = copy.deepcopy(next(m for t, _, m in ticks if t == "/sea/force"))
+    _restamp(after, header_stamp_ns(cdr(end[2])) + 10_000_000)  # type: ignore[operator]
+    return ([start, *[m for m in ticks if m[1] < cut]], [end], [m for m in ticks if m[1] >= cut],
+            ("/sea/force", 0, after))
+
+
+def test_a_bag_is_named_whole_only_once_the_ticks_the_busy_recorder_took_after_its_end_are_in(
+        tmp_path: Path) -> None:
+    import time
+
+    named: list[dict[str, int]] = []
+    config = RecorderConfig(bags_dir=tmp_path, topics=dict(KNOWN_TOPICS), min_free_mb=0.0, boundary_grace_s=0.1)
+    recorder = EpisodeRecorder(config, on_whole=lambda key: named.append(bag_info(tmp_path / "episode_00000").counts))
+    recorder.start()
+    early, end, late, after = backlogged_episode(late_ticks=40)
+    feed(recorder, early + end)
+    # The last 40 ticks come over 0.8 s, well past the grace counted from the END (0.25 s), as the
+    # backlog of a loaded machine drains.
+    for tick in sorted({stamp for _, stamp, _ in late}):
+        feed(recorder, [m for m in late if m[1] == tick])
+        time.sleep(0.02)
+    assert not named  # the tick stream has not passed the END yet
+    feed(recorder, [after])
+    wait_until(lambda: named, 10.0)
+    recorder.stop()
+    sent = Counter(topic for topic, _, _ in early + end + late)
+    assert named == [dict(sent)]  # named with every message of the episode on disk
+    info = bag_info(tmp_path / "episode_00000")
+    assert info.custom_data["complete"] == "true" and info.counts == dict(sent)
+    assert bag_info(tmp_path / "between_00000").counts == {"/sea/force": 1}
+
+
+def test_a_tick_stream_that_never_reaches_the_end_leaves_the_bag_not_whole(tmp_path: Path,
+                                                                          monkeypatch: pytest.MonkeyPatch) -> None:
+    import time
+
+    monkeypatch.setattr(recorder_module, "PASSAGE_CAP_S", 0.3)
+    reports: list[tuple[str, str]] = []
+    recorder = make_recorder(tmp_path, reports, boundary_grace_s=0.2)  # silent after 0.45 s
+    recorder.start()
+    early, end, late, _ = backlogged_episode(late_ticks=45)
+    feed(recorder, early + end)
+    for tick in sorted({stamp for _, stamp, _ in late}):  # 0.45 s of ticks before the END, never one after
+        feed(recorder, [m for m in late if m[1] == tick])
+        time.sleep(0.01)
+    wait_until(lambda: recorder.stats().bags_closed == 1, 10.0)
+    recorder.stop()
+    info = bag_info(tmp_path / "episode_00000")
+    assert "complete" not in info.custom_data or info.custom_data["complete"] != "true", info.custom_data
+    assert "did not reach the END" in info.custom_data["incomplete_reason"]
+    assert not recorder.stats().whole_episodes
+    assert any("not named whole" in msg for _, msg in reports), reports
