@@ -33,4 +33,13 @@
       </builtin>
     </rtps>
   </participant>
+  <!-- A reliable writer that has a sample some reader has not acknowledged announces it every 0.1 s, not
+       Fast DDS's default 3 s: a reader starved for a moment (a loaded machine) drops samples from its
+       shared-memory port, and a sparse topic (/agent/episode, /safety/status) got a lost one back only
+       up to 3 s later (docs/architecture.md "A lost sample"). -->
+  <data_writer profile_name="sea_writer" is_default_profile="true">
+    <times>
+      <heartbeatPeriod><sec>0</sec><nanosec>100000000</nanosec></heartbeatPeriod>
+    </times>
+  </data_writer>
 </profiles>
