@@ -2,8 +2,8 @@
 
 Shared memory drops samples when a reader process is not scheduled while its port fills; reliable
 delivery then resends them on the writer's next heartbeat, Fast DDS's default every 3 s. A sparse
-topic has no newer sample to prompt the repair sooner: an END event came 3 s late and the recorder
-put 23 ticks after it into the episode's bag. config/fastdds_localhost.xml sets 0.1 s.
+topic has no newer sample to prompt the repair sooner: an END event lost this way comes 3 s late,
+and the recorder put the ticks after it into the episode's bag. config/fastdds_localhost.xml sets 0.1 s.
 """
 
 from __future__ import annotations
