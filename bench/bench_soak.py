@@ -555,9 +555,9 @@ def check_run(soak: Soak) -> tuple[Counter[str], int, dict[str, object]]:
         # An index is tried again after an abort: its bags then include aborted ones (ABORT), and cut ones.
         whole = [i for i in by_episode.get(index, []) if i.custom_data.get("complete") == "true"
                  and i.custom_data.get("end_event") == "END"]
-        # Every acted tick in the bag: more ticks than steps are ticks the trainer never acted on (a sensor
-        # sample it missed under load; the supervisor goes STALE only after 30 ms unanswered), not a loss.
-        if len(whole) != 1 or whole[0].counts.get("/sea/force", 0) < int(row["steps"]):
+        # Each tick the trainer acted on, and no other: a tick the LLC's datagram lost is in no topic of the
+        # driver's (only in the ground truth), so the driver's ticks in the bag are the episode's steps.
+        if len(whole) != 1 or whole[0].counts.get("/sea/force", 0) != int(row["steps"]):
             lost += 1
             seen = [(i.path.name, i.custom_data.get("complete"), i.counts.get("/sea/force"))
                     for i in by_episode.get(index, [])]

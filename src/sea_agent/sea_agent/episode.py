@@ -130,6 +130,10 @@ class EpisodeController:
                 return Decision(act=False, resume=resume)
             if hold_start:
                 return Decision(act=False, resume=resume)
+            if self.episodes and self.completed >= self.episodes:
+                # Resumed from a checkpoint taken after the last episode (a kill while the learner drained).
+                self.phase = Phase.DONE
+                return Decision(act=False, resume=resume)
             self.phase = Phase.RUNNING
             self.step_in_episode = 1
             return Decision(act=True, start=True, resume=resume)

@@ -269,6 +269,7 @@ class Trainer(ControlLoopNode):
             if result is None:
                 self._feed_learner()
                 self._checkpoint_if_due()  # one that waited for a bag's confirmation
+                self._done_if_all_learned()  # a run resumed with all its episodes done ends here
                 self._exit_if_drained()
                 return
         except LearnerError as exc:

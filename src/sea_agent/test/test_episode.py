@@ -178,6 +178,17 @@ def test_unlearn_counts_the_episode_aborted_and_a_done_run_runs_one_more() -> No
     assert c.on_tick().start
 
 
+@given(total=st.integers(1, 5), completed=st.integers(0, 8), settle=st.integers(0, 3))
+def test_a_resumed_run_runs_only_the_episodes_it_still_owes(total: int, completed: int, settle: int) -> None:
+    # A checkpoint taken after the last episode (the trainer killed while its learner drained) starts none.
+    c = EpisodeController(steps_per_episode=3, settle_steps=settle, episodes=total)
+    c.completed = completed
+    c.on_safety_state(S.STATE_ARMED)
+    starts = sum(d.start for d in run_ticks(c, 200))
+    assert starts == max(0, total - completed) and c.phase is Phase.DONE
+    assert c.completed == max(total, completed)
+
+
 def test_bag_confirmations_commit_in_order_only_the_bags_named_whole_and_refuse_the_late_ones() -> None:
     from sea_agent.control_node import BagConfirmations, RecorderGate, whole_key
 

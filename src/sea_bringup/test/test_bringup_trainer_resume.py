@@ -64,6 +64,15 @@ def rows(path: Path) -> list[dict[str, str]]:
         return list(csv.DictReader(f))
 
 
+def mid_episode(run: Path) -> bool:
+    """A checkpoint exists and the newest episode bag is of an episode before the last, not yet ended."""
+    if not any((run / "checkpoints").glob("ckpt_*.pt")):
+        return False
+    started = [int(p.name[8:13]) for p in (run / "bags").glob("episode_*") if p.name[8:13].isdigit()]
+    ended = {int(r["episode"]) for r in rows(run / "episodes.csv")} if (run / "episodes.csv").is_file() else set()
+    return bool(started) and max(started) not in ended and max(started) <= EPISODES - 2
+
+
 @pytest.mark.timeout(900)  # a cap, not a timing: about 2 min on an idle 2-core machine
 def test_a_sigkilled_trainer_is_restarted_and_resumes_the_run_to_its_end_with_every_episode_whole(
         tmp_path: Path, wait_for) -> None:
@@ -80,10 +89,10 @@ def test_a_sigkilled_trainer_is_restarted_and_resumes_the_run_to_its_end_with_ev
     bringup = psutil.Process(proc.pid)
     killed: list[psutil.Process] = []
     try:
-        # Mid-episode: a checkpoint is written at a boundary once the learner is idle, so episode 2 runs.
+        # Mid-episode, with a checkpoint to resume from and an episode still owed after the one cut (on a
+        # loaded machine the learner lags: a checkpoint may come only once every episode has run).
         try:
-            wait_for(lambda: any(int(c.stem[5:]) >= 2 for c in (run / "checkpoints").glob("ckpt_*.pt")), 600,
-                     "the second checkpoint")
+            wait_for(lambda: mid_episode(run), 600, "a checkpoint and an episode in progress before the last")
         except BaseException:
             print("".join(lines[-80:]))  # what the graph said meanwhile (shown by pytest on failure)
             raise
@@ -124,9 +133,9 @@ def test_a_sigkilled_trainer_is_restarted_and_resumes_the_run_to_its_end_with_ev
         whole = [i for i in episodes if i.episode == int(row["episode"]) and i.custom_data["complete"] == "true"]
         assert len(whole) == 1, [(i.path.name, i.custom_data) for i in episodes if i.episode == int(row["episode"])]
         assert whole[0].custom_data["end_event"] == "END"
-        # Each of its ticks, but for a sample the recorder's reader may lose on a loaded machine (a fresh-clone
-        # CI run here had 298 of 300): a handful, never a stretch of the episode.
-        assert int(row["steps"]) - 3 <= whole[0].counts["/sea/force"] <= int(row["steps"]) + 30, (whole[0].counts, row)
+        # Each of its ticks and no other (before the recorder waited for its streams to pass the END, a
+        # fresh-clone CI run here had 298 of 300).
+        assert whole[0].counts["/sea/force"] == int(row["steps"]), (whole[0].counts, row)
     cut = [i for i in episodes if i.custom_data["complete"] != "true"]
     assert len(cut) == 1 and len(episodes) - EPISODES in (1, 2), [i.path.name for i in episodes]
     assert any(i.custom_data.get("closed_by") == "next episode started" for i in cut), [i.custom_data for i in cut]
