@@ -68,6 +68,7 @@ from sea_common.dds import dds_env
 from sea_common.packages import find_executable
 
 WAIT_S = 60.0  # wall time for a state the graph reaches by itself
+BEAT_S = 0.02  # the probe's own pulse (steady clock) [s]
 RESTART_WAIT_S = 300.0  # wall time for the bring-up's restart: its backoff doubles up to 60 s
 MOTOR_FAULTS = ("shutoff", "llc_reboot", "estop_switch", "rogue", "second_agent", "packet_loss", "encoder_slip",
                 "stalled_clock", "kill_supervisor", "kill_driver")
@@ -107,6 +108,7 @@ class Soak:
         import rclpy
         from diagnostic_msgs.msg import DiagnosticArray
         from rcl_interfaces.srv import SetParameters
+        from rclpy.clock import Clock, ClockType
         from rclpy.executors import SingleThreadedExecutor
         from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
         from rclpy.signals import SignalHandlerOptions
@@ -148,6 +150,9 @@ class Soak:
         self.switch = self.node.create_client(SetBool, "/sea_sim/estop_switch")
         self.sim_params = self.node.create_client(SetParameters, "/sea_sim/set_parameters")
         self.recorder_params = self.node.create_client(SetParameters, "/recorder/set_parameters")
+        # The probe's own pulse (steady clock): "no message for a while" means something only while it beats.
+        self.beats = 0
+        self.node.create_timer(BEAT_S, self.on_beat, clock=Clock(clock_type=ClockType.STEADY_TIME))
         self.executor = SingleThreadedExecutor()
         self.executor.add_node(self.node)
         threading.Thread(target=self.executor.spin, daemon=True).start()
@@ -280,7 +285,11 @@ class Soak:
     def sim_wait(self, duration_s: float) -> None:
         """Wait for duration_s of stand time; an error only if stand time stands still for WAIT_S of wall
         time (a graph slowed by a loaded machine is not a fault; a stopped one is)."""
-        until = self.now_s() + duration_s
+        self.sim_wait_until(self.now_s() + duration_s)
+
+    def sim_wait_until(self, until: float) -> None:
+        """Wait until the probe has a tick stamped at or after stand time `until` [s] (see sim_wait)."""
+        duration_s = until - self.now_s()
         seen, since = self.now_s(), time.monotonic()
         while self.now_s() < until:
             if self.now_s() != seen:
@@ -327,14 +336,22 @@ class Soak:
         if not all(r.successful for r in results):
             raise RuntimeError(f"soak: {client.srv_name} refused {values}: {[r.reason for r in results]}")
 
+    def on_beat(self) -> None:
+        self.beats += 1
+
     def hold_sim(self) -> float:
-        """Stop sea_sim (SIGSTOP) and wait until the probe has every message: returns the graph's stand time."""
+        """Stop sea_sim (SIGSTOP) and wait until the probe has every message: returns the graph's stand time.
+
+        Quiet for 0.5 s of the probe's own beats, not of wall time: on a loaded machine the probe itself may
+        not run for half a second (a soak beside a CI run: the hold returned a stand time 0.76 s old, and
+        the kill's zero check looked at a moment before the kill).
+        """
         os.kill(self.pid_of("sim"), signal.SIGSTOP)
-        last, quiet_since = -1, time.monotonic()
-        while time.monotonic() - quiet_since < 0.5:
+        last, quiet_since, beats_then = -1, time.monotonic(), self.beats
+        while time.monotonic() - quiet_since < 0.5 or self.beats - beats_then < round(0.5 / BEAT_S):
             n = self.truth_n + self.commands_n
             if n != last:
-                last, quiet_since = n, time.monotonic()
+                last, quiet_since, beats_then = n, time.monotonic(), self.beats
             time.sleep(0.02)
         return self.now_s()
 
@@ -392,8 +409,11 @@ def run_fault(soak: Soak, fault: str) -> list[tuple[str, float]]:
     t0 = soak.now_s()
     if fault in ("shutoff", "llc_reboot"):
         soak.call(soak.shutoff if fault == "shutoff" else soak.reboot, Trigger.Request())
-        zero_by.append((fault, soak.shutoff_stamp(t0) + 0.1))
-        soak.sim_wait(0.2)
+        off_s = soak.shutoff_stamp(t0)
+        zero_by.append((fault, off_s + 0.1))
+        # From the shutoff's own stamp: the probe's newest tick may lag the stand (a re-arm 80 ms after the
+        # shutoff, under load, was taken for a motor not at zero at +100 ms).
+        soak.sim_wait_until(off_s + 0.2)
         soak.rearm()
     elif fault == "estop_switch":
         soak.call(soak.switch, SetBool.Request(data=True))
@@ -431,9 +451,10 @@ def run_fault(soak: Soak, fault: str) -> list[tuple[str, float]]:
         # The operator sees the offset, cuts the motor, recalibrates and re-arms (paper, Sec. III-B).
         t_off = soak.now_s()
         soak.call(soak.shutoff, Trigger.Request())
-        zero_by.append((fault, soak.shutoff_stamp(t_off) + 0.1))
+        off_s = soak.shutoff_stamp(t_off)
+        zero_by.append((fault, off_s + 0.1))
         soak.set_params(soak.sim_params, encoder_offset_rad=0.0)
-        soak.sim_wait(0.2)
+        soak.sim_wait_until(off_s + 0.2)
         soak.rearm()
     elif fault == "stalled_clock":
         pid = soak.pid_of("sim")
