@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import collections
 import contextlib
-import enum
 import errno
 import json
 import queue
@@ -12,8 +11,8 @@ import re
 import shutil
 import threading
 import time
-from collections.abc import Callable, Mapping
-from dataclasses import dataclass, field
+from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -37,6 +36,14 @@ from sea_data.format import (
     TopicSpec,
 )
 from sea_data.reader import BagInfo, list_bags
+from sea_data.recorder_config import (
+    WHOLE_KEPT,
+    RecorderConfig,
+    RecorderState,
+    RecorderStats,
+    TopicCounts,
+    whole_key,
+)
 from sea_data.repair import REPAIR_IDLE_S, close_partial_bag, partial_custom_data
 from sea_data.typestore import default_typestore
 from sea_data.writer import CLOSED_KEY, EpisodeBagWriter
@@ -44,75 +51,7 @@ from sea_data.writer import CLOSED_KEY, EpisodeBagWriter
 # ---- the recorder's bag logic (no ROS: fed raw messages by the node) --------------------------------
 
 
-class RecorderState(enum.Enum):
-    """What the recorder is doing."""
-
-    WAITING = "waiting for messages"
-    RECORDING = "recording"
-    PAUSED = "paused: disk almost full"
-    FAILED = "stopped recording after an error"
-    STOPPED = "stopped"
-
-
-@dataclass
-class TopicCounts:
-    """Per topic: messages handed to the recorder, written to a bag, skipped on purpose, lost."""
-
-    received: int = 0
-    written: int = 0
-    skipped: int = 0  # outside an episode with record_between off
-    dropped: int = 0  # queue full, or after a failure: lost data
-
-
-@dataclass
-class RecorderStats:
-    """A snapshot of the recorder for diagnostics."""
-
-    state: RecorderState
-    error: str
-    current_bag: str
-    bags_closed: int
-    queue_depth: int
-    counts: dict[str, TopicCounts] = field(default_factory=dict)
-    whole_episodes: tuple[str, ...] = ()  # "run_id:episode" of the newest whole episode bags, oldest first
-
-
-@dataclass(frozen=True)
-class RecorderConfig:
-    """How the recorder splits and writes bags (the node fills it from its parameters)."""
-
-    bags_dir: Path | None  # None: <runs_root>/<run_id of the first EpisodeEvent>/bags
-    topics: Mapping[str, TopicSpec]
-    runs_root: Path = Path("runs")
-    base_metadata: Mapping[str, str] = field(default_factory=dict)
-    record_between: bool = True  # messages outside episodes go to between_* bags (else: skipped)
-    between_split_s: float = 300.0  # wall time after which a between bag is closed and a new one begun
-    stamp_source: str = "header"  # "header": the message's header stamp when set; "receive": arrival time
-    queue_size: int = 200_000  # messages buffered between callbacks and the writer thread
-    pending_limit: int = 100_000  # messages held while the run folder is not yet known
-    min_free_mb: float = 200.0  # below this free space the recorder closes its bag and pauses
-    compression: str = "zstd"
-    # After an episode boundary the previous bag stays open this long (wall time) for messages
-    # stamped before the boundary that arrive after the event (other topics, other processes),
-    # counted from when the per-tick streams have passed the boundary (a busy recorder may take
-    # the event seconds before the last ticks it ends).
-    boundary_grace_s: float = 1.0
-    # Metadata read from the run folder when a bag is opened (the trainer's config hash and git
-    # revision, say); it overrides base_metadata.
-    run_metadata: Callable[[Path], Mapping[str, str]] | None = None
-
-
 _Item = tuple[str, bytes, int]
-# How many of the newest whole episode bags the recorder names on /diagnostics (whole_episodes).
-WHOLE_KEPT = 16
-
-
-def whole_key(run_id: str, episode: int, start_ns: int | None) -> str:
-    """How the recorder names a whole episode bag to the trainer: "run_id:episode:START stamp [ns]" (a
-    resumed run may number an episode again; the START stamp tells the two apart)."""
-    return f"{run_id}:{episode}:{start_ns or 0}"
-
-
 # How long a restarted recorder waits for a partial bag's old writer to fall quiet before leaving it [s].
 REPAIR_WAIT_S = 60.0
 
@@ -665,7 +604,8 @@ class EpisodeRecorder:
                                              f"reach its END within {PASSAGE_CAP_S:g} s)")
                     else:
                         self._mark_whole(retired.bag, retired.whole)
-                retired.deadline_mono = now + grace
+                # Passed: open a grace longer for late messages of other topics; silent or capped: waited already.
+                retired.deadline_mono = now + grace if passed else now
             if force or retired.deadline_mono <= now:
                 self._closing.remove(retired)
                 self._finalize(retired.bag, retired.kind, retired.why)
