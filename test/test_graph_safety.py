@@ -398,6 +398,7 @@ def test_an_llc_reboot_late_and_early_latches_the_supervisor_until_re_armed(laun
     from std_msgs.msg import UInt32
     from std_srvs.srv import Trigger
 
+    from sea_driver.driver_node import LLC_CLOCK_RESYNC_S
     from sea_msgs.srv import Rearm
 
     stand = Stand(launch, spawn, ros_node, wait_for, agent_a=0.1)
@@ -408,7 +409,10 @@ def test_an_llc_reboot_late_and_early_latches_the_supervisor_until_re_armed(laun
     stand.wait(lambda: reboot.service_is_ready() and rearm.service_is_ready(), "the services")
     stand.plant(applying(0.1), "0.1 A applied")
 
-    # Late: the LLC ran for seconds (hundreds of ticks) before it reboots.
+    # Late: the LLC ran for seconds (hundreds of ticks) before it reboots. Waited for: on a fast machine the
+    # stand applied 0.1 A at 0.8 s, and a driver started after an LLC that rebooted within 1 s of simulated
+    # time takes its clock as unrestarted (LLC_CLOCK_RESYNC_S: ticks stamped up to 1 s behind /clock).
+    stand.wait(lambda: stand.sim_time_s() > 2.0 + LLC_CLOCK_RESYNC_S, "the LLC running for seconds")
     rebooted_s = stand.sim_time_s()
     assert stand.call(reboot, Trigger.Request()).success
     status = stand.state("SHUTOFF")

@@ -26,7 +26,9 @@ import yaml
 pytestmark = pytest.mark.graph
 
 WORKSPACE = Path(__file__).resolve().parents[3]
-EPISODES, EPISODE_S = 4, 3.0
+# Six: a checkpoint waits for an idle learner, and where episodes come faster than updates (a fast
+# machine: 3 s episodes at 1.3x real time, 3 s updates) the first came during the 4th episode of 4.
+EPISODES, EPISODE_S = 6, 3.0
 
 
 def free_udp_port() -> int:
@@ -92,7 +94,9 @@ def test_a_sigkilled_trainer_is_restarted_and_resumes_the_run_to_its_end_with_ev
         # Mid-episode, with a checkpoint to resume from and an episode still owed after the one cut (on a
         # loaded machine the learner lags: a checkpoint may come only once every episode has run).
         try:
-            wait_for(lambda: mid_episode(run), 600, "a checkpoint and an episode in progress before the last")
+            wait_for(lambda: mid_episode(run) or proc.poll() is not None, 600,
+                     "a checkpoint and an episode in progress before the last")
+            assert proc.poll() is None, "the run ended before a checkpoint came with an episode still owed"
         except BaseException:
             print("".join(lines[-80:]))  # what the graph said meanwhile (shown by pytest on failure)
             raise
