@@ -119,9 +119,18 @@ def test_a_sigkilled_trainer_is_restarted_and_resumes_the_run_to_its_end_with_ev
     assert sorted(p.name for p in (run / "checkpoints").glob("ckpt_*.pt"))[-1] == f"ckpt_{EPISODES:06d}.pt"
     episode_rows = rows(run / "episodes.csv")
     learned = [r for r in episode_rows if r["used_for_learning"] == "True"]
-    # Indices are never used twice: one that ended just before the kill (its bag whole, no row yet) is skipped.
+    # Indices are never used twice. Skipped: the cut one, and one that may have ended just before the kill
+    # (its bag whole, no row yet: the trainer logs an episode once the recorder confirms its bag).
+    # Learned by the killed trainer after its checkpoint (rolled back): run again under new indices.
     indices = [int(r["episode"]) for r in learned]
-    assert len(indices) == len(set(indices)) == EPISODES and max(indices) <= EPISODES, learned
+    resumes = rows(run / "resumes.csv")
+    assert len(resumes) == 1, resumes
+    rolled = [int(i) for i in resumes[0]["rolled_back"].split()]
+    assert len(indices) == len(set(indices)) == EPISODES + len(rolled), (learned, rolled)
+    skipped = set(range(max(indices) + 1)) - set(indices)
+    assert 1 <= len(skipped) <= 2, (sorted(skipped), learned)
+    bagged = {int(p.name[8:13]) for p in (run / "bags").glob("episode_*") if p.name[8:13].isdigit()}
+    assert skipped <= bagged, (sorted(skipped), sorted(bagged))
     # Nothing of the killed trainer lives on (its learner process included).
     for p in killed:
         wait_for(lambda p=p: not p.is_running() or p.status() == psutil.STATUS_ZOMBIE, 30, f"{p.pid} gone")
@@ -141,5 +150,5 @@ def test_a_sigkilled_trainer_is_restarted_and_resumes_the_run_to_its_end_with_ev
         # fresh-clone CI run here had 298 of 300).
         assert whole[0].counts["/sea/force"] == int(row["steps"]), (whole[0].counts, row)
     cut = [i for i in episodes if i.custom_data["complete"] != "true"]
-    assert len(cut) == 1 and len(episodes) - EPISODES in (1, 2), [i.path.name for i in episodes]
+    assert len(cut) == 1 and len(episodes) == len(indices) + len(skipped), [i.path.name for i in episodes]
     assert any(i.custom_data.get("closed_by") == "next episode started" for i in cut), [i.custom_data for i in cut]
