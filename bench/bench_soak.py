@@ -5,6 +5,7 @@ Usage (from the repository root, after ``source install/setup.bash``)::
     python bench/bench_soak.py --sim-minutes 120 --seed 1                 # the night: the training graph
     python bench/bench_soak.py --faults 14 --seed 3 --episode-seconds 4   # one fault of each kind
     python bench/bench_soak.py --graph stand --sim-minutes 5 --seed 1     # the motor path only
+    python bench/bench_soak.py --only stalled_clock --faults 20           # one kind, again and again
 
 What runs: ``python -m sea_bringup train`` in lockstep simulated time (sea_sim, sea_driver, sea_safety,
 the trainer with its learner, the recorder, the console), DDS on loopback, UDP on free ports; the
@@ -313,6 +314,13 @@ class Soak:
     def rearm(self, timeout_s: float = WAIT_S) -> None:
         from sea_msgs.srv import Rearm
 
+        # A live supervisor first: its status comes every 0.1 s of stand time. Its last word alone
+        # (ARMED) let a supervisor that fell silent after a stalled clock pass for re-armed (CI: found
+        # only by the next fault, 8 s later).
+        since_s = self.now_s()
+        self.wait(lambda: self.status and stamp_s(self.status[-1]) >= since_s,
+                  "a /safety/status from a live supervisor", timeout_s)
+
         def accepted() -> bool:
             # Armed again by itself (STALE that recovered) or by this call.
             if self.state() == "ARMED":
@@ -354,6 +362,16 @@ class Soak:
                 last, quiet_since, beats_then = n, time.monotonic(), self.beats
             time.sleep(0.02)
         return self.now_s()
+
+    def dump_stacks(self) -> None:
+        """SIGUSR1 to the graph's nodes: each writes its threads' Python stacks to the bring-up's log
+        (where a node that stopped answering hangs) and runs on."""
+        for name in ("safety", "driver", "sim", "trainer", "recorder", "console"):
+            pid = self.pid_of(name)
+            if pid is not None:
+                with contextlib.suppress(ProcessLookupError):
+                    os.kill(pid, signal.SIGUSR1)
+        time.sleep(1.0)  # the dumps reach the log
 
     def continue_sim(self) -> None:
         pid = self.pid_of("sim")
@@ -640,6 +658,8 @@ def main(argv: list[str] | None = None) -> int:
                         help="train: the training graph under the bring-up; stand: the motor path and a scripted "
                              "agent")
     parser.add_argument("--episode-seconds", type=float, default=10.0, help="the trainer's episodes [s]")
+    parser.add_argument("--only", default="", metavar="KIND[,KIND...]",
+                        help="inject only these kinds of fault (one that keeps failing, to find out why)")
     parser.add_argument("--keep", type=Path, default=None, metavar="DIR",
                         help="keep the soak folder here (bags, run folder, logs); must not exist")
     args = parser.parse_args(argv)
@@ -648,6 +668,13 @@ def main(argv: list[str] | None = None) -> int:
     rng = random.Random(args.seed)
     wall0 = time.monotonic()
     kinds = FAULTS[args.graph]
+    if args.only:
+        only = tuple(k.strip() for k in args.only.split(",") if k.strip())
+        unknown = [k for k in only if k not in kinds]
+        if unknown or not only:
+            parser.error(f"--only: {', '.join(unknown) or 'no kind'} not among the {args.graph} graph's faults "
+                         f"({', '.join(kinds)})")
+        kinds = only
     with contextlib.ExitStack() as stack:
         if args.keep is not None:
             args.keep.mkdir(parents=True)
@@ -680,8 +707,9 @@ def main(argv: list[str] | None = None) -> int:
             except (TimeoutError, RuntimeError, OSError) as exc:  # the graph did not recover: a finding
                 violations[f"{fault}: no recovery"] += 1
                 print(f"soak: {fault}: no recovery: {exc}; checking the faults that ran "
-                      f"(logs: {folder / 'bringup.log'})", flush=True)
+                      f"(logs: {folder / 'bringup.log'}, with the nodes' stacks)", flush=True)
                 soak.continue_sim()
+                soak.dump_stacks()
             with contextlib.suppress(TimeoutError):  # a stopped graph was reported above
                 soak.sim_wait(0.5)
             sample_memory(soak, rss)

@@ -8,7 +8,9 @@ with their traceback, after the node's clean-up ran.
 
 from __future__ import annotations
 
+import faulthandler
 import gc
+import signal
 import sys
 from collections.abc import Callable
 from typing import TypeVar
@@ -42,6 +44,9 @@ def run_node(factory: Callable[[], N], args: list[str] | None = None, *, name: s
         close: the node's own clean-up (files, sockets, helper processes), run before destroy_node.
     """
     defer_sigint()  # a callback (an episode's end, a message on its way to a bag) is never cut by Ctrl-C
+    # `kill -USR1 PID`: every thread's Python stack on stderr (the bring-up's log), the node running on:
+    # how a node that stopped answering (alive, silent) shows where it hangs.
+    faulthandler.register(signal.SIGUSR1, all_threads=True)
     rclpy.init(args=args)
     node: N | None = None
     executor = None

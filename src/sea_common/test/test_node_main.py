@@ -75,3 +75,24 @@ def test_a_stop_cleans_up_in_order_and_exits_0(sigint: bool) -> None:
     lines = result.stdout.split()
     assert lines[-2:] == ["closed", "destroyed"], result.stdout
     assert "Traceback" not in result.stderr
+
+
+def test_sigusr1_dumps_every_threads_stack_and_the_node_runs_on() -> None:
+    child = subprocess.Popen([sys.executable, "-c", CHILD, "spin"], stdout=subprocess.PIPE,
+                             stderr=subprocess.PIPE, text=True)
+    try:
+        assert child.stdout.readline().strip() == "spinning"  # type: ignore[union-attr]
+        child.send_signal(signal.SIGUSR1)
+        # The dump: a thread header, then its frames, the spin among them (the executor's wait).
+        dump = [child.stderr.readline()]  # type: ignore[union-attr]
+        assert dump[0].startswith(("Thread 0x", "Current thread 0x")), dump
+        while "spin_until_shutdown" not in dump[-1] and dump[-1]:
+            dump.append(child.stderr.readline())  # type: ignore[union-attr]
+        assert 'File "' in dump[-1], dump
+        child.send_signal(signal.SIGINT)  # still running: it stops as on any Ctrl-C
+        out, err = child.communicate(timeout=60)
+    finally:
+        if child.poll() is None:
+            child.kill()
+    assert child.returncode == 0, err
+    assert out.split()[-2:] == ["closed", "destroyed"], out

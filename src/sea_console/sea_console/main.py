@@ -114,6 +114,9 @@ def main(argv: Sequence[str] | None = None) -> None:
 
 
 def run(args: argparse.Namespace, ros_argv: list[str], token: str, print_token: bool) -> None:
+    import faulthandler
+    import signal
+
     import rclpy
     import uvicorn
     from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
@@ -125,6 +128,7 @@ def run(args: argparse.Namespace, ros_argv: list[str], token: str, print_token: 
     from sea_console.security import Guard
 
     logging.basicConfig(level=logging.INFO, format="[sea_console] %(message)s", stream=sys.stdout)
+    faulthandler.register(signal.SIGUSR1, all_threads=True)  # `kill -USR1`: its stacks, as the nodes do
     log = logging.getLogger("sea_console")
     # uvicorn owns SIGINT/SIGTERM (it stops the server; the node is stopped after it).
     rclpy.init(args=ros_argv, signal_handler_options=SignalHandlerOptions.NO)
