@@ -122,8 +122,10 @@ def main() -> int:
     ap.add_argument("--json", type=Path)
     args = ap.parse_args()
 
-    env = dict(os.environ, ROS_DOMAIN_ID=str(random.randint(120, 200)), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
-               SEA_EXECUTOR=args.executor)
+    from sea_common.dds import dds_env
+
+    # The bring-up's DDS set-up (config/fastdds_localhost.xml, or a profile already in the environment).
+    env = dds_env(base=dict(os.environ, ROS_DOMAIN_ID=str(random.randint(120, 200)), SEA_EXECUTOR=args.executor))
     work = Path(tempfile.mkdtemp(prefix="sea-speed-"))
     run = work / "run"
     # UDP ports of our own: another stand on this machine may hold the configured ones.

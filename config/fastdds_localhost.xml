@@ -11,15 +11,15 @@
         <address>127.0.0.1</address>
       </interfaceWhiteList>
     </transport_descriptor>
-    <transport_descriptor>
-      <transport_id>sea_shm</transport_id>
-      <type>SHM</type>
-    </transport_descriptor>
   </transport_descriptors>
   <participant profile_name="sea_loopback" is_default_profile="true">
     <rtps>
+      <!-- UDP on loopback only, no shared memory: Fast DDS 2.14's shared-memory ports are shared state
+           between processes, and a peer stopped or killed while writing into one can leave its reader
+           deaf for good (the soak: after sea_sim was SIGSTOPped 1-3 s, the supervisor heard nothing more,
+           alive and idle in its wait, 2 of 3 runs of one seed; eProsima/Fast-DDS#5469, #2811). Loopback
+           UDP costs the lockstep graph nothing measurable here (docs/architecture.md "Transport"). -->
       <userTransports>
-        <transport_id>sea_shm</transport_id>
         <transport_id>sea_udp_loopback</transport_id>
       </userTransports>
       <useBuiltinTransports>false</useBuiltinTransports>
@@ -34,8 +34,8 @@
     </rtps>
   </participant>
   <!-- A reliable writer that has a sample some reader has not acknowledged announces it every 0.1 s, not
-       Fast DDS's default 3 s: a reader starved for a moment (a loaded machine) drops samples from its
-       shared-memory port, and a sparse topic (/agent/episode, /safety/status) got a lost one back only
+       Fast DDS's default 3 s: a reader starved for a moment (a loaded machine) drops samples (its
+       socket buffer full), and a sparse topic (/agent/episode, /safety/status) got a lost one back only
        up to 3 s later (docs/architecture.md "A lost sample"). -->
   <data_writer profile_name="sea_writer" is_default_profile="true">
     <times>

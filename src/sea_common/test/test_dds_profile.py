@@ -1,6 +1,6 @@
 """The graph's Fast DDS profile: a sample a starved reader lost is sent again within a fraction of a second.
 
-Shared memory drops samples when a reader process is not scheduled while its port fills; reliable
+A reader process that is not scheduled while samples come loses them (its socket buffer full); reliable
 delivery then resends them on the writer's next heartbeat, Fast DDS's default every 3 s. A sparse
 topic has no newer sample to prompt the repair sooner: an END event lost this way comes 3 s late,
 and the recorder put the ticks after it into the episode's bag. config/fastdds_localhost.xml sets 0.1 s.
