@@ -326,7 +326,11 @@ class ControlLoopNode(Node):
         if self.episode is not None and msg.state != previous and msg.state == SafetyStatus.STATE_BOUNDARY:
             self.episode.safety_events += 1
         if outcome is not None:
-            self._finish(outcome, None, f"{msg.state_name}: {msg.reason}", stamp_ns(msg.header.stamp))
+            # Stamped just after the newest tick this episode acted on, not at the status's own stamp: the
+            # recorder splits bags by it, and the supervisor runs ahead of this node's ticks (a STALE stamped
+            # 20 ms ahead put the ABORT after the retry's START: 3 of the retry's ticks went into no bag).
+            end_ns = self._tick_ns + 1 if self._tick_ns else stamp_ns(msg.header.stamp)
+            self._finish(outcome, None, f"{msg.state_name}: {msg.reason}", end_ns)
         if msg.state != previous and msg.state not in (SafetyStatus.STATE_ARMED, SafetyStatus.STATE_BOUNDARY):
             if previous is not None:
                 self._event(EpisodeEvent.EVENT_PAUSE, self.next_episode_index, end_reason=msg.reason)
