@@ -66,11 +66,16 @@ def rows(path: Path) -> list[dict[str, str]]:
         return list(csv.DictReader(f))
 
 
+def bagged_episodes(run: Path) -> set[int]:
+    """The episode indices that have a bag (episode_NNNNN, a retry's episode_NNNNN_k included)."""
+    return {int(p.name[8:13]) for p in (run / "bags").glob("episode_*") if p.name[8:13].isdigit()}
+
+
 def mid_episode(run: Path) -> bool:
     """A checkpoint exists and the newest episode bag is of an episode before the last, not yet ended."""
     if not any((run / "checkpoints").glob("ckpt_*.pt")):
         return False
-    started = [int(p.name[8:13]) for p in (run / "bags").glob("episode_*") if p.name[8:13].isdigit()]
+    started = bagged_episodes(run)
     ended = {int(r["episode"]) for r in rows(run / "episodes.csv")} if (run / "episodes.csv").is_file() else set()
     return bool(started) and max(started) not in ended and max(started) <= EPISODES - 2
 
@@ -129,7 +134,7 @@ def test_a_sigkilled_trainer_is_restarted_and_resumes_the_run_to_its_end_with_ev
     assert len(indices) == len(set(indices)) == EPISODES + len(rolled), (learned, rolled)
     skipped = set(range(max(indices) + 1)) - set(indices)
     assert 1 <= len(skipped) <= 2, (sorted(skipped), learned)
-    bagged = {int(p.name[8:13]) for p in (run / "bags").glob("episode_*") if p.name[8:13].isdigit()}
+    bagged = bagged_episodes(run)
     assert skipped <= bagged, (sorted(skipped), sorted(bagged))
     # Nothing of the killed trainer lives on (its learner process included).
     for p in killed:
