@@ -1,7 +1,8 @@
 """One ``main()`` for every node of the graph: start, spin, stop, with the same exit statuses everywhere.
 
 Exit statuses: 0 after a stop on request (Ctrl-C, SIGTERM, rclpy.shutdown); 2 when the node could
-not be built (a bad parameter, a missing checkpoint): one line ``name: message`` on stderr, no
+not be built (a bad parameter, a missing checkpoint), or a callback raised one of its set-up errors
+``LateSetupError`` (the supervisor's rival, found after its start): one line ``name: message`` on stderr, no
 traceback; 130 when Ctrl-C or SIGTERM came while it was being built. Errors while running propagate
 with their traceback, after the node's clean-up ran.
 """
@@ -29,6 +30,13 @@ N = TypeVar("N", bound=Node)
 EXIT_SETUP_ERROR = 2
 EXIT_INTERRUPTED = 130  # 128 + SIGINT: what the bring-up counts as a clean stop
 REALTIME_PARAMETER = "realtime_priority"
+
+
+class LateSetupError(Exception):
+    """Raised by a callback: what the start-up could not see yet makes the node unusable (exit status 2).
+
+    Any other exception out of a callback is a crash, with its traceback (the bring-up respawns it).
+    """
 
 
 def run_node(factory: Callable[[], N], args: list[str] | None = None, *, name: str,
@@ -82,7 +90,11 @@ def run_node(factory: Callable[[], N], args: list[str] | None = None, *, name: s
             if not rclpy.ok():  # Ctrl-C or SIGTERM just now: rclpy shut the context down under it
                 return EXIT_INTERRUPTED
             raise
-        spin_until_shutdown(executor)
+        try:
+            spin_until_shutdown(executor)
+        except LateSetupError as exc:
+            print(f"{name}: {exc}", file=sys.stderr, flush=True)
+            return EXIT_SETUP_ERROR
     finally:
         if node is not None:
             try:
