@@ -462,10 +462,19 @@ def test_two_agents_are_both_refused_and_a_second_supervisor_does_not_start(laun
     refused_s = stand.sim_time_s()
     stand.plant(lambda m: motor_at_zero(m) and m.commanded_current_a == 0.0, "zero with two agents",
                 after_s=refused_s)
-    # A second supervisor on the same domain is a start-up error (status 2), not a race.
-    other = launch("sea_safety", "supervisor", params={"use_sim_time": True}, name="second_supervisor")
-    assert other.proc.wait(60) == 2
+    # A second supervisor on the same domain is a start-up error (status 2), not a race. Its look before
+    # serving is cut to nothing here: in CI a loaded machine's discovery took longer than the default 1 s
+    # and it served; the first one's start announcement must stop it all the same, and only it.
+    other = launch("sea_safety", "supervisor", params={"use_sim_time": True, "discovery_wait_s": 0.0},
+                   name="second_supervisor")
+    try:
+        stand.wait(lambda: not other.alive(), "the second supervisor stopping itself", timeout_s=60)
+    except pytest.fail.Exception:
+        print("---- second_supervisor ----\n" + other.output()[-3000:])
+        raise
+    assert other.proc.returncode == 2, other.output()[-2000:]
     assert "another supervisor" in other.output()
+    assert stand.procs["safety"].proc.poll() is None, "the first supervisor stopped too"
     # The second agent goes: the first is heard again (after STALE: its next command arms).
     assert second.stop() == 0
     gone_s = stand.sim_time_s()

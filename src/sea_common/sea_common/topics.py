@@ -71,10 +71,13 @@ LLC_RESTART = Topic("/sea/llc_restart", "std_msgs/msg/UInt32", DEFAULT, "sea_dri
 # with the first datagram. Latched: a supervisor that starts while it is pressed must know. Recorded:
 # a bag shows why the motor had no power.
 LLC_ESTOP_SWITCH = Topic("/sea/llc_estop_switch", "std_msgs/msg/Bool", STATUS, "sea_driver", True)
+# Each supervisor's start (stamp: wall clock; frame_id: pid@host/random), latched: of two supervisors
+# that hear each other, the later stops (sea_safety.rival). Not recorded: one sample per start.
+SUPERVISOR_START = Topic("/safety/supervisor_start", "std_msgs/msg/Header", STATUS, "sea_safety", False)
 
 TOPICS: dict[str, Topic] = {t.name: t for t in (
     JOINT_STATES, FORCE, JOINT_DERIVATIVES, DESIRED_FORCE, AGENT_COMMAND, MOTOR_COMMAND, SAFETY_STATUS,
-    EPISODE, GROUND_TRUTH, CLOCK_TOPIC, DIAGNOSTICS, LLC_RESTART, LLC_ESTOP_SWITCH,
+    EPISODE, GROUND_TRUTH, CLOCK_TOPIC, DIAGNOSTICS, LLC_RESTART, LLC_ESTOP_SWITCH, SUPERVISOR_START,
 )}
 RECORDED_TOPICS: tuple[str, ...] = tuple(t.name for t in TOPICS.values() if t.recorded)
 # The driver's per-tick sample: its stamp is the tick's time.

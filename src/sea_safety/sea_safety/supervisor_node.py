@@ -17,19 +17,22 @@ first: on this install it spins a core and delivers nothing.
 from __future__ import annotations
 
 import math
+import os
+import socket
 import sys
 import time
+import uuid
 from dataclasses import dataclass
 from pathlib import Path
 
 from builtin_interfaces.msg import Time
 from rclpy.node import Node
-from std_msgs.msg import Bool, UInt32
+from std_msgs.msg import Bool, Header, UInt32
 from std_srvs.srv import Trigger
 
 from sea_common import topics
 from sea_common.commanders import CommanderGate, writers_from_graph
-from sea_common.node_main import run_node
+from sea_common.node_main import EXIT_SETUP_ERROR, LateSetupError, run_node
 from sea_common.params import ParameterError, declare_config, param, param_specs
 from sea_common.qos import COMMAND_PUB_QOS, COMMAND_QOS, DEFAULT_QOS, STATUS_QOS
 from sea_common.realtime import RealtimeParams
@@ -38,6 +41,7 @@ from sea_common.tick_subscriber import subscribe_ticks
 from sea_msgs.msg import CurrentCommand, SafetyStatus
 from sea_msgs.srv import Rearm
 from sea_safety import lifemark
+from sea_safety.rival import LeaseWatch, SupervisorStart, must_give_way
 from sea_safety.supervisor import (
     Command,
     SafetyConfig,
@@ -79,6 +83,7 @@ class SupervisorNode(Node):
         super().__init__(NODE_NAME)
         p = config = declare_config(self, SupervisorParams)  # a SupervisorParams is the SafetyConfig
         self._marker_dir = Path(p.marker_dir) if p.marker_dir else None
+        self._start = SupervisorStart(time.time_ns(), f"{os.getpid()}@{socket.gethostname()}/{uuid.uuid4().hex[:8]}")
         _refuse_second_supervisor(self, p.discovery_wait_s)
         try:
             start = lifemark.claim(self._marker_dir, p.restarted)
@@ -105,6 +110,11 @@ class SupervisorNode(Node):
         self.create_service(Rearm, topics.REARM.name, self.on_rearm)
         # On the ROS clock: simulated time in the simulated modes, so a paused graph is not "stale".
         self.create_timer(p.check_period_s, self.on_check_timer)
+        # One supervisor per domain, whenever discovery finds the other one (sea_safety.rival).
+        self.create_subscription(Header, topics.SUPERVISOR_START.name, self.on_supervisor_start, STATUS_QOS)
+        self.create_publisher(Header, topics.SUPERVISOR_START.name, STATUS_QOS).publish(Header(
+            stamp=Time(sec=self._start.wall_ns // 1_000_000_000, nanosec=self._start.wall_ns % 1_000_000_000),
+            frame_id=self._start.token))
 
         disabled = [name for name in ("saturation_enabled", "boundary_enabled", "estop_enabled",
                                       "current_monitor_enabled", "stale_enabled", "shutoff_enabled")
@@ -239,6 +249,20 @@ class SupervisorNode(Node):
         self._published = (int(status.state), int(status.mechanism))
         self._last_status_s = now_s
 
+    def on_supervisor_start(self, msg: Header) -> None:
+        """Another supervisor's start: the later of the two stops (status 2), the earlier says so once."""
+        other = SupervisorStart(msg.stamp.sec * 1_000_000_000 + msg.stamp.nanosec, msg.frame_id)
+        if other.token == self._start.token:
+            return
+        apart_s = abs(self._start.wall_ns - other.wall_ns) * 1e-9
+        if must_give_way(self._start, other):
+            raise LateSetupError(f"another supervisor is on this domain ({other.token}, started {apart_s:.1f} s "
+                                 "before this one): stop it first, or use another ROS_DOMAIN_ID (one "
+                                 "supervisor per domain)")
+        self.get_logger().error(
+            f"a second supervisor started on this domain ({other.token}, {apart_s:.1f} s after this one); it "
+            f"stops itself, and while both write {topics.MOTOR_COMMAND.name} the driver sends zero current")
+
     def _log_transition(self, t: Transition) -> None:
         text = f"{t.from_state.name} -> {t.to_state.name}: {t.reason}"
         logger = self.get_logger()
@@ -254,27 +278,23 @@ def _refuse_second_supervisor(node: Node, wait_s: float) -> None:
     """Another node already serves /remote_shutoff or writes /current_cmd: one supervisor per domain.
 
     Looked for before this node creates its own: discovery of a running graph takes a moment, so the
-    graph is polled for ``wait_s`` (a time, not an event: absence cannot be waited on). One found is
-    given the DDS lease (3 s in config/fastdds_localhost.xml) more to vanish: a SIGKILLed supervisor
-    stays listed until then, and its respawn must not be refused for it.
+    graph is polled for ``wait_s`` (a time, not an event: absence cannot be waited on; a rival found only
+    later is settled by the start announcements, ``SupervisorNode.on_supervisor_start``). One found is
+    given the DDS lease more to vanish (``LeaseWatch``).
     """
+    watch = LeaseWatch(_DEAD_LEASE_S)
     deadline = time.monotonic() + wait_s
-    present_since: float | None = None
     while True:
         now = time.monotonic()
         servers = node.count_services(topics.REMOTE_SHUTOFF.name)
         writers = node.count_publishers(topics.MOTOR_COMMAND.name)
-        if not (servers or writers):
-            present_since = None
-            if now >= deadline:
-                return
-        elif present_since is None:
-            present_since = now
-        elif now - present_since > _DEAD_LEASE_S:
+        if watch.observe(now, bool(servers or writers)):
             raise ParameterError(
                 f"another supervisor is on this domain ({servers} server(s) of {topics.REMOTE_SHUTOFF.name}, "
                 f"{writers} writer(s) of {topics.MOTOR_COMMAND.name}): stop it first, or use another "
                 "ROS_DOMAIN_ID (one supervisor per domain)")
+        if not (servers or writers) and now >= deadline:
+            return
         time.sleep(0.05)
 
 
@@ -293,8 +313,10 @@ def main(args: list[str] | None = None) -> int:
         return node
 
     status = run_node(make, args, name=NODE_NAME)
-    if status == 0 and markers:
-        lifemark.release(markers[0])  # a clean stop: the next start is a fresh one (a crash keeps the marker)
+    if status in (0, EXIT_SETUP_ERROR) and markers:
+        # A clean stop, or one for a rival found after the start: the next start is a fresh one (a crash
+        # keeps the marker; a start-up error before the node existed claimed none).
+        lifemark.release(markers[0])
     return status
 
 
