@@ -26,6 +26,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from builtin_interfaces.msg import Time
+from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from std_msgs.msg import Bool, Header, UInt32
 from std_srvs.srv import Trigger
@@ -55,6 +56,7 @@ NODE_NAME = "sea_safety"
 # How long another supervisor may stay listed before it counts as alive: the DDS lease of a dead one
 # (3 s in config/fastdds_localhost.xml) and a margin [s].
 _DEAD_LEASE_S = 5.0
+_ANNOUNCE_PERIOD_S = 1.0  # the start announcement again, for a reader that missed the latched one
 
 @dataclass(frozen=True)
 class SupervisorParams(SafetyConfig, RealtimeParams):
@@ -83,6 +85,7 @@ class SupervisorNode(Node):
         super().__init__(NODE_NAME)
         p = config = declare_config(self, SupervisorParams)  # a SupervisorParams is the SafetyConfig
         self._marker_dir = Path(p.marker_dir) if p.marker_dir else None
+        self._rivals_heard: set[str] = set()
         self._start = SupervisorStart(time.time_ns(), f"{os.getpid()}@{socket.gethostname()}/{uuid.uuid4().hex[:8]}")
         _refuse_second_supervisor(self, p.discovery_wait_s)
         try:
@@ -110,11 +113,13 @@ class SupervisorNode(Node):
         self.create_service(Rearm, topics.REARM.name, self.on_rearm)
         # On the ROS clock: simulated time in the simulated modes, so a paused graph is not "stale".
         self.create_timer(p.check_period_s, self.on_check_timer)
-        # One supervisor per domain, whenever discovery finds the other one (sea_safety.rival).
+        # One supervisor per domain, whenever discovery finds the other one (sea_safety.rival). Latched, and
+        # again every second on the steady clock (a stalled /clock must not stop it): Fast DDS does not always
+        # hand a late reader the latched sample (eProsima/Fast-DDS#3822; seen in CI: 60 s without it).
         self.create_subscription(Header, topics.SUPERVISOR_START.name, self.on_supervisor_start, STATUS_QOS)
-        self.create_publisher(Header, topics.SUPERVISOR_START.name, STATUS_QOS).publish(Header(
-            stamp=Time(sec=self._start.wall_ns // 1_000_000_000, nanosec=self._start.wall_ns % 1_000_000_000),
-            frame_id=self._start.token))
+        self._start_pub = self.create_publisher(Header, topics.SUPERVISOR_START.name, STATUS_QOS)
+        self._announce_start()
+        self.create_timer(_ANNOUNCE_PERIOD_S, self._announce_start, clock=Clock(clock_type=ClockType.STEADY_TIME))
 
         disabled = [name for name in ("saturation_enabled", "boundary_enabled", "estop_enabled",
                                       "current_monitor_enabled", "stale_enabled", "shutoff_enabled")
@@ -249,6 +254,11 @@ class SupervisorNode(Node):
         self._published = (int(status.state), int(status.mechanism))
         self._last_status_s = now_s
 
+    def _announce_start(self) -> None:
+        self._start_pub.publish(Header(
+            stamp=Time(sec=self._start.wall_ns // 1_000_000_000, nanosec=self._start.wall_ns % 1_000_000_000),
+            frame_id=self._start.token))
+
     def on_supervisor_start(self, msg: Header) -> None:
         """Another supervisor's start: the later of the two stops (status 2), the earlier says so once."""
         other = SupervisorStart(msg.stamp.sec * 1_000_000_000 + msg.stamp.nanosec, msg.frame_id)
@@ -259,6 +269,9 @@ class SupervisorNode(Node):
             raise LateSetupError(f"another supervisor is on this domain ({other.token}, started {apart_s:.1f} s "
                                  "before this one): stop it first, or use another ROS_DOMAIN_ID (one "
                                  "supervisor per domain)")
+        if other.token in self._rivals_heard:
+            return  # its announcement again (every second)
+        self._rivals_heard.add(other.token)
         self.get_logger().error(
             f"a second supervisor started on this domain ({other.token}, {apart_s:.1f} s after this one); it "
             f"stops itself, and while both write {topics.MOTOR_COMMAND.name} the driver sends zero current")
