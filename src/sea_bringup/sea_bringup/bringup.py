@@ -44,6 +44,7 @@ EXIT_RESTARTED = 4  # finished or stopped cleanly, after restarting dead nodes (
 SIGTERM_GRACE_S = 3.0  # after SIGINT's grace: SIGTERM, then this long until SIGKILL
 # How long a node's process group may take to empty after the node exited, before SIGKILL [s].
 REAP_GRACE_S = 2.0
+EVENT_POLL_S = 0.1  # the longest the main thread waits without looking for a caught signal [s]
 OUTPUT_QUEUE_LINES = 20000  # lines buffered when our stdout is slow; beyond that they are dropped
 CLEAN_EXIT_CODES = {0, -signal.SIGINT, 128 + signal.SIGINT}
 
@@ -198,6 +199,22 @@ class GraphLauncher:
         # SimpleQueue.put is reentrant: safe in a signal handler.
         self._events.put(("signal", signum))
 
+    def _next_event(self, timeout_s: float | None) -> tuple[str, object]:
+        """The next event, within ``timeout_s`` (None: no limit), or queue.Empty.
+
+        Waited for in slices of EVENT_POLL_S: a signal that lands just as the main thread goes into its
+        wait runs its Python handler only once the thread is back in Python, and a wait without a limit
+        slept through it for good (1 SIGINT in 8 ignored in a test, the bring-up serving on).
+        """
+        deadline = None if timeout_s is None else time.monotonic() + max(0.0, timeout_s)
+        while True:
+            slice_s = EVENT_POLL_S if deadline is None else min(EVENT_POLL_S, max(0.0, deadline - time.monotonic()))
+            try:
+                return self._events.get(timeout=slice_s)
+            except queue.Empty:
+                if deadline is not None and time.monotonic() >= deadline:
+                    raise
+
     def _install_signal_handlers(self) -> dict[int, object]:
         previous = {}
         for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
@@ -296,19 +313,18 @@ class GraphLauncher:
     def _supervise(self) -> str:
         """Wait until a node exits or a stop is requested; returns what happened."""
         while True:
-            if self._respawn_due:
-                name, due_s = min(self._respawn_due.items(), key=lambda item: item[1])
-                try:
-                    kind, payload = self._events.get(timeout=max(0.0, due_s - time.monotonic()))
-                except queue.Empty:
+            due = min(self._respawn_due.items(), key=lambda item: item[1]) if self._respawn_due else None
+            try:
+                kind, payload = self._next_event(None if due is None else due[1] - time.monotonic())
+            except queue.Empty:
+                if due is not None and time.monotonic() >= due[1]:
+                    name = due[0]
                     del self._respawn_due[name]
                     spec = self._children[name].spec
                     resume = Path(spec.resume_dir) if spec.resume_dir else None
                     self._start_child(spec, restart_argv(spec.argv, resume_dir=resume,
                                                          restart_args=spec.restart_args))
-                    continue
-            else:
-                kind, payload = self._events.get()
+                continue
             if kind == "signal":
                 self._signals += 1
                 self.say(f"{signal.Signals(payload).name} received: stopping all nodes")  # type: ignore[arg-type]
