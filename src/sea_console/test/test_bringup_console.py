@@ -2,10 +2,13 @@
 
 from __future__ import annotations
 
+import contextlib
+import os
 import signal
 import subprocess
 import sys
 import textwrap
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import pytest
@@ -79,10 +82,28 @@ def scripted_bringup(respawn: bool) -> str:
     """)
 
 
+@pytest.fixture
+def scripted() -> Iterator[Callable[..., subprocess.Popen[str]]]:
+    """Starts scripted bring-ups; whatever of them a failed test left running is killed at the end."""
+    procs: list[subprocess.Popen[str]] = []
+
+    def start(respawn: bool) -> subprocess.Popen[str]:
+        proc = subprocess.Popen([sys.executable, "-c", scripted_bringup(respawn=respawn)], stdout=subprocess.PIPE,
+                                text=True, start_new_session=True)
+        procs.append(proc)
+        return proc
+
+    yield start
+    for proc in procs:
+        if proc.poll() is None:
+            with contextlib.suppress(ProcessLookupError):
+                os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+
+
 @pytest.mark.graph
-def test_the_console_dying_changes_nothing_on_the_stand(tmp_path: Path) -> None:
-    proc = subprocess.Popen([sys.executable, "-c", scripted_bringup(respawn=False)], stdout=subprocess.PIPE, text=True,
-                            start_new_session=True)
+def test_the_console_dying_changes_nothing_on_the_stand(scripted) -> None:
+    proc = scripted(respawn=False)
     assert proc.stdout is not None
     lines = []
     for line in proc.stdout:  # events, not a sleep: the stand's own line and the supervisor's report
@@ -98,9 +119,8 @@ def test_the_console_dying_changes_nothing_on_the_stand(tmp_path: Path) -> None:
 
 
 @pytest.mark.graph
-def test_a_dead_console_is_restarted_within_the_budget_and_then_left_out(tmp_path: Path) -> None:
-    proc = subprocess.Popen([sys.executable, "-c", scripted_bringup(respawn=True)], stdout=subprocess.PIPE, text=True,
-                            start_new_session=True)
+def test_a_dead_console_is_restarted_within_the_budget_and_then_left_out(scripted) -> None:
+    proc = scripted(respawn=True)
     assert proc.stdout is not None
     lines = []
     for line in proc.stdout:
