@@ -462,6 +462,21 @@ def test_two_agents_are_both_refused_and_a_second_supervisor_does_not_start(laun
     refused_s = stand.sim_time_s()
     stand.plant(lambda m: motor_at_zero(m) and m.commanded_current_a == 0.0, "zero with two agents",
                 after_s=refused_s)
+    # An announcement of an older supervisor from a writer that serves no /remote_shutoff (a stray or a
+    # forgery) stops nothing: the supervisor says so, forgets it once it is not repeated, and serves on.
+    from std_msgs.msg import Header
+
+    forger = ros_node.create_publisher(Header, "/safety/supervisor_start", probe_qos(latched=True))
+    safety = stand.procs["safety"]
+
+    def forge_and_look() -> bool:
+        forger.publish(Header(frame_id="forged"))  # stamp 0: older than any supervisor; again till heard
+        return "(forged), but no other server of /remote_shutoff" in safety.output()
+
+    stand.wait(forge_and_look, "the supervisor naming the forged announcement")
+    ros_node.destroy_publisher(forger)
+    stand.wait(lambda: "forged not heard for" in safety.output(), "the supervisor forgetting it")
+    assert safety.alive()
     # A second supervisor on the same domain is a start-up error (status 2), not a race. Its look before
     # serving is cut to nothing here: in CI a loaded machine's discovery took longer than the default 1 s
     # and it served; the first one's start announcement must stop it all the same, and only it.

@@ -7,11 +7,15 @@ Two rules, both plain Python; the node feeds them.
   of two that hear each other, the later one stops (``must_give_way``). Discovery of a running graph is
   not bounded in time: on a loaded machine (CI) a second supervisor saw nothing in its 1 s look before
   serving; a fixed look cannot settle it, the announcement does, whenever it arrives. A rival's
-  announcement proves it alive (a dead writer sends nothing), so no lease is waited for.
+  announcement proves it alive (a dead writer sends nothing), so no lease is waited for. An announcement
+  is any writer's word, though: the later one gives way only while the graph also lists a second server
+  of /remote_shutoff and the earlier one goes on announcing (``ElderWatch``), so a stray or forged one
+  stops nothing.
 """
 
 from __future__ import annotations
 
+import enum
 from dataclasses import dataclass
 
 
@@ -52,3 +56,41 @@ class LeaseWatch:
         if self._present_since_s is None:
             self._present_since_s = now_s
         return now_s - self._present_since_s > self.dead_lease_s
+
+
+class Verdict(enum.Enum):
+    """What ``ElderWatch.decide`` tells the supervisor to do."""
+
+    SERVE = "serve"  # no earlier supervisor heard (or it fell silent)
+    GIVE_WAY = "give way"  # an earlier one announces and serves: stop (status 2)
+    UNLISTED = "unlisted"  # an earlier one announces, but no second server is listed: serve, say so
+    FORGOTTEN = "forgotten"  # the earlier one was not heard for silent_s: serve (said once)
+
+
+@dataclass
+class ElderWatch:
+    """The earliest supervisor heard that started before this one, and whether to give way to it.
+
+    Args:
+        own: this supervisor's start.
+        silent_s: an earlier one not heard for this long is gone (it announces every second) [s].
+    """
+
+    own: SupervisorStart
+    silent_s: float
+    elder: SupervisorStart | None = None
+    _heard_s: float = 0.0
+
+    def heard(self, other: SupervisorStart, now_s: float) -> None:
+        """An announcement on the monotonic clock (s); this one's own and later ones are ignored."""
+        if must_give_way(self.own, other) and (self.elder is None or other <= self.elder):
+            self.elder, self._heard_s = other, now_s
+
+    def decide(self, now_s: float, servers: int) -> Verdict:
+        """``servers``: servers of /remote_shutoff on the graph, this supervisor's own included."""
+        if self.elder is None:
+            return Verdict.SERVE
+        if now_s - self._heard_s > self.silent_s:
+            self.elder = None
+            return Verdict.FORGOTTEN
+        return Verdict.GIVE_WAY if servers >= 2 else Verdict.UNLISTED

@@ -42,7 +42,7 @@ from sea_common.tick_subscriber import subscribe_ticks
 from sea_msgs.msg import CurrentCommand, SafetyStatus
 from sea_msgs.srv import Rearm
 from sea_safety import lifemark
-from sea_safety.rival import LeaseWatch, SupervisorStart, must_give_way
+from sea_safety.rival import ElderWatch, LeaseWatch, SupervisorStart, Verdict, must_give_way
 from sea_safety.supervisor import (
     Command,
     SafetyConfig,
@@ -57,6 +57,7 @@ NODE_NAME = "sea_safety"
 # (3 s in config/fastdds_localhost.xml) and a margin [s].
 _DEAD_LEASE_S = 5.0
 _ANNOUNCE_PERIOD_S = 1.0  # the start announcement again, for a reader that missed the latched one
+_ELDER_SILENT_S = 3.5  # an earlier supervisor not heard for this long is gone (three announcements)
 
 @dataclass(frozen=True)
 class SupervisorParams(SafetyConfig, RealtimeParams):
@@ -86,7 +87,9 @@ class SupervisorNode(Node):
         p = config = declare_config(self, SupervisorParams)  # a SupervisorParams is the SafetyConfig
         self._marker_dir = Path(p.marker_dir) if p.marker_dir else None
         self._rivals_heard: set[str] = set()
+        self._elder_unlisted_said = False
         self._start = SupervisorStart(time.time_ns(), f"{os.getpid()}@{socket.gethostname()}/{uuid.uuid4().hex[:8]}")
+        self._elders = ElderWatch(self._start, _ELDER_SILENT_S)
         _refuse_second_supervisor(self, p.discovery_wait_s)
         try:
             start = lifemark.claim(self._marker_dir, p.restarted)
@@ -119,7 +122,7 @@ class SupervisorNode(Node):
         self.create_subscription(Header, topics.SUPERVISOR_START.name, self.on_supervisor_start, STATUS_QOS)
         self._start_pub = self.create_publisher(Header, topics.SUPERVISOR_START.name, STATUS_QOS)
         self._announce_start()
-        self.create_timer(_ANNOUNCE_PERIOD_S, self._announce_start, clock=Clock(clock_type=ClockType.STEADY_TIME))
+        self.create_timer(_ANNOUNCE_PERIOD_S, self.on_announce_timer, clock=Clock(clock_type=ClockType.STEADY_TIME))
 
         disabled = [name for name in ("saturation_enabled", "boundary_enabled", "estop_enabled",
                                       "current_monitor_enabled", "stale_enabled", "shutoff_enabled")
@@ -254,6 +257,37 @@ class SupervisorNode(Node):
         self._published = (int(status.state), int(status.mechanism))
         self._last_status_s = now_s
 
+    def on_announce_timer(self) -> None:
+        self._announce_start()
+        self._give_way_to_elder()
+
+    def _give_way_to_elder(self) -> None:
+        """Stop (status 2) for an earlier supervisor, once the graph also lists its /remote_shutoff.
+
+        An announcement alone is any writer's word (sea_safety.rival.ElderWatch). Discovery of the
+        service may lag the announcement: looked at again every announcement period.
+        """
+        elder = self._elders.elder
+        if elder is None:
+            return
+        servers = self.count_services(topics.REMOTE_SHUTOFF.name)
+        verdict = self._elders.decide(time.monotonic(), servers)
+        apart_s = (self._start.wall_ns - elder.wall_ns) * 1e-9
+        if verdict is Verdict.GIVE_WAY:
+            raise LateSetupError(f"another supervisor is on this domain ({elder.token}, started "
+                                 f"{apart_s:.1f} s before this one): stop it first, or use another "
+                                 "ROS_DOMAIN_ID (one supervisor per domain)")
+        if verdict is Verdict.UNLISTED and not self._elder_unlisted_said:
+            self._elder_unlisted_said = True
+            self.get_logger().warn(
+                f"{topics.SUPERVISOR_START.name} names a supervisor started {apart_s:.1f} s before this one "
+                f"({elder.token}), but no other server of {topics.REMOTE_SHUTOFF.name} is on the graph: "
+                "not a supervisor yet; this one serves on (and stops once one is listed)")
+        elif verdict is Verdict.FORGOTTEN:
+            if self._elder_unlisted_said:
+                self.get_logger().info(f"{elder.token} not heard for {_ELDER_SILENT_S:g} s: forgotten")
+            self._elder_unlisted_said = False
+
     def _announce_start(self) -> None:
         self._start_pub.publish(Header(
             stamp=Time(sec=self._start.wall_ns // 1_000_000_000, nanosec=self._start.wall_ns % 1_000_000_000),
@@ -266,9 +300,9 @@ class SupervisorNode(Node):
             return
         apart_s = abs(self._start.wall_ns - other.wall_ns) * 1e-9
         if must_give_way(self._start, other):
-            raise LateSetupError(f"another supervisor is on this domain ({other.token}, started {apart_s:.1f} s "
-                                 "before this one): stop it first, or use another ROS_DOMAIN_ID (one "
-                                 "supervisor per domain)")
+            self._elders.heard(other, time.monotonic())
+            self._give_way_to_elder()
+            return
         if other.token in self._rivals_heard:
             return  # its announcement again (every second)
         self._rivals_heard.add(other.token)
