@@ -66,6 +66,7 @@ from collections.abc import Callable, Iterator
 from pathlib import Path
 
 from sea_common.dds import dds_env
+from sea_common.executor import make_executor
 from sea_common.packages import find_executable
 
 WAIT_S = 60.0  # wall time for a state the graph reaches by itself
@@ -125,7 +126,11 @@ class Soak:
         os.environ.update(self.env)  # the probe too
         # Ctrl-C is ours (check what ran), not rclpy's (it would shut the probe down first).
         rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
+        # Two nodes, two threads: the probe's subscriptions on the graph's lean executor (on a busy machine
+        # rclpy's own fell behind by up to 48 s of stand time on the 100 Hz topics while /safety/status kept
+        # up), the operator's service clients on rclpy's (clients need its task machinery).
         self.node = rclpy.create_node("soak_probe")
+        self.operator = rclpy.create_node("soak_operator")
         keep = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=5000, reliability=ReliabilityPolicy.RELIABLE)
         latched = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100, reliability=ReliabilityPolicy.RELIABLE,
                              durability=DurabilityPolicy.TRANSIENT_LOCAL)
@@ -143,20 +148,21 @@ class Soak:
             qos = latched if topic in ("/safety/status", "/agent/episode") else keep
             self.node.create_subscription(types[topic], topic, lambda data, t=topic: self.on_raw(t, data), qos,
                                           raw=True)
-        self.node.create_subscription(ForceStamped, "/sea/force", self.on_force, keep)
+        self.node.create_subscription(ForceStamped, "/sea/force", self.on_force, keep, raw=True)
         self.node.create_subscription(DiagnosticArray, "/diagnostics", self.on_diagnostics, 50)
-        self.shutoff = self.node.create_client(Trigger, "/remote_shutoff")
-        self.rearm_client = self.node.create_client(Rearm, "/safety/rearm")
-        self.reboot = self.node.create_client(Trigger, "/sea_sim/llc_reboot")
-        self.switch = self.node.create_client(SetBool, "/sea_sim/estop_switch")
-        self.sim_params = self.node.create_client(SetParameters, "/sea_sim/set_parameters")
-        self.recorder_params = self.node.create_client(SetParameters, "/recorder/set_parameters")
+        self.shutoff = self.operator.create_client(Trigger, "/remote_shutoff")
+        self.rearm_client = self.operator.create_client(Rearm, "/safety/rearm")
+        self.reboot = self.operator.create_client(Trigger, "/sea_sim/llc_reboot")
+        self.switch = self.operator.create_client(SetBool, "/sea_sim/estop_switch")
+        self.sim_params = self.operator.create_client(SetParameters, "/sea_sim/set_parameters")
+        self.recorder_params = self.operator.create_client(SetParameters, "/recorder/set_parameters")
         # The probe's own pulse (steady clock): "no message for a while" means something only while it beats.
         self.beats = 0
         self.node.create_timer(BEAT_S, self.on_beat, clock=Clock(clock_type=ClockType.STEADY_TIME))
-        self.executor = SingleThreadedExecutor()
-        self.executor.add_node(self.node)
-        threading.Thread(target=self.executor.spin, daemon=True).start()
+        self.executors = (make_executor(), SingleThreadedExecutor())
+        for executor, node in zip(self.executors, (self.node, self.operator), strict=True):
+            executor.add_node(node)
+            threading.Thread(target=executor.spin, daemon=True).start()
         self.rng = random.Random(0)  # main() gives it the soak's seed
         # The rogue fault's writer on /current_cmd (None: no rogue); answered from the probe's own
         # /sea/force subscription (one for the whole soak: destroying one under the executor's wait crashes it).
@@ -190,9 +196,13 @@ class Soak:
         with self.bag_lock:
             if self.bag is not None:
                 self.bag.write_raw(topic, stamp_ns, data)
+        # Stand time is the newest stamp of any of them (each is at or before the stand's clock): the probe
+        # takes the topics in turn, and the ground truth alone lagged /safety/status by 16-48 s in the
+        # 2-hour soak, so a fault "began" before the previous fault's re-arm and its SHUTOFF was timed from
+        # the restarted supervisor's.
+        self.now_ns = max(self.now_ns, stamp_ns)
         if topic == "/sea_sim/ground_truth":
             self.truth_n += 1
-            self.now_ns = max(self.now_ns, stamp_ns)
         elif topic == "/current_cmd":
             self.commands_n += 1
         elif topic == "/safety/status":
@@ -200,11 +210,14 @@ class Soak:
         else:
             self.events.append(deserialize_message(data, EpisodeEvent))
 
-    def on_force(self, msg) -> None:
-        from sea_msgs.msg import CurrentCommand
+    def on_force(self, data: bytes) -> None:
+        from rclpy.serialization import deserialize_message
+
+        from sea_msgs.msg import CurrentCommand, ForceStamped
 
         rogue = self.rogue
-        if rogue is not None:
+        if rogue is not None:  # read only while a rogue answers the ticks
+            msg = deserialize_message(data, ForceStamped)
             with contextlib.suppress(Exception):  # destroyed under the callback at the end
                 rogue.publish(CurrentCommand(llc_seq=msg.llc_seq, current_a=ROGUE_A, motor_enable=True,
                                              source=CurrentCommand.SOURCE_SAFETY))
@@ -259,7 +272,8 @@ class Soak:
                 self.bringup.wait(10)
         else:
             code = self.bringup.returncode
-        self.executor.shutdown()
+        for executor in self.executors:
+            executor.shutdown()
         with self.bag_lock:
             bag, self.bag = self.bag, None
         bag.close()
@@ -317,8 +331,9 @@ class Soak:
         # A live supervisor first: its status comes every 0.1 s of stand time. Its last word alone
         # (ARMED) let a supervisor that fell silent after a stalled clock pass for re-armed (CI: found
         # only by the next fault, 8 s later).
+        # Newer than the newest stamp seen (which may be the supervisor's own last word).
         since_s = self.now_s()
-        self.wait(lambda: self.status and stamp_s(self.status[-1]) >= since_s,
+        self.wait(lambda: self.status and stamp_s(self.status[-1]) > since_s,
                   "a /safety/status from a live supervisor", timeout_s)
 
         def accepted() -> bool:
