@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import csv
 import time
-from collections.abc import Mapping
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 from datetime import UTC, datetime
 from pathlib import Path
@@ -36,11 +36,18 @@ class ResumePoint:
     but not in the weights; the run learns as many new ones in their place."""
 
 
-def resume_point(rows: list[dict[str, str]], checkpoint_next_episode: int) -> ResumePoint:
-    """Where to go on after a restart from a checkpoint taken before episode ``checkpoint_next_episode``."""
+def resume_point(rows: list[dict[str, str]], checkpoint_next_episode: int,
+                 unconfirmed: Iterable[int] = ()) -> ResumePoint:
+    """Where to go on after a restart from a checkpoint taken before episode ``checkpoint_next_episode``.
+
+    ``unconfirmed``: the episodes that had ended but whose bags the recorder had not named whole yet when
+    the checkpoint was taken (not in it); one learned after it is rolled back like a later episode.
+    """
     indices = [int(r["episode"]) for r in rows if r.get("episode", "").lstrip("-").isdigit()]
+    outside = set(unconfirmed)
     rolled = sorted(int(r["episode"]) for r in rows if r.get("used_for_learning") == "True"
-                    and r.get("episode", "").isdigit() and int(r["episode"]) >= checkpoint_next_episode)
+                    and r.get("episode", "").isdigit()
+                    and (int(r["episode"]) >= checkpoint_next_episode or int(r["episode"]) in outside))
     return ResumePoint(max([checkpoint_next_episode, *(i + 1 for i in indices)]), rolled)
 
 

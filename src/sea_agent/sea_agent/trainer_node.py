@@ -118,8 +118,10 @@ class Trainer(ControlLoopNode):
         logged += [{"episode": name[8:13]} for name in sorted(p.name for p in self.run.bags.glob("episode_*"))
                    if name[8:13].isdigit()]
         if resume_state is not None or logged:
+            unconfirmed = resume_state.extra.get("unconfirmed_episodes", []) if resume_state is not None else []
             self._note_restart(logged, resume_state.next_episode if resume_state is not None else 0,
-                               str(opts.resume or ""), resume_state.completed if resume_state is not None else 0)
+                               str(opts.resume or ""), resume_state.completed if resume_state is not None else 0,
+                               unconfirmed)
         self.learner = AsyncLearner(self.cfg, state=learner_state, weights_only=weights_only)
         self.policy.load(self.learner.initial_weights)
         self.pending: UpdateResult | None = None
@@ -133,6 +135,7 @@ class Trainer(ControlLoopNode):
         self.checkpoint_current = False  # the newest checkpoint holds all there is (nothing learned since)
         self._state_request: tuple[int, dict[str, Any]] | None = None  # (request, trainer fields) in flight
         self._saver: threading.Thread | None = None  # writing the newest checkpoint
+        self._unconfirmed: set[int] = set()  # ended episodes whose bags the recorder has not named whole yet
         if resume_state is not None:  # finished episodes the learner had not taken yet: learned first
             self.batches.extend(resume_state.extra.get("queued_batches", []))
         # The paper's pruning heuristic judges the first minutes of *training* (stand time of
@@ -153,8 +156,8 @@ class Trainer(ControlLoopNode):
                                f"{total} learning episodes of {self.steps_per_episode} steps")
 
     def _note_restart(self, logged: list[dict[str, str]], checkpoint_next: int, checkpoint: str,
-                      completed: int) -> None:
-        point = resume_point(logged, checkpoint_next)
+                      completed: int, unconfirmed: list[int]) -> None:
+        point = resume_point(logged, checkpoint_next, unconfirmed)
         self.next_episode_index = point.next_episode
         if point.rolled_back:
             since = f"the checkpoint before episode {checkpoint_next}" if checkpoint else "no checkpoint"
@@ -209,10 +212,12 @@ class Trainer(ControlLoopNode):
             self._done_if_all_learned()
             return
         # Learned only once its bag is whole on disk (the bring-up's wait_for_recorder; at once without).
+        self._unconfirmed.add(episode.index)
         self.when_bag_whole(episode, lambda: self._learn(episode, summary, batch),
                             lambda why: self._not_learned(episode, summary, why))
 
     def _learn(self, episode: EpisodeData, summary: EpisodeEvent, batch: TensorDict) -> None:
+        self._unconfirmed.discard(episode.index)
         used = True
         try:
             self.batches.append(batch)
@@ -232,6 +237,7 @@ class Trainer(ControlLoopNode):
 
     def _not_learned(self, episode: EpisodeData, summary: EpisodeEvent, why: str) -> None:
         """The recorder never named the episode's bag whole: recorded as aborted, and one more episode runs."""
+        self._unconfirmed.discard(episode.index)
         self.get_logger().warning(f"episode {episode.index} not learned from: {why}")
         summary.end_reason = episode.end_reason = f"aborted: {why}"
         summary.used_for_learning = False
@@ -344,8 +350,12 @@ class Trainer(ControlLoopNode):
         update runs, the state would come only after the update, so it waits for an idle learner. Finished
         episodes still queued for the learner go into the checkpoint with it (a resume learns from them
         first), so a run whose episodes come faster than its updates still checkpoints at every update.
+        It does not wait for the recorder: an episode whose bag is not confirmed yet is not in it and is
+        named in it (a resume calls it rolled back if it was learned later). Waiting for none to be
+        awaited starved the checkpoints of a fast graph with short episodes: the next episode's bag was
+        always awaited when the learner went idle, and the only checkpoint was the last.
         """
-        if (not self.checkpoint_due or self.learner.busy or self.bags_awaited or self._state_request is not None
+        if (not self.checkpoint_due or self.learner.busy or self._state_request is not None
                 or (self._saver is not None and self._saver.is_alive())):
             return
         self.checkpoint_due = False
@@ -364,7 +374,7 @@ class Trainer(ControlLoopNode):
         return {"next_episode": self.next_episode_index, "completed": self.episodes.completed - self.bags_awaited,
                 "policy_rng": self.policy.rng_state(), "run_id": self.run_id,
                 "extra": {"training_s": self.training_s, "prune": self.prune.state_dict(),
-                          "queued_batches": list(self.batches)}}
+                          "queued_batches": list(self.batches), "unconfirmed_episodes": sorted(self._unconfirmed)}}
 
     def _collect_checkpoint(self) -> None:
         """The learner's state asked for by _checkpoint_if_due: written on the saver thread once it came."""

@@ -28,9 +28,10 @@ pytestmark = pytest.mark.graph
 WORKSPACE = Path(__file__).resolve().parents[3]
 # Six: a checkpoint waits for an idle learner, and where episodes come faster than updates (a fast
 # machine: 3 s episodes at 1.3x real time, 3 s updates) the first came during the 4th episode of 4.
-# 6 s episodes: with 3 s ones a fast machine (4x real time, 0.6 s updates) always had the next episode's
-# bag awaited when the learner went idle, so its only checkpoint was the last (fresh-clone CI here).
-EPISODES, EPISODE_S = 6, 6.0
+# 3 s episodes on a fast machine (4x real time, 0.6 s updates): the next episode's bag is always awaited
+# when the learner goes idle; a checkpoint that waited for no bag awaited came only at the end (the
+# trainer now checkpoints beside an awaited bag and names it in the checkpoint).
+EPISODES, EPISODE_S = 6, 3.0
 
 
 def free_udp_port() -> int:
