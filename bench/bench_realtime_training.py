@@ -14,7 +14,10 @@ It reports:
 - STALE transitions of the supervisor, each with its cause: during a PPO update (between an
   episode's END and its UPDATE event), at an episode boundary (within 1 s of a START/END), other;
 - agent answer latency: the tick's stamp (the driver's arrival time of the LLC datagram) to the
-  agent's command for that tick reaching the probe, p50/p99/max, while ARMED;
+  agent's command for that tick reaching the probe, p50/p99/max, while ARMED (an upper bound: the
+  probe is a normal-priority process beside the graph), and to the command's own stamp (the
+  agent's clock as it published);
+- the supervisor's STALE counter (every STALE, however short: the probe's list can miss one);
 - missed ticks: ticks of ARMED time that no agent command answered;
 - the tick period at the driver (stamps of /sea/force) p50/p99/max;
 - the learner's update time (updates.csv) against ``--idle-update-s`` (the idle-machine figure).
@@ -52,22 +55,30 @@ class Observed:
     """What the probe saw, with arrival times (time.time(), the clock the stamps use in real time)."""
 
     force: dict[int, tuple[int, float]] = field(default_factory=dict)  # llc_seq -> (stamp_ns, arrival_s)
-    agent: dict[int, float] = field(default_factory=dict)  # llc_seq -> arrival_s of the agent command
+    # llc_seq -> (arrival_s, stamp_ns) of the agent's command (its stamp: the agent's clock as it published)
+    agent: dict[int, tuple[float, int]] = field(default_factory=dict)
     states: list[tuple[float, int, str]] = field(default_factory=list)  # (arrival_s, state, reason)
+    stale_counts: list[int] = field(default_factory=list)  # the supervisor's own STALE counter, per status
     events: list[tuple[float, int, int]] = field(default_factory=list)  # (arrival_s, kind, episode)
     lock: threading.Lock = field(default_factory=threading.Lock)
 
 
 def start_probe(seen: Observed) -> tuple[object, object, threading.Thread]:
     import rclpy
-    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
     from sea_common import topics
-    from sea_common.qos import COMMAND_QOS, EVENT_QOS, SENSOR_QOS, STATUS_QOS
+    from sea_common.executor import make_executor
+    from sea_common.qos import EVENT_QOS
     from sea_msgs.msg import CurrentCommand, EpisodeEvent, ForceStamped, SafetyStatus
 
     rclpy.init()
     node = rclpy.create_node("bench_realtime_probe")
+    # Deep queues: the graph's own readers keep 1 status and 10 ticks, and a probe that fell behind for a
+    # moment then missed a STALE that lasted 2 ms (30 STALE in the supervisor's log, 5 seen by the probe).
+    deep = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=2000, reliability=ReliabilityPolicy.RELIABLE)
+    deep_latched = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=2000, reliability=ReliabilityPolicy.RELIABLE,
+                              durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
     def on_force(msg: ForceStamped) -> None:
         with seen.lock:
@@ -75,21 +86,23 @@ def start_probe(seen: Observed) -> tuple[object, object, threading.Thread]:
 
     def on_agent(msg: CurrentCommand) -> None:
         with seen.lock:
-            seen.agent.setdefault(msg.llc_seq, time.time())
+            seen.agent.setdefault(msg.llc_seq, (time.time(),
+                                                msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec))
 
     def on_status(msg: SafetyStatus) -> None:
         with seen.lock:
             seen.states.append((time.time(), msg.state, msg.reason))
+            seen.stale_counts.append(msg.stale_count)
 
     def on_event(msg: EpisodeEvent) -> None:
         with seen.lock:
             seen.events.append((time.time(), msg.event, msg.episode))
 
-    node.create_subscription(ForceStamped, topics.FORCE.name, on_force, SENSOR_QOS)
-    node.create_subscription(CurrentCommand, topics.AGENT_COMMAND.name, on_agent, COMMAND_QOS)
-    node.create_subscription(SafetyStatus, topics.SAFETY_STATUS.name, on_status, STATUS_QOS)
+    node.create_subscription(ForceStamped, topics.FORCE.name, on_force, deep)
+    node.create_subscription(CurrentCommand, topics.AGENT_COMMAND.name, on_agent, deep)
+    node.create_subscription(SafetyStatus, topics.SAFETY_STATUS.name, on_status, deep_latched)
     node.create_subscription(EpisodeEvent, topics.EPISODE.name, on_event, EVENT_QOS)
-    executor = SingleThreadedExecutor()
+    executor = make_executor()  # the graph's lean executor: the probe shares the 2 cores with it
     executor.add_node(node)
     thread = threading.Thread(target=executor.spin, daemon=True)
     thread.start()
@@ -172,14 +185,18 @@ def analyse(seen: Observed, start_s: float, end_s: float, run: Path, idle_update
     def armed(t: float) -> bool:
         return any(a + 0.05 <= t <= b for a, b in windows)  # 50 ms after arming: the first answers settle
 
-    latencies, missed = [], 0
+    latencies, at_agent, missed = [], [], 0
     for seq, (stamp_ns, arrival) in force.items():
         if not armed(arrival):
             continue
         if seq in agent:
-            latencies.append(agent[seq] - stamp_ns / 1e9)
+            agent_arrival_s, agent_stamp_ns = agent[seq]
+            latencies.append(agent_arrival_s - stamp_ns / 1e9)
+            at_agent.append((agent_stamp_ns - stamp_ns) / 1e9)
         else:
             missed += 1
+    with seen.lock:
+        counts = list(seen.stale_counts)
     stamps = np.sort(np.array([s for s, _ in force.values()], dtype=np.int64))
     periods = (np.diff(stamps) / 1e9).tolist() if stamps.size > 1 else []
     updates: list[float] = []
@@ -195,7 +212,10 @@ def analyse(seen: Observed, start_s: float, end_s: float, run: Path, idle_update
         "stale": stale,
         "stale_by_cause": {c: sum(1 for s in stale if s["cause"] == c)
                            for c in ("during an update", "episode boundary", "other")},
+        # The supervisor's own count (every STALE, however short), start-up's included.
+        "stale_counter": (counts[-1] - counts[0]) if counts else None,
         "agent_latency_ms": percentiles_ms(latencies),
+        "agent_latency_at_agent_ms": percentiles_ms(at_agent),
         "missed_ticks": missed,
         "tick_period_ms": percentiles_ms(periods),
         "episodes_ended": sum(1 for _, kind, _ in events if kind == 1),
@@ -213,9 +233,12 @@ def report(r: dict) -> None:
     kinds = Counter((s["cause"], s["reason"]) for s in r["stale"])
     for (cause, reason), n in kinds.most_common():
         print(f"    {n} x {cause}: {reason}")
+    print(f"  the supervisor's STALE counter rose by {r['stale_counter']} over the run")
     if lat["n"]:
+        own = r["agent_latency_at_agent_ms"]
         print(f"  agent answer latency p50/p99/max: {lat['p50']:.2f}/{lat['p99']:.2f}/{lat['max']:.2f} ms "
-              f"over {lat['n']} ARMED ticks (goal p99 < {GOAL_P99_MS} ms, max < {GOAL_MAX_MS} ms)")
+              f"over {lat['n']} ARMED ticks (goal p99 < {GOAL_P99_MS} ms, max < {GOAL_MAX_MS} ms); by the "
+              f"command's own stamp {own['p50']:.2f}/{own['p99']:.2f}/{own['max']:.2f} ms")
     print(f"  missed ticks: {r['missed_ticks']}")
     if per["n"]:
         print(f"  tick period at the driver p50/p99/max: {per['p50']:.2f}/{per['p99']:.2f}/{per['max']:.2f} ms")

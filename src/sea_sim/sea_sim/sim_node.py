@@ -38,6 +38,7 @@ from sea_common import topics
 from sea_common.node_main import run_node
 from sea_common.params import ParameterError, accept_runtime_parameters, declare_config, param, param_specs
 from sea_common.qos import SENSOR_PUB_QOS
+from sea_common.realtime import RealtimeParams
 from sea_msgs.msg import PlantTruth
 from sea_sim.llc import CycleOutput, LlcConfig, LlcError, SimulatedLlc
 from sea_sim.plant import PlantParams
@@ -62,8 +63,9 @@ CLOCK_QOS = QoSProfile(
 
 
 @dataclass(frozen=True)
-class SimParams(LlcConfig):
-    """Every parameter of the node: the LLC's (LlcConfig), the node's own, and the plant's as ``plant.*``."""
+class SimParams(LlcConfig, RealtimeParams):
+    """Every parameter of the node: the LLC's (LlcConfig), realtime_priority, the node's own, and the plant's
+    as ``plant.*``."""
 
     host: str = param("127.0.0.1", "Local address the simulated LLC receives command datagrams on")
     port: int = param(47200, "UDP port the simulated LLC receives command datagrams on", low=1, high=65535)
