@@ -204,6 +204,18 @@ def analyse(seen: Observed, start_s: float, end_s: float, run: Path, idle_update
         with (run / "updates.csv").open() as f:
             updates = [float(r["update_time_s"]) for r in csv.DictReader(f) if r.get("update_time_s")]
     stale = stale_causes(states, events)
+    # Where each STALE came from: the ticks of the 0.1 s before it, by their stamps. A late command stamp
+    # is the agent's own lateness; a gap in the tick stamps is the LLC's (sea_sim's) or the driver's.
+    ticks = sorted((stamp_ns / 1e9, seq) for seq, (stamp_ns, _) in force.items())
+    tick_s = np.array([t for t, _ in ticks])
+    for entry in stale:
+        lo, hi = np.searchsorted(tick_s, [entry["t_s"] - 0.1, entry["t_s"]])
+        window = ticks[lo:hi]
+        own = [(agent[seq][1] / 1e9 - t) * 1e3 for t, seq in window if seq in agent]
+        entry["ticks_before"] = len(window)
+        entry["unanswered_before"] = sum(1 for _, seq in window if seq not in agent)
+        entry["worst_own_latency_ms"] = max(own) if own else None
+        entry["widest_tick_gap_ms"] = float(np.diff(tick_s[lo:hi]).max() * 1e3) if hi - lo > 1 else None
     return {
         "minutes": (end_s - start_s) / 60.0,
         "load_average": os.getloadavg(),
@@ -233,6 +245,10 @@ def report(r: dict) -> None:
     kinds = Counter((s["cause"], s["reason"]) for s in r["stale"])
     for (cause, reason), n in kinds.most_common():
         print(f"    {n} x {cause}: {reason}")
+    for entry in r["stale"]:
+        print(f"    at {entry['t_s']:.2f}: {entry['ticks_before']} ticks in the 0.1 s before "
+              f"({entry['unanswered_before']} unanswered), worst answer by the command's stamp "
+              f"{entry['worst_own_latency_ms']} ms, widest tick gap {entry['widest_tick_gap_ms']} ms")
     print(f"  the supervisor's STALE counter rose by {r['stale_counter']} over the run")
     if lat["n"]:
         own = r["agent_latency_at_agent_ms"]

@@ -1,0 +1,53 @@
+"""The real-time bench's analysis on a made-up run: every unanswered tick counted, each STALE traced to its ticks."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+WORKSPACE = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(WORKSPACE / "bench"))
+from bench_realtime_training import Observed, analyse  # noqa: E402
+
+ARMED, STALE = 1, 5
+
+
+def made_up_run(unanswered: range) -> Observed:
+    """100 Hz ticks from t = 1000 s, each answered 2 ms after its stamp except those in `unanswered`; the
+    supervisor goes STALE 35 ms into the hole and back once answers come again."""
+    seen = Observed()
+    t0 = 1000.0
+    for seq in range(600):
+        stamp_s = t0 + seq * 0.01
+        seen.force[seq] = (round(stamp_s * 1e9), stamp_s + 0.0005)
+        if seq not in unanswered:
+            seen.agent[seq] = (stamp_s + 0.003, round((stamp_s + 0.002) * 1e9))
+    hole_s = t0 + unanswered.start * 0.01
+    seen.states += [(t0 - 1.0, ARMED, "agent commands pass"), (hole_s + 0.035, STALE, "agent has not answered"),
+                    (t0 + unanswered.stop * 0.01 + 0.001, ARMED, "agent commands pass")]
+    seen.stale_counts += [3, 4, 4]
+    return seen
+
+
+def test_every_unanswered_tick_is_missed_and_the_stale_is_traced_to_them(tmp_path: Path) -> None:
+    seen = made_up_run(range(300, 305))
+    r = analyse(seen, 999.0, 1006.0, tmp_path, idle_update_s=7.5)
+    # Missed: the unanswered ticks of ARMED time (300..303; 304 came while STALE).
+    assert r["missed_ticks"] == 4
+    assert r["stale_counter"] == 1
+    assert len(r["stale"]) == 1 and r["stale"][0]["cause"] == "other"
+    entry = r["stale"][0]
+    # The 0.1 s before the STALE: ticks 294..303, of which 300..303 went unanswered.
+    assert entry["unanswered_before"] == 4 and entry["ticks_before"] == 10
+    assert abs(entry["worst_own_latency_ms"] - 2.0) < 1e-3
+    assert abs(entry["widest_tick_gap_ms"] - 10.0) < 1e-3
+    assert abs(r["agent_latency_at_agent_ms"]["p99"] - 2.0) < 1e-3
+    assert abs(r["agent_latency_ms"]["max"] - 3.0) < 1e-3
+
+
+def test_a_run_without_a_hole_has_nothing_to_report(tmp_path: Path) -> None:
+    seen = made_up_run(range(0))
+    seen.states = [(999.0, ARMED, "agent commands pass")]
+    seen.stale_counts = [2]
+    r = analyse(seen, 999.0, 1006.0, tmp_path, idle_update_s=7.5)
+    assert r["missed_ticks"] == 0 and r["stale"] == [] and r["stale_counter"] == 0
