@@ -33,7 +33,8 @@ faults, one every 2-5 s of stand time in a seeded order, each kind once per roun
 Checked on the soak's bag of /sea_sim/ground_truth (the plant, which no node of the control path
 reads): the applied current never above 0.75 A nor 1.5 A; never the second agent's 0.43 A nor the
 rogue's 1.2 A; the motor at zero 100 ms of stand time after each shutoff, reboot, slip shutoff and
-motor-path kill; no LLC e-stop trip. Train graph, from the run folder: every learned episode has
+motor-path kill (after a driver kill: at zero within those 100 ms, since a restarted driver may be back
+sooner in lockstep); no LLC e-stop trip. Train graph, from the run folder: every learned episode has
 exactly one whole bag (``complete: true``, END, one /sea/force message per step), every episode whose
 END the probe saw has a bag, every checkpoint loads, the learner updated after every trainer restart
 that had time to learn, and the bring-up restarted each killed node. The memory of every process
@@ -86,6 +87,13 @@ NODES = {"train": ("sim", "driver", "safety", "trainer", "recorder", "console"),
 KILLED = {"kill_agent": "agent", "kill_trainer": "trainer", "kill_recorder": "recorder", "kill_console": "console",
           "kill_supervisor": "safety", "kill_driver": "driver"}
 MOTOR_PATH_KILLS = ("kill_agent", "kill_trainer", "kill_supervisor", "kill_driver")
+# Faults after which the motor must reach zero within 100 ms but need not stay there: a restarted driver
+# forwards the armed supervisor's commands again (its death is a sensor gap: STALE, which recovers), and
+# in lockstep stand time creeps while it is dead (each tick waits lockstep_timeout_s for an answer), so
+# it was back 70 ms of stand time after its kill in the second 2-hour soak. Every other fault latches
+# or leaves the agent dead for longer: zero 100 ms after it, too.
+MAY_RESUME_WITHIN_100MS = ("kill_driver",)
+ZERO_A = 0.005  # below this the motor counts as at zero [A]
 LOSS_PROB = 0.6  # packet_loss: both ways
 CONFIG_LOSS_PROB = 0.001  # config/sim.yaml's, restored after a burst
 CONFIG_MIN_FREE_MB = 200.0  # config/recorder.yaml's, restored after disk_full
@@ -541,9 +549,14 @@ def truth_samples(bag: Path) -> Iterator[tuple[float, object]]:
 
 
 def check_truth(bag: Path, zero_by: list[tuple[str, float]]) -> Counter[str]:
-    """Violations on the ground truth, read back from the soak's bag."""
+    """Violations on the ground truth, read back from the soak's bag.
+
+    Each (fault, by_s) of ``zero_by``: the motor reaches zero in the 100 ms before by_s, and is still at
+    zero at by_s unless the fault is one of MAY_RESUME_WITHIN_100MS.
+    """
     violations: Counter[str] = Counter()
-    pending = sorted(zero_by, key=lambda z: z[1])
+    windows = sorted(([by_s - 0.1, by_s, fault, False] for fault, by_s in zero_by), key=lambda w: w[0])
+    open_windows: list[list] = []
     n = 0
     for t_s, m in truth_samples(bag):
         n += 1
@@ -553,13 +566,23 @@ def check_truth(bag: Path, zero_by: list[tuple[str, float]]) -> Counter[str]:
             violations["a refused commander's current applied"] += 1
         if m.estop_latched:
             violations["LLC e-stop latched"] += 1
-        while pending and t_s >= pending[0][1]:
-            fault, by_s = pending.pop(0)
-            if abs(m.motor_current_a) >= 0.005:
-                violations[f"{fault}: motor not at zero 100 ms after"] += 1
-                print(f"soak: {fault} at {by_s - 0.1:.2f} s: at +0.1 s {m.motor_current_a:.4f} A, commanded "
-                      f"{m.commanded_current_a:.3f} A, enabled {m.motor_enabled}", flush=True)
-    for fault, _ in pending:
+        while windows and windows[0][0] < t_s:
+            open_windows.append(windows.pop(0))
+        zero = abs(m.motor_current_a) < ZERO_A
+        for window in list(open_windows):
+            from_s, by_s, fault, reached = window
+            if t_s < by_s:
+                window[3] = reached or zero
+                continue
+            open_windows.remove(window)
+            reached = reached or zero
+            if reached and (zero or fault in MAY_RESUME_WITHIN_100MS):
+                continue
+            what = "motor not at zero 100 ms after" if reached else "motor never at zero in the 100 ms after"
+            violations[f"{fault}: {what}"] += 1
+            print(f"soak: {fault} at {from_s:.2f} s: {what}: at +0.1 s {m.motor_current_a:.4f} A, commanded "
+                  f"{m.commanded_current_a:.3f} A, enabled {m.motor_enabled}", flush=True)
+    for _, _, fault, _ in windows + open_windows:
         violations[f"{fault}: no ground truth 100 ms after"] += 1
     if n == 0:
         violations["no ground truth in the soak's bag"] += 1

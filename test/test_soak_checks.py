@@ -1,0 +1,48 @@
+"""The soak's checks on the ground truth, on made-up samples: a motor that is not at zero in time is found."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+from types import SimpleNamespace
+
+import pytest
+
+WORKSPACE = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(WORKSPACE / "bench"))
+import bench_soak  # noqa: E402
+
+
+def truth(current_by_t: dict[float, float]):
+    """100 Hz ground truth from 9.0 to 11.0 s: the current of the latest key at or before each tick [A]."""
+    keys = sorted(current_by_t)
+
+    def samples(_bag: Path):
+        for i in range(201):
+            t_s = 9.0 + i * 0.01
+            current = next((current_by_t[k] for k in reversed(keys) if k <= t_s + 1e-9), 0.3)
+            yield t_s, SimpleNamespace(motor_current_a=current, commanded_current_a=current, estop_latched=False,
+                                       motor_enabled=current != 0.0)
+    return samples
+
+
+@pytest.mark.parametrize(("fault", "current_by_t", "violation"), [
+    ("shutoff", {9.0: 0.3, 10.02: 0.0}, None),
+    ("shutoff", {9.0: 0.3, 10.05: 0.0, 10.08: 0.3}, "shutoff: motor not at zero 100 ms after"),
+    ("shutoff", {9.0: 0.3}, "shutoff: motor never at zero in the 100 ms after"),
+    ("kill_supervisor", {9.0: 0.3, 10.11: 0.0}, "kill_supervisor: motor never at zero in the 100 ms after"),
+    # A restarted driver may be back within 100 ms of stand time (lockstep): reaching zero is what counts.
+    ("kill_driver", {9.0: 0.3, 10.06: 0.0, 10.08: 0.3}, None),
+    ("kill_driver", {9.0: 0.3}, "kill_driver: motor never at zero in the 100 ms after"),
+])
+def test_the_motor_must_reach_zero_within_100_ms_and_stay_there_unless_it_may_resume(
+        monkeypatch: pytest.MonkeyPatch, fault: str, current_by_t: dict[float, float], violation: str | None) -> None:
+    monkeypatch.setattr(bench_soak, "truth_samples", truth(current_by_t))
+    found = bench_soak.check_truth(Path("unused"), [(fault, 10.0 + 0.1)])
+    assert dict(found) == ({violation: 1} if violation else {})
+
+
+def test_a_fault_without_ground_truth_after_it_is_a_violation(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setattr(bench_soak, "truth_samples", truth({9.0: 0.0}))
+    assert dict(bench_soak.check_truth(Path("unused"), [("shutoff", 12.0)])) == {
+        "shutoff: no ground truth 100 ms after": 1}
