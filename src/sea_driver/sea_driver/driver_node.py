@@ -106,6 +106,7 @@ class DriverNode(Node):
         self._pub_diag = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS.name, 10)
         self._pub_restart = self.create_publisher(UInt32, topics.LLC_RESTART.name, 10)
         self._pub_switch = self.create_publisher(Bool, topics.LLC_ESTOP_SWITCH.name, STATUS_QOS)
+        self._switch_was_pressed = False
         self._gate = CommanderGate(topics.MOTOR_COMMAND.name, trusted_node=COMMANDER_NODE)
         self._sub_cmd = self.create_subscription(CurrentCommand, topics.MOTOR_COMMAND.name, self.on_current_cmd,
                                                  COMMAND_QOS)
@@ -155,9 +156,12 @@ class DriverNode(Node):
                     # must have latched on the press by then.
                     self._pub_switch.publish(Bool(data=result.estop_switch))
                     if result.estop_switch:
+                        self._switch_was_pressed = True
                         self.get_logger().error("the LLC's e-stop switch is pressed: motor power severed")
-                    else:
+                    elif self._switch_was_pressed:
                         self.get_logger().warning("the LLC's e-stop switch is released")
+                    else:  # the first state datagram's: nothing was released (a WARN at every start misled)
+                        self.get_logger().info("the LLC's e-stop switch is not pressed")
                 if result.tick is not None:
                     self._publish_tick(result.tick)
             except Exception as exc:  # the receive path must outlive any one bad publish
