@@ -58,9 +58,13 @@ REPAIR_WAIT_S = 60.0
 # Paused for low disk space: recording resumes once this much more than min_free_mb is free (so that
 # it does not flap at the threshold) [MB].
 RESUME_MARGIN_MB = 50.0
-# An episode bag whose first force sample is later than this after the episode's START was begun
-# late (a recorder restarted mid-episode got the START replayed): it never counts as complete [ns].
-LATE_START_NS = 100_000_000
+# An episode bag whose first force sample is later than this after the episode's START lacks its first
+# ticks (the START is stamped with the first tick's stamp): a recorder restarted mid-episode got the
+# START replayed, or a driver restarted just before and its first samples were sent before the recorder
+# had matched its new writer (volatile: those never reach it; the trainer had them). It never counts as
+# complete. Half a 100 Hz tick: one missing tick is caught (a fresh-clone CI soak learned an episode
+# whose bag held 399 of its 400 ticks, with 100 ms here) [ns].
+LATE_START_NS = 5_000_000
 # A retired bag waits for its per-tick streams to pass its boundary at most this long, and for a tick
 # stream that has fallen silent (a dead driver, a stalled clock) twice the grace [s].
 PASSAGE_CAP_S = 60.0
@@ -552,7 +556,8 @@ class EpisodeRecorder:
             self._bag.set_custom_data("begun_late", "true")
             self._report("warn", f"{self._bag.path.name}: recorded from "
                                  f"{(first - start) / 1e9 if first else float('nan'):.2f} s after the episode's "
-                                 "start only (the recorder started late): not complete")
+                                 "start only (the recorder started late, or missed the first ticks of a "
+                                 "restarted driver): not complete")
             whole = None
         else:
             whole = whole_key(event.run_id, int(event.episode), start)

@@ -586,6 +586,22 @@ def test_an_episode_recorded_from_a_late_start_is_never_complete(tmp_path: Path)
     assert any(level == "warn" and "started late" in msg for level, msg in reports)
 
 
+def test_an_episode_bag_without_its_first_tick_is_never_complete(tmp_path: Path) -> None:
+    # A driver restarted just before the START: its first sample never reached the recorder (the
+    # trainer had it), so the bag would hold one tick fewer than the episode's steps.
+    reports: list[tuple[str, str]] = []
+    recorder = make_recorder(tmp_path, reports)
+    recorder.start()
+    ep = synthetic_episode_messages(0, seconds=1.0)
+    first_tick = next(m for m in ep if m[0] == "/sea/force")
+    feed(recorder, [m for m in ep if not (m[0] in ("/sea/force", "/joint_states", "/sea/joint_derivatives")
+                                           and m[1] == first_tick[1])])
+    recorder.stop()
+    info = bag_info(tmp_path / "episode_00000")
+    assert info.custom_data["complete"] == "false" and info.custom_data.get("begun_late") == "true"
+    assert any(level == "warn" and "first ticks" in msg for level, msg in reports)
+
+
 def test_queue_overflow_is_counted_as_dropped(tmp_path: Path) -> None:
     recorder = make_recorder(tmp_path, queue_size=5)  # writer thread not started: nothing drains
     ep = synthetic_episode_messages(0, seconds=0.05)
