@@ -15,9 +15,9 @@ sea_sim:
     clock_mode: "realtime"     # realtime | lockstep | scaled
     speed_factor: 1.0          # scaled: simulated seconds per wall second
     lockstep_timeout_s: 0.25   # wall time a tick waits for its answer, then time goes on (command lost)
-    # SCHED_FIFO of the simulated LLC (0: normal). The bring-up's --realtime sets 41, above the PC's
-    # nodes (40): the real LLC is hardware of its own, which nothing on the PC can delay; a stand-in
-    # starved by what it stands in for would time the agent by its own stalls.
+    # SCHED_FIFO of the simulated LLC (0: normal scheduling). Tried at 41 under --realtime (above the
+    # PC's nodes, as hardware would be): tick gaps at the driver fell (max 66 vs 170 ms) but the
+    # trainer's answers came 15-70 ms late at episode boundaries (39 STALE in 10 min): not the default.
     realtime_priority: 0
     # ---- the LLC (paper: EtherCAT LLC at 400 Hz; safety mechanisms 1 and 3) ---------------------
     cycle_s: 0.0025            # 400 Hz

@@ -18,8 +18,6 @@ from sea_common import topics
 from sea_common.packages import PackageError, config_file, find_executable
 
 SAFE_STATE_TIMEOUT_S = 8.0  # a safe-state service call gives up after this long
-# The simulated LLC's SCHED_FIFO in real time: above the driver's and supervisor's 40 (config/sim.yaml).
-SIM_REALTIME_PRIORITY = 41
 
 # The graph's nodes (docs/architecture.md): package, executable, parameter file, how to stop it.
 # Stop order: the trainer first (it checkpoints on SIGINT), then the recorder (it finalizes the
@@ -223,9 +221,7 @@ def plan_graph(mode: str, *, realtime: bool = False, no_sim: bool = False, llc_h
     if not no_sim:
         clock_mode = "lockstep" if simulated else "realtime"
         ports = [f"port:={udp_ports[0]}", f"driver_port:={udp_ports[1]}"] if udp_ports else []
-        # In real time the simulated LLC runs above the PC's nodes, as hardware would (config/sim.yaml).
-        priority = [] if simulated else [f"realtime_priority:={SIM_REALTIME_PRIORITY}"]
-        sim = [f"clock_mode:={clock_mode}", *priority, *ports, *sim_params]
+        sim = [f"clock_mode:={clock_mode}", *ports, *sim_params]
         nodes.append(node("sea_sim", "sea_sim", "sim", "sim.yaml", stop_rank=4, stop_grace_s=5.0,
                           motor_path=True, params=[a for p in sim for a in ("-p", p)]))
     call_timeout = str(SAFE_STATE_TIMEOUT_S - 2)  # the call reports its own timeout before we kill it

@@ -103,8 +103,9 @@ def test_evaluate_runs_one_controller_with_the_recorder_and_the_sims_parameters(
 def test_realtime_and_real_stand(config_dir: Path) -> None:
     plan = plan_graph("train", realtime=True, config_dir=config_dir, resolve=fake_resolve)
     assert "clock_mode:=realtime" in argv_of(plan, "sea_sim")
-    # The simulated LLC above the PC's nodes in real time (in lockstep it keeps the file's 0: above).
-    assert "realtime_priority:=41" in argv_of(plan, "sea_sim")
+    # sea_sim keeps its file's realtime_priority (0): at 41 above the PC's nodes, 10 min of real-time
+    # training had 39 STALE, the trainer's own answers 15-70 ms late at episode boundaries.
+    assert not any(a.startswith("realtime_priority:=") for a in argv_of(plan, "sea_sim"))
     assert all("use_sim_time:=false" in n.argv for n in plan.nodes)
     assert "--realtime" in argv_of(plan, "trainer")
 
