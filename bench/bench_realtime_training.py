@@ -12,17 +12,19 @@ process listens to the sensor topics, the agent's commands, /safety/status and /
 
 It reports:
 - STALE transitions of the supervisor, each with its cause: during a PPO update (between an
-  episode's END and its UPDATE event), at an episode boundary (within 1 s of a START/END), other;
+  episode's END and its UPDATE event), at an episode boundary (within 1 s of a START/END), the run's
+  stop (after the bench's Ctrl-C: the trainer stops answering on its way out), other;
 - agent answer latency: the tick's stamp (the driver's arrival time of the LLC datagram) to the
-  agent's command for that tick reaching the probe, p50/p99/max, while ARMED (an upper bound: the
-  probe is a normal-priority process beside the graph), and to the command's own stamp (the
-  agent's clock as it published);
+  agent's command for that tick reaching the probe, p50/p99/max, while ARMED till the Ctrl-C (the
+  probe runs at SCHED_FIFO 40 like the supervisor, ``--probe-priority``, with what it stored frozen
+  out of the garbage collector's sight: a normal-priority probe's own queueing and collections added
+  up to 45 ms), and to the command's own stamp (the agent's clock as it published);
 - the supervisor's STALE counter (every STALE, however short: the probe's list can miss one);
 - missed ticks: ticks of ARMED time that no agent command answered;
 - the tick period at the driver (stamps of /sea/force) p50/p99/max;
 - the learner's update time (updates.csv) against ``--idle-update-s`` (the idle-machine figure).
 
-Goals (issue: real time while learning): 0 STALE caused by the agent, latency p99 < 5 ms and max
+Goals (issue: real time while learning): 0 STALE for the agent's answers while training, latency p99 < 5 ms and max
 < 20 ms, 0 missed ticks. Timing on a shared machine is noisy: the load average is in the results.
 """
 
@@ -30,8 +32,10 @@ from __future__ import annotations
 
 import argparse
 import csv
+import gc
 import json
 import os
+import random
 import re
 import signal
 import socket
@@ -58,7 +62,7 @@ class Observed:
     # llc_seq -> (arrival_s, stamp_ns) of the agent's command (its stamp: the agent's clock as it published)
     agent: dict[int, tuple[float, int]] = field(default_factory=dict)
     states: list[tuple[float, int, str]] = field(default_factory=list)  # (arrival_s, state, reason)
-    stale_counts: list[int] = field(default_factory=list)  # the supervisor's own STALE counter, per status
+    stale_counts: list[tuple[float, int]] = field(default_factory=list)  # (arrival_s, the supervisor's STALE count)
     events: list[tuple[float, int, int]] = field(default_factory=list)  # (arrival_s, kind, episode)
     lock: threading.Lock = field(default_factory=threading.Lock)
 
@@ -92,7 +96,7 @@ def start_probe(seen: Observed) -> tuple[object, object, threading.Thread]:
     def on_status(msg: SafetyStatus) -> None:
         with seen.lock:
             seen.states.append((time.time(), msg.state, msg.reason))
-            seen.stale_counts.append(msg.stale_count)
+            seen.stale_counts.append((time.time(), msg.stale_count))
 
     def on_event(msg: EpisodeEvent) -> None:
         with seen.lock:
@@ -124,8 +128,13 @@ def armed_windows(states: list[tuple[float, int, str]], end_s: float) -> list[tu
     return windows
 
 
-def stale_causes(states: list[tuple[float, int, str]], events: list[tuple[float, int, int]]) -> list[dict]:
-    """Every transition into STALE, with the reason and its cause class."""
+STOP_CAUSE = "the run's stop"
+
+
+def stale_causes(states: list[tuple[float, int, str]], events: list[tuple[float, int, int]],
+                 stop_s: float = float("inf")) -> list[dict]:
+    """Every transition into STALE, with the reason and its cause class (after ``stop_s``, when the bench sent
+    Ctrl-C: the run's stop, the trainer no longer answering on its way out)."""
     out, previous = [], None
     ends = {ep: t for t, kind, ep in events if kind == 1}
     updates = {ep: t for t, kind, ep in events if kind == 5}
@@ -133,7 +142,9 @@ def stale_causes(states: list[tuple[float, int, str]], events: list[tuple[float,
     for t, state, reason in states:
         if state == 5 and previous != 5:
             cause = "other"
-            if any(abs(t - b) <= BOUNDARY_WINDOW_S for b in boundaries):
+            if t > stop_s:
+                cause = STOP_CAUSE
+            elif any(abs(t - b) <= BOUNDARY_WINDOW_S for b in boundaries):
                 cause = "episode boundary"
             elif any(ends[ep] <= t <= updates.get(ep, float("inf")) for ep in ends):
                 cause = "during an update"
@@ -187,7 +198,7 @@ def analyse(seen: Observed, start_s: float, end_s: float, run: Path, idle_update
 
     latencies, at_agent, missed = [], [], 0
     for seq, (stamp_ns, arrival) in force.items():
-        if not armed(arrival):
+        if arrival > end_s or not armed(arrival):  # after the Ctrl-C the trainer stops answering
             continue
         if seq in agent:
             agent_arrival_s, agent_stamp_ns = agent[seq]
@@ -196,14 +207,14 @@ def analyse(seen: Observed, start_s: float, end_s: float, run: Path, idle_update
         else:
             missed += 1
     with seen.lock:
-        counts = list(seen.stale_counts)
+        counts = [n for t, n in seen.stale_counts if t <= end_s]
     stamps = np.sort(np.array([s for s, _ in force.values()], dtype=np.int64))
     periods = (np.diff(stamps) / 1e9).tolist() if stamps.size > 1 else []
     updates: list[float] = []
     if (run / "updates.csv").is_file():
         with (run / "updates.csv").open() as f:
             updates = [float(r["update_time_s"]) for r in csv.DictReader(f) if r.get("update_time_s")]
-    stale = stale_causes(states, events)
+    stale = stale_causes(states, events, end_s)
     # Where each STALE came from: the ticks of the 0.1 s before it, by their stamps. A late command stamp
     # is the agent's own lateness; a gap in the tick stamps is the LLC's (sea_sim's) or the driver's.
     ticks = sorted((stamp_ns / 1e9, seq) for seq, (stamp_ns, _) in force.items())
@@ -223,8 +234,10 @@ def analyse(seen: Observed, start_s: float, end_s: float, run: Path, idle_update
         "armed_s": sum(b - a for a, b in windows),
         "stale": stale,
         "stale_by_cause": {c: sum(1 for s in stale if s["cause"] == c)
-                           for c in ("during an update", "episode boundary", "other")},
-        # The supervisor's own count (every STALE, however short), start-up's included.
+                           for c in ("during an update", "episode boundary", "other", STOP_CAUSE)},
+        # The goal's count: STALE while training, for the agent's answers (not a sensor gap, not the stop).
+        "agent_stale": sum(1 for s in stale if s["cause"] != STOP_CAUSE and s["reason"].startswith("agent")),
+        # The supervisor's own count (every STALE, however short, till the Ctrl-C), start-up's included.
         "stale_counter": (counts[-1] - counts[0]) if counts else None,
         "agent_latency_ms": percentiles_ms(latencies),
         "agent_latency_at_agent_ms": percentiles_ms(at_agent),
@@ -261,7 +274,8 @@ def report(r: dict) -> None:
     if r["update_time_s_median"] is not None:
         print(f"  learner update median {r['update_time_s_median']:.2f} s ({r['update_time_vs_idle']:.2f}x the "
               "idle-machine figure)")
-    met = (not r["stale"] and r["missed_ticks"] == 0 and lat["n"] and lat["p99"] < GOAL_P99_MS
+    print(f"  STALE for the agent's answers while training: {r['agent_stale']} (goal 0)")
+    met = (r["agent_stale"] == 0 and r["missed_ticks"] == 0 and lat["n"] and lat["p99"] < GOAL_P99_MS
            and lat["max"] < GOAL_MAX_MS)
     print(f"  goal: {'met' if met else 'NOT met'}")
 
@@ -273,10 +287,16 @@ def main() -> int:
     parser.add_argument("--idle-update-s", type=float, default=7.5,
                         help="the update time per 60 s episode on an idle machine (bench_policy.py) [s]")
     parser.add_argument("--json", type=Path)
+    parser.add_argument("--probe-priority", type=int, default=40,
+                        help="SCHED_FIFO priority of this process (the probe): the stand's nodes' 40, so that its "
+                        "arrival times are the supervisor's, not a normal process's queueing; 0: normal scheduling")
     args = parser.parse_args()
     if args.minutes <= 0 or args.episode_seconds <= 0:
         parser.error("--minutes and --episode-seconds must be > 0")
 
+    # A domain of its own: a test or a second graph started meanwhile on the default domain joined this one (a
+    # second agent, a second supervisor) and its STALE counted against the trainer.
+    os.environ.setdefault("ROS_DOMAIN_ID", str(random.SystemRandom().randint(101, 200)))
     work = Path(tempfile.mkdtemp(prefix="sea-rt-train-"))
     run = work / "run"
     config_dir = private_config(work / "config")
@@ -285,6 +305,12 @@ def main() -> int:
             "--episode-seconds", str(args.episode_seconds), "--run-dir", str(run), "--config-dir", str(config_dir)]
     seen = Observed()
     node, executor, thread = start_probe(seen)
+    from sea_common.realtime import RealtimeError, set_process_fifo
+
+    try:
+        set_process_fifo(args.probe_priority)
+    except RealtimeError as exc:
+        print(f"probe: {exc}; its arrival times are a normal process's", file=sys.stderr)
     log = (work / "bringup.log").open("wb")
     proc = subprocess.Popen(argv, stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
     start_s = time.time()
@@ -292,6 +318,9 @@ def main() -> int:
         deadline = start_s + args.minutes * 60
         while time.time() < deadline and proc.poll() is None:
             time.sleep(1.0)
+            # What the probe stored so far, out of the collector's sight: its full collections over a growing
+            # record paused the probe's thread for 45 ms, and the arrival times with it.
+            gc.freeze()
     finally:
         end_s = time.time()
         if proc.poll() is None:

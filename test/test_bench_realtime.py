@@ -25,7 +25,7 @@ def made_up_run(unanswered: range) -> Observed:
     hole_s = t0 + unanswered.start * 0.01
     seen.states += [(t0 - 1.0, ARMED, "agent commands pass"), (hole_s + 0.035, STALE, "agent has not answered"),
                     (t0 + unanswered.stop * 0.01 + 0.001, ARMED, "agent commands pass")]
-    seen.stale_counts += [3, 4, 4]
+    seen.stale_counts += [(t0 - 1.0, 3), (hole_s + 0.035, 4), (t0 + unanswered.stop * 0.01 + 0.001, 4)]
     return seen
 
 
@@ -35,7 +35,7 @@ def test_every_unanswered_tick_is_missed_and_the_stale_is_traced_to_them(tmp_pat
     # Missed: the unanswered ticks of ARMED time (300..303; 304 came while STALE).
     assert r["missed_ticks"] == 4
     assert r["stale_counter"] == 1
-    assert len(r["stale"]) == 1 and r["stale"][0]["cause"] == "other"
+    assert len(r["stale"]) == 1 and r["stale"][0]["cause"] == "other" and r["agent_stale"] == 1
     entry = r["stale"][0]
     # The 0.1 s before the STALE: ticks 294..303, of which 300..303 went unanswered.
     assert entry["unanswered_before"] == 4 and entry["ticks_before"] == 10
@@ -48,6 +48,15 @@ def test_every_unanswered_tick_is_missed_and_the_stale_is_traced_to_them(tmp_pat
 def test_a_run_without_a_hole_has_nothing_to_report(tmp_path: Path) -> None:
     seen = made_up_run(range(0))
     seen.states = [(999.0, ARMED, "agent commands pass")]
-    seen.stale_counts = [2]
+    seen.stale_counts = [(999.0, 2)]
     r = analyse(seen, 999.0, 1006.0, tmp_path, idle_update_s=7.5)
     assert r["missed_ticks"] == 0 and r["stale"] == [] and r["stale_counter"] == 0
+
+
+def test_the_stale_of_the_runs_stop_is_apart_and_its_ticks_are_not_missed(tmp_path: Path) -> None:
+    # The bench's Ctrl-C at 1004.0: the trainer stops answering from tick 400 on, the supervisor goes STALE.
+    seen = made_up_run(range(400, 600))
+    r = analyse(seen, 999.0, 1004.0, tmp_path, idle_update_s=7.5)
+    assert [s["cause"] for s in r["stale"]] == ["the run's stop"]
+    assert r["agent_stale"] == 0 and r["missed_ticks"] == 0 and r["stale_counter"] == 0
+    assert r["stale_by_cause"]["the run's stop"] == 1

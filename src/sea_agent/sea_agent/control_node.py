@@ -219,7 +219,12 @@ class EpisodeData:
     policy_version: int
     started_wall_s: float
     started_stamp_ns: int
-    steps: list[StepRecord] = field(default_factory=list)
+    # Only the newest step is kept: 6,000 records an episode, alive till its end, made every collection of
+    # the garbage collector scan them (pauses of several ms on the 100 Hz thread). What outlives a step is
+    # in the subclass's buffer and in the counters.
+    last_step: StepRecord | None = None
+    step_count: int = 0
+    overridden_steps: int = 0  # steps whose command safety changed, as known when each step completed
     applied: dict[int, tuple[float, int]] = field(default_factory=dict)  # llc_seq -> (current_a, limit)
     safety_events: int = 0
     final_sample: JoinedTick | None = None
@@ -445,24 +450,36 @@ class ControlLoopNode(Node):
     def _act(self, sample: JoinedTick) -> None:
         episode = self.episode
         assert episode is not None
-        t_s = len(episode.steps) / self.rate_hz
+        t_s = episode.step_count / self.rate_hz
         desired_n = float(episode.trajectory.force_n(t_s))
         obs = [sample.q_rad, sample.q_dot_rad_s, sample.q_ddot_rad_s2, sample.force_n, desired_n]
-        if episode.steps and sample.is_finite():
+        if episode.last_step is not None and sample.is_finite():
             # Step t is scored on tick t+1: the first measurement its action can have changed.
             reward = self.metrics.add(desired_n, sample.force_n)
-            self.on_transition(episode, episode.steps[-1], obs, reward)
+            self._complete(episode, episode.last_step, obs, reward)
         if not sample.is_finite():
             self.get_logger().error("non-finite sensor sample: commanding zero", throttle_duration_sec=1.0)
             requested, extra, version = 0.0, None, episode.policy_version
         else:
             requested, extra, version = self.compute_command(obs)
         episode.policy_version = version
-        episode.steps.append(StepRecord(sample, desired_n, requested, obs, extra))
+        episode.last_step = StepRecord(sample, desired_n, requested, obs, extra)
+        episode.step_count += 1
         self._publish_command(sample, requested, version)
         desired = ForceStamped(llc_seq=sample.llc_seq, force_n=desired_n)
         desired.header.stamp.sec, desired.header.stamp.nanosec = divmod(sample.stamp_ns, 1_000_000_000)
         self.desired_pub.publish(desired)
+
+    def _complete(self, episode: EpisodeData, step: StepRecord, next_obs: list[float] | None,
+                  reward: float | None) -> None:
+        """Step ``step`` is complete: counted, handed to ``on_transition``, and what reached the motor for it
+        and before it forgotten (the dict stays a few entries long)."""
+        if episode.overridden(step):
+            episode.overridden_steps += 1
+        self.on_transition(episode, step, next_obs, reward)
+        seq = step.sample.llc_seq
+        for old in [k for k in episode.applied if k <= seq]:
+            del episode.applied[old]
 
     def _publish_command(self, sample: JoinedTick, current_a: float, version: int) -> None:
         msg = CurrentCommand(llc_seq=sample.llc_seq, source=self.source, current_a=float(current_a),
@@ -499,25 +516,26 @@ class ControlLoopNode(Node):
         episode.end_reason = outcome.value if outcome is not Outcome.ABORTED else f"aborted: {reason}"
         if outcome is Outcome.TERMINATED:
             episode.end_reason = f"terminated: {reason}"
-        if final is not None and final.is_finite() and episode.steps:
+        last = episode.last_step
+        if final is not None and final.is_finite() and last is not None:
             episode.final_sample = final
-            episode.final_desired_n = float(episode.trajectory.force_n(len(episode.steps) / self.rate_hz))
+            episode.final_desired_n = float(episode.trajectory.force_n(episode.step_count / self.rate_hz))
             reward = self.metrics.add(episode.final_desired_n, final.force_n)
             next_obs = [final.q_rad, final.q_dot_rad_s, final.q_ddot_rad_s2, final.force_n, episode.final_desired_n]
-            self.on_transition(episode, episode.steps[-1], next_obs, reward)
-        elif episode.steps:
-            self.on_transition(episode, episode.steps[-1], None, None)
+            self._complete(episode, last, next_obs, reward)
+        elif last is not None:
+            self._complete(episode, last, None, None)
         if outcome is not Outcome.TRUNCATED:
             episode.safety_events += 1  # the take-over that ended it
         m = self.metrics.result()
         kind = EpisodeEvent.EVENT_ABORT if outcome is Outcome.ABORTED else EpisodeEvent.EVENT_END
         summary = self._event(
             kind, episode.index, end_reason=episode.end_reason, used=outcome is not Outcome.ABORTED,
-            steps=len(episode.steps), episode_reward=m.reward_sum, mae_n=m.mae_n,
+            steps=episode.step_count, episode_reward=m.reward_sum, mae_n=m.mae_n,
             max_overshoot_pct=m.max_overshoot_pct, safety_events=episode.safety_events,
-            overridden_steps=sum(1 for r in episode.steps if episode.overridden(r)),
+            overridden_steps=episode.overridden_steps,
             wall_time_s=time.monotonic() - episode.started_wall_s,
-            sim_time_s=((final.stamp_ns if final else episode.steps[-1].sample.stamp_ns if episode.steps
+            sim_time_s=((final.stamp_ns if final else last.sample.stamp_ns if last is not None
                          else episode.started_stamp_ns) - episode.started_stamp_ns) / 1e9,
             episode=episode, stamp_ns=final.stamp_ns if final is not None else end_stamp_ns)
         if outcome is not Outcome.ABORTED:

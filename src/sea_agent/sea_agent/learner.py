@@ -26,7 +26,13 @@ API:
     - ``submit(batch, episodes=1)`` (returns at once; one update in flight at a time),
       ``poll() -> UpdateResult | None`` (non-blocking), ``wait(timeout_s) -> UpdateResult``;
       swap ``result.weights`` into the ``FastPolicy`` at the next episode boundary;
-    - ``state_dict(timeout_s)`` (after the pending update) for checkpoints, ``close()``;
+    - ``state_dict(timeout_s)`` (after the pending update), ``close()``;
+    - checkpoints written by the learner process itself: ``request_checkpoint(folder, fields)`` ->
+      request number, ``poll_checkpoint(seq) -> Path | None``, ``checkpoint(folder, fields, timeout_s)``
+      (blocking). ``fields`` are the trainer's side of ``checkpoint.TrainerState``; the learner adds its
+      state after every update submitted before, and writes, fsyncs and renames the file at its own
+      (low) priority. Done in the trainer, the state's unpickling (about 1 ms) and the write's
+      pickling on a thread of its own held Python's lock for up to 19 ms against the 100 Hz thread;
     - a learner that died (crash, OOM kill) raises ``LearnerDied`` with its exit code from
       ``poll``/``wait``/``submit``; an exception inside it comes back as ``LearnerError`` with its
       traceback. Nothing blocks forever: every wait has a timeout, and an orphaned learner process
@@ -51,12 +57,14 @@ import signal
 import time
 import traceback
 from dataclasses import asdict, dataclass
+from pathlib import Path
 from typing import Any
 
 import torch
 from tensordict import TensorDict
 from torchrl.objectives.value import GAE
 
+from sea_agent import checkpoint as ckpt
 from sea_agent.buffer import learn_mask
 from sea_agent.config import AgentConfig
 from sea_agent.fused import METRIC_KEYS, FusedPPO, RunData, fused_supported
@@ -409,6 +417,14 @@ def _learner_main(cfg: AgentConfig, state: bytes | None, weights_only: bool, req
                 replies.put(("updated", seq, _pack((learner.policy_weights(), metrics))))
             elif kind == "state":
                 replies.put(("state", seq, _pack(learner.state_dict())))
+            elif kind == "checkpoint":
+                fields, folder = _unpack(msg[2]), msg[3]
+                try:
+                    path = ckpt.save(folder, ckpt.TrainerState(learner=learner.state_dict(), **fields))
+                except ckpt.CheckpointError as exc:  # a full or read-only disk: said in one line
+                    replies.put(("error", seq, str(exc)))
+                else:
+                    replies.put(("saved", seq, str(path)))
             else:
                 replies.put(("error", seq, f"unknown request {kind!r}"))
         except Exception:  # report, keep serving: the previous weights are intact
@@ -560,17 +576,46 @@ class AsyncLearner:
         self._requests.put(("state", self._seq))
         return self._seq
 
-    def poll_state(self, seq: int) -> dict[str, Any] | None:
-        """The state asked for by ``request_state(seq)``, if it came (never blocks)."""
+    def _poll_reply(self, seq: int, what: str) -> tuple[bool, Any]:
+        """(True, payload) of request ``seq`` if its reply came, else (False, None); never blocks."""
         while self._pump(0):
             pass
         if seq not in self._stash:
             if not self._proc.is_alive() and not self._pump(0.05):
                 raise self._died()
             if seq not in self._stash:
-                return None
-        _, payload = self._take(seq, "state")
-        return _unpack(payload)
+                return False, None
+        return True, self._take(seq, what)[1]
+
+    def poll_state(self, seq: int) -> dict[str, Any] | None:
+        """The state asked for by ``request_state(seq)``, if it came (never blocks)."""
+        came, payload = self._poll_reply(seq, "state")
+        return _unpack(payload) if came else None
+
+    def request_checkpoint(self, folder: str | os.PathLike[str], fields: dict[str, Any]) -> int:
+        """Have the learner write a checkpoint into ``folder`` (``checkpoint.save``) without waiting: its state
+        after every update submitted before, with ``fields`` (``TrainerState``'s other fields). Collect the
+        outcome with ``poll_checkpoint``. Returns the request number."""
+        if not self._proc.is_alive():
+            raise self._died()
+        self._seq += 1
+        self._requests.put(("checkpoint", self._seq, _pack(fields), os.fspath(folder)))
+        return self._seq
+
+    def poll_checkpoint(self, seq: int) -> Path | None:
+        """The file written for ``request_checkpoint(seq)``, once written (never blocks); LearnerError when it
+        could not be written, LearnerDied when the learner is gone."""
+        came, payload = self._poll_reply(seq, "checkpoint")
+        return Path(payload) if came else None
+
+    def wait_checkpoint(self, seq: int, timeout_s: float = 600.0) -> Path:
+        """Block until the checkpoint of ``request_checkpoint(seq)`` is written (or raise)."""
+        _, payload = self._receive(seq, timeout_s, "checkpoint")
+        return Path(payload)
+
+    def checkpoint(self, folder: str | os.PathLike[str], fields: dict[str, Any], timeout_s: float = 600.0) -> Path:
+        """``request_checkpoint`` and wait for the file."""
+        return self.wait_checkpoint(self.request_checkpoint(folder, fields), timeout_s)
 
     def close(self, timeout_s: float = 10.0) -> None:
         """Stop the process (politely, then by force)."""

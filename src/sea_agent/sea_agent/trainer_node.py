@@ -12,7 +12,6 @@ from __future__ import annotations
 import argparse
 import math
 import sys
-import threading
 import time
 from collections import deque
 from dataclasses import dataclass
@@ -133,8 +132,7 @@ class Trainer(ControlLoopNode):
         self.since_checkpoint = 0
         self.checkpoint_due = False  # a checkpoint waits for the learner to be idle (_checkpoint_if_due)
         self.checkpoint_current = False  # the newest checkpoint holds all there is (nothing learned since)
-        self._state_request: tuple[int, dict[str, Any]] | None = None  # (request, trainer fields) in flight
-        self._saver: threading.Thread | None = None  # writing the newest checkpoint
+        self._checkpoint_request: int | None = None  # the learner is writing this checkpoint request
         self._unconfirmed: set[int] = set()  # ended episodes whose bags the recorder has not named whole yet
         if resume_state is not None:  # finished episodes the learner had not taken yet: learned first
             self.batches.extend(resume_state.extra.get("queued_batches", []))
@@ -179,7 +177,7 @@ class Trainer(ControlLoopNode):
 
     def on_transition(self, episode: EpisodeData, step: StepRecord, next_obs: list[float] | None,
                       reward: float | None) -> None:
-        if step.extra is None or not episode.steps:
+        if step.extra is None:
             return
         if next_obs is None:  # cut by the supervisor: the terminal step's own measurement
             next_obs = step.obs
@@ -344,77 +342,65 @@ class Trainer(ControlLoopNode):
     def _checkpoint_if_due(self) -> None:
         """Checkpoint once the learner is idle: at the end of the update that runs (or at once).
 
-        Nothing of it waits on the 100 Hz thread: the learner's state is asked for here and collected by
-        the learner poll (a niced learner on a busy machine took 0.34 s to answer: the ticks of that time
-        went unanswered), and the file is written and fsynced on a thread of its own. Asked for while an
-        update runs, the state would come only after the update, so it waits for an idle learner. Finished
-        episodes still queued for the learner go into the checkpoint with it (a resume learns from them
-        first), so a run whose episodes come faster than its updates still checkpoints at every update.
-        It does not wait for the recorder: an episode whose bag is not confirmed yet is not in it and is
-        named in it (a resume calls it rolled back if it was learned later). Waiting for none to be
-        awaited starved the checkpoints of a fast graph with short episodes: the next episode's bag was
-        always awaited when the learner went idle, and the only checkpoint was the last.
+        The learner process writes it (AsyncLearner.request_checkpoint): its state, pickled and fsynced
+        there at its low priority, never crosses the 100 Hz thread's process (unpickling it here, and the
+        write's pickling on a thread of this process, held Python's lock against the ticks). The outcome is
+        collected by the learner poll. Asked for while an update runs, the file would come only after the
+        update, so it waits for an idle learner. Finished episodes still queued for the learner go into the
+        checkpoint with it (a resume learns from them first), so a run whose episodes come faster than its
+        updates still checkpoints at every update. It does not wait for the recorder: an episode whose bag
+        is not confirmed yet is not in it and is named in it (a resume calls it rolled back if it was learned
+        later). Waiting for none to be awaited starved the checkpoints of a fast graph with short episodes:
+        the next episode's bag was always awaited when the learner went idle, and the only checkpoint was
+        the last.
         """
-        if (not self.checkpoint_due or self.learner.busy or self._state_request is not None
-                or (self._saver is not None and self._saver.is_alive())):
+        if not self.checkpoint_due or self.learner.busy or self._checkpoint_request is not None:
             return
         self.checkpoint_due = False
         try:
-            seq = self.learner.request_state()
+            self._checkpoint_request = self.learner.request_checkpoint(self.run.checkpoints,
+                                                                       self._trainer_state_fields())
         except LearnerError as exc:
             self.get_logger().error(f"checkpoint skipped: {exc}")
             return
-        self._state_request = (seq, self._trainer_state_fields())
         self.since_checkpoint = 0
         self.checkpoint_current = True  # until something is learned after this request
 
     def _trainer_state_fields(self) -> dict[str, Any]:
-        """The trainer's side of a checkpoint, as it stands now (the learner's state comes with it)."""
+        """The trainer's side of a checkpoint, as it stands now (the learner adds its state)."""
         # An episode still waiting for its bag's confirmation is not learned yet: not counted.
         return {"next_episode": self.next_episode_index, "completed": self.episodes.completed - self.bags_awaited,
                 "policy_rng": self.policy.rng_state(), "run_id": self.run_id,
                 "extra": {"training_s": self.training_s, "prune": self.prune.state_dict(),
                           "queued_batches": list(self.batches), "unconfirmed_episodes": sorted(self._unconfirmed)}}
 
-    def _collect_checkpoint(self) -> None:
-        """The learner's state asked for by _checkpoint_if_due: written on the saver thread once it came."""
-        if self._state_request is None:
+    def _collect_checkpoint(self, timeout_s: float | None = None) -> None:
+        """The outcome of the checkpoint the learner is writing, if it came (timeout_s: wait that long)."""
+        seq = self._checkpoint_request
+        if seq is None:
             return
-        seq, fields = self._state_request
         try:
-            learner_state = self.learner.poll_state(seq)
-        except LearnerError as exc:
-            self._state_request = None
-            self.checkpoint_current = False
-            self.get_logger().error(f"checkpoint skipped: {exc}")
-            return
-        if learner_state is None:
-            return
-        self._state_request = None
-        state = ckpt.TrainerState(learner=learner_state, **fields)
-        self._saver = threading.Thread(target=self._write_checkpoint, args=(state,), name="checkpoint", daemon=True)
-        self._saver.start()
-
-    def _write_checkpoint(self, state: ckpt.TrainerState) -> None:
-        try:
-            path = ckpt.save(self.run.checkpoints, state)
-        except ckpt.CheckpointError as exc:
+            path = (self.learner.poll_checkpoint(seq) if timeout_s is None
+                    else self.learner.wait_checkpoint(seq, timeout_s))
+        except (LearnerError, TimeoutError) as exc:
+            self._checkpoint_request = None
             self.checkpoint_current = False
             self.get_logger().error(f"checkpoint not written: {exc}")
             return
+        if path is None:
+            return
+        self._checkpoint_request = None
         self.get_logger().info(f"checkpoint {path}")
 
     def save_checkpoint(self) -> Path | None:
-        """A checkpoint now, waiting for the learner and the file (the way out: nothing ticks any more)."""
-        if self._saver is not None:
-            self._saver.join()
-        self._state_request = None  # its reply, if it comes, is left unread
+        """A checkpoint now, waiting for the file (the way out: nothing ticks any more)."""
+        timeout_s = self.values["learner_timeout_s"]
+        self._collect_checkpoint(timeout_s)  # one on its way is written first (the learner's order)
         try:
-            state = self.learner.state_dict(self.values["learner_timeout_s"])
-        except LearnerError as exc:
-            self.get_logger().error(f"checkpoint skipped: {exc}")
+            path = self.learner.checkpoint(self.run.checkpoints, self._trainer_state_fields(), timeout_s)
+        except (LearnerError, TimeoutError) as exc:
+            self.get_logger().error(f"checkpoint not written: {exc}")
             return None
-        path = ckpt.save(self.run.checkpoints, ckpt.TrainerState(learner=state, **self._trainer_state_fields()))
         self.since_checkpoint = 0
         self.checkpoint_current = True
         self.get_logger().info(f"checkpoint {path}")
@@ -452,9 +438,9 @@ class Trainer(ControlLoopNode):
                 except (LearnerError, TimeoutError) as exc:
                     self.get_logger().error(f"queued episodes not learned from: {exc}")
                 finally:  # whatever the drain met, keep what was learned (once: it may be saved already)
-                    if self._saver is not None:
-                        self._saver.join()  # the checkpoint being written counts only once it is on disk
-                    if not self.checkpoint_current or self._state_request is not None:  # asked for, not written
+                    # The checkpoint being written counts only once it is on disk.
+                    self._collect_checkpoint(self.values["learner_timeout_s"])
+                    if not self.checkpoint_current:
                         self.save_checkpoint()
         finally:
             self.learner.close()

@@ -7,6 +7,7 @@ import time
 import pytest
 import torch
 
+from sea_agent import checkpoint as ckpt
 from sea_agent.buffer import EpisodeBuffer
 from sea_agent.config import AgentConfig
 from sea_agent.env import EnvConfig, SeaEnvCore
@@ -193,6 +194,36 @@ def test_async_learner_equals_the_in_process_update_and_survives_a_bad_request()
         assert learner.poll().weights.version == 3  # the update's reply waited in the stash
 
 
+def test_the_learner_process_writes_checkpoints_after_the_updates_asked_before(tmp_path):
+    cfg = small_cfg()
+    batch = episode(cfg)
+    rng = torch.Generator().manual_seed(5).get_state()
+    fields = {"next_episode": 4, "completed": 3, "policy_rng": rng, "run_id": "r1",
+              "extra": {"training_s": 12.5, "queued_batches": [batch]}}
+    with AsyncLearner(cfg) as learner:
+        learner.submit(batch)
+        seq = learner.request_checkpoint(tmp_path / "checkpoints", fields)  # without waiting
+        deadline = time.monotonic() + 120
+        while (path := learner.poll_checkpoint(seq)) is None:
+            assert time.monotonic() < deadline, "poll_checkpoint never delivered"
+            time.sleep(0.05)
+        assert learner.poll().weights.version == 1  # the update's reply waited in the stash
+        state = ckpt.load(path)
+        assert path == tmp_path / "checkpoints" / ckpt.checkpoint_name(3)
+        # The learner's state after the update submitted before, and the trainer's fields as given.
+        assert state.policy_version == 1 and state.episodes_seen == 1
+        assert (state.next_episode, state.completed, state.run_id) == (4, 3, "r1")
+        assert torch.equal(state.policy_rng, rng) and state.extra["training_s"] == 12.5
+        assert torch.equal(state.extra["queued_batches"][0]["observation"], batch["observation"])
+        # A folder that cannot be written: one line saying which file, and the learner serves on.
+        blocked = tmp_path / "file"
+        blocked.write_text("not a folder")
+        with pytest.raises(LearnerError, match="cannot write checkpoint"):
+            learner.checkpoint(blocked / "sub", fields, timeout_s=60)
+        assert learner.alive()
+        assert learner.checkpoint(tmp_path / "again", fields, timeout_s=60).is_file()
+
+
 def test_a_killed_learner_is_reported_not_waited_for():
     cfg = small_cfg(num_epochs=200)  # a long update, so the kill lands while it runs
     batch = episode(cfg)
@@ -211,6 +242,8 @@ def test_a_killed_learner_is_reported_not_waited_for():
             learner.state_dict(timeout_s=5)
         with pytest.raises(LearnerDied):
             learner.request_state()
+        with pytest.raises(LearnerDied):
+            learner.request_checkpoint("unused", {})
     finally:
         learner.close()
 

@@ -35,6 +35,8 @@ from rclpy.subscription import Subscription
 from rclpy.utilities import timeout_sec_to_nsec
 from rclpy.waitable import NumberOfEntities
 
+from sea_common.stalls import StallTrace, stall_trace_from_env
+
 # Waitables (in these nodes: the QoS event handlers, which report incompatible QoS and the like) join
 # at most one wait per this period of steady time: their events stay pending until taken, so one is
 # seen late, never lost, and the 100 Hz waits do not pay for ~2 Python calls per publisher and
@@ -67,9 +69,10 @@ class _Plan:
 class LeanExecutor(SingleThreadedExecutor):
     """``SingleThreadedExecutor`` with a fast path for the entities of the graph's 100 Hz nodes."""
 
-    def __init__(self, *, context: Context | None = None) -> None:
+    def __init__(self, *, context: Context | None = None, stalls: StallTrace | None = None) -> None:
         self._plan: _Plan | None = None
         self._next_waitables_s = 0.0
+        self._call = stalls.run if stalls is not None else _call_direct
         super().__init__(context=context)
 
     def add_node(self, node: Any) -> bool:
@@ -230,28 +233,29 @@ class LeanExecutor(SingleThreadedExecutor):
         # or added: the plan is gone), shut the executor down, or the context went down: what is left
         # stays ready for the next wait, except guard triggers, which the wait consumed: re-triggered.
         guards = [gc for gc in self._entities(plan, guards_ready) if gc.callback is not None]
+        call = self._call
         try:
             for tmr in self._entities(plan, timers_ready):
                 if tmr.handle.is_timer_ready():
                     self._check_go_on(plan)
                     tmr.handle.call_timer()
-                    tmr.callback()
+                    call(tmr.callback)
             for sub in self._entities(plan, subs_ready):
                 self._check_go_on(plan)
                 taken = sub.handle.take_message(sub.msg_type, sub.raw)
                 if taken is not None:
                     if sub._callback_type is _MESSAGE_ONLY:
-                        sub.callback(taken[0])
+                        call(sub.callback, taken[0])
                     else:
-                        sub.callback(*taken)
+                        call(sub.callback, *taken)
             while guards:
                 self._check_go_on(plan)
-                guards.pop(0).callback()
+                call(guards.pop(0).callback)
             for srv in self._entities(plan, services_ready):
                 self._check_go_on(plan)
                 request, header = srv.handle.service_take_request(srv.srv_type.Request)
                 if header is not None:
-                    response = srv.callback(request, srv.srv_type.Response())
+                    response = call(srv.callback, request, srv.srv_type.Response())
                     srv.send_response(response, header)
         except _WaitOverError:
             pass
@@ -273,6 +277,10 @@ class LeanExecutor(SingleThreadedExecutor):
         if self._plan is not plan or self._is_shutdown:
             raise _WaitOverError()
 
+def _call_direct(callback: Any, *args: Any) -> Any:
+    return callback(*args)
+
+
 EXECUTOR_ENV = "SEA_EXECUTOR"
 EXECUTOR_CHOICES = ("lean", "standard")
 
@@ -281,11 +289,15 @@ def make_executor(*, context: Context | None = None) -> SingleThreadedExecutor:
     """The executor of the graph's nodes: ``LeanExecutor``, or rclpy's own with ``SEA_EXECUTOR=standard``.
 
     The environment variable is the escape hatch (and the A/B switch of bench/bench_train_speed.py):
-    the same node code runs on either, callback for callback.
+    the same node code runs on either, callback for callback. ``SEA_STALL_TRACE_MS`` (sea_common.stalls)
+    has the lean executor report its long callbacks and the process's long collections on stderr.
     """
     choice = os.environ.get(EXECUTOR_ENV, "lean").strip().lower() or "lean"
     if choice not in EXECUTOR_CHOICES:
         raise ValueError(f"{EXECUTOR_ENV}={choice!r}: expected one of {', '.join(EXECUTOR_CHOICES)}")
+    stalls = stall_trace_from_env()
     if choice == "standard":
         return SingleThreadedExecutor(context=context)
-    return LeanExecutor(context=context)
+    if stalls is not None:
+        stalls.install_gc_hook()
+    return LeanExecutor(context=context, stalls=stalls)

@@ -6,6 +6,8 @@ the same inputs.
 
 from __future__ import annotations
 
+import gc
+import io
 import threading
 import time
 from collections.abc import Callable, Iterator
@@ -27,6 +29,7 @@ from std_srvs.srv import Trigger
 
 from sea_common.executor import EXECUTOR_ENV, LeanExecutor, make_executor
 from sea_common.spin import spin_until_shutdown
+from sea_common.stalls import STALL_TRACE_ENV, StallTrace
 
 KEEP_ALL = QoSProfile(history=HistoryPolicy.KEEP_ALL, reliability=ReliabilityPolicy.RELIABLE)
 EXECUTORS = {"lean": LeanExecutor, "standard": SingleThreadedExecutor}
@@ -250,6 +253,44 @@ def test_make_executor_follows_the_environment(monkeypatch: pytest.MonkeyPatch, 
     monkeypatch.setenv(EXECUTOR_ENV, "fast")
     with pytest.raises(ValueError, match=EXECUTOR_ENV):
         make_executor(context=context)
+
+
+def test_the_stall_trace_names_the_long_callbacks_of_a_wait(context: rclpy.Context) -> None:
+    out = io.StringIO()
+    executor = LeanExecutor(context=context, stalls=StallTrace(0.015, out=out))
+    node = rclpy.create_node("exec_test_stalls", context=context)
+    ran: list[str] = []
+
+    def slow_tick() -> None:
+        time.sleep(0.03)
+        ran.append("slow")
+
+    def quick_tick() -> None:
+        ran.append("quick")
+
+    node.create_timer(0.01, slow_tick)
+    node.create_timer(0.01, quick_tick)
+    executor.add_node(node)
+    spin_until(executor, lambda: ran.count("slow") >= 2 and ran.count("quick") >= 2)
+    lines = out.getvalue().splitlines()
+    assert len(lines) >= 2 and all("ms callback test_the_stall_trace_names_the_long_callbacks_of_a_wait."
+                                   "<locals>.slow_tick" in line for line in lines), lines
+    executor.shutdown()
+    node.destroy_node()
+
+
+def test_make_executor_reads_the_stall_trace_threshold(monkeypatch: pytest.MonkeyPatch,
+                                                       context: rclpy.Context) -> None:
+    monkeypatch.setenv(STALL_TRACE_ENV, "fast")
+    with pytest.raises(ValueError, match=STALL_TRACE_ENV):
+        make_executor(context=context)
+    monkeypatch.setenv(STALL_TRACE_ENV, "4")
+    executor = make_executor(context=context)
+    try:
+        assert executor._call.__self__.threshold_s == 0.004
+        assert any(getattr(cb, "__self__", None) is executor._call.__self__ for cb in gc.callbacks)
+    finally:
+        executor._call.__self__.remove_gc_hook()
 
 
 def test_a_shutdown_between_two_ready_callbacks_ends_the_spin_quietly(context: rclpy.Context) -> None:
