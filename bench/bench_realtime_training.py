@@ -113,6 +113,72 @@ def start_probe(seen: Observed) -> tuple[object, object, threading.Thread]:
     return node, executor, thread
 
 
+class CpuSampler:
+    """Once a second: the machine's steal time (the hypervisor's share, /proc/stat) and the CPU of every process
+    of the bring-up's session, by name (/proc/PID/stat), so that a STALE can be told apart: the graph's own
+    work, or a machine that gave the graph no CPU."""
+
+    def __init__(self, session: int, period_s: float = 1.0) -> None:
+        self.session = session
+        self.period_s = period_s
+        self.samples: list[dict] = []  # {"t_s", "steal_pct", "cpu_pct": {name: % of one core}}
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="cpu-sampler", daemon=True)
+        self._tick_hz = os.sysconf("SC_CLK_TCK")
+
+    def start(self) -> None:
+        self._thread.start()
+
+    def stop(self) -> None:
+        self._stop.set()
+        self._thread.join(5)
+
+    @staticmethod
+    def _machine() -> tuple[int, int]:
+        """(total jiffies, steal jiffies) of all CPUs."""
+        values = [int(v) for v in Path("/proc/stat").read_text().splitlines()[0].split()[1:]]
+        return sum(values[:8]), values[7]
+
+    def _processes(self) -> dict[int, tuple[str, int]]:
+        """pid -> (name, utime + stime in jiffies) of the session's processes."""
+        out = {}
+        for entry in Path("/proc").iterdir():
+            if not entry.name.isdigit():
+                continue
+            try:
+                text = (entry / "stat").read_text()
+            except OSError:
+                continue
+            name, rest = text[text.index("(") + 1:text.rindex(")")], text[text.rindex(")") + 2:].split()
+            if int(rest[3]) == self.session:  # field 6: the session id
+                out[int(entry.name)] = (name, int(rest[11]) + int(rest[12]))
+        return out
+
+    def _run(self) -> None:
+        # Started in the FIFO probe: this thread itself goes back to normal scheduling (a reader of /proc).
+        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+        total0, steal0 = self._machine()
+        procs0, t0 = self._processes(), time.time()
+        while not self._stop.wait(self.period_s):
+            total1, steal1 = self._machine()
+            procs1, t1 = self._processes(), time.time()
+            cpu: dict[str, float] = {}
+            for pid, (name, jiffies) in procs1.items():
+                if pid in procs0:
+                    cpu[name] = cpu.get(name, 0.0) + (jiffies - procs0[pid][1]) / self._tick_hz / (t1 - t0) * 100
+            steal_pct = (steal1 - steal0) / (total1 - total0) * 100 if total1 > total0 else 0.0
+            self.samples.append({"t_s": t1, "steal_pct": steal_pct, "cpu_pct": cpu})
+            total0, steal0, procs0, t0 = total1, steal1, procs1, t1
+
+
+def cpu_at(samples: list[dict], t_s: float) -> dict | None:
+    """The sample of the second that holds ``t_s`` (the first one ending after it)."""
+    for sample in samples:
+        if sample["t_s"] >= t_s:
+            return sample
+    return None
+
+
 def armed_windows(states: list[tuple[float, int, str]], end_s: float) -> list[tuple[float, float]]:
     """(start, end) arrival times of the ARMED/BOUNDARY spans (the agent's commands reach the motor)."""
     windows, since = [], None
@@ -185,7 +251,8 @@ def percentiles_ms(values_s: list[float]) -> dict[str, float]:
             "max": float(a.max())}
 
 
-def analyse(seen: Observed, start_s: float, end_s: float, run: Path, idle_update_s: float) -> dict[str, object]:
+def analyse(seen: Observed, start_s: float, end_s: float, run: Path, idle_update_s: float,
+            cpu: list[dict] | None = None) -> dict[str, object]:
     with seen.lock:
         force = dict(seen.force)
         agent = dict(seen.agent)
@@ -227,6 +294,11 @@ def analyse(seen: Observed, start_s: float, end_s: float, run: Path, idle_update
         entry["unanswered_before"] = sum(1 for _, seq in window if seq not in agent)
         entry["worst_own_latency_ms"] = max(own) if own else None
         entry["widest_tick_gap_ms"] = float(np.diff(tick_s[lo:hi]).max() * 1e3) if hi - lo > 1 else None
+        sample = cpu_at(cpu or [], entry["t_s"])
+        if sample is not None:
+            entry["steal_pct"] = sample["steal_pct"]
+            entry["top_cpu_pct"] = dict(sorted(sample["cpu_pct"].items(), key=lambda kv: -kv[1])[:4])
+    steals = [c["steal_pct"] for c in cpu or [] if start_s <= c["t_s"] <= end_s]
     return {
         "minutes": (end_s - start_s) / 60.0,
         "load_average": os.getloadavg(),
@@ -247,6 +319,9 @@ def analyse(seen: Observed, start_s: float, end_s: float, run: Path, idle_update
         "updates": len(updates),
         "update_time_s_median": float(np.median(updates)) if updates else None,
         "update_time_vs_idle": float(np.median(updates)) / idle_update_s if updates else None,
+        # The hypervisor's share of the machine: per second, the run's median and worst.
+        "steal_pct": {"median": float(np.median(steals)), "max": float(max(steals))} if steals else None,
+        "cpu_samples": cpu or [],
     }
 
 
@@ -261,8 +336,14 @@ def report(r: dict) -> None:
     for entry in r["stale"]:
         print(f"    at {entry['t_s']:.2f}: {entry['ticks_before']} ticks in the 0.1 s before "
               f"({entry['unanswered_before']} unanswered), worst answer by the command's stamp "
-              f"{entry['worst_own_latency_ms']} ms, widest tick gap {entry['widest_tick_gap_ms']} ms")
+              f"{entry['worst_own_latency_ms']} ms, widest tick gap {entry['widest_tick_gap_ms']} ms"
+              + (f"; that second: steal {entry['steal_pct']:.0f} %, CPU "
+                 + ", ".join(f"{k} {v:.0f} %" for k, v in entry["top_cpu_pct"].items()) if "steal_pct" in entry
+                 else ""))
     print(f"  the supervisor's STALE counter rose by {r['stale_counter']} over the run")
+    if r.get("steal_pct"):
+        print(f"  steal time (the hypervisor's share) per second: median {r['steal_pct']['median']:.1f} %, "
+              f"max {r['steal_pct']['max']:.1f} %")
     if lat["n"]:
         own = r["agent_latency_at_agent_ms"]
         print(f"  agent answer latency p50/p99/max: {lat['p50']:.2f}/{lat['p99']:.2f}/{lat['max']:.2f} ms "
@@ -305,15 +386,19 @@ def main() -> int:
             "--episode-seconds", str(args.episode_seconds), "--run-dir", str(run), "--config-dir", str(config_dir)]
     seen = Observed()
     node, executor, thread = start_probe(seen)
+    log = (work / "bringup.log").open("wb")
+    proc = subprocess.Popen(argv, stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
+    # Only now: a child inherits SCHED_FIFO at its fork, and a bring-up started from a FIFO probe ran every node,
+    # the learner and the recorder included, at FIFO 40 (the learner's update then starved the graph for seconds).
     from sea_common.realtime import RealtimeError, set_process_fifo
 
     try:
         set_process_fifo(args.probe_priority)
     except RealtimeError as exc:
         print(f"probe: {exc}; its arrival times are a normal process's", file=sys.stderr)
-    log = (work / "bringup.log").open("wb")
-    proc = subprocess.Popen(argv, stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
     start_s = time.time()
+    sampler = CpuSampler(proc.pid)  # start_new_session: the bring-up's pid is its session's id
+    sampler.start()
     try:
         deadline = start_s + args.minutes * 60
         while time.time() < deadline and proc.poll() is None:
@@ -330,7 +415,8 @@ def main() -> int:
             except subprocess.TimeoutExpired:
                 os.killpg(proc.pid, signal.SIGKILL)
         log.close()
-    result = analyse(seen, start_s, end_s, run, args.idle_update_s)
+    sampler.stop()
+    result = analyse(seen, start_s, end_s, run, args.idle_update_s, sampler.samples)
     result["bringup_exit"] = proc.returncode
     result["run_dir"] = str(run)
     report(result)

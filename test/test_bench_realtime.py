@@ -2,12 +2,15 @@
 
 from __future__ import annotations
 
+import os
+import subprocess
 import sys
+import time
 from pathlib import Path
 
 WORKSPACE = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(WORKSPACE / "bench"))
-from bench_realtime_training import Observed, analyse  # noqa: E402
+from bench_realtime_training import CpuSampler, Observed, analyse  # noqa: E402
 
 ARMED, STALE = 1, 5
 
@@ -60,3 +63,31 @@ def test_the_stale_of_the_runs_stop_is_apart_and_its_ticks_are_not_missed(tmp_pa
     assert [s["cause"] for s in r["stale"]] == ["the run's stop"]
     assert r["agent_stale"] == 0 and r["missed_ticks"] == 0 and r["stale_counter"] == 0
     assert r["stale_by_cause"]["the run's stop"] == 1
+
+
+def test_each_stale_carries_the_steal_and_the_busiest_processes_of_its_second(tmp_path: Path) -> None:
+    seen = made_up_run(range(300, 305))
+    cpu = [{"t_s": 1002.0, "steal_pct": 1.0, "cpu_pct": {"trainer": 20.0}},
+           {"t_s": 1004.0, "steal_pct": 35.0, "cpu_pct": {"trainer": 30.0, "sim": 5.0, "driver": 25.0,
+                                                           "recorder": 12.0, "console": 3.0}}]
+    r = analyse(seen, 999.0, 1006.0, tmp_path, idle_update_s=7.5, cpu=cpu)
+    entry = r["stale"][0]  # at 1003.035: the second that ends at 1004.0
+    assert entry["steal_pct"] == 35.0
+    assert list(entry["top_cpu_pct"]) == ["trainer", "driver", "recorder", "sim"]
+    assert r["steal_pct"] == {"median": 18.0, "max": 35.0}
+
+
+def test_the_cpu_sampler_sees_a_busy_process_of_its_session() -> None:
+    busy = subprocess.Popen([sys.executable, "-c", "while True: pass"])  # of this session: a child of ours
+    try:
+        sampler = CpuSampler(os.getsid(0), period_s=0.1)
+        sampler.start()
+        time.sleep(0.8)
+        sampler.stop()
+    finally:
+        busy.kill()
+        busy.wait()
+    assert len(sampler.samples) >= 3
+    busiest = max(sampler.samples, key=lambda s: sum(s["cpu_pct"].values()))
+    assert sum(busiest["cpu_pct"].values()) > 30.0, sampler.samples
+    assert all(0.0 <= s["steal_pct"] <= 100.0 for s in sampler.samples)
