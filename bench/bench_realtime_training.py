@@ -12,7 +12,8 @@ process listens to the sensor topics, the agent's commands, /safety/status and /
 
 It reports:
 - STALE transitions of the supervisor, each with its cause: during a PPO update (between an
-  episode's END and its UPDATE event), at an episode boundary (within 1 s of a START/END), the run's
+  episode's END and its UPDATE event), at an episode boundary (within 1 s of an END, or 1 s after a
+  START: the START after a STALE is the retry of the episode it aborted), the run's
   stop (after the bench's Ctrl-C: the trainer stops answering on its way out), other;
 - agent answer latency: the tick's stamp (the driver's arrival time of the LLC datagram) to the
   agent's command for that tick reaching the probe, p50/p99/max, while ARMED till the Ctrl-C (the
@@ -31,6 +32,7 @@ Goals (issue: real time while learning): 0 STALE for the agent's answers while t
 from __future__ import annotations
 
 import argparse
+import bisect
 import csv
 import gc
 import json
@@ -51,6 +53,9 @@ from pathlib import Path
 import numpy as np
 
 GOAL_P99_MS, GOAL_MAX_MS = 5.0, 20.0
+# A second in which the hypervisor took this much of the machine (steal time) is told apart in the report:
+# on a shared VM those seconds, not the graph's own work, held every STALE of 2026-12-24's 30-minute run.
+STEAL_BUSY_PCT = 10.0
 BOUNDARY_WINDOW_S = 1.0
 
 
@@ -114,12 +119,12 @@ def start_probe(seen: Observed) -> tuple[object, object, threading.Thread]:
 
 
 class CpuSampler:
-    """Once a second: the machine's steal time (the hypervisor's share, /proc/stat) and the CPU of every process
-    of the bring-up's session, by name (/proc/PID/stat), so that a STALE can be told apart: the graph's own
-    work, or a machine that gave the graph no CPU."""
+    """Once a second: the machine's steal time (the hypervisor's share, /proc/stat) and the CPU of the process
+    ``root`` and all its descendants, by name (/proc/PID/stat), so that a STALE can be told apart: the graph's
+    own work, or a machine that gave the graph no CPU."""
 
-    def __init__(self, session: int, period_s: float = 1.0) -> None:
-        self.session = session
+    def __init__(self, root: int, period_s: float = 1.0) -> None:
+        self.root = root
         self.period_s = period_s
         self.samples: list[dict] = []  # {"t_s", "steal_pct", "cpu_pct": {name: % of one core}}
         self._stop = threading.Event()
@@ -140,8 +145,9 @@ class CpuSampler:
         return sum(values[:8]), values[7]
 
     def _processes(self) -> dict[int, tuple[str, int]]:
-        """pid -> (name, utime + stime in jiffies) of the session's processes."""
-        out = {}
+        """pid -> (name, utime + stime in jiffies) of ``root`` and its descendants (each node is a session of
+        its own: the bring-up stops it by its group)."""
+        every: dict[int, tuple[int, str, int]] = {}  # pid -> (parent, name, jiffies)
         for entry in Path("/proc").iterdir():
             if not entry.name.isdigit():
                 continue
@@ -150,8 +156,13 @@ class CpuSampler:
             except OSError:
                 continue
             name, rest = text[text.index("(") + 1:text.rindex(")")], text[text.rindex(")") + 2:].split()
-            if int(rest[3]) == self.session:  # field 6: the session id
-                out[int(entry.name)] = (name, int(rest[11]) + int(rest[12]))
+            every[int(entry.name)] = (int(rest[1]), name, int(rest[11]) + int(rest[12]))
+        out, todo = {}, [self.root]
+        while todo:
+            pid = todo.pop()
+            if pid in every and pid not in out:
+                out[pid] = every[pid][1:]
+                todo.extend(child for child, (parent, _, _) in every.items() if parent == pid)
         return out
 
     def _run(self) -> None:
@@ -204,13 +215,17 @@ def stale_causes(states: list[tuple[float, int, str]], events: list[tuple[float,
     out, previous = [], None
     ends = {ep: t for t, kind, ep in events if kind == 1}
     updates = {ep: t for t, kind, ep in events if kind == 5}
-    boundaries = [t for t, kind, _ in events if kind in (0, 1)]
+    # An episode's END (kind 1) near it, before or after; a START (kind 0) only before it: the START after a
+    # STALE is the retry of the episode that STALE aborted (its ABORT, kind 4, is no boundary either).
+    ends_at = [t for t, kind, _ in events if kind == 1]
+    starts_at = [t for t, kind, _ in events if kind == 0]
     for t, state, reason in states:
         if state == 5 and previous != 5:
             cause = "other"
             if t > stop_s:
                 cause = STOP_CAUSE
-            elif any(abs(t - b) <= BOUNDARY_WINDOW_S for b in boundaries):
+            elif (any(abs(t - b) <= BOUNDARY_WINDOW_S for b in ends_at)
+                  or any(0.0 <= t - b <= BOUNDARY_WINDOW_S for b in starts_at)):
                 cause = "episode boundary"
             elif any(ends[ep] <= t <= updates.get(ep, float("inf")) for ep in ends):
                 cause = "during an update"
@@ -263,7 +278,15 @@ def analyse(seen: Observed, start_s: float, end_s: float, run: Path, idle_update
     def armed(t: float) -> bool:
         return any(a + 0.05 <= t <= b for a, b in windows)  # 50 ms after arming: the first answers settle
 
-    latencies, at_agent, missed = [], [], 0
+    # Each second's steal time: the seconds the hypervisor took at least STEAL_BUSY_PCT of the machine apart.
+    sample_ends = [c["t_s"] for c in cpu or []]
+    busy = [c["steal_pct"] >= STEAL_BUSY_PCT for c in cpu or []]
+
+    def stolen(t: float) -> bool:
+        i = bisect.bisect_left(sample_ends, t)  # the sample whose second holds t
+        return i < len(busy) and busy[i]
+
+    latencies, at_agent, quiet, missed = [], [], [], 0
     for seq, (stamp_ns, arrival) in force.items():
         if arrival > end_s or not armed(arrival):  # after the Ctrl-C the trainer stops answering
             continue
@@ -271,6 +294,8 @@ def analyse(seen: Observed, start_s: float, end_s: float, run: Path, idle_update
             agent_arrival_s, agent_stamp_ns = agent[seq]
             latencies.append(agent_arrival_s - stamp_ns / 1e9)
             at_agent.append((agent_stamp_ns - stamp_ns) / 1e9)
+            if not stolen(arrival):
+                quiet.append(latencies[-1])
         else:
             missed += 1
     with seen.lock:
@@ -313,6 +338,11 @@ def analyse(seen: Observed, start_s: float, end_s: float, run: Path, idle_update
         "stale_counter": (counts[-1] - counts[0]) if counts else None,
         "agent_latency_ms": percentiles_ms(latencies),
         "agent_latency_at_agent_ms": percentiles_ms(at_agent),
+        # The same, over the ticks of the seconds in which the hypervisor took less than STEAL_BUSY_PCT.
+        "agent_latency_quiet_ms": percentiles_ms(quiet),
+        "stolen_seconds": sum(busy),
+        "agent_stale_in_stolen_seconds": sum(1 for s in stale if s["cause"] != STOP_CAUSE
+                                             and s["reason"].startswith("agent") and stolen(s["t_s"])),
         "missed_ticks": missed,
         "tick_period_ms": percentiles_ms(periods),
         "episodes_ended": sum(1 for _, kind, _ in events if kind == 1),
@@ -349,6 +379,11 @@ def report(r: dict) -> None:
         print(f"  agent answer latency p50/p99/max: {lat['p50']:.2f}/{lat['p99']:.2f}/{lat['max']:.2f} ms "
               f"over {lat['n']} ARMED ticks (goal p99 < {GOAL_P99_MS} ms, max < {GOAL_MAX_MS} ms); by the "
               f"command's own stamp {own['p50']:.2f}/{own['p99']:.2f}/{own['max']:.2f} ms")
+    q = r.get("agent_latency_quiet_ms", {"n": 0})
+    if q["n"]:
+        print(f"  in the seconds the hypervisor took < {STEAL_BUSY_PCT:.0f} % ({r['stolen_seconds']} seconds took "
+              f"more): p50/p99/max {q['p50']:.2f}/{q['p99']:.2f}/{q['max']:.2f} ms over {q['n']} ticks; "
+              f"{r['agent_stale_in_stolen_seconds']} of the agent's STALE fell in the others")
     print(f"  missed ticks: {r['missed_ticks']}")
     if per["n"]:
         print(f"  tick period at the driver p50/p99/max: {per['p50']:.2f}/{per['p99']:.2f}/{per['max']:.2f} ms")
@@ -397,7 +432,7 @@ def main() -> int:
     except RealtimeError as exc:
         print(f"probe: {exc}; its arrival times are a normal process's", file=sys.stderr)
     start_s = time.time()
-    sampler = CpuSampler(proc.pid)  # start_new_session: the bring-up's pid is its session's id
+    sampler = CpuSampler(proc.pid)
     sampler.start()
     try:
         deadline = start_s + args.minutes * 60

@@ -68,13 +68,17 @@ def test_the_stale_of_the_runs_stop_is_apart_and_its_ticks_are_not_missed(tmp_pa
 def test_each_stale_carries_the_steal_and_the_busiest_processes_of_its_second(tmp_path: Path) -> None:
     seen = made_up_run(range(300, 305))
     cpu = [{"t_s": 1002.0, "steal_pct": 1.0, "cpu_pct": {"trainer": 20.0}},
+           {"t_s": 1003.0, "steal_pct": 3.0, "cpu_pct": {"trainer": 20.0}},
            {"t_s": 1004.0, "steal_pct": 35.0, "cpu_pct": {"trainer": 30.0, "sim": 5.0, "driver": 25.0,
                                                            "recorder": 12.0, "console": 3.0}}]
     r = analyse(seen, 999.0, 1006.0, tmp_path, idle_update_s=7.5, cpu=cpu)
     entry = r["stale"][0]  # at 1003.035: the second that ends at 1004.0
     assert entry["steal_pct"] == 35.0
     assert list(entry["top_cpu_pct"]) == ["trainer", "driver", "recorder", "sim"]
-    assert r["steal_pct"] == {"median": 18.0, "max": 35.0}
+    assert r["steal_pct"] == {"median": 3.0, "max": 35.0}
+    # The ticks of the stolen second (1003.0-1004.0] are apart, and the STALE in it is counted as in it.
+    assert r["stolen_seconds"] == 1 and r["agent_stale_in_stolen_seconds"] == 1
+    assert r["agent_latency_quiet_ms"]["n"] == r["agent_latency_ms"]["n"] - 95  # 100 ticks, 5 unanswered
 
 
 def test_the_cpu_sampler_sees_a_busy_process_of_its_session() -> None:
@@ -91,3 +95,14 @@ def test_the_cpu_sampler_sees_a_busy_process_of_its_session() -> None:
     busiest = max(sampler.samples, key=lambda s: sum(s["cpu_pct"].values()))
     assert sum(busiest["cpu_pct"].values()) > 30.0, sampler.samples
     assert all(0.0 <= s["steal_pct"] <= 100.0 for s in sampler.samples)
+
+
+def test_the_retry_that_a_stale_starts_does_not_make_it_an_episode_boundary(tmp_path: Path) -> None:
+    seen = made_up_run(range(300, 305))  # STALE at 1003.035
+    START, END, ABORT = 0, 1, 4
+    seen.events = [(1003.04, ABORT, 3), (1003.2, START, 3)]  # what the STALE itself caused
+    assert analyse(seen, 999.0, 1006.0, tmp_path, idle_update_s=7.5)["stale"][0]["cause"] == "other"
+    seen.events = [(1002.5, START, 3)]  # an episode started half a second before it
+    assert analyse(seen, 999.0, 1006.0, tmp_path, idle_update_s=7.5)["stale"][0]["cause"] == "episode boundary"
+    seen.events = [(1003.5, END, 2)]  # an episode's end half a second after it
+    assert analyse(seen, 999.0, 1006.0, tmp_path, idle_update_s=7.5)["stale"][0]["cause"] == "episode boundary"
