@@ -78,13 +78,15 @@ def test_each_stale_carries_the_steal_and_the_busiest_processes_of_its_second(tm
     assert r["steal_pct"] == {"median": 3.0, "max": 35.0}
     # The ticks of the stolen second (1003.0-1004.0] are apart, and the STALE in it is counted as in it.
     assert r["stolen_seconds"] == 1 and r["agent_stale_in_stolen_seconds"] == 1
-    assert r["agent_latency_quiet_ms"]["n"] == r["agent_latency_ms"]["n"] - 95  # 100 ticks, 5 unanswered
+    # Ticks 300..399 arrive in it: 300..304 went unanswered, 305..310 came in the 50 ms after the re-arm
+    # (not counted as ARMED), the other 89 were answered while ARMED.
+    assert r["agent_latency_quiet_ms"]["n"] == r["agent_latency_ms"]["n"] - 89
 
 
-def test_the_cpu_sampler_sees_a_busy_process_of_its_session() -> None:
-    busy = subprocess.Popen([sys.executable, "-c", "while True: pass"])  # of this session: a child of ours
+def test_the_cpu_sampler_sees_a_busy_descendant() -> None:
+    busy = subprocess.Popen([sys.executable, "-c", "while True: pass"])  # a child of ours
     try:
-        sampler = CpuSampler(os.getsid(0), period_s=0.1)
+        sampler = CpuSampler(os.getpid(), period_s=0.1)  # this process and its descendants
         sampler.start()
         time.sleep(0.8)
         sampler.stop()
