@@ -514,12 +514,8 @@ class AsyncLearner:
         """Start an update of a finished batch; returns its request number."""
         if self._pending is not None:
             raise LearnerError("an update is already in flight: collect it with poll()/wait() first")
-        if not self._proc.is_alive():
-            raise self._died()
-        self._seq += 1
-        self._requests.put(("update", self._seq, _pack(batch.detach().clone()), int(episodes)))
-        self._pending = self._seq
-        return self._seq
+        self._pending = self._request("update", _pack(batch.detach().clone()), int(episodes))
+        return self._pending
 
     def poll(self) -> UpdateResult | None:
         """The finished update, if it is done (never blocks)."""
@@ -557,24 +553,23 @@ class AsyncLearner:
         weights, metrics = _unpack(payload)
         return UpdateResult(seq, weights, metrics)
 
-    def state_dict(self, timeout_s: float = 600.0) -> dict[str, Any]:
-        """The learner's full state (after any pending update), for a checkpoint."""
+    def _request(self, kind: str, *args: Any) -> int:
+        """Send request ``kind`` to a live learner; returns its request number."""
         if not self._proc.is_alive():
             raise self._died()
         self._seq += 1
-        seq = self._seq
-        self._requests.put(("state", seq))
-        _, payload = self._receive(seq, timeout_s, "state")
+        self._requests.put((kind, self._seq, *args))
+        return self._seq
+
+    def state_dict(self, timeout_s: float = 600.0) -> dict[str, Any]:
+        """The learner's full state (after any pending update), for a checkpoint."""
+        _, payload = self._receive(self.request_state(), timeout_s, "state")
         return _unpack(payload)
 
     def request_state(self) -> int:
         """Ask for the learner's full state without waiting (after any update submitted before); collect it
         with ``poll_state``. Returns the request number."""
-        if not self._proc.is_alive():
-            raise self._died()
-        self._seq += 1
-        self._requests.put(("state", self._seq))
-        return self._seq
+        return self._request("state")
 
     def _poll_reply(self, seq: int, what: str) -> tuple[bool, Any]:
         """(True, payload) of request ``seq`` if its reply came, else (False, None); never blocks."""
@@ -596,11 +591,7 @@ class AsyncLearner:
         """Have the learner write a checkpoint into ``folder`` (``checkpoint.save``) without waiting: its state
         after every update submitted before, with ``fields`` (``TrainerState``'s other fields). Collect the
         outcome with ``poll_checkpoint``. Returns the request number."""
-        if not self._proc.is_alive():
-            raise self._died()
-        self._seq += 1
-        self._requests.put(("checkpoint", self._seq, _pack(fields), os.fspath(folder)))
-        return self._seq
+        return self._request("checkpoint", _pack(fields), os.fspath(folder))
 
     def poll_checkpoint(self, seq: int) -> Path | None:
         """The file written for ``request_checkpoint(seq)``, once written (never blocks); LearnerError when it
