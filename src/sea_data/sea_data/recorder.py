@@ -146,6 +146,10 @@ class EpisodeRecorder:
         self._skip_to_boundary = False  # resumed after a pause: nothing is written until an episode event
         self._first_tick_ns: int | None = None  # of the episode bag in progress
         self._episode_start_ns: int | None = None
+        # The episode in progress followed time with no bag open: (from this stamp, the END before it or 0;
+        # the episode before it), for _open_late_between; None: a bag was open.
+        self._gap: tuple[int, int | None] | None = None
+        self._last_end_ns = 0
         self._thread = threading.Thread(target=self._run, name="bag-writer", daemon=True)
         self._repairer: threading.Thread | None = None
         self.closed_bags: list[Path] = []
@@ -439,9 +443,16 @@ class EpisodeRecorder:
                     return
         if (route_ns is not None and topic != EPISODE_TOPIC and self._bag is not None
                 and self._bag_kind == "episode" and self._episode_start_ns and route_ns < self._episode_start_ns):
-            # Data stamped before this episode began, later than the grace kept the bag before it open
-            # (a busy or just restarted recorder): it is in no episode's bag, and lost. (Episode events
-            # are the run's record, whatever their stamp: a learner UPDATE about an earlier episode.)
+            # Data stamped before this episode began, later than the grace kept the bag before it open (a
+            # busy or restarted recorder): in no bag, lost (episode events are the run's record, whatever
+            # their stamp). Unless no bag was open then: between-time, skipped if not recorded (as in time),
+            # else in a between bag of its own, opened now and closed with the grace.
+            if self._gap is not None and route_ns >= self._gap[0]:
+                if not self.config.record_between:
+                    counts.skipped += 1
+                else:
+                    self._open_late_between(topic, data, stamp_ns, self._gap[1])
+                return
             counts.dropped += 1
             return
         if self._bag is None:
@@ -481,8 +492,10 @@ class EpisodeRecorder:
                 return True
             self._replayed = None
             self._flush_delayed_before(event_ns)
+            gap = (self._last_end_ns, self._last_episode) if self._bag is None else None
             self._retire("next episode started" if self._bag_kind == "episode" else "episode started", event_ns)
             self._open_episode(event, event_ns)
+            self._gap = gap
             self._write(EPISODE_TOPIC, data, stamp_ns)
             return True
         if self._replayed == key:
@@ -527,6 +540,20 @@ class EpisodeRecorder:
                                          "after_episode": after, "complete": "false"})
         self._bag_episode = None
 
+    def _open_late_between(self, topic: str, data: bytes, stamp_ns: int, before: int | None) -> None:
+        """The between bag before the episode in progress, for a message stamped before its START that came
+        after it; retired at once, bounded by the START: later data of that time finds it in the grace."""
+        episode_bag = (self._bag, self._bag_kind, self._bag_episode, self._bag_opened_mono)
+        last, self._last_episode = self._last_episode, before  # after the episode before this one
+        try:
+            self._open_between()
+            self._write(topic, data, stamp_ns)
+            self._retire("episode started", self._episode_start_ns)
+        finally:
+            self._last_episode = last
+            self._bag, self._bag_kind, self._bag_episode, self._bag_opened_mono = episode_bag
+        self._gap = None  # that time has its bag now
+
     def _open_bag(self, name: str, kind: str, metadata: dict[str, str]) -> None:
         assert self._bags_dir is not None
         self._check_disk(force=True)
@@ -562,6 +589,7 @@ class EpisodeRecorder:
         else:
             whole = whole_key(event.run_id, int(event.episode), start)
         self._retire(f"episode {EVENT_NAMES.get(event.event)}", end_ns, whole)
+        self._last_end_ns = end_ns or 0
 
     def _mark_whole(self, bag: EpisodeBagWriter, key: str) -> None:
         bag.set_custom_data("complete", "true")

@@ -659,6 +659,32 @@ EVENT_STREAM = st.lists(st.one_of(
 ), max_size=25)
 
 
+@pytest.mark.parametrize("record_between", [False, True])
+def test_data_stamped_before_the_first_start_that_comes_after_it_is_not_lost(record_between: bool) -> None:
+    # Found by the property below: a START with no bag before it, then data stamped a second before it.
+    # Between-time data: skipped when that time is not recorded, else in a between bag of its own.
+    template = synthetic_episode_messages(0, seconds=0.05)
+    force = next(m for t, _, m in template if t == "/sea/force")
+    start_msg = template[0][2]
+    with tempfile.TemporaryDirectory() as tmp:
+        recorder = make_recorder(Path(tmp), record_between=record_between, boundary_grace_s=0.5)
+        recorder.start()
+        start_msg.episode, start_msg.header.stamp.sec = 0, 2
+        recorder.put(EPISODE_TOPIC, cdr(start_msg), 2)
+        for _ in range(2):
+            _restamp(force, 1_000_000_000)
+            recorder.put("/sea/force", cdr(force), 3)
+        recorder.stop()
+        counts = recorder.stats().counts["/sea/force"]
+        assert counts.received == 2 and counts.dropped == 0
+        between = [i for i in list_bags(Path(tmp)) if i.kind == "between"]
+        if record_between:
+            assert counts.written == 2 and len(between) == 1 and between[0].counts.get("/sea/force") == 2
+            assert between[0].custom_data["after_episode"] == ""  # no episode before it
+        else:
+            assert counts.skipped == 2 and not between
+
+
 @settings(max_examples=30, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(stream=EVENT_STREAM, record_between=st.booleans())
 def test_recorder_conserves_messages_for_any_event_order(stream: list[tuple[Any, ...]],
