@@ -9,6 +9,7 @@ with their traceback, after the node's clean-up ran.
 
 from __future__ import annotations
 
+import contextlib
 import faulthandler
 import gc
 import signal
@@ -23,7 +24,7 @@ from rclpy.node import Node
 from sea_common.executor import make_executor
 from sea_common.params import ParameterError
 from sea_common.realtime import apply_realtime_priority
-from sea_common.spin import defer_sigint, spin_until_shutdown
+from sea_common.spin import SigintStop, defer_sigint, spin_until_shutdown
 
 N = TypeVar("N", bound=Node)
 
@@ -41,7 +42,7 @@ class LateSetupError(Exception):
 
 def run_node(factory: Callable[[], N], args: list[str] | None = None, *, name: str,
              setup_errors: tuple[type[Exception], ...] = (ParameterError,),
-             close: Callable[[N], None] | None = None) -> int:
+             close: Callable[[N], None] | None = None, sigint_keeps_context: bool = False) -> int:
     """Build the node, spin it until shutdown, clean up; returns the exit status (module docstring).
 
     Args:
@@ -50,6 +51,8 @@ def run_node(factory: Callable[[], N], args: list[str] | None = None, *, name: s
         name: the node's name in the one-line set-up error.
         setup_errors: exceptions of the factory that are set-up errors (exit status 2).
         close: the node's own clean-up (files, sockets, helper processes), run before destroy_node.
+        sigint_keeps_context: Ctrl-C while spinning leaves the ROS context up (``sea_common.spin.SigintStop``),
+            so ``close`` may still publish (the agent's sign-off); SIGTERM still takes it down at once.
     """
     defer_sigint()  # a callback (an episode's end, a message on its way to a bag) is never cut by Ctrl-C
     # `kill -USR1 PID`: every thread's Python stack on stderr (the bring-up's log), the node running on:
@@ -82,6 +85,7 @@ def run_node(factory: Callable[[], N], args: list[str] | None = None, *, name: s
         # Once the node exists, so that its own threads and the DDS threads are all covered.
         if node.has_parameter(REALTIME_PARAMETER):
             apply_realtime_priority(node.get_parameter(REALTIME_PARAMETER).value, node.get_logger())
+        stop = SigintStop(node) if sigint_keeps_context else contextlib.nullcontext()
         # Single-threaded (sea_common.executor): every node's callbacks are short and share its state.
         try:
             executor = make_executor()
@@ -91,7 +95,8 @@ def run_node(factory: Callable[[], N], args: list[str] | None = None, *, name: s
                 return EXIT_INTERRUPTED
             raise
         try:
-            spin_until_shutdown(executor)
+            with stop:
+                spin_until_shutdown(executor)
         except LateSetupError as exc:
             print(f"{name}: {exc}", file=sys.stderr, flush=True)
             return EXIT_SETUP_ERROR

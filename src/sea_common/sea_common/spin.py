@@ -2,10 +2,15 @@
 
 from __future__ import annotations
 
+import contextlib
+import os
 import signal
+import threading
 import time
+from typing import Any
 
 from rclpy.executors import Executor, ExternalShutdownException
+from rclpy.signals import SignalHandlerOptions, install_signal_handlers, uninstall_signal_handlers
 
 # How long a RuntimeError out of the spin waits for the context to go down before it counts as real [s].
 SHUTDOWN_GRACE_S = 1.0
@@ -71,3 +76,64 @@ def defer_sigint() -> None:
 def _note_sigint(_signum: int, _frame: object) -> None:
     """Nothing to do here: rclpy's handler, which runs first, shuts the context down."""
 
+
+
+class StopRequested(KeyboardInterrupt):
+    """Ctrl-C, taken between two callbacks by ``SigintStop`` (a KeyboardInterrupt: no ``except
+    Exception`` on its way out of the executor swallows it)."""
+
+
+class SigintStop:
+    """While spinning, Ctrl-C ends the spin between two callbacks and leaves the ROS context up.
+
+    rclpy's own SIGINT handler shuts the context down at once, so a node cannot publish on its way
+    out: the agent's sign-off to the supervisor (``ControlLoopNode.sign_off``) needs a live context
+    after Ctrl-C. This takes SIGINT from rclpy (SIGTERM stays rclpy's: a forced stop) and turns it
+    into a guard condition of the node's, whose callback raises ``StopRequested``. The executor may
+    wait without a timeout, and Python runs signal handlers only when the main thread runs Python
+    code, so the signal comes through ``signal.set_wakeup_fd``: its byte, written by the C-level
+    handler at once, wakes a helper thread, which triggers the guard condition.
+
+    Use it as a context manager around the spin; before and after it, SIGINT is as it was.
+    """
+
+    def __init__(self, node: Any) -> None:
+        self.requested = False
+        self._guard = node.create_guard_condition(self._on_guard)
+        self._read_fd, self._write_fd = os.pipe()
+        os.set_blocking(self._write_fd, False)
+        self._old_wakeup_fd: int | None = None
+        self._rclpy_options: SignalHandlerOptions | None = None
+
+    def __enter__(self) -> SigintStop:
+        from rclpy.signals import get_current_signal_handlers_options
+
+        self._rclpy_options = get_current_signal_handlers_options()
+        if self._rclpy_options in (SignalHandlerOptions.ALL, SignalHandlerOptions.SIGINT):
+            uninstall_signal_handlers()  # gives SIGINT back to Python's handler (defer_sigint's)
+            if self._rclpy_options == SignalHandlerOptions.ALL:
+                install_signal_handlers(SignalHandlerOptions.SIGTERM)
+        if signal.getsignal(signal.SIGINT) in (signal.SIG_DFL, signal.default_int_handler):
+            signal.signal(signal.SIGINT, _note_sigint)  # the guard condition stops the spin, not this
+        self._old_wakeup_fd = signal.set_wakeup_fd(self._write_fd, warn_on_full_buffer=False)
+        threading.Thread(target=self._pump, name="sigint-stop", daemon=True).start()
+        return self
+
+    def __exit__(self, *_exc: object) -> None:
+        signal.set_wakeup_fd(self._old_wakeup_fd if self._old_wakeup_fd is not None else -1)
+        os.close(self._write_fd)  # ends the helper thread's read
+        if self._rclpy_options in (SignalHandlerOptions.ALL, SignalHandlerOptions.SIGINT):
+            uninstall_signal_handlers()
+            install_signal_handlers(self._rclpy_options)
+
+    def _pump(self) -> None:
+        with contextlib.closing(os.fdopen(self._read_fd, "rb", buffering=0)) as pipe:
+            while chunk := pipe.read(64):
+                if signal.SIGINT in chunk:
+                    self.requested = True
+                    with contextlib.suppress(Exception):  # the node may be gone already
+                        self._guard.trigger()
+
+    def _on_guard(self) -> None:
+        if self.requested:
+            raise StopRequested

@@ -24,13 +24,15 @@ class Child(Node):
         if case == "crash":
             raise RuntimeError("not a set-up error")
         self.declare_parameter("realtime_priority", 0)
-        self.create_timer(0.01, self.on_timer)
+        self.timer = self.create_timer(0.01, self.on_timer)
         self.ticks = 0
 
     def on_timer(self):
         self.ticks += 1
         if self.ticks == 1:
             print("spinning", flush=True)
+            if case == "idle-keep":
+                self.timer.cancel()  # nothing wakes the executor's wait any more but the signal
         if case == "stop" and self.ticks == 3:
             rclpy.shutdown()
 
@@ -39,17 +41,22 @@ class Child(Node):
         super().destroy_node()
 
 
-sys.exit(run_node(Child, name="child", close=lambda node: print("closed", flush=True)))
+def close(node):
+    print("context-up" if rclpy.ok() else "context-down", flush=True)
+    print("closed", flush=True)
+
+
+sys.exit(run_node(Child, name="child", close=close, sigint_keeps_context=case.endswith("keep")))
 """
 
 
-def run(case: str, sigint: bool = False) -> subprocess.CompletedProcess:
+def run(case: str, sigint: bool = False, sig: int = signal.SIGINT) -> subprocess.CompletedProcess:
     child = subprocess.Popen([sys.executable, "-c", CHILD, case], stdout=subprocess.PIPE,
                              stderr=subprocess.PIPE, text=True)
     try:
         if sigint:
             assert child.stdout.readline().strip() == "spinning"  # type: ignore[union-attr]
-            child.send_signal(signal.SIGINT)
+            child.send_signal(sig)
         out, err = child.communicate(timeout=60)
     finally:
         if child.poll() is None:
@@ -73,8 +80,23 @@ def test_a_stop_cleans_up_in_order_and_exits_0(sigint: bool) -> None:
     result = run("stop" if not sigint else "spin", sigint=sigint)
     assert result.returncode == 0, result.stderr
     lines = result.stdout.split()
-    assert lines[-2:] == ["closed", "destroyed"], result.stdout
+    assert lines[-3:] == ["context-down", "closed", "destroyed"], result.stdout
     assert "Traceback" not in result.stderr
+
+
+@pytest.mark.parametrize("case", ["keep", "idle-keep"], ids=["ticking", "idle"])
+def test_with_sigint_keeps_context_ctrl_c_leaves_the_context_up_for_the_clean_up(case: str) -> None:
+    # "idle": no timer left, the executor's wait has nothing to wake it but the signal's wake-up byte.
+    result = run(case, sigint=True)
+    assert result.returncode == 0, result.stderr
+    assert result.stdout.split()[-3:] == ["context-up", "closed", "destroyed"], result.stdout
+    assert "Traceback" not in result.stderr
+
+
+def test_with_sigint_keeps_context_sigterm_still_takes_the_context_down() -> None:
+    result = run("keep", sigint=True, sig=signal.SIGTERM)
+    assert result.returncode == 0, result.stderr
+    assert result.stdout.split()[-3:] == ["context-down", "closed", "destroyed"], result.stdout
 
 
 def test_sigusr1_dumps_every_threads_stack_and_the_node_runs_on() -> None:

@@ -93,11 +93,11 @@ def test_an_inherited_ignored_sigint_is_restored_in_the_process_and_its_children
 
 
 CHILD_WITH_BUSY_CALLBACK = """
-import sys, time
+import signal, sys, time
 import rclpy
 from sea_common.executor import make_executor
 from sea_common.spin import defer_sigint, spin_until_shutdown
-if sys.argv[1] == "defer":
+if sys.argv[1] in ("defer", "keep"):
     defer_sigint()
 rclpy.init()
 node = rclpy.create_node("defer_sigint_child")
@@ -111,15 +111,25 @@ timer = node.create_timer(0.01, busy)
 executor = make_executor()
 executor.add_node(node)
 try:
-    spin_until_shutdown(executor)
+    if sys.argv[1] == "keep":
+        from rclpy.signals import get_current_signal_handlers_options
+        from sea_common.spin import SigintStop
+        with SigintStop(node) as stop:
+            spin_until_shutdown(executor)
+        # As it was before: rclpy's handlers back, no wake-up fd left behind.
+        print("requested", stop.requested, "context ok", rclpy.ok(), flush=True)
+        print("restored", get_current_signal_handlers_options().name, signal.set_wakeup_fd(-1), flush=True)
+    else:
+        spin_until_shutdown(executor)
 finally:
     print("spin returned", flush=True)
 """
 
 
-@pytest.mark.parametrize("defer", [True, False])
-def test_with_deferred_sigint_ctrl_c_never_cuts_a_callback(defer: bool) -> None:
-    child = subprocess.Popen([sys.executable, "-c", CHILD_WITH_BUSY_CALLBACK, "defer" if defer else "default"],
+@pytest.mark.parametrize("mode", ["defer", "keep", "default"])
+def test_with_deferred_sigint_ctrl_c_never_cuts_a_callback(mode: str) -> None:
+    # keep: SigintStop, the trainer's way (the spin ends between callbacks, the context stays up).
+    child = subprocess.Popen([sys.executable, "-c", CHILD_WITH_BUSY_CALLBACK, mode],
                              stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     try:
         line = child.stdout.readline()  # type: ignore[union-attr]
@@ -131,9 +141,17 @@ def test_with_deferred_sigint_ctrl_c_never_cuts_a_callback(defer: bool) -> None:
             child.kill()
     lines = out.splitlines()
     assert "spin returned" in lines
-    if defer:
+    if mode == "defer":
         assert lines[0] == "callback done", out  # finished, then the spin stopped before the next one
         assert "in callback" not in lines
+        assert child.returncode == 0, out
+    elif mode == "keep":
+        assert lines[0] == "callback done", out
+        # The stop's guard condition runs after the timers of its wait: at most one more, never cut.
+        started = [i for i, line in enumerate(lines) if line == "in callback"]
+        assert len(started) <= 1 and all(lines[i + 1] == "callback done" for i in started), out
+        assert "requested True context ok True" in lines, out
+        assert "restored ALL -1" in lines, out
         assert child.returncode == 0, out
     else:  # Python's default: the KeyboardInterrupt lands inside the callback
         assert "callback done" not in lines, out
