@@ -5,7 +5,8 @@ uint8 SOURCE_SAFETY=2    # the safety supervisor (on /current_cmd: what may reac
 uint8 SOURCE_DRIVER=3    # the driver's own watchdog zero
 uint8 SOURCE_SCRIPT=4    # a scripted test or bench command
 
-# What the safety layer did to the request (on /current_cmd; LIMIT_NONE on /agent/current_cmd).
+# What the safety layer did to the request (on /current_cmd; on /agent/current_cmd LIMIT_NONE, or
+# LIMIT_DISARMED for the agent's sign-off).
 uint8 LIMIT_NONE=0       # passed through unchanged
 uint8 LIMIT_SATURATION=1 # clipped to the agent's saturation (+-0.75 A)
 uint8 LIMIT_BOUNDARY=2   # replaced by the restoring current (learning boundary)
@@ -14,7 +15,8 @@ uint8 LIMIT_SHUTOFF=4    # zero: remote shutoff latched
 uint8 LIMIT_STALE=5      # zero: sensor data or agent command too old
 uint8 LIMIT_INVALID=6    # zero: NaN or infinite value in the inputs
 uint8 LIMIT_CLAMP=7      # clipped by the hard current monitor (+-1.5 A)
-uint8 LIMIT_DISARMED=8   # zero: supervisor not armed (start-up)
+uint8 LIMIT_DISARMED=8   # zero: supervisor not armed (start-up, or the agent signed off)
+                         # On /agent/current_cmd: the agent's sign-off (it stops; no request)
 
 std_msgs/Header header   # stamp: time the command was made
 uint32 llc_seq           # LLC state sequence number of the observation this command answers

@@ -10,7 +10,7 @@ States, by priority (the first that applies wins)::
     ESTOP     |q| or |F| beyond the e-stop limits (1), latched: zero current (leave: re-arm)
     DISARMED  no sensor tick yet: zero current
     STALE     sensors older than sensor_timeout_s or a non-finite sensor value: zero current
-    DISARMED  no agent command yet: zero current
+    DISARMED  no agent command yet, or the agent signed off (it stopped): zero current
     BOUNDARY  |q| beyond the learning boundary (2) (hysteresis on the way back): restoring
               current of sign -q, whatever the agent asks (also while the agent is stale)
     STALE     the agent is silent or not keeping up (below), or sent a non-finite value: zero
@@ -24,6 +24,11 @@ sea_sim), 5 remote monitoring (/safety/status, published by the node), 6 remote 
 The tick contract (docs/architecture.md): at most one command per LLC sequence number; in
 ARMED the supervisor waits for the agent's answer to tick k, in every other state it answers
 tick k itself as soon as the sensors of tick k are in.
+
+An agent that stops on purpose signs off (``agent_signed_off``: a command with LIMIT_DISARMED on
+/agent/current_cmd): DISARMED, zero current at once, as before its first command; its silence after
+that is no STALE, and the next agent command arms again. A stop is then no fault in the counters and
+the log, and the motor gets its zero without waiting ``agent_timeout_s``.
 
 The agent is judged by the ticks, in LLC time: it is stale when the supervisor has waited for its
 answer on ticks spanning ``agent_timeout_s`` (from the first tick it waited on, unanswered, to the
@@ -292,6 +297,7 @@ class Supervisor:
         self._agent_for_tick: _AgentRequest | None = None  # request for a tick not yet seen here
         self._agent_invalid: str | None = None
         self._agent_heard = False  # a command came since the agent was last judged stale
+        self._signed_off: str | None = None  # why the agent is gone, after its sign-off (until it commands again)
         self._agents_contested: str | None = None  # why two agents are refused, while they are
         self._estop_switch_pressed = False  # the LLC's e-stop switch, as the driver last reported it
 
@@ -327,6 +333,7 @@ class Supervisor:
     def on_agent_command(self, llc_seq: int, current_a: float, now_s: float) -> Command | None:
         """The agent's request for tick ``llc_seq``. Returns the command if it answers the open tick."""
         self.counters.agent_commands += 1
+        self._signed_off = None
         if self._agents_contested is None:
             self._agent_heard = True  # while two agents write, no command counts as an answer
         request = _AgentRequest(llc_seq, current_a)
@@ -349,6 +356,24 @@ class Supervisor:
             return self._answer(llc_seq, current_a)
         if tick is not None and llc_seq != tick.llc_seq:
             self.counters.agent_late += 1  # answers a tick that is no longer the newest: dropped
+        return None
+
+    def agent_signed_off(self, llc_seq: int, now_s: float) -> Command | None:
+        """The agent stops on purpose (a trainer's end or Ctrl-C), after its answer to tick ``llc_seq``.
+
+        DISARMED with zero current, as before the first agent command (not even the restoring
+        current: nobody is left to hand control back to); no STALE for the silence that follows. The
+        next agent command arms again. Returns the zero command for the open tick if it is unanswered.
+        """
+        self._agent = None
+        self._agent_for_tick = None
+        self._agent_invalid = None
+        self._agent_heard = False
+        self._signed_off = f"the agent signed off after tick {llc_seq}: waiting for an agent command"
+        self._update(now_s)
+        tick = self._tick
+        if tick is not None and self._unanswered(tick.llc_seq):
+            return self._answer(tick.llc_seq, 0.0)
         return None
 
     def check_timeouts(self, now_s: float) -> None:
@@ -574,7 +599,8 @@ class Supervisor:
             state, mechanism, reason = State.STALE, Limit.STALE, self._agents_contested
         elif self._agent is None:
             # Before the first agent command nothing is armed, not even the restoring current.
-            state, mechanism, reason = State.DISARMED, Limit.DISARMED, "waiting for the first agent command"
+            state, mechanism, reason = (State.DISARMED, Limit.DISARMED,
+                                        self._signed_off or "waiting for the first agent command")
         elif cfg.boundary_enabled and self._boundary(tick):
             state, mechanism, reason = (State.BOUNDARY, Limit.BOUNDARY,
                                         f"|q| beyond the learning boundary {cfg.boundary_rad} rad: restoring")

@@ -342,6 +342,43 @@ def test_stale_agent_is_armed_again_only_by_a_new_command() -> None:
     assert d.step(0.2).current_a == 0.2
 
 
+def test_an_agent_that_signs_off_disarms_at_once_and_its_silence_is_no_stale() -> None:
+    d = Driver(agent_timeout_s=0.03)
+    d.arm()
+    d.step(0.4)
+    assert d.tick() is None  # awaited: the agent stops before answering it
+    cmd = d.sup.agent_signed_off(d.seq - 4, d.t_s)
+    assert cmd is not None and cmd.llc_seq == d.seq and cmd.current_a == 0.0 and cmd.limit == Limit.DISARMED
+    assert d.sup.state == State.DISARMED and "signed off after tick" in d.sup.status().reason
+    for _ in range(50):  # half a second of silence: answered with zero, no STALE
+        cmd = d.tick()
+        assert cmd is not None and cmd.current_a == 0.0 and d.sup.state == State.DISARMED
+    assert d.sup.counters.stale == 0
+    d.agent(0.3)  # the next agent (a resumed trainer) arms as at start-up
+    assert d.sup.state == State.ARMED and d.step(0.3).current_a == 0.3
+
+
+def test_a_sign_off_beyond_the_boundary_gives_zero_not_the_restoring_current() -> None:
+    # As before an agent's first command: the restoring current hands control back to an agent, and none is left.
+    d = Driver()
+    d.arm()
+    d.tick(q_rad=0.3)
+    assert d.sup.state == State.BOUNDARY
+    assert d.sup.agent_signed_off(d.seq, d.t_s) is None  # the tick was answered (restoring) already
+    cmd = d.tick(q_rad=0.3)
+    assert cmd is not None and cmd.current_a == 0.0 and d.sup.state == State.DISARMED
+
+
+def test_a_sign_off_leaves_a_latch_latched() -> None:
+    d = Driver()
+    d.arm()
+    d.sup.remote_shutoff(d.t_s)
+    d.sup.agent_signed_off(d.seq, d.t_s)
+    assert d.sup.state == State.SHUTOFF
+    d.agent(0.1)
+    assert d.sup.state == State.SHUTOFF  # only a re-arm leaves it, a new agent or not
+
+
 def test_late_agent_answers_are_dropped() -> None:
     d = Driver()
     d.arm()

@@ -55,6 +55,7 @@ class SupervisorMachine(RuleBasedStateMachine):
         self.suspect = False  # the last timer check found the newest tick too old
         self.wait_since_s: float | None = None  # first tick awaiting the agent with nothing answered since
         self.switch_pressed = False  # the LLC's e-stop switch, as last reported
+        self.signed_off = False  # the agent signed off, no agent command since
 
     # ---- the world ----------------------------------------------------------------------------------
     @rule(q=angles, force=forces, skipped=st.integers(0, 3))
@@ -86,7 +87,16 @@ class SupervisorMachine(RuleBasedStateMachine):
     @rule(current=currents, offset=st.sampled_from([0, 0, 0, -4, 4, -40]))
     def agent(self, current: float, offset: int) -> None:
         self.agent_heard = True
+        self.signed_off = False
         self._check(self.sup.on_agent_command(self.seq + offset, current, self.t_s))
+
+    @rule(offset=st.sampled_from([0, -4, -40]))
+    def agent_signs_off(self, offset: int) -> None:
+        self.agent_heard = False
+        self.signed_off = True
+        cmd = self.sup.agent_signed_off(self.seq + offset, self.t_s)
+        assert self.sup.state in LATCHED | {State.STALE, State.DISARMED}, self.sup.state.name
+        self._check(cmd)
 
     @rule(dt=st.floats(0.0, 0.2))
     def time_passes(self, dt: float) -> None:
@@ -150,6 +160,9 @@ class SupervisorMachine(RuleBasedStateMachine):
         self.last_seq = cmd.llc_seq
         if cmd.state == State.ARMED:
             assert abs(c) <= self.cfg.agent_limit_a, cmd
+        if self.signed_off:
+            # Nobody to hand control to: zero, the restoring current included, and never STALE for it.
+            assert c == 0.0 and cmd.state != State.ARMED, cmd
         if cmd.state in ZERO_STATES:
             assert c == 0.0 and math.copysign(1.0, c) == 1.0, cmd  # exactly +0.0
         if cmd.state == State.BOUNDARY:
@@ -167,6 +180,13 @@ class SupervisorMachine(RuleBasedStateMachine):
             assert self.sup.state in LATCHED, f"left a latched state to {self.sup.state.name} without re-arm"
         if self.shutoff:
             assert self.sup.state == State.SHUTOFF
+
+    @invariant()
+    def a_signed_off_agent_is_never_armed_nor_stale(self) -> None:
+        if self.signed_off:
+            assert self.sup.state not in (State.ARMED, State.BOUNDARY)
+            if self.sup.state == State.STALE:  # only for the sensors or two writers, never the silence
+                assert "agent" not in self.sup.status().reason or "writers" in self.sup.status().reason
 
     @invariant()
     def status_is_consistent(self) -> None:
