@@ -41,6 +41,8 @@ sea_safety:
     # sent on every change).
     check_period_s: 0.02
     status_period_s: 0.1
+    # /diagnostics [s, steady clock]: the agent's answer latency as heard here (tick stamp to arrival).
+    diagnostics_period_s: 1.0
     # Start-up (docs/safety.md "One commander per topic", "Restarts"): the bring-up sets restarted on a
     # respawn and marker_dir to the run folder; another supervisor on the domain is a start-up error.
     restarted: false

@@ -63,7 +63,8 @@ EPISODE = Topic("/agent/episode", "sea_msgs/msg/EpisodeEvent", EVENT, "trainer, 
 GROUND_TRUTH = Topic("/sea_sim/ground_truth", "sea_msgs/msg/PlantTruth", SENSOR, "sea_sim", True)
 # /clock duplicates the stamps and /diagnostics is 1 Hz chatter: known, not recorded by default.
 CLOCK_TOPIC = Topic("/clock", "rosgraph_msgs/msg/Clock", CLOCK, "sea_sim (simulated time)", False)
-DIAGNOSTICS = Topic("/diagnostics", "diagnostic_msgs/msg/DiagnosticArray", DEFAULT, "sea_driver, sea_sim", False)
+DIAGNOSTICS = Topic("/diagnostics", "diagnostic_msgs/msg/DiagnosticArray", DEFAULT,
+                    "sea_driver, sea_sim, sea_safety, trainer, evaluate, pid, recorder", False)
 # The LLC restarted (data: restarts since the driver started). Volatile on purpose: a supervisor that
 # starts later is not latched by a restart it never guarded. Not recorded by default (as /diagnostics).
 LLC_RESTART = Topic("/sea/llc_restart", "std_msgs/msg/UInt32", DEFAULT, "sea_driver", False)

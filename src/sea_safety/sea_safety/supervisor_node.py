@@ -3,7 +3,8 @@
 It joins the three sensor topics of each tick (sea_common.tick_join), hands them and the agent's
 requests to the state machine, publishes what it returns on /current_cmd, keeps /safety/status
 latched and fresh (the paper's mechanism 5, remote monitoring), and serves /remote_shutoff
-(mechanism 6) and /safety/rearm. Its timers run on the ROS clock, so in the simulated clock modes
+(mechanism 6) and /safety/rearm, and reports the agent's answer latency as heard here on /diagnostics
+(docs/safety.md). Its timers run on the ROS clock, so in the simulated clock modes
 staleness is judged in simulated time. It does not depend on the agent: every tick
 that the agent does not answer in time is answered here.
 
@@ -26,6 +27,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from builtin_interfaces.msg import Time
+from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from std_msgs.msg import Bool, Header, UInt32
@@ -33,6 +35,7 @@ from std_srvs.srv import Trigger
 
 from sea_common import topics
 from sea_common.commanders import CommanderGate, writers_from_graph
+from sea_common.deadline import AnswerTimer, DeadlineMonitor, deadline_status
 from sea_common.node_main import EXIT_SETUP_ERROR, LateSetupError, run_node
 from sea_common.params import ParameterError, declare_config, param, param_specs
 from sea_common.qos import COMMAND_PUB_QOS, COMMAND_QOS, DEFAULT_QOS, STATUS_QOS
@@ -74,6 +77,10 @@ class SupervisorParams(SafetyConfig, RealtimeParams):
     discovery_wait_s: float = param(1.0, "At start, look this long (wall clock) for another supervisor on the "
                                     "domain before serving (DDS discovery takes a moment); found: exit with "
                                     "status 2", "s", 0.0, 30.0)
+    diagnostics_period_s: float = param(1.0, "Period of /diagnostics (steady clock): the agent's answer latency "
+                                        "as heard here while ARMED, tick stamp to arrival, p50/p99/max per window "
+                                        "and since start, and the answers later than agent_timeout_s", "s", 0.1,
+                                        60.0)
 
 
 PARAMS = param_specs(SupervisorParams)
@@ -104,6 +111,13 @@ class SupervisorNode(Node):
         self._published: tuple[int, int] | None = None  # state, mechanism last put on /safety/status
         self._status_period_s = p.status_period_s
         self._last_status_s = -math.inf
+        # The agent's answer latency as the motor path sees it: the answered tick's stamp to its arrival here,
+        # for the answers that come while ARMED (the agent drives the motor).
+        # 16 ticks of stamps kept (160 ms): far past the STALE.
+        self._answers = AnswerTimer(DeadlineMonitor(p.agent_timeout_s), kept=16)
+        self._pub_diag = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS.name, 10)
+        self.create_timer(p.diagnostics_period_s, self.on_diagnostics_timer,
+                          clock=Clock(clock_type=ClockType.STEADY_TIME))
 
         self._pub_cmd = self.create_publisher(CurrentCommand, topics.MOTOR_COMMAND.name, COMMAND_PUB_QOS)
         self._pub_status = self.create_publisher(SafetyStatus, topics.SAFETY_STATUS.name, STATUS_QOS)
@@ -144,6 +158,7 @@ class SupervisorNode(Node):
     # ---- sensors ------------------------------------------------------------------------------------
     def on_tick(self, tick: JoinedTick) -> None:
         now_s = self._now_s()
+        self._answers.tick(tick.llc_seq, tick.stamp_ns * 1e-9)
         self._emit(self._sup.on_tick(SensorTick.from_joined(tick), now_s), now_s)
 
     # ---- agent --------------------------------------------------------------------------------------
@@ -152,7 +167,13 @@ class SupervisorNode(Node):
         self._check_agents(now_s)
         if not self._agent_gate.admit(self._sub_agent.handle.get_publisher_count()):
             return  # two agents: neither is heard (any single agent is, whatever its node's name)
+        if msg.limit == CurrentCommand.LIMIT_DISARMED:  # the agent stops: its sign-off, no request
+            self.get_logger().info(f"the agent signed off after tick {msg.llc_seq}")
+            self._emit(self._sup.agent_signed_off(msg.llc_seq, now_s), now_s)
+            return
         self._agent_policy = (msg.llc_seq, msg.policy_version)
+        if self._sup.state is State.ARMED:  # the answers that drive the motor (not the first, which arms)
+            self._answers.answer(msg.llc_seq, now_s)
         self._emit(self._sup.on_agent_command(msg.llc_seq, msg.current_a, now_s), now_s)
 
     def _check_agents(self, now_s: float) -> None:
@@ -256,6 +277,14 @@ class SupervisorNode(Node):
         self._pub_status.publish(msg)
         self._published = (int(status.state), int(status.mechanism))
         self._last_status_s = now_s
+
+    def on_diagnostics_timer(self) -> None:
+        monitor = self._answers.monitor
+        status = deadline_status(f"{NODE_NAME}: agent answers", monitor.report(), monitor.deadline_s,
+                                 "agent answers heard")
+        array = DiagnosticArray(status=[status])
+        array.header.stamp = self.get_clock().now().to_msg()
+        self._pub_diag.publish(array)
 
     def on_announce_timer(self) -> None:
         self._announce_start()

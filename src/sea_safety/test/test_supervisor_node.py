@@ -63,12 +63,13 @@ class Bench:
             time.sleep(0.02)
         raise AssertionError(f"not reached within {limit} clock steps")
 
-    def tick(self, seq: int, q: float = 0.0, force: float = 0.0) -> None:
-        """10 ms of simulated time, then the three sensor messages of tick ``seq``."""
+    def tick(self, seq: int, q: float = 0.0, force: float = 0.0, behind_ns: int = 0) -> None:
+        """10 ms of simulated time, then the three sensor messages of tick ``seq``, stamped ``behind_ns``
+        before the clock (the driver stamps a tick with its datagram's arrival, before the supervisor hears it)."""
         _, JointState, ForceStamped, JointDerivatives, *_ = self._types
         self.clock(10_000_000)
         stamp = self.node.get_clock().now().to_msg()
-        stamp.sec, stamp.nanosec = divmod(self.t_ns, 10**9)
+        stamp.sec, stamp.nanosec = divmod(self.t_ns - behind_ns, 10**9)
         joint = JointState(name=["sea_joint"], position=[q], velocity=[0.0])
         joint.header.stamp = stamp
         force_msg = ForceStamped(llc_seq=seq, force_n=force)
@@ -182,3 +183,39 @@ def test_bad_parameter_exits_2_naming_it(launch: Callable, bad: dict, fragment: 
     assert proc.proc.returncode == 2
     lines = [line for line in proc.output().splitlines() if line.strip()]
     assert len(lines) == 1 and f"'{fragment}'" in lines[0], lines
+
+
+def test_the_supervisor_reports_the_agents_answer_latency_on_diagnostics(launch: Callable, ros_node,
+                                                                          wait_for) -> None:
+    """Tick stamp to the answer's arrival at the supervisor (the motor path's own view of the deadline).
+
+    Each answer is sent with the clock standing still after its tick, so its latency is how far the tick's
+    stamp lies behind the clock: after the first (which arms), 45 ms for three ticks (later than
+    agent_timeout_s, 30 ms: misses), then 12 ms. The supervisor may not yet have the newest /clock when
+    the answer comes (another topic): up to one 10 ms step less.
+    """
+    from diagnostic_msgs.msg import DiagnosticArray
+
+    reports: list[dict[str, str]] = []
+
+    def on_diagnostics(msg) -> None:
+        reports.extend({kv.key: kv.value for kv in s.values} | {"_message": s.message}
+                       for s in msg.status if s.name == "sea_safety: agent answers")
+
+    ros_node.create_subscription(DiagnosticArray, "/diagnostics", on_diagnostics, 10)
+    launch("sea_safety", "supervisor", params={"use_sim_time": True, "diagnostics_period_s": 0.2})
+    bench = Bench(ros_node, wait_for)
+    # The first answer arms (DISARMED -> ARMED) and is not counted: the figures are of the agent in control.
+    for seq, behind_ms in enumerate([45, 45, 45, 45, 12, 12, 12, 12, 12], start=1):  # stamps never go back
+        bench.tick(seq, behind_ns=behind_ms * 1_000_000)
+        bench.agent(seq, 0.1)
+        bench.command_for(seq)  # answered before the clock moves on
+    bench.state_is("ARMED")
+    last = wait_for(lambda: next((r for r in reversed(reports) if r["total_ticks"] == "8"), None), 10,
+                    "a report of the 8 answers")
+    assert last["total_deadline_misses"] == "3", last
+    assert 35.0 - 0.1 <= float(last["total_latency_max_ms"]) <= 45.0 + 0.1, last
+    assert 2.0 - 0.1 <= float(last["total_latency_p50_ms"]) <= 12.0 + 0.1, last
+    window = [r for r in reports if r["ticks"] != "0"]
+    assert sum(int(r["ticks"]) for r in window) == 8 and sum(int(r["deadline_misses"]) for r in window) == 3
+    assert any("later than 30 ms" in r["_message"] for r in window)
