@@ -69,6 +69,12 @@ class EventLog:
             return [e for e in self.events if e.event == kind]
 
 
+def signed_off(log: EventLog) -> bool:
+    status = log.status
+    return (status is not None and status.state == SafetyStatus.STATE_DISARMED
+            and "signed off" in status.reason)
+
+
 def call(node, srv_type, name, request, wait_for):
     client = node.create_client(srv_type, name)
     assert client.wait_for_service(timeout_sec=30), f"{name} not offered"
@@ -144,9 +150,13 @@ def test_ctrl_c_with_an_update_in_flight_learns_it_and_checkpoints(launch, ros_n
     # context goes away; shutdown must finish it and write the checkpoint, and exit 0.
     import signal
 
-    run, _log, trainer = start_training(launch, ros_node, wait_for, tmp_path, episodes=50)
+    run, log, trainer = start_training(launch, ros_node, wait_for, tmp_path, episodes=50)
+    stale_before = log.status.stale_count if log.status is not None else 0
     trainer.send(signal.SIGINT)
+    # Signed off first (the context stays up after Ctrl-C), then the update and the checkpoint.
+    wait_for(lambda: signed_off(log), 30, f"the supervisor to report the sign-off, now {log.status}")
     assert trainer.proc.wait(120) == 0, trainer.output()[-3000:]
+    assert log.status is not None and log.status.stale_count == stale_before, log.status
     assert "Traceback" not in trainer.output(), trainer.output()[-3000:]
     checkpoints = sorted((run / "checkpoints").glob("ckpt_*.pt"))
     assert checkpoints, trainer.output()[-3000:]
@@ -173,11 +183,11 @@ def test_episode_boundaries_with_weight_swaps_and_checkpoints_leave_no_tick_unan
     # episode waits for the learner) and starts on its weights.
     assert [e.policy_version for e in ends] == [0, 0, 1], "new weights at the boundary they are ready for"
     assert all(e.steps == round(EPISODE_S * 100) for e in ends)
-    # Until the last UPDATE (the trainer exits after it, and an agent that is gone is STALE, rightly).
+    # The trainer signed off on its way out: DISARMED, and its silence after that is no STALE either.
+    wait_for(lambda: signed_off(log), 30, f"the supervisor to report the sign-off, now {log.status}")
     with log.lock:
-        last_update = max(i for i, e in enumerate(log.events) if e.event == EpisodeEvent.EVENT_UPDATE)
-        before = [n for seen, n in log.stale_counts if seen <= last_update]
-    assert before and max(before) == 0, f"STALE while training: {log.status}"
+        counts = [n for _seen, n in log.stale_counts]
+    assert counts and max(counts) == 0, f"STALE while training or after: {log.status}"
     assert not log.of(EpisodeEvent.EVENT_ABORT) and not log.of(EpisodeEvent.EVENT_PAUSE)
     # Each checkpoint waits until the learner has taken every finished episode: the last holds all 3.
     assert sorted((run / "checkpoints").glob("ckpt_*.pt"))[-1].name == "ckpt_000003.pt"

@@ -15,8 +15,9 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.clock import Clock, ClockType
+from rclpy.duration import Duration
 from rclpy.node import Node
 
 from sea_agent.config import AgentConfig, from_ros_parameters, preset_spec
@@ -26,7 +27,7 @@ from sea_agent.reward import MetricsAccumulator
 from sea_agent.run_dir import wait_for_sim_clock
 from sea_agent.trajectory import ChirpTrajectory, SineTrajectory
 from sea_common import topics
-from sea_common.deadline import DeadlineMonitor
+from sea_common.deadline import DeadlineMonitor, StartupBacklog, deadline_status
 from sea_common.node_main import EXIT_INTERRUPTED, run_node
 from sea_common.packages import config_file
 from sea_common.params import ParamSpec, declare_parameters, param, param_specs
@@ -66,9 +67,11 @@ class LoopParams(RealtimeParams):
                                          "learned from", "s", 1.0, 3600.0)
 
 
-# What a bag needs from the start of an episode: its events, F_d and F (wait_for_recorder).
+# How long the sign-off waits for the supervisor to acknowledge it [s] (a reliable topic: microseconds on a host).
+SIGN_OFF_ACK_S = 0.5
 RECORDER_NODE = "recorder"
 RECORDER_HARDWARE_ID = "recorder"  # its DiagnosticStatus
+# What a bag needs from the start of an episode: its events, F_d and F (wait_for_recorder).
 RECORDED_FROM_THE_START = (topics.EPISODE.name, topics.DESIRED_FORCE.name, topics.FORCE.name)
 
 
@@ -273,6 +276,8 @@ class ControlLoopNode(Node):
         self._bags = BagConfirmations(values["bag_confirm_timeout_s"])
         self._status_ns = 0
         self._tick_ns = 0
+        self._answered_seq = 0  # llc_seq of the newest tick this node answered (its sign-off names it)
+        self._backlog = StartupBacklog()
         self._safety_silent = False
         self._safety_silence_ns = int(values["safety_silence_s"] * 1e9)
 
@@ -421,7 +426,9 @@ class ControlLoopNode(Node):
             # Not acting (waiting, settling, paused): still answer every tick with a zero request.
             # The supervisor arms, and leaves STALE, only on fresh agent commands; it gates
             # whatever we send, so a zero request is always safe.
-            self._publish_command(sample, 0.0, 0)
+            # The start-up's backlog goes unanswered: the supervisor arms on a fresh answer.
+            if not self._backlog.skip((self.get_clock().now().nanoseconds - sample.stamp_ns) * 1e-9):
+                self._publish_command(sample, 0.0, 0)
 
     # ---- episodes --------------------------------------------------------------------
     def _start(self, sample: JoinedTick) -> None:
@@ -488,19 +495,31 @@ class ControlLoopNode(Node):
         now = self.get_clock().now()
         msg.header.stamp = now.to_msg()
         self.cmd_pub.publish(msg)
+        self._answered_seq = sample.llc_seq
         self.deadline.add((now.nanoseconds - sample.stamp_ns) / 1e9)
 
+    def sign_off(self, ack_timeout_s: float = SIGN_OFF_ACK_S) -> bool:
+        """Tell the supervisor this agent stops: it disarms (zero current) at once, and the silence that
+        follows is no STALE. Called first on the way out, before the slow part of ``shutdown`` (the
+        learner's last update, the checkpoint), while nothing answers the ticks any more.
+
+        Returns whether the supervisor's reader acknowledged it within ``ack_timeout_s`` (False after
+        the context went down: a SIGTERM; the supervisor then counts the silence as STALE, safely).
+        """
+        if not self.context.ok():
+            return False
+        msg = CurrentCommand(llc_seq=self._answered_seq, source=self.source, current_a=0.0, requested_a=0.0,
+                             limit=CurrentCommand.LIMIT_DISARMED, motor_enable=True, llc_rearm=False)
+        msg.header.stamp = self.get_clock().now().to_msg()
+        self.cmd_pub.publish(msg)
+        acked = self.cmd_pub.wait_for_all_acked(Duration(seconds=ack_timeout_s))
+        if not acked:
+            self.get_logger().warning(f"sign-off not acknowledged within {ack_timeout_s:g} s: the supervisor "
+                                      "may count this stop as STALE")
+        return acked
+
     def on_diagnostics_timer(self) -> None:
-        r = self.deadline.report()
-        status = DiagnosticStatus(name=f"{self.get_name()}: control loop", hardware_id="sea")
-        status.level = DiagnosticStatus.WARN if r.misses else DiagnosticStatus.OK
-        status.message = (f"{r.misses} of {r.ticks} ticks answered later than {self.deadline.deadline_s * 1e3:.0f} ms"
-                          if r.misses else f"{r.ticks} ticks answered in time")
-        values = {"ticks": r.ticks, "deadline_misses": r.misses, "latency_p50_ms": r.p50_ms,
-                  "latency_p99_ms": r.p99_ms, "latency_max_ms": r.max_ms, "total_ticks": r.total_ticks,
-                  "total_deadline_misses": r.total_misses}
-        status.values = [KeyValue(key=k, value=f"{v:.3f}" if isinstance(v, float) else str(v))
-                         for k, v in values.items()]
+        status = deadline_status(f"{self.get_name()}: control loop", self.deadline.report(), self.deadline.deadline_s)
         array = DiagnosticArray(status=[status])
         array.header.stamp = self.get_clock().now().to_msg()
         if self.context.ok():
@@ -572,7 +591,8 @@ def run_control_node(factory: Callable[[], ControlLoopNode], argv: list[str], na
     one, and the node runs on simulated time when /clock is published (unless ``realtime``).
     Anything that fails while the node is being built is a set-up error (a bad parameter, a missing
     checkpoint, an unusable run folder): one line naming the cause, exit status 2. On the way out
-    ``shutdown()`` saves what it can (the learner's last updates, the checkpoint, the trace files).
+    ``shutdown()`` saves what it can (the learner's last updates, the checkpoint, the trace files), after
+    the node signed off (``sign_off``): Ctrl-C leaves the ROS context up for it (``SigintStop``).
     """
     ros_args = list(argv)
     if "--params-file" not in ros_args:
@@ -582,4 +602,10 @@ def run_control_node(factory: Callable[[], ControlLoopNode], argv: list[str], na
             ros_args = [*ros_args, "--ros-args", "-p", "use_sim_time:=true"]
     except KeyboardInterrupt:
         return EXIT_INTERRUPTED
-    return run_node(factory, ros_args, name=name, setup_errors=(Exception,), close=lambda node: node.shutdown())
+    def close(node: ControlLoopNode) -> None:
+        try:
+            node.sign_off()
+        finally:
+            node.shutdown()
+
+    return run_node(factory, ros_args, name=name, setup_errors=(Exception,), close=close, sigint_keeps_context=True)
