@@ -15,15 +15,21 @@ It reports:
   episode's END and its UPDATE event), at an episode boundary (within 1 s of an END, or 1 s after a
   START: the START after a STALE is the retry of the episode it aborted), the run's
   stop (after the bench's Ctrl-C: the trainer stops answering on its way out), other;
-- agent answer latency: the tick's stamp (the driver's arrival time of the LLC datagram) to the
+- agent answer latency at the supervisor, as the issue defines it: its own /diagnostics ("sea_safety: agent
+  answers", the tick's stamp to the command's arrival in the supervisor, since its start; p50 and p99 to
+  its histogram's 50 us bins); the goal is judged on it;
+- agent answer latency at the probe: the tick's stamp (the driver's arrival time of the LLC datagram) to the
   agent's command for that tick reaching the probe, p50/p99/max, while ARMED till the Ctrl-C (the
   probe runs at SCHED_FIFO 40 like the supervisor, ``--probe-priority``, with what it stored frozen
   out of the garbage collector's sight: a normal-priority probe's own queueing and collections added
   up to 45 ms), and to the command's own stamp (the agent's clock as it published);
 - the supervisor's STALE counter (every STALE, however short: the probe's list can miss one);
 - missed ticks: ticks of ARMED time that no agent command answered;
-- the tick period at the driver (stamps of /sea/force) p50/p99/max;
-- the learner's update time (updates.csv) against ``--idle-update-s`` (the idle-machine figure).
+- the tick period at the driver (stamps of /sea/force) p50/p99/max, over the run and while ARMED;
+- the learner's update time (updates.csv) against ``--idle-update-s`` (the idle-machine figure);
+- the machine's steal time (CPU the hypervisor gave to other guests): once a second, with each process's
+  CPU, and every 20 ms (``StealTrace``), for the latency over the ticks with none stolen around them and
+  the CPU stolen around each of the slowest answers and before each STALE.
 
 Goals (issue: real time while learning): 0 STALE for the agent's answers while training, latency p99 < 5 ms and max
 < 20 ms, 0 missed ticks. Timing on a shared machine is noisy: the load average is in the results.
@@ -36,6 +42,7 @@ import bisect
 import csv
 import gc
 import json
+import math
 import os
 import random
 import re
@@ -57,6 +64,7 @@ GOAL_P99_MS, GOAL_MAX_MS = 5.0, 20.0
 # on a shared VM those seconds, not the graph's own work, held every STALE of 2026-12-24's 30-minute run.
 STEAL_BUSY_PCT = 10.0
 BOUNDARY_WINDOW_S = 1.0
+SUPERVISOR_DIAGNOSTICS = "sea_safety: agent answers"  # its /diagnostics entry: the latency as the motor path heard it
 
 
 @dataclass
@@ -69,11 +77,14 @@ class Observed:
     states: list[tuple[float, int, str]] = field(default_factory=list)  # (arrival_s, state, reason)
     stale_counts: list[tuple[float, int]] = field(default_factory=list)  # (arrival_s, the supervisor's STALE count)
     events: list[tuple[float, int, int]] = field(default_factory=list)  # (arrival_s, kind, episode)
+    # (arrival_s, values) of the supervisor's /diagnostics "agent answers": the latency as the motor path heard it
+    supervisor: list[tuple[float, dict[str, str]]] = field(default_factory=list)
     lock: threading.Lock = field(default_factory=threading.Lock)
 
 
 def start_probe(seen: Observed) -> tuple[object, object, threading.Thread]:
     import rclpy
+    from diagnostic_msgs.msg import DiagnosticArray
     from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
     from sea_common import topics
@@ -110,7 +121,14 @@ def start_probe(seen: Observed) -> tuple[object, object, threading.Thread]:
     node.create_subscription(ForceStamped, topics.FORCE.name, on_force, deep)
     node.create_subscription(CurrentCommand, topics.AGENT_COMMAND.name, on_agent, deep)
     node.create_subscription(SafetyStatus, topics.SAFETY_STATUS.name, on_status, deep_latched)
+    def on_diagnostics(msg: DiagnosticArray) -> None:
+        for status in msg.status:
+            if status.name == SUPERVISOR_DIAGNOSTICS:
+                with seen.lock:
+                    seen.supervisor.append((time.time(), {kv.key: kv.value for kv in status.values}))
+
     node.create_subscription(EpisodeEvent, topics.EPISODE.name, on_event, EVENT_QOS)
+    node.create_subscription(DiagnosticArray, topics.DIAGNOSTICS.name, on_diagnostics, 50)
     executor = make_executor()  # the graph's lean executor: the probe shares the 2 cores with it
     executor.add_node(node)
     thread = threading.Thread(target=executor.spin, daemon=True)
@@ -182,6 +200,46 @@ class CpuSampler:
             total0, steal0, procs0, t0 = total1, steal1, procs1, t1
 
 
+class StealTrace:
+    """Every ``period_s`` (20 ms): the machine's cumulative steal time (/proc/stat, in 10 ms units), so that each
+    slow answer can be checked for stolen CPU around it. Once a second is too coarse for that: a stall of 20 ms
+    is 1 % of a second, and the 10-minute run of 2026-12-24 had its worst "quiet" answer (21.3 ms) in a second
+    with less than 10 % steal."""
+
+    def __init__(self, period_s: float = 0.02) -> None:
+        self.period_s = period_s
+        self.times_s: list[float] = []
+        self.steal_ms: list[float] = []  # cumulative, ms of CPU (all CPUs together)
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="steal-trace", daemon=True)
+        self._ms_per_tick = 1000.0 / os.sysconf("SC_CLK_TCK")
+
+    def start(self) -> None:
+        self._thread.start()
+
+    def stop(self) -> None:
+        self._stop.set()
+        self._thread.join(5)
+
+    def _run(self) -> None:
+        # In the probe's FIFO, like its subscriptions: a normal thread would be starved by the very storms it
+        # is to see (its samples spaced further apart only widen the windows, never hide steal).
+        while not self._stop.wait(self.period_s):
+            with open("/proc/stat", "rb") as f:
+                steal = int(f.readline().split()[8])
+            self.times_s.append(time.time())
+            self.steal_ms.append(steal * self._ms_per_tick)
+
+    def stolen_ms(self, t0_s: float, t1_s: float) -> float | None:
+        """CPU time stolen from the machine between the last sample before ``t0_s`` and the first after
+        ``t1_s`` [ms of CPU]; None where the trace does not cover both."""
+        i = bisect.bisect_right(self.times_s, t0_s) - 1
+        j = bisect.bisect_left(self.times_s, t1_s)
+        if i < 0 or j >= len(self.times_s):
+            return None
+        return self.steal_ms[j] - self.steal_ms[i]
+
+
 def cpu_at(samples: list[dict], t_s: float) -> dict | None:
     """The sample of the second that holds ``t_s`` (the first one ending after it)."""
     for sample in samples:
@@ -234,6 +292,11 @@ def stale_causes(states: list[tuple[float, int, str]], events: list[tuple[float,
     return out
 
 
+def signed_off_after(states: list[tuple[float, int, str]], stop_s: float) -> bool:
+    """Whether the supervisor reported the agent's sign-off (DISARMED, "signed off") after ``stop_s``."""
+    return any(t > stop_s and state == 0 and "signed off" in reason for t, state, reason in states)
+
+
 def free_udp_port() -> int:
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
         s.bind(("127.0.0.1", 0))
@@ -266,13 +329,27 @@ def percentiles_ms(values_s: list[float]) -> dict[str, float]:
             "max": float(a.max())}
 
 
+def supervisor_latency(reports: list[dict[str, str]]) -> dict[str, float]:
+    """The supervisor's own figures since its start, from its newest report, and the worst window's max."""
+    if not reports or int(reports[-1].get("total_ticks", "0")) == 0:
+        return {"n": 0}
+    last = reports[-1]
+    window_max = [float(r["latency_max_ms"]) for r in reports if int(r.get("ticks", "0"))]
+    return {"n": int(last["total_ticks"]), "p50": float(last["total_latency_p50_ms"]),
+            "p99": float(last["total_latency_p99_ms"]), "max": float(last["total_latency_max_ms"]),
+            "later_than_timeout": int(last["total_deadline_misses"]),
+            "worst_window_max": max(window_max) if window_max else math.nan}
+
+
 def analyse(seen: Observed, start_s: float, end_s: float, run: Path, idle_update_s: float,
-            cpu: list[dict] | None = None) -> dict[str, object]:
+            cpu: list[dict] | None = None, steal: StealTrace | None = None) -> dict[str, object]:
     with seen.lock:
         force = dict(seen.force)
         agent = dict(seen.agent)
         states = list(seen.states)
         events = list(seen.events)
+        supervisor_timed = [(t, values) for t, values in seen.supervisor if t <= end_s]
+    supervisor = [values for _, values in supervisor_timed]
     windows = armed_windows(states, end_s)
 
     def armed(t: float) -> bool:
@@ -287,6 +364,8 @@ def analyse(seen: Observed, start_s: float, end_s: float, run: Path, idle_update
         return i < len(busy) and busy[i]
 
     latencies, at_agent, quiet, missed = [], [], [], 0
+    steal_free: list[float] = []  # no CPU stolen from 50 ms before the tick to 20 ms after the answer
+    answered: list[tuple[float, float, float]] = []  # (latency, stamp, answer arrival) [s]
     for seq, (stamp_ns, arrival) in force.items():
         if arrival > end_s or not armed(arrival):  # after the Ctrl-C the trainer stops answering
             continue
@@ -294,14 +373,23 @@ def analyse(seen: Observed, start_s: float, end_s: float, run: Path, idle_update
             agent_arrival_s, agent_stamp_ns = agent[seq]
             latencies.append(agent_arrival_s - stamp_ns / 1e9)
             at_agent.append((agent_stamp_ns - stamp_ns) / 1e9)
+            answered.append((latencies[-1], stamp_ns / 1e9, agent_arrival_s))
             if not stolen(arrival):
                 quiet.append(latencies[-1])
+            if steal is not None and steal.stolen_ms(stamp_ns / 1e9 - 0.05, agent_arrival_s + 0.02) == 0.0:
+                steal_free.append(latencies[-1])
         else:
             missed += 1
+    slowest = [{"latency_ms": lat * 1e3, "t_s": t,
+                "stolen_ms_around": steal.stolen_ms(t - 0.05, a + 0.02) if steal is not None else None}
+               for lat, t, a in sorted(answered, reverse=True)[:10]]
     with seen.lock:
         counts = [n for t, n in seen.stale_counts if t <= end_s]
     stamps = np.sort(np.array([s for s, _ in force.values()], dtype=np.int64))
     periods = (np.diff(stamps) / 1e9).tolist() if stamps.size > 1 else []
+    # While ARMED: the start-up (every process importing torch at once) and the stop are not the training.
+    armed_stamps = np.sort(np.array([s for s, a in force.values() if a <= end_s and armed(a)], dtype=np.int64))
+    armed_periods = [d for d in np.diff(armed_stamps) / 1e9 if d < 1.0] if armed_stamps.size > 1 else []
     updates: list[float] = []
     if (run / "updates.csv").is_file():
         with (run / "updates.csv").open() as f:
@@ -319,6 +407,8 @@ def analyse(seen: Observed, start_s: float, end_s: float, run: Path, idle_update
         entry["unanswered_before"] = sum(1 for _, seq in window if seq not in agent)
         entry["worst_own_latency_ms"] = max(own) if own else None
         entry["widest_tick_gap_ms"] = float(np.diff(tick_s[lo:hi]).max() * 1e3) if hi - lo > 1 else None
+        if steal is not None:
+            entry["stolen_ms_before"] = steal.stolen_ms(entry["t_s"] - 0.1, entry["t_s"])
         sample = cpu_at(cpu or [], entry["t_s"])
         if sample is not None:
             entry["steal_pct"] = sample["steal_pct"]
@@ -336,15 +426,30 @@ def analyse(seen: Observed, start_s: float, end_s: float, run: Path, idle_update
         "agent_stale": sum(1 for s in stale if s["cause"] != STOP_CAUSE and s["reason"].startswith("agent")),
         # The supervisor's own count (every STALE, however short, till the Ctrl-C), start-up's included.
         "stale_counter": (counts[-1] - counts[0]) if counts else None,
+        # The trainer's way out after the Ctrl-C: signed off (DISARMED, the supervisor's zero at once), or silent.
+        "signed_off_at_stop": signed_off_after(states, end_s),
         "agent_latency_ms": percentiles_ms(latencies),
         "agent_latency_at_agent_ms": percentiles_ms(at_agent),
         # The same, over the ticks of the seconds in which the hypervisor took less than STEAL_BUSY_PCT.
         "agent_latency_quiet_ms": percentiles_ms(quiet),
         "stolen_seconds": sum(busy),
+        # Finer: over the ticks with no CPU stolen from 50 ms before them to 20 ms after their answer (StealTrace),
+        # and the slowest answers, each with the CPU stolen around it.
+        "agent_latency_steal_free_ms": percentiles_ms(steal_free),
+        "slowest_answers": slowest,
         "agent_stale_in_stolen_seconds": sum(1 for s in stale if s["cause"] != STOP_CAUSE
                                              and s["reason"].startswith("agent") and stolen(s["t_s"])),
         "missed_ticks": missed,
         "tick_period_ms": percentiles_ms(periods),
+        "tick_period_armed_ms": percentiles_ms(armed_periods),
+        # The goal's latency, as the issue defines it: the tick's stamp to the agent's command at the supervisor
+        # (its /diagnostics since its start, the last report before the Ctrl-C); the probe's is a second view.
+        "agent_latency_at_supervisor_ms": supervisor_latency(supervisor),
+        # Its report windows (1 s) with an answer of 10 ms or more: when, how slow, how many past the timeout.
+        "supervisor_slow_windows": [{"t_s": t, "latency_max_ms": float(v["latency_max_ms"]),
+                                     "later_than_timeout": int(v["deadline_misses"])}
+                                    for t, v in supervisor_timed
+                                    if int(v.get("ticks", "0")) and float(v["latency_max_ms"]) >= 10.0],
         "episodes_ended": sum(1 for _, kind, _ in events if kind == 1),
         "updates": len(updates),
         "update_time_s_median": float(np.median(updates)) if updates else None,
@@ -367,10 +472,14 @@ def report(r: dict) -> None:
         print(f"    at {entry['t_s']:.2f}: {entry['ticks_before']} ticks in the 0.1 s before "
               f"({entry['unanswered_before']} unanswered), worst answer by the command's stamp "
               f"{entry['worst_own_latency_ms']} ms, widest tick gap {entry['widest_tick_gap_ms']} ms"
+              + (f"; CPU stolen in the 0.1 s before: {entry['stolen_ms_before']:.0f} ms"
+                 if entry.get("stolen_ms_before") is not None else "")
               + (f"; that second: steal {entry['steal_pct']:.0f} %, CPU "
                  + ", ".join(f"{k} {v:.0f} %" for k, v in entry["top_cpu_pct"].items()) if "steal_pct" in entry
                  else ""))
     print(f"  the supervisor's STALE counter rose by {r['stale_counter']} over the run")
+    print(f"  the run's stop: the trainer {'signed off' if r['signed_off_at_stop'] else 'did NOT sign off'}, "
+          f"{r['stale_by_cause'][STOP_CAUSE]} STALE after the Ctrl-C")
     if r.get("steal_pct"):
         print(f"  steal time (the hypervisor's share) per second: median {r['steal_pct']['median']:.1f} %, "
               f"max {r['steal_pct']['max']:.1f} %")
@@ -379,20 +488,45 @@ def report(r: dict) -> None:
         print(f"  agent answer latency p50/p99/max: {lat['p50']:.2f}/{lat['p99']:.2f}/{lat['max']:.2f} ms "
               f"over {lat['n']} ARMED ticks (goal p99 < {GOAL_P99_MS} ms, max < {GOAL_MAX_MS} ms); by the "
               f"command's own stamp {own['p50']:.2f}/{own['p99']:.2f}/{own['max']:.2f} ms")
+    sup = r.get("agent_latency_at_supervisor_ms", {"n": 0})
+    if sup["n"]:
+        print(f"  at the supervisor (its /diagnostics, tick stamp to the command's arrival there, since its start): "
+              f"p50/p99/max {sup['p50']:.2f}/{sup['p99']:.2f}/{sup['max']:.2f} ms over {sup['n']} answers, "
+              f"{sup['later_than_timeout']} later than the agent timeout")
+        for w in r.get("supervisor_slow_windows", [])[:10]:
+            print(f"    the second before {w['t_s']:.2f}: max {w['latency_max_ms']:.1f} ms, "
+                  f"{w['later_than_timeout']} later than the timeout")
+    else:
+        print("  at the supervisor: no /diagnostics report of its answers heard")
     q = r.get("agent_latency_quiet_ms", {"n": 0})
     if q["n"]:
         print(f"  in the seconds the hypervisor took < {STEAL_BUSY_PCT:.0f} % ({r['stolen_seconds']} seconds took "
               f"more): p50/p99/max {q['p50']:.2f}/{q['p99']:.2f}/{q['max']:.2f} ms over {q['n']} ticks; "
               f"{r['agent_stale_in_stolen_seconds']} of the agent's STALE fell in the others")
+    free = r.get("agent_latency_steal_free_ms", {"n": 0})
+    if free["n"]:
+        print(f"  over the ticks with no CPU stolen from 50 ms before them to 20 ms after the answer: p50/p99/max "
+              f"{free['p50']:.2f}/{free['p99']:.2f}/{free['max']:.2f} ms over {free['n']} ticks")
+    for slow in r.get("slowest_answers", []):
+        around = slow["stolen_ms_around"]
+        print(f"    slow answer at {slow['t_s']:.2f}: {slow['latency_ms']:.1f} ms, "
+              + ("CPU stolen around it: unknown" if around is None else f"CPU stolen around it: {around:.0f} ms"))
     print(f"  missed ticks: {r['missed_ticks']}")
     if per["n"]:
         print(f"  tick period at the driver p50/p99/max: {per['p50']:.2f}/{per['p99']:.2f}/{per['max']:.2f} ms")
+    armed_per = r.get("tick_period_armed_ms", {"n": 0})
+    if armed_per["n"]:
+        print(f"    while ARMED: {armed_per['p50']:.2f}/{armed_per['p99']:.2f}/{armed_per['max']:.2f} ms")
     if r["update_time_s_median"] is not None:
         print(f"  learner update median {r['update_time_s_median']:.2f} s ({r['update_time_vs_idle']:.2f}x the "
               "idle-machine figure)")
     print(f"  STALE for the agent's answers while training: {r['agent_stale']} (goal 0)")
-    met = (r["agent_stale"] == 0 and r["missed_ticks"] == 0 and lat["n"] and lat["p99"] < GOAL_P99_MS
-           and lat["max"] < GOAL_MAX_MS)
+    # Judged where the issue puts it, at the supervisor; by the probe when the supervisor sent no report.
+    goal = r.get("agent_latency_at_supervisor_ms", {"n": 0})
+    if not goal["n"]:
+        goal = lat
+    met = (r["agent_stale"] == 0 and r["missed_ticks"] == 0 and goal["n"] and goal["p99"] < GOAL_P99_MS
+           and goal["max"] < GOAL_MAX_MS)
     print(f"  goal: {'met' if met else 'NOT met'}")
 
 
@@ -434,6 +568,8 @@ def main() -> int:
     start_s = time.time()
     sampler = CpuSampler(proc.pid)
     sampler.start()
+    steal = StealTrace()  # after set_process_fifo: its thread inherits the FIFO
+    steal.start()
     try:
         deadline = start_s + args.minutes * 60
         while time.time() < deadline and proc.poll() is None:
@@ -451,7 +587,8 @@ def main() -> int:
                 os.killpg(proc.pid, signal.SIGKILL)
         log.close()
     sampler.stop()
-    result = analyse(seen, start_s, end_s, run, args.idle_update_s, sampler.samples)
+    steal.stop()
+    result = analyse(seen, start_s, end_s, run, args.idle_update_s, sampler.samples, steal)
     result["bringup_exit"] = proc.returncode
     result["run_dir"] = str(run)
     report(result)
