@@ -22,6 +22,9 @@ CASES = [
     ("sea_data", "recorder", "recorder.yaml", "recorder", "compression", "lzma"),
     ("sea_agent", "pid", "agent.yaml", "pid", "pid.kp_a_per_n", -0.02),
     ("sea_agent", "evaluate", "agent.yaml", "evaluate", "formulation.episode_seconds", 0.0),
+    # SCHED_FIFO runs 1..99: a priority outside it is a typo, not a wish for normal scheduling
+    ("sea_agent", "trainer", "agent.yaml", "trainer", "realtime_priority", 150),
+    ("sea_safety", "supervisor", "safety.yaml", "sea_safety", "realtime_priority", -5),
 ]
 
 

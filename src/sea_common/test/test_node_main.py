@@ -7,6 +7,7 @@ import sys
 import pytest
 
 CHILD = """
+import os
 import sys
 import rclpy
 from rclpy.node import Node
@@ -30,6 +31,9 @@ class Child(Node):
     def on_timer(self):
         self.ticks += 1
         if self.ticks == 1:
+            if case == "fifo":  # the scheduling that run_node left this process in, and its privilege
+                cap_eff = next(line.split()[1] for line in open("/proc/self/status") if line.startswith("CapEff:"))
+                print("policy", os.sched_getscheduler(0), "fifo", os.SCHED_FIFO, "capeff", cap_eff, flush=True)
             print("spinning", flush=True)
             if case == "idle-keep":
                 self.timer.cancel()  # nothing wakes the executor's wait any more but the signal
@@ -118,3 +122,39 @@ def test_sigusr1_dumps_every_threads_stack_and_the_node_runs_on() -> None:
             child.kill()
     assert child.returncode == 0, err
     assert out.split()[-2:] == ["closed", "destroyed"], out
+
+
+CAP_SYS_NICE = 23
+PR_CAPBSET_DROP = 24
+
+
+def _without_realtime_privilege() -> None:
+    """In the child before its exec: no CAP_SYS_NICE (root gets only its bounding set's capabilities at
+    exec) and no RLIMIT_RTPRIO, as a stand PC user who was never given real-time scheduling."""
+    import ctypes
+    import resource
+
+    resource.setrlimit(resource.RLIMIT_RTPRIO, (0, 0))
+    ctypes.CDLL(None, use_errno=True).prctl(PR_CAPBSET_DROP, CAP_SYS_NICE, 0, 0, 0)  # fails harmlessly if not root
+
+
+def test_without_the_privilege_a_realtime_priority_is_a_warning_and_normal_scheduling() -> None:
+    child = subprocess.Popen([sys.executable, "-c", CHILD, "fifo", "--ros-args", "-p", "realtime_priority:=40"],
+                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                             preexec_fn=_without_realtime_privilege)
+    try:
+        seen = child.stdout.readline().split()  # type: ignore[union-attr]
+        assert child.stdout.readline().strip() == "spinning"  # type: ignore[union-attr]
+        child.send_signal(signal.SIGINT)
+        out, err = child.communicate(timeout=60)
+    finally:
+        if child.poll() is None:
+            child.kill()
+    assert seen[0] == "policy", seen
+    policy, fifo, cap_eff = int(seen[1]), int(seen[3]), int(seen[5], 16)
+    assert not cap_eff >> CAP_SYS_NICE & 1, f"the child still has CAP_SYS_NICE: {seen}"  # the premise
+    assert policy != fifo, "normal scheduling"
+    assert "realtime_priority" in err and "CAP_SYS_NICE" in err and "running with normal scheduling" in err, err
+    assert child.returncode == 0, err
+    assert out.split()[-2:] == ["closed", "destroyed"], out
+    assert "Traceback" not in err
