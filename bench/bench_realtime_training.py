@@ -26,7 +26,8 @@ It reports:
 - the supervisor's STALE counter (every STALE, however short: the probe's list can miss one);
 - missed ticks: ticks of ARMED time that no agent command answered;
 - the tick period at the driver (stamps of /sea/force) p50/p99/max, over the run and while ARMED;
-- the learner's update time (updates.csv) against ``--idle-update-s`` (the idle-machine figure);
+- the learner's update time (updates.csv) against ``--idle-update-s``, the idle-machine figure (without
+  it the bench measures it first, before the graph starts: ``bench_policy.py``'s in-process update);
 - the machine's steal time (CPU the hypervisor gave to other guests): once a second, with each process's
   CPU, and every 20 ms (``StealTrace``), for the latency over the ticks with none stolen around them and
   the CPU stolen around each of the slowest answers and before each STALE.
@@ -530,12 +531,26 @@ def report(r: dict) -> None:
     print(f"  goal: {'met' if met else 'NOT met'}")
 
 
+def measure_idle_update_s() -> float:
+    """This machine's update time per 60 s episode with nothing else running (bench_policy.py, in a process
+    of its own): another machine's figure made the ratio meaningless (7.5 s on one, 2.9-3.4 s on the next)."""
+    with tempfile.TemporaryDirectory() as tmp:
+        out = Path(tmp) / "policy.json"
+        subprocess.run([sys.executable, str(Path(__file__).with_name("bench_policy.py")), "--skip", "inference",
+                        "memory", "--json", str(out)], check=True, stdout=subprocess.DEVNULL)
+        idle_s = float(json.loads(out.read_text())["update"]["in_process_mean_s"])
+    print(f"idle-machine update time: {idle_s:.2f} s (bench_policy.py)", flush=True)
+    return idle_s
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--minutes", type=float, default=30.0, help="wall time of training [min]")
     parser.add_argument("--episode-seconds", type=float, default=60.0)
-    parser.add_argument("--idle-update-s", type=float, default=7.5,
-                        help="the update time per 60 s episode on an idle machine (bench_policy.py) [s]")
+    parser.add_argument("--idle-update-s", type=float, default=None,
+                        help="the update time per 60 s episode on an idle machine [s] (scaled to --episode-seconds; "
+                        "default: measured first, "
+                        "with bench_policy.py, while nothing else of the bench runs)")
     parser.add_argument("--json", type=Path)
     parser.add_argument("--probe-priority", type=int, default=40,
                         help="SCHED_FIFO priority of this process (the probe): the stand's nodes' 40, so that its "
@@ -543,6 +558,10 @@ def main() -> int:
     args = parser.parse_args()
     if args.minutes <= 0 or args.episode_seconds <= 0:
         parser.error("--minutes and --episode-seconds must be > 0")
+    if args.idle_update_s is not None and not args.idle_update_s > 0:
+        parser.error("--idle-update-s must be > 0")
+    if args.idle_update_s is None:
+        args.idle_update_s = measure_idle_update_s()
 
     # A domain of its own: a test or a second graph started meanwhile on the default domain joined this one (a
     # second agent, a second supervisor) and its STALE counted against the trainer.
@@ -588,7 +607,9 @@ def main() -> int:
         log.close()
     sampler.stop()
     steal.stop()
-    result = analyse(seen, start_s, end_s, run, args.idle_update_s, sampler.samples, steal)
+    # The idle figure is per 60 s episode; an update's Adam steps grow with the episode's steps.
+    idle_s = args.idle_update_s * args.episode_seconds / 60.0
+    result = analyse(seen, start_s, end_s, run, idle_s, sampler.samples, steal)
     result["bringup_exit"] = proc.returncode
     result["run_dir"] = str(run)
     report(result)
