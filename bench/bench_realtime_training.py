@@ -24,7 +24,8 @@ It reports:
   out of the garbage collector's sight: a normal-priority probe's own queueing and collections added
   up to 45 ms), and to the command's own stamp (the agent's clock as it published);
 - the supervisor's STALE counter (every STALE, however short: the probe's list can miss one);
-- missed ticks: ticks of ARMED time that no agent command answered;
+- missed ticks: ticks of ARMED time that no agent command answered (from the first answer the probe heard:
+  before it, its reader may not be matched yet), with the episode event nearest each;
 - the tick period at the driver (stamps of /sea/force) p50/p99/max, over the run and while ARMED;
 - the learner's update time (updates.csv) against ``--idle-update-s``, the idle-machine figure (without
   it the bench measures it first, before the graph starts: ``bench_policy.py``'s in-process update);
@@ -265,6 +266,15 @@ def armed_windows(states: list[tuple[float, int, str]], end_s: float) -> list[tu
 
 
 STOP_CAUSE = "the run's stop"
+EVENT_NAMES = {0: "START", 1: "END", 2: "PAUSE", 3: "RESUME", 4: "ABORT", 5: "UPDATE"}
+
+
+def nearest_event(events: list[tuple[float, int, int]], t: float) -> dict | None:
+    """The episode event nearest ``t`` (arrival times): its name, episode and ``t`` minus its time."""
+    if not events:
+        return None
+    te, kind, episode = min(events, key=lambda e: abs(e[0] - t))
+    return {"event": EVENT_NAMES.get(kind, str(kind)), "episode": episode, "dt_s": t - te}
 
 
 def stale_causes(states: list[tuple[float, int, str]], events: list[tuple[float, int, int]],
@@ -365,10 +375,17 @@ def analyse(seen: Observed, start_s: float, end_s: float, run: Path, idle_update
         return i < len(busy) and busy[i]
 
     latencies, at_agent, quiet, missed = [], [], [], 0
+    missed_at: list[tuple[float, int]] = []  # (arrival, llc_seq) of each missed tick
     steal_free: list[float] = []  # no CPU stolen from 50 ms before the tick to 20 ms after the answer
     answered: list[tuple[float, float, float]] = []  # (latency, stamp, answer arrival) [s]
+    # Before the probe's reader of the agent's commands has heard one, its writer may not be matched yet
+    # (discovery; a volatile topic keeps nothing for a late reader): ticks the supervisor had answered looked
+    # missed here (45-47 at a start, the supervisor armed and never STALE). The STALE counter covers them.
+    heard_from_s = min((a for a, _ in agent.values()), default=math.inf)
     for seq, (stamp_ns, arrival) in force.items():
         if arrival > end_s or not armed(arrival):  # after the Ctrl-C the trainer stops answering
+            continue
+        if arrival < heard_from_s:
             continue
         if seq in agent:
             agent_arrival_s, agent_stamp_ns = agent[seq]
@@ -381,6 +398,7 @@ def analyse(seen: Observed, start_s: float, end_s: float, run: Path, idle_update
                 steal_free.append(latencies[-1])
         else:
             missed += 1
+            missed_at.append((arrival, seq))
     slowest = [{"latency_ms": lat * 1e3, "t_s": t,
                 "stolen_ms_around": steal.stolen_ms(t - 0.05, a + 0.02) if steal is not None else None}
                for lat, t, a in sorted(answered, reverse=True)[:10]]
@@ -441,6 +459,9 @@ def analyse(seen: Observed, start_s: float, end_s: float, run: Path, idle_update
         "agent_stale_in_stolen_seconds": sum(1 for s in stale if s["cause"] != STOP_CAUSE
                                              and s["reason"].startswith("agent") and stolen(s["t_s"])),
         "missed_ticks": missed,
+        # Where they fell: the nearest episode event (kind, episode, seconds from it) of each of the first 20.
+        "missed_detail": [{"t_s": t, "llc_seq": seq, "nearest_event": nearest_event(events, t)}
+                          for t, seq in sorted(missed_at)[:20]],
         "tick_period_ms": percentiles_ms(periods),
         "tick_period_armed_ms": percentiles_ms(armed_periods),
         # The goal's latency, as the issue defines it: the tick's stamp to the agent's command at the supervisor
@@ -513,6 +534,10 @@ def report(r: dict) -> None:
         print(f"    slow answer at {slow['t_s']:.2f}: {slow['latency_ms']:.1f} ms, "
               + ("CPU stolen around it: unknown" if around is None else f"CPU stolen around it: {around:.0f} ms"))
     print(f"  missed ticks: {r['missed_ticks']}")
+    for m in r.get("missed_detail", [])[:10]:
+        near = m["nearest_event"]
+        where = f"{near['dt_s']:+.3f} s from {near['event']} of episode {near['episode']}" if near else "no event"
+        print(f"    missed tick {m['llc_seq']} at {m['t_s']:.3f}: {where}")
     if per["n"]:
         print(f"  tick period at the driver p50/p99/max: {per['p50']:.2f}/{per['p99']:.2f}/{per['max']:.2f} ms")
     armed_per = r.get("tick_period_armed_ms", {"n": 0})

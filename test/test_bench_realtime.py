@@ -179,3 +179,13 @@ def test_the_goals_latency_is_the_supervisors_own_last_report_before_the_stop(tm
     # The tick period while ARMED: 10 ms ticks, the start-up's gap before arming left out.
     armed = r["tick_period_armed_ms"]
     assert armed["n"] > 0 and abs(armed["max"] - 10.0) < 1e-3
+
+
+def test_ticks_before_the_probe_first_hears_the_agent_are_not_missed_and_later_holes_are(tmp_path: Path) -> None:
+    # The probe's reader matched the agent's writer late: the first 40 answers never reached it.
+    seen = made_up_run(range(300, 303))
+    for seq in range(40):
+        del seen.agent[seq]
+    r = analyse(seen, 999.0, 1006.0, tmp_path, idle_update_s=7.5)
+    assert r["missed_ticks"] == 3, r["missed_detail"]
+    assert [m["llc_seq"] for m in r["missed_detail"]] == [300, 301, 302]
