@@ -10,7 +10,12 @@ import time
 from typing import Any
 
 from rclpy.executors import Executor, ExternalShutdownException
-from rclpy.signals import SignalHandlerOptions, install_signal_handlers, uninstall_signal_handlers
+from rclpy.signals import (
+    SignalHandlerOptions,
+    get_current_signal_handlers_options,
+    install_signal_handlers,
+    uninstall_signal_handlers,
+)
 
 # How long a RuntimeError out of the spin waits for the context to go down before it counts as real [s].
 SHUTDOWN_GRACE_S = 1.0
@@ -106,8 +111,6 @@ class SigintStop:
         self._rclpy_options: SignalHandlerOptions | None = None
 
     def __enter__(self) -> SigintStop:
-        from rclpy.signals import get_current_signal_handlers_options
-
         self._rclpy_options = get_current_signal_handlers_options()
         if self._rclpy_options in (SignalHandlerOptions.ALL, SignalHandlerOptions.SIGINT):
             uninstall_signal_handlers()  # gives SIGINT back to Python's handler (defer_sigint's)

@@ -370,11 +370,7 @@ class Supervisor:
         self._agent_invalid = None
         self._agent_heard = False
         self._signed_off = f"the agent signed off after tick {llc_seq}: waiting for an agent command"
-        self._update(now_s)
-        tick = self._tick
-        if tick is not None and self._unanswered(tick.llc_seq):
-            return self._answer(tick.llc_seq, 0.0)
-        return None
+        return self._zero_open_tick(now_s)
 
     def check_timeouts(self, now_s: float) -> None:
         """Called by a timer on the ROS clock: sensors that stopped coming make the state STALE.
@@ -405,11 +401,10 @@ class Supervisor:
         self._agents_contested = reason
         self._agent_heard = False
         self._agent_for_tick = None
-        self._update(now_s)
-        tick = self._tick
-        if reason is not None and tick is not None and self._unanswered(tick.llc_seq):
-            return self._answer(tick.llc_seq, 0.0)
-        return None
+        if reason is None:
+            self._update(now_s)
+            return None
+        return self._zero_open_tick(now_s)
 
     def latch(self, reason: str, now_s: float) -> Command | None:
         """Latch SHUTOFF for a reason of the graph's (the LLC or this supervisor restarted).
@@ -424,11 +419,7 @@ class Supervisor:
         else:
             self._shutoff = _Latch(True, f"{self._shutoff.reason}; {reason}")
         self._rearm_pending = False
-        self._update(now_s)
-        tick = self._tick
-        if tick is not None and self._unanswered(tick.llc_seq):
-            return self._answer(tick.llc_seq, 0.0)
-        return None
+        return self._zero_open_tick(now_s)
 
     def llc_restarted(self, now_s: float) -> Command | None:
         """The driver saw the LLC restart: forget its old sequence and latch (reason "LLC restarted")."""
@@ -523,6 +514,14 @@ class Supervisor:
         self._wait_since_s = None
         self._agent = None
         self._agent_for_tick = None
+
+    def _zero_open_tick(self, now_s: float) -> Command | None:
+        """The state judged anew after authority was taken away; the open tick, if unanswered, gets zero now."""
+        self._update(now_s)
+        tick = self._tick
+        if tick is not None and self._unanswered(tick.llc_seq):
+            return self._answer(tick.llc_seq, 0.0)
+        return None
 
     def _unanswered(self, seq: int) -> bool:
         return self._answered_seq is None or _seq_diff(seq, self._answered_seq) > 0
