@@ -26,13 +26,13 @@ from pathlib import Path
 
 import torch
 
-from sea_agent.buffer import EpisodeBuffer
 from sea_agent.config import AgentConfig
-from sea_agent.env import EnvConfig, SeaEnvCore
-from sea_agent.inprocess import run_episode
-from sea_agent.learner import Learner
-from sea_agent.policy import FastPolicy, configure_torch_threads
-from sea_agent.stacked import StackedRuns
+from sea_agent.ppo.buffer import EpisodeBuffer
+from sea_agent.ppo.learner import Learner
+from sea_agent.ppo.policy import FastPolicy, configure_torch_threads
+from sea_agent.sim.env import EnvConfig, SeaEnvCore
+from sea_agent.sim.inprocess import run_episode
+from sea_agent.sim.stacked import StackedRuns
 
 
 def episode_batch(cfg: AgentConfig, seed: int):

@@ -6,7 +6,7 @@ Usage (from the repository root, after ``source install/setup.bash``)::
     python bench/bench_learning.py --episodes 50 --preset torchrl --no-async
 
 The run uses the trainer's own pieces (FastPolicy per step, the supervisor's decisions, EpisodeBuffer,
-the learner process swapping weights in at episode boundaries) on ``sea_agent.env.SeaEnvCore`` with
+the learner process swapping weights in at episode boundaries) on ``sea_agent.sim.env.SeaEnvCore`` with
 the plant and safety parameters of config/sim.yaml and config/safety.yaml. Training episodes draw
 their frequency uniformly from [0.05, 0.35] Hz (the paper's formulation). Every ``--eval-every``
 episodes the deterministic policy (the Gaussian's mean) runs the 0.1 Hz, 50 N sine on its own plant
@@ -26,14 +26,15 @@ from pathlib import Path
 
 import numpy as np
 
-from sea_agent import checkpoint as ckpt
 from sea_agent.config import load_agent_config, to_flat_dict
-from sea_agent.env import EnvConfig, SeaEnvCore
-from sea_agent.inprocess import EpisodeRecord, InProcessTrainer, pid_controller, run_controller_episode
-from sea_agent.metrics import progress_line
-from sea_agent.pid import PidController
-from sea_agent.policy import configure_torch_threads
-from sea_agent.trajectory import SineTrajectory, chirp_for
+from sea_agent.control.baselines import pid_controller
+from sea_agent.control.pid import PidController
+from sea_agent.ppo import checkpoint as ckpt
+from sea_agent.ppo.metrics import progress_line
+from sea_agent.ppo.policy import configure_torch_threads
+from sea_agent.sim.env import EnvConfig, SeaEnvCore
+from sea_agent.sim.inprocess import EpisodeRecord, InProcessTrainer, run_controller_episode
+from sea_task.trajectory import SineTrajectory, chirp_for
 
 EVAL_SEED = 777_000  # plant noise seed of the evaluation episodes (never a training seed)
 

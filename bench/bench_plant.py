@@ -74,7 +74,7 @@ def case_llc(params: PlantParams) -> tuple[Callable[[], None], float]:
 
 def case_pid(params: PlantParams, seconds: float) -> tuple[float, float]:
     """Multiples of real time (wall, CPU) of one PID episode through the LLC."""
-    from sea_agent.pid import PidController
+    from sea_agent.control.pid import PidController
     from sea_sim.closed_loop import run_tracking, sine_force
 
     t0, c0 = time.perf_counter(), time.process_time()

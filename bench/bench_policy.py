@@ -31,13 +31,13 @@ import numpy as np
 import torch
 from tensordict import TensorDict
 
-from sea_agent.buffer import EpisodeBuffer
 from sea_agent.config import AgentConfig, load_agent_config
-from sea_agent.env import EnvConfig, SeaEnvCore
-from sea_agent.inprocess import run_episode
-from sea_agent.learner import AsyncLearner, Learner
-from sea_agent.models import make_actor_critic
-from sea_agent.policy import FastPolicy, PolicyWeights, configure_torch_threads
+from sea_agent.ppo.buffer import EpisodeBuffer
+from sea_agent.ppo.learner import AsyncLearner, Learner
+from sea_agent.ppo.models import make_actor_critic
+from sea_agent.ppo.policy import FastPolicy, PolicyWeights, configure_torch_threads
+from sea_agent.sim.env import EnvConfig, SeaEnvCore
+from sea_agent.sim.inprocess import run_episode
 
 SCALES = np.array([0.1, 0.5, 5.0, 80.0, 35.0])
 

@@ -610,8 +610,8 @@ def failures(paths: list[Path], opener: Callable[[Path], object]) -> int:
 
 def check_run(soak: Soak) -> tuple[Counter[str], int, dict[str, object]]:
     """The training graph's record: (violations, episodes lost, figures)."""
-    from sea_agent.checkpoint import list_checkpoints, load_checkpoint
-    from sea_bringup.cli.bag_info import summarize
+    from sea_agent.ppo.checkpoint import list_checkpoints, load_checkpoint
+    from sea_cli.bag_info import summarize
     from sea_data.bags import EVENT_END, bag_info, find_bag_dirs
 
     violations: Counter[str] = Counter()

@@ -1,4 +1,4 @@
-# Written by `ros2 run sea_data identify`: nominal current -> force ARX model at 100 Hz
+# Written by `ros2 run sea_lab identify`: nominal current -> force ARX model at 100 Hz
 model:
   a: [-0.19045392239185888, -0.08163509447706863, -0.7074777395429178]
   b: [80.07946587371528, -74.58606315266402]

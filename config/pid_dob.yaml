@@ -1,4 +1,4 @@
-# Written by `ros2 run sea_agent tune-pid --controller dob --model config/dob_model.yaml --trials 100 --timeout-min 35 --seed 0 --plant-seeds 1000,1001 --frequencies 4`.
+# Written by `ros2 run sea_lab tune-pid --controller dob --model config/dob_model.yaml --trials 100 --timeout-min 35 --seed 0 --plant-seeds 1000,1001 --frequencies 4`.
 # ROS parameters of the `pid` node; the commented `tuning:` block is provenance.
 # tuning:
 #   method: 'optuna TPESampler (multivariate, constraints: no e-stop, no oscillation

@@ -1,4 +1,4 @@
-# Written by `ros2 run sea_agent tune-pid --trials 150 --timeout-min 40 --seed 0 --plant-seeds 1000,1001 --frequencies 4`.
+# Written by `ros2 run sea_lab tune-pid --trials 150 --timeout-min 40 --seed 0 --plant-seeds 1000,1001 --frequencies 4`.
 # ROS parameters of the `pid` node; the commented `tuning:` block is provenance.
 # tuning:
 #   method: 'optuna TPESampler (multivariate, constraints: no e-stop, no oscillation

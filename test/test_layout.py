@@ -10,8 +10,8 @@ from pathlib import Path
 import pytest
 
 SRC = Path(__file__).resolve().parents[1] / "src"
-PYTHON_PACKAGES = ("sea_common", "sea_driver", "sea_safety", "sea_sim", "sea_agent", "sea_data", "sea_bringup",
-                   "sea_console")
+PYTHON_PACKAGES = ("sea_common", "sea_driver", "sea_safety", "sea_sim", "sea_task", "sea_agent", "sea_data", "sea_lab",
+                   "sea_bringup", "sea_cli", "sea_console")
 
 # Who may import whom (docs/architecture.md, "Packages"): the runtime at the bottom, the bring-up on top.
 ALLOWED = {
@@ -19,10 +19,21 @@ ALLOWED = {
     "sea_driver": {"sea_common", "sea_msgs"},
     "sea_safety": {"sea_common", "sea_msgs"},
     "sea_sim": {"sea_common", "sea_msgs"},
-    "sea_agent": {"sea_common", "sea_msgs", "sea_safety", "sea_sim"},
-    "sea_data": {"sea_common", "sea_msgs", "sea_agent"},
+    "sea_task": {"sea_common"},  # the learning problem: no torch, no ROS
+    "sea_agent": {"sea_common", "sea_msgs", "sea_task", "sea_safety", "sea_sim"},
+    "sea_data": {"sea_common", "sea_msgs", "sea_task"},
+    "sea_lab": {"sea_common", "sea_msgs", "sea_task", "sea_safety", "sea_sim", "sea_agent", "sea_data"},
     "sea_bringup": {"sea_common", "sea_msgs", "sea_data"},
+    "sea_cli": {"sea_common", "sea_msgs"},  # the ros2 verbs of a wheel install
     "sea_console": {"sea_common", "sea_msgs", "sea_data"},  # beside the graph: its topics, services, bag types
+}
+# Inside sea_agent, by role (subpackage -> the subpackages it may import; "" is the top-level modules).
+AGENT_ALLOWED = {
+    "": {""},  # config, run_dir
+    "control": {""},
+    "ppo": {"", "control"},
+    "sim": {"", "control", "ppo"},
+    "nodes": {"", "control", "ppo"},  # a node never runs the in-process simulator
 }
 # Python module -> the package.xml key that provides it (ROS packages are their own key).
 THIRD_PARTY_KEYS = {
@@ -72,8 +83,40 @@ def test_package_xml_declares_every_import(package: str) -> None:
     assert not missing, f"src/{package}/package.xml lacks <exec_depend> for {missing}"
 
 
+def agent_imports() -> dict[str, set[str]]:
+    """sea_agent's subpackage of each module -> the sea_agent subpackages its imports name."""
+    root = SRC / "sea_agent" / "sea_agent"
+    out: dict[str, set[str]] = {}
+    for path in root.rglob("*.py"):
+        role = path.parent.name if path.parent != root else ""
+        for node in ast.walk(ast.parse(path.read_text(), str(path))):
+            mods = []
+            if isinstance(node, ast.Import):
+                mods = [a.name for a in node.names]
+            elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
+                mods = [node.module] + [f"{node.module}.{a.name}" for a in node.names]
+            for mod in mods:
+                parts = mod.split(".")
+                if parts[0] == "sea_agent" and len(parts) > 1:
+                    sub = parts[1] if parts[1] in AGENT_ALLOWED else ""
+                    out.setdefault(role, set()).add(sub)
+    return out
+
+
+def test_the_agents_subpackages_follow_their_roles() -> None:
+    found = agent_imports()
+    assert set(found) <= set(AGENT_ALLOWED), f"sea_agent has subpackages the map does not know: {sorted(found)}"
+    for role, subs in found.items():
+        extra = subs - AGENT_ALLOWED[role] - {role}
+        assert not extra, f"sea_agent/{role or '.'} imports sea_agent's {sorted(extra)}: not allowed by its role"
+
+
+def test_the_task_package_needs_no_torch() -> None:
+    assert not imported_modules("sea_task") & {"torch", "tensordict", "torchrl", "rclpy"}
+
+
 def test_the_agent_holds_no_bag_bringup_or_cli_code() -> None:
-    assert not imported_modules("sea_agent") & {"rosbags", "mcap", "sea_data", "sea_bringup", "sea_driver"}
+    assert not imported_modules("sea_agent") & {"rosbags", "mcap", "sea_data", "sea_lab", "sea_bringup", "sea_driver"}
     assert not (SRC / "sea_agent" / "sea_agent" / "cli").exists()
 
 

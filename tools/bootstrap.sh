@@ -117,7 +117,7 @@ fi
 # The wheels ship no ros2cli: install our stand-in, and only where no real `ros2` exists.
 SHIM_TEXT="#!/usr/bin/env bash
 # sea-ros2-shim: the ros2 verbs this project uses, for installs without ros2cli (see docs/cli.md).
-exec \"$VENV/bin/python\" -m sea_bringup.ros2cli \"\$@\""
+exec \"$VENV/bin/python\" -m sea_cli.ros2 \"\$@\""
 # Written when missing, and rewritten when it is ours but out of date (a module moved); a real ros2 stays.
 if [ "$MODE" = wheels ] && { [ ! -e "$VENV/bin/ros2" ] || { grep -q sea-ros2-shim "$VENV/bin/ros2" 2>/dev/null &&
     [ "$(cat "$VENV/bin/ros2")" != "$SHIM_TEXT" ]; }; }; then

@@ -4,7 +4,7 @@ Usage (from the repository root, after ``source install/setup.bash``)::
 
     python tools/excitation_bags.py --out runs/excitation --episodes 3 --seed 4000
 
-Each episode runs on ``sea_agent.env.SeaEnvCore`` (the learner's plant and supervisor, config/sim.yaml
+Each episode runs on ``sea_agent.sim.env.SeaEnvCore`` (the learner's plant and supervisor, config/sim.yaml
 and config/safety.yaml): the tuned PID (config/pid_tuned.yaml; the paper's gains if absent) tracks
 the 50 N chirp 0.05 -> 0.35 Hz (``--open-loop``: no PID at all), and a PRBS of +-``--dither-a``
 held for ``--hold-ticks`` ticks is added to its command, so the current is rich up to ~100 / (2 hold)
@@ -22,12 +22,12 @@ from pathlib import Path
 
 import numpy as np
 
-from sea_agent.baselines import BaselineError, load_tuned_gains
 from sea_agent.config import load_agent_config
-from sea_agent.env import EnvConfig, SeaEnvCore
-from sea_agent.pid import PidController, PidGains
-from sea_agent.trajectory import chirp_for
+from sea_agent.control.baselines import BaselineError, load_tuned_gains
+from sea_agent.control.pid import PidController, PidGains
+from sea_agent.sim.env import EnvConfig, SeaEnvCore
 from sea_data.bags import EpisodeBagWriter, default_typestore
+from sea_task.trajectory import chirp_for
 
 T0_NS = 1_000_000_000_000
 

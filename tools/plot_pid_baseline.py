@@ -21,7 +21,7 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 
-from sea_agent.pid import PidController
+from sea_agent.control.pid import PidController
 from sea_sim.closed_loop import TrackingResult, run_tracking, sine_force
 from sea_sim.llc import LlcConfig
 

@@ -13,15 +13,14 @@
   <exec_depend>diagnostic_msgs</exec_depend>
   <exec_depend>sea_msgs</exec_depend>
   <exec_depend>sea_common</exec_depend>
+  <exec_depend>sea_task</exec_depend>
   <exec_depend>sea_sim</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-pytorch-pip</exec_depend>
-  <exec_depend>python3-optuna-pip</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>sea_safety</exec_depend>
   <exec_depend>python3-torchrl-pip</exec_depend>
   <exec_depend>python3-tensordict-pip</exec_depend>
-  <exec_depend>python3-matplotlib</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
 

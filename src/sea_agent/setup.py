@@ -1,5 +1,3 @@
-from glob import glob
-
 from setuptools import find_packages, setup
 
 package_name = 'sea_agent'
@@ -15,7 +13,6 @@ setup(
         # installs its own so that `ros2 run` finds them from any directory.
         ('share/' + package_name + '/config', ['../../config/agent.yaml', '../../config/pid_tuned.yaml',
                                              '../../config/pid_dob.yaml']),
-        ('share/' + package_name + '/config/experiments', sorted(glob('../../config/experiments/*.yaml'))),
     ],
     install_requires=['setuptools'],
     zip_safe=True,
@@ -28,12 +25,12 @@ setup(
     license='Apache-2.0',
     entry_points={
         'console_scripts': [
-            'trainer = sea_agent.trainer_node:main',
-            'evaluate = sea_agent.evaluate_node:main',
-            'pid = sea_agent.pid_node:main',
-            'tune-pid = sea_agent.tune_pid:main',
-            'compare = sea_agent.compare:main',
-            'experiment = sea_agent.experiment:main',
+            'trainer = sea_agent.nodes.trainer_node:main',
+            'evaluate = sea_agent.nodes.evaluate_node:main',
+            'pid = sea_agent.nodes.pid_node:main',
+            'tune-pid = sea_common.aliases:sea_agent_tune_pid',  # moved to sea_lab
+            'compare = sea_common.aliases:sea_agent_compare',  # moved to sea_lab
+            'experiment = sea_common.aliases:sea_agent_experiment',  # moved to sea_lab
         ],
     },
 )

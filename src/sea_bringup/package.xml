@@ -8,21 +8,15 @@
   <license>Apache-2.0</license>
 
   <exec_depend>rclpy</exec_depend>
-  <exec_depend>rcl_interfaces</exec_depend>
   <exec_depend>std_msgs</exec_depend>
-  <exec_depend>rosgraph_msgs</exec_depend>
-  <exec_depend>rosidl_parser</exec_depend>
   <exec_depend>sea_msgs</exec_depend>
   <exec_depend>sea_common</exec_depend>
   <exec_depend>sea_data</exec_depend>
+  <exec_depend>sea_cli</exec_depend>
   <exec_depend>sea_sim</exec_depend>
   <exec_depend>sea_driver</exec_depend>
   <exec_depend>sea_safety</exec_depend>
   <exec_depend>sea_agent</exec_depend>
-  <exec_depend>python3-numpy</exec_depend>
-  <exec_depend>python3-yaml</exec_depend>
-  <exec_depend>python3-rosbags-pip</exec_depend>
-  <exec_depend>python3-mcap-pip</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
 

@@ -14,7 +14,7 @@
   <exec_depend>diagnostic_msgs</exec_depend>
   <exec_depend>sea_msgs</exec_depend>
   <exec_depend>sea_common</exec_depend>
-  <exec_depend>sea_agent</exec_depend>
+  <exec_depend>sea_task</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>

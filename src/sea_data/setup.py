@@ -26,7 +26,7 @@ setup(
         'console_scripts': [
             'recorder = sea_data.recorder_node:main',
             'analyze = sea_data.analyze:main',
-            'identify = sea_data.identify:main',
+            'identify = sea_common.aliases:sea_data_identify',  # moved to sea_lab
         ],
     },
 )

@@ -1,8 +1,8 @@
-"""Typed, documented configuration of the learning problem and of PPO, loaded from config/agent.yaml.
+"""Typed, documented configuration of the agent (the learning problem, PPO, pruning), from config/agent.yaml.
 
 API (what the trainer, evaluate and pid nodes call):
 
-- ``AgentConfig`` = ``FormulationConfig`` (the paper's learning problem) + ``PPOConfig`` (the
+- ``AgentConfig`` = ``FormulationConfig`` (the paper's learning problem, ``sea_task.formulation``) + ``PPOConfig`` (the
   algorithm) + ``PruneConfig`` (the paper's pruning heuristic). Frozen dataclasses; every field
   carries ``metadata["doc"]``: one line saying what it is and where the value comes from.
   Derived values are read-only properties whose docstring starts with "Derived".
@@ -32,58 +32,15 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from sea_agent.reward import REWARD_DIVISOR
 from sea_common.params import ParameterError, ParamSpec, config_from, param, values_of
 from sea_common.params import param_specs as _specs_of
+from sea_task.formulation import FormulationConfig
 
 SECTIONS = ("formulation", "ppo", "prune")
 
 
 # A config field: default plus its one-line doc (with source), unit and valid range.
 _p = param
-
-
-@dataclass(frozen=True)
-class FormulationConfig:
-    """The learning problem, exactly the paper's (Sec. II-D and IV); each number a parameter."""
-
-    control_rate_hz: float = _p(100.0, "Policy query rate; paper Sec. IV: the policy is queried at 100 Hz",
-                                "Hz", 1.0, 1000.0)
-    episode_seconds: float = _p(60.0, "Episode length; paper Sec. IV: an episode lasts one minute",
-                                "s", 0.05, 3600.0)
-    force_amplitude_n: float = _p(50.0, "Amplitude of the desired force F_d; paper Sec. IV: 50 N",
-                                  "N", 0.0, 1500.0)
-    freq_min_hz: float = _p(0.05, "Lowest training frequency of F_d; paper Sec. IV: 0.05-0.35 Hz",
-                            "Hz", 0.001, 10.0)
-    freq_max_hz: float = _p(0.35, "Highest training frequency of F_d; paper Sec. IV: 0.05-0.35 Hz",
-                            "Hz", 0.001, 10.0)
-    trajectory: str = _p("random_sine", "Training F_d: random_sine (paper: frequency drawn uniformly per "
-                         "episode), sine (fixed sine_frequency_hz) or chirp", "",
-                         choices=("random_sine", "sine", "chirp"))
-    sine_frequency_hz: float = _p(0.1, "Frequency for trajectory=sine; paper Fig. 5a evaluates 0.1 Hz",
-                                  "Hz", 0.001, 10.0)
-    chirp_start_hz: float = _p(0.05, "Chirp start frequency; paper Fig. 5b: linear chirp 0.05 -> 0.35 Hz",
-                               "Hz", 0.001, 10.0)
-    chirp_end_hz: float = _p(0.35, "Chirp end frequency; paper Fig. 5b: linear chirp 0.05 -> 0.35 Hz",
-                             "Hz", 0.001, 10.0)
-    reward_divisor: float = _p(REWARD_DIVISOR, "D in r = -(F_d - F)^2 / D; paper eq. (2): D = 1e6 (episode reward "
-                               "in [-30, 0])", "N^2", 1e-6, 1e15)
-    current_limit_a: float = _p(0.75, "Saturation of the commanded current; paper Sec. II-D: +-0.75 A",
-                                "A", 0.01, 1.5)
-    obs_q_limit_rad: float = _p(0.25, "q is saturated to +-this in the observation; paper Sec. II-D: "
-                                "+-0.25 rad", "rad", 0.01, 3.2)
-    seed: int = _p(0, "Run seed: network init, action sampling, per-episode trajectory draws (ours)",
-                   "", 0, 2**31 - 1)
-
-    @property
-    def steps_per_episode(self) -> int:
-        """Derived: control steps per episode, round(episode_seconds x control_rate_hz)."""
-        return max(1, round(self.episode_seconds * self.control_rate_hz))
-
-    @property
-    def dt_s(self) -> float:
-        """Derived: control period, 1 / control_rate_hz [s]."""
-        return 1.0 / self.control_rate_hz
 
 
 @dataclass(frozen=True)

@@ -1,4 +1,4 @@
-"""sea_agent.buffer: step storage -> TensorDict, done flags, what counts as an override."""
+"""sea_agent.ppo.buffer: step storage -> TensorDict, done flags, what counts as an override."""
 
 import numpy as np
 import pytest
@@ -6,9 +6,9 @@ import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from sea_agent import buffer as limits
-from sea_agent.buffer import BufferError, EpisodeBuffer, concat_episodes, is_overridden, learn_mask
-from sea_agent.policy import PolicyOutput
+from sea_agent.ppo import buffer as limits
+from sea_agent.ppo.buffer import BufferError, EpisodeBuffer, concat_episodes, is_overridden, learn_mask
+from sea_agent.ppo.policy import PolicyOutput
 from sea_msgs.msg import CurrentCommand
 
 

@@ -1,16 +1,16 @@
-"""sea_agent.checkpoint: save -> load reproduces actions and updates bit for bit; atomic, checked files."""
+"""sea_agent.ppo.checkpoint: save -> load reproduces actions and updates bit for bit; atomic, checked files."""
 
 import numpy as np
 import pytest
 import torch
 
-from sea_agent import checkpoint as ckpt
-from sea_agent.buffer import EpisodeBuffer
 from sea_agent.config import AgentConfig
-from sea_agent.env import EnvConfig, SeaEnvCore
-from sea_agent.inprocess import run_episode
-from sea_agent.learner import Learner
-from sea_agent.policy import FastPolicy
+from sea_agent.ppo import checkpoint as ckpt
+from sea_agent.ppo.buffer import EpisodeBuffer
+from sea_agent.ppo.learner import Learner
+from sea_agent.ppo.policy import FastPolicy
+from sea_agent.sim.env import EnvConfig, SeaEnvCore
+from sea_agent.sim.inprocess import run_episode
 from sea_sim.plant import PlantParams
 
 CFG = AgentConfig().replace(formulation={"episode_seconds": 2.0, "seed": 1},

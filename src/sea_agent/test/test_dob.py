@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from sea_agent.dob import DobController, DobError, DobSettings, IirFilter, NominalModel, butterworth_lowpass
-from sea_agent.pid import PidController, PidGains
+from sea_agent.control.dob import DobController, DobError, DobSettings, IirFilter, NominalModel, butterworth_lowpass
+from sea_agent.control.pid import PidController, PidGains
 
 DT = 0.01
 MODEL = NominalModel((-1.5, 0.6), (20.0, 10.0))  # poles 0.75 +- 0.19j, zero at -0.5: minimum phase

@@ -1,4 +1,4 @@
-"""sea_agent.env: the plant as a batched TorchRL env with the graph's observation, safety and episode rules."""
+"""sea_agent.sim.env: the plant as a batched TorchRL env with the graph's observation, safety and episode rules."""
 
 import dataclasses
 
@@ -9,15 +9,15 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from torchrl.envs.utils import check_env_specs
 
-from sea_agent.buffer import LIMIT_BOUNDARY, LIMIT_DISARMED, LIMIT_ESTOP, LIMIT_NONE
 from sea_agent.config import AgentConfig
-from sea_agent.env import EnvConfig, EnvError, SeaEnv, SeaEnvCore
-from sea_agent.models import make_actor_critic
-from sea_agent.reward import step_reward
-from sea_agent.trajectory import SineTrajectory, training_trajectory
+from sea_agent.ppo.buffer import LIMIT_BOUNDARY, LIMIT_DISARMED, LIMIT_ESTOP, LIMIT_NONE
+from sea_agent.ppo.models import make_actor_critic
+from sea_agent.sim.env import EnvConfig, EnvError, SeaEnv, SeaEnvCore
 from sea_common.derivatives import ForwardEuler
 from sea_safety.supervisor import SafetyConfig, State
 from sea_sim.plant import PlantParams
+from sea_task.reward import step_reward
+from sea_task.trajectory import SineTrajectory, training_trajectory
 
 CFG = AgentConfig().replace(formulation={"episode_seconds": 3.0, "seed": 4})
 

@@ -14,8 +14,8 @@ ROOT = Path(__file__).resolve().parents[3]
 PID_NODE = """
 import argparse, json, sys
 import rclpy
-from sea_agent import pid_node
-from sea_agent.evaluate_node import add_common_options
+from sea_agent.nodes import pid_node
+from sea_agent.nodes.evaluate_node import add_common_options
 from sea_common.tick_join import JoinedTick
 from sea_msgs.msg import CurrentCommand, SafetyStatus
 

@@ -1,17 +1,17 @@
-"""sea_agent.fused: the fused loss, its gradients and whole updates equal the TorchRL ClipPPOLoss path."""
+"""sea_agent.ppo.fused: the fused loss, its gradients and whole updates equal the TorchRL ClipPPOLoss path."""
 
 import pytest
 import torch
 
-from sea_agent.buffer import EpisodeBuffer
 from sea_agent.config import AgentConfig, PPOConfig
-from sea_agent.env import EnvConfig, SeaEnvCore
-from sea_agent.fused import FusedPPO, RunData
-from sea_agent.inprocess import run_episode
-from sea_agent.learner import Learner
-from sea_agent.losses import MASK_KEY, make_loss
-from sea_agent.models import make_actor_critic
-from sea_agent.policy import FastPolicy
+from sea_agent.ppo.buffer import EpisodeBuffer
+from sea_agent.ppo.fused import FusedPPO, RunData
+from sea_agent.ppo.learner import Learner
+from sea_agent.ppo.losses import MASK_KEY, make_loss
+from sea_agent.ppo.models import make_actor_critic
+from sea_agent.ppo.policy import FastPolicy
+from sea_agent.sim.env import EnvConfig, SeaEnvCore
+from sea_agent.sim.inprocess import run_episode
 from sea_sim.plant import PlantParams
 
 PRESETS = {"paper": PPOConfig.paper, "torchrl": PPOConfig.torchrl}

@@ -1,4 +1,4 @@
-"""sea_agent.learner: the PPO update of complete episodes, in-process and in the learner process."""
+"""sea_agent.ppo.learner: the PPO update of complete episodes, in-process and in the learner process."""
 
 import os
 import signal
@@ -7,14 +7,14 @@ import time
 import pytest
 import torch
 
-from sea_agent import checkpoint as ckpt
-from sea_agent.buffer import EpisodeBuffer
 from sea_agent.config import AgentConfig
-from sea_agent.env import EnvConfig, SeaEnvCore
-from sea_agent.inprocess import run_episode
-from sea_agent.learner import AsyncLearner, Learner, LearnerDied, LearnerError
-from sea_agent.policy import FastPolicy
-from sea_agent.schedule import LrSchedule
+from sea_agent.ppo import checkpoint as ckpt
+from sea_agent.ppo.buffer import EpisodeBuffer
+from sea_agent.ppo.learner import AsyncLearner, Learner, LearnerDied, LearnerError
+from sea_agent.ppo.policy import FastPolicy
+from sea_agent.ppo.schedule import LrSchedule
+from sea_agent.sim.env import EnvConfig, SeaEnvCore
+from sea_agent.sim.inprocess import run_episode
 from sea_sim.plant import PlantParams
 
 
@@ -251,7 +251,7 @@ def test_a_killed_learner_is_reported_not_waited_for():
 ORPHAN_SCRIPT = """
 import sys, time
 from sea_agent.config import AgentConfig
-from sea_agent.learner import AsyncLearner
+from sea_agent.ppo.learner import AsyncLearner
 
 if __name__ == "__main__":
     learner = AsyncLearner(AgentConfig().replace(ppo={"hidden_units": 16}))

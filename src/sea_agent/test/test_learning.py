@@ -23,8 +23,8 @@ import pytest
 import torch
 
 from sea_agent.config import AgentConfig
-from sea_agent.inprocess import InProcessTrainer
-from sea_agent.trajectory import SineTrajectory
+from sea_agent.sim.inprocess import InProcessTrainer
+from sea_task.trajectory import SineTrajectory
 
 EPISODES = 50
 EVAL_SEEDS = (101, 102, 103)

@@ -1,4 +1,4 @@
-"""sea_agent.losses: the paper-preset loss against a hand computation, the KL rule, TorchRL parity, the mask."""
+"""sea_agent.ppo.losses: the paper-preset loss against a hand computation, the KL rule, TorchRL parity, the mask."""
 
 import math
 
@@ -12,7 +12,7 @@ from torchrl.modules import IndependentNormal, ProbabilisticActor, ValueOperator
 from torchrl.objectives import ClipPPOLoss
 
 from sea_agent.config import PPOConfig
-from sea_agent.losses import AdaptiveKLController, SeaPPOLoss, standardize
+from sea_agent.ppo.losses import AdaptiveKLController, SeaPPOLoss, standardize
 
 
 class TinyPolicy(nn.Module):

@@ -1,11 +1,11 @@
-"""sea_agent.metrics: grouped log keys, the CSV logger, the progress line and the paper's pruning heuristic."""
+"""sea_agent.ppo.metrics: grouped log keys, the CSV logger, the progress line and the paper's pruning heuristic."""
 
 import math
 
 from sea_agent.config import PruneConfig
-from sea_agent.learner import UpdateMetrics
-from sea_agent.metrics import PruningMonitor, episode_log_items, log_items, make_logger, progress_line
-from sea_agent.reward import EpisodeMetrics
+from sea_agent.ppo.learner import UpdateMetrics
+from sea_agent.ppo.metrics import PruningMonitor, episode_log_items, log_items, make_logger, progress_line
+from sea_task.reward import EpisodeMetrics
 
 EP = EpisodeMetrics(6000, -3.5, 18.2, 22.0, 64.0, 82.0)
 UP = UpdateMetrics(policy_version=4, episodes_seen=4, steps=6000, learn_steps=5990, lr=5e-5, kl_coeff=0.1,

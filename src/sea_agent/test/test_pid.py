@@ -7,7 +7,7 @@ import math
 
 import pytest
 
-from sea_agent.pid import PidController, PidError, PidGains
+from sea_agent.control.pid import PidController, PidError, PidGains
 from sea_sim.closed_loop import TrackingResult, run_tracking, sine_force
 from sea_sim.llc import LlcConfig
 

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from sea_agent import pid_node
+from sea_agent.nodes import pid_node
 from sea_common.packages import PackageError
 
 ROOT = Path(__file__).resolve().parents[3]
@@ -66,7 +66,7 @@ def test_the_node_builds_the_committed_baseline_from_its_ros_parameters(controll
 
     import rclpy
 
-    from sea_agent.baselines import dob_from_params, gains_from_params, read_params
+    from sea_agent.control.baselines import dob_from_params, gains_from_params, read_params
 
     params = read_params(ROOT / "config" / file)
     rclpy.init(args=["pid", "--ros-args", "--params-file", str(ROOT / "config" / "agent.yaml"),

@@ -1,4 +1,4 @@
-"""sea_agent.models and sea_agent.policy: the networks, obs normalisation, and fast inference = TorchRL actor."""
+"""sea_agent.ppo.models and sea_agent.ppo.policy: the networks, obs normalisation, fast inference = TorchRL actor."""
 
 import math
 
@@ -8,8 +8,8 @@ import torch
 from tensordict import TensorDict
 
 from sea_agent.config import AgentConfig
-from sea_agent.models import RunningObsNorm, action_to_current_a, gaussian_kl, make_actor_critic
-from sea_agent.policy import FastPolicy, PolicyError, PolicyWeights
+from sea_agent.ppo.models import RunningObsNorm, action_to_current_a, gaussian_kl, make_actor_critic
+from sea_agent.ppo.policy import FastPolicy, PolicyError, PolicyWeights
 
 SCALES = torch.tensor([0.1, 0.5, 5.0, 80.0, 35.0])
 

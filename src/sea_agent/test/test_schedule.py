@@ -1,11 +1,11 @@
-"""sea_agent.schedule: the paper's piecewise-linear learning-rate decay over episodes."""
+"""sea_agent.ppo.schedule: the paper's piecewise-linear learning-rate decay over episodes."""
 
 import itertools
 
 import pytest
 
 from sea_agent.config import PPOConfig
-from sea_agent.schedule import LrSchedule
+from sea_agent.ppo.schedule import LrSchedule
 
 
 @pytest.mark.parametrize("episode, lr", [

@@ -1,12 +1,12 @@
-"""sea_agent.stacked: K runs stacked in one process end where the same runs alone end."""
+"""sea_agent.sim.stacked: K runs stacked in one process end where the same runs alone end."""
 
 import numpy as np
 import pytest
 import torch
 
 from sea_agent.config import AgentConfig
-from sea_agent.env import EnvConfig, SeaEnvCore
-from sea_agent.stacked import StackedEnvCore, StackedRuns, check_stackable
+from sea_agent.sim.env import EnvConfig, SeaEnvCore
+from sea_agent.sim.stacked import StackedEnvCore, StackedRuns, check_stackable
 from sea_sim.plant import PlantParams
 
 

@@ -100,7 +100,7 @@ def params_file(filename: str, config_dir: Path | None) -> Path:
 
 
 def _ros2cli(*args: str) -> list[str]:
-    return [sys.executable, "-m", "sea_bringup.ros2cli", *args]
+    return [sys.executable, "-m", "sea_cli.ros2", *args]
 
 
 def _option_value(args: Sequence[str], option: str) -> str | None:

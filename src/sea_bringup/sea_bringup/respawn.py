@@ -143,7 +143,7 @@ def restart_argv(argv: Sequence[str], *, resume_dir: Path | None = None,
 def run_folder_of(arg: str | Path) -> Path:
     """The run folder of a ``--resume`` argument (a run folder, or a checkpoint inside checkpoints/).
 
-    As sea_agent.checkpoint.run_folder_of, without importing torch into the bring-up.
+    As sea_agent.ppo.checkpoint.run_folder_of, without importing torch into the bring-up.
     """
     path = Path(arg)
     if path.is_dir() or path.suffix != ".pt":

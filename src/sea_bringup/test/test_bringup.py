@@ -370,7 +370,7 @@ def test_output_is_prefixed_and_sigint_stops_all_in_order(scripted: Any, wait_fo
 def test_a_node_that_dies_is_reported_and_the_graph_goes_safe(scripted: Any, tmp_path: Path,
                                                               wait_for: Any) -> None:
     trigger = tmp_path / "die-now"
-    cli = [sys.executable, "-m", "sea_bringup.ros2cli"]
+    cli = [sys.executable, "-m", "sea_cli.ros2"]
     run = scripted([
         {"name": "trainer", "behaviour": ["serve"], "stop_rank": 0, "finishes": True},
         {"name": "sea_safety", "fake_safety": True, "stop_rank": 2, "motor_path": True},

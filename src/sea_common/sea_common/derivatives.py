@@ -1,7 +1,7 @@
 """q_dot and q_ddot by forward Euler on timestamped samples: the driver's and the in-process env's, one definition.
 
 The driver differences the LLC's joint angle at each 100 Hz tick on the LLC's own timestamps; the
-in-process env (sea_agent.env) does the same on a batch of simulated stands, so the policy sees the
+in-process env (sea_agent.sim.env) does the same on a batch of simulated stands, so the policy sees the
 same observation in both. No ROS, numpy only.
 """
 

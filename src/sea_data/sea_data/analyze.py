@@ -13,8 +13,6 @@ from typing import Any
 
 import numpy as np
 
-from sea_agent.reward import REWARD_DIVISOR, episode_metrics
-from sea_agent.trajectory import TrajectoryError, trajectory_from_label
 from sea_common import topics
 from sea_common.cli import strip_ros_args as _strip_ros_args
 from sea_data.bags import (
@@ -35,6 +33,8 @@ from sea_data.bags import (
     open_bag,
 )
 from sea_data.dataset import SOURCE_NAMES, RecordedEpisode, load_episode, summary_of
+from sea_task.reward import REWARD_DIVISOR, episode_metrics
+from sea_task.trajectory import TrajectoryError, trajectory_from_label
 
 KL_WARN = 0.02  # spec: a KL above 0.02 repeatedly early on predicted a run that would not converge
 ARMED_STATES = (1,)  # SafetyStatus.STATE_ARMED: anything else is the safety layer acting

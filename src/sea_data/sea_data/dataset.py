@@ -10,7 +10,6 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from sea_agent.reward import REWARD_DIVISOR, step_reward
 from sea_common import topics
 from sea_data.bags import (
     EPISODE_TOPIC,
@@ -23,6 +22,7 @@ from sea_data.bags import (
     find_bag_dirs,
     read_messages,
 )
+from sea_task.reward import REWARD_DIVISOR, step_reward
 
 if TYPE_CHECKING:
     from rosbags.typesys.store import Typestore

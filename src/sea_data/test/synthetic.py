@@ -9,8 +9,6 @@ from typing import Any
 import numpy as np
 from rosbags.typesys.store import Typestore
 
-from sea_agent.reward import step_reward
-from sea_agent.trajectory import trajectory_from_label
 from sea_data.format import (
     EPISODE_TOPIC,
     EVENT_COUNT_FIELDS,
@@ -22,6 +20,8 @@ from sea_data.format import (
 )
 from sea_data.recorder import EpisodeRecorder, RecorderConfig
 from sea_data.typestore import default_typestore
+from sea_task.reward import step_reward
+from sea_task.trajectory import trajectory_from_label
 
 CONTROL_PERIOD_NS = 10_000_000  # 100 Hz
 

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import yaml
 
-from sea_bringup.cli.bag_info import format_info, summarize
+from sea_cli.bag_info import format_info, summarize
 from sea_data.writer import CLOSED_KEY, FLUSH_PERIOD_S
 
 # The child writes a 100 Hz force topic, as fast as it can, and reports each message once written.

@@ -211,7 +211,7 @@ def test_bags_hold_every_published_message_and_survive_sigkill(launch: Any, ros_
     killed = bag_info(bags / "episode_00002")
     assert not killed.complete and "never closed" in killed.problem
     # ... and still a bag: `ros2 bag info` reads it (partial) and counts no more than was published in it.
-    from sea_bringup.cli.bag_info import summarize
+    from sea_cli.bag_info import summarize
 
     partial = summarize(bags / "episode_00002")
     assert partial.partial and partial.message_count <= sum((Counter(stand.published) - after1).values())

@@ -407,10 +407,6 @@ class SimulatedLlc:
         """Setpoint of the last applied command (0 before any)."""
         return self._applied.current_a if self._applied is not None else 0.0
 
-    @property
-    def next_state_seq(self) -> int:
-        return self._state_seq
-
     def truth(self) -> Truth:
         return self.plant.truth()
 

@@ -1,0 +1,215 @@
+"""Disturbance-observer (DOB) + PID force control: nominal ARX model, Butterworth Q-filter, plain Python.
+
+The plant is taken as F = P_n (u + d): P_n the identified nominal current -> force model, d an
+input-equivalent disturbance (stiction, backlash, everything the model does not hold). With the
+discrete ARX model
+
+    F[k] = -a_1 F[k-1] - ... - a_na F[k-na] + b_1 u[k-1] + ... + b_nb u[k-nb]
+
+(one tick of delay: a command acts over the next control period), the input that the model says
+produced F[k] is computable at tick k for tick k-1:
+
+    u_model[k-1] = (F[k] + sum a_i F[k-i] - sum_{j>=2} b_j u_model[k-j]) / b_1,
+
+a recursion on its own past values (B^-1 runs as a filter, hence a minimum-phase B), and
+d[k-1] = u_model[k-1] - u[k-1]. Its estimate is d filtered by Q, a unity-gain Butterworth low-pass
+(order >= the model's relative degree, here the one-tick delay; bilinear with pre-warping at the
+control rate). The command is u[k] = sat(u_pid[k] - d_hat[k]). The inverse needs a minimum-phase
+numerator (the roots of b_1 z^(nb-1) + ... + b_nb inside the unit circle): ``NominalModel`` checks it.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from sea_agent.control.pid import PidController, PidGains
+
+
+class DobError(ValueError):
+    """An unusable nominal model or Q-filter setting; the message names it."""
+
+
+@dataclass(frozen=True)
+class NominalModel:
+    """Discrete ARX current -> force model at the control rate (see the module docstring)."""
+
+    a: tuple[float, ...]  # a_1..a_na of the denominator 1 + a_1 z^-1 + ...
+    b: tuple[float, ...]  # b_1..b_nb of the numerator b_1 z^-1 + b_2 z^-2 + ... [N/A]
+    dt_s: float = 0.01
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "a", tuple(float(x) for x in self.a))
+        object.__setattr__(self, "b", tuple(float(x) for x in self.b))
+        if not self.b or not all(math.isfinite(x) for x in (*self.a, *self.b)):
+            raise DobError(f"nominal model: needs finite coefficients and at least b_1, got a={self.a}, b={self.b}")
+        if abs(self.b[0]) < 1e-9:
+            raise DobError("nominal model: b_1 is zero; the DOB inverts through it")
+        if not (math.isfinite(self.dt_s) and self.dt_s > 0):
+            raise DobError(f"nominal model: dt_s must be positive, got {self.dt_s!r}")
+
+    @property
+    def relative_degree(self) -> int:
+        """Ticks of delay from current to force (1: b_1 is the first non-zero coefficient)."""
+        return 1
+
+    @property
+    def dc_gain_n_per_a(self) -> float:
+        """Static gain B(1)/A(1) [N/A] (inf for a pure integrator)."""
+        den = 1.0 + sum(self.a)
+        return math.inf if abs(den) < 1e-12 else sum(self.b) / den
+
+    def numerator_zeros(self) -> np.ndarray:
+        return np.roots(self.b) if len(self.b) > 1 else np.zeros(0)
+
+    def poles(self) -> np.ndarray:
+        return np.roots([1.0, *self.a]) if self.a else np.zeros(0)
+
+    @property
+    def minimum_phase(self) -> bool:
+        return bool(np.all(np.abs(self.numerator_zeros()) < 1.0))
+
+    def simulate(self, u: np.ndarray, f0: Sequence[float] = ()) -> np.ndarray:
+        """Free-run response to inputs u (the first max(na, nb) outputs from f0, else zero)."""
+        u = np.asarray(u, float)
+        na, nb = len(self.a), len(self.b)
+        n0 = max(na, nb)
+        y = np.zeros(len(u))
+        y[:min(n0, len(f0))] = np.asarray(f0, float)[:min(n0, len(u))]
+        for k in range(n0, len(u)):
+            acc = 0.0
+            for i in range(na):
+                acc -= self.a[i] * y[k - 1 - i]
+            for j in range(nb):
+                acc += self.b[j] * u[k - 1 - j]
+            y[k] = acc
+        return y
+
+    def as_dict(self) -> dict[str, Any]:
+        return {"a": list(self.a), "b": list(self.b), "dt_s": self.dt_s}
+
+    @classmethod
+    def from_mapping(cls, d: Mapping[str, Any]) -> NominalModel:
+        try:
+            return cls(tuple(d["a"]), tuple(d["b"]), float(d.get("dt_s", 0.01)))
+        except (KeyError, TypeError) as exc:
+            raise DobError(f"nominal model: expected keys a, b (lists) and dt_s, got {dict(d)!r}") from exc
+
+
+def butterworth_lowpass(order: int, cutoff_hz: float, dt_s: float) -> tuple[np.ndarray, np.ndarray]:
+    """Digital Butterworth low-pass (b, a), a[0] = 1, unity DC gain: analog prototype, pre-warped bilinear."""
+    if order < 1:
+        raise DobError(f"Q-filter order must be >= 1, got {order}")
+    nyquist_hz = 0.5 / dt_s
+    if not (0.0 < cutoff_hz < nyquist_hz):
+        raise DobError(f"Q-filter cut-off {cutoff_hz!r} Hz must be in (0, {nyquist_hz:g}) Hz")
+    wc = 2.0 / dt_s * math.tan(math.pi * cutoff_hz * dt_s)  # pre-warped analog cut-off [rad/s]
+    k = np.arange(1, order + 1)
+    poles_s = wc * np.exp(1j * math.pi * (2 * k + order - 1) / (2 * order))
+    c = 2.0 / dt_s
+    poles_z = (c + poles_s) / (c - poles_s)
+    a = np.real(np.poly(poles_z))
+    b = np.real(np.poly(-np.ones(order)))  # all zeros at z = -1 (s = infinity)
+    b *= a.sum() / b.sum()  # unity gain at z = 1
+    return b, a
+
+
+class IirFilter:
+    """Direct-form II transposed IIR filter, one sample per call."""
+
+    def __init__(self, b: np.ndarray, a: np.ndarray) -> None:
+        a = np.asarray(a, float)
+        self.b = np.asarray(b, float) / a[0]
+        self.a = a / a[0]
+        n = max(len(self.a), len(self.b))
+        self.b = np.pad(self.b, (0, n - len(self.b)))
+        self.a = np.pad(self.a, (0, n - len(self.a)))
+        self._z = np.zeros(n - 1)
+
+    def reset(self, value: float = 0.0) -> None:
+        """Steady state at a constant input ``value`` (unity-DC filters: output = value)."""
+        self._z[:] = 0.0
+        if value != 0.0:
+            for _ in range(2000):  # settles any stable low-order filter
+                self.step(value)
+
+    def step(self, x: float) -> float:
+        z = self._z
+        y = self.b[0] * x + (z[0] if len(z) else 0.0)
+        for i in range(len(z) - 1):
+            z[i] = self.b[i + 1] * x - self.a[i + 1] * y + z[i + 1]
+        if len(z):
+            z[-1] = self.b[-1] * x - self.a[-1] * y
+        return float(y)
+
+
+@dataclass(frozen=True)
+class DobSettings:
+    """The DOB's own settings (the outer loop is a PidGains)."""
+
+    model: NominalModel
+    q_cutoff_hz: float = 2.0  # Q-filter cut-off [Hz]
+    q_order: int = 2  # Butterworth order (>= model.relative_degree)
+    disturbance_limit_a: float = 0.75  # |d_hat| bound [A]: no wind-up while the output saturates
+    extra: dict[str, Any] = field(default_factory=dict)  # provenance (fit report), not used here
+
+    def __post_init__(self) -> None:
+        if self.q_order < self.model.relative_degree:
+            raise DobError(f"Q-filter order {self.q_order} is below the model's relative degree "
+                           f"{self.model.relative_degree}: Q P_n^-1 would not be causal")
+        if not self.model.minimum_phase:
+            raise DobError(f"nominal model has numerator zeros {self.model.numerator_zeros()} outside the unit "
+                           "circle: its inverse is unstable; identify a lower-order numerator (--nb 1)")
+        butterworth_lowpass(self.q_order, self.q_cutoff_hz, self.model.dt_s)  # validates the cut-off
+
+
+class DobController:
+    """PID on the force error plus the DOB's disturbance compensation; ``step(desired, measured)``."""
+
+    def __init__(self, gains: PidGains, settings: DobSettings) -> None:
+        self.gains = gains
+        self.settings = settings
+        self.pid = PidController(gains)
+        self._q = IirFilter(*butterworth_lowpass(settings.q_order, settings.q_cutoff_hz, gains.dt_s))
+        m = settings.model
+        self._f: deque[float] = deque(maxlen=len(m.a) + 1)  # F[k], F[k-1], ...
+        self._u_prev = 0.0  # u[k-1]: the last command
+        self._u_model: deque[float] = deque(maxlen=max(len(m.b) - 1, 1))  # u_model[k-2], u_model[k-3], ...
+        self._ticks = 0
+        self.reset()
+
+    def reset(self) -> None:
+        self.pid.reset()
+        self._q.reset()
+        self._f.clear()
+        self._u_model.clear()
+        self._u_prev = 0.0
+        self._ticks = 0
+        self.disturbance_a = 0.0
+
+    def step(self, force_desired_n: float, force_measured_n: float) -> float:
+        """One control period: the current command [A] within +-output_limit_a (0 A on non-finite input)."""
+        if not (math.isfinite(force_desired_n) and math.isfinite(force_measured_n)):
+            return 0.0
+        m = self.settings.model
+        u_pid = self.pid.step(force_desired_n, force_measured_n)
+        self._f.appendleft(force_measured_n)
+        self._ticks += 1
+        if len(self._f) == self._f.maxlen and self._ticks > 1:
+            acc = self._f[0] + sum(m.a[i] * self._f[i + 1] for i in range(len(m.a)))
+            # b_(j+1) u_model[k-1-j]; until that history fills, the last command stands in for it
+            acc -= sum(m.b[j] * (self._u_model[j - 1] if j - 1 < len(self._u_model) else self._u_prev)
+                       for j in range(1, len(m.b)))
+            u_model = acc / m.b[0]
+            self._u_model.appendleft(u_model)
+            lim = self.settings.disturbance_limit_a
+            self.disturbance_a = min(max(self._q.step(u_model - self._u_prev), -lim), lim)
+        limit = self.gains.output_limit_a
+        out = min(max(u_pid - self.disturbance_a, -limit), limit)
+        self._u_prev = out
+        return out

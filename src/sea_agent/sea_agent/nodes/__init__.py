@@ -1,0 +1,1 @@
+"""The ROS nodes: the 100 Hz control loop and the trainer, evaluate and pid nodes on it."""

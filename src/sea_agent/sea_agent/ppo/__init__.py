@@ -1,0 +1,1 @@
+"""PPO: networks, losses, the fused update, the learner process, buffers, policies, checkpoints."""

@@ -1,0 +1,326 @@
+"""The sea_sim plant as a batched TorchRL environment, with the graph's observation, safety and episode rules.
+
+API:
+
+- ``EnvConfig``: batch size, plant and safety parameters (default: config/sim.yaml and
+  config/safety.yaml, as the graph's nodes read them), command latency, seed.
+- ``SeaEnvCore(cfg, env_cfg, trajectory=None)``: numpy, batched, no TensorDict (the fast path the
+  in-process trainer uses, step for step what the graph does):
+    - ``reset(mask=None) -> obs [B, 5]``: plant at rest at q = 0, a new episode per reset element
+      (F_d from ``trajectory.training_trajectory`` of a running episode index, or the fixed
+      ``trajectory``); a latched e-stop is re-armed (the operator's job on the stand).
+    - ``step(action [B]) -> CoreStep``: action = normalised policy sample u; request =
+      clip(u, -1, 1) x current_limit_a; the supervisor (``sea_safety.supervisor.Supervisor``, the
+      graph's own state machine) decides what reaches the motor; the plant runs one control period;
+      the sensors are read, q_dot and q_ddot by forward Euler (``sea_common.derivatives``, the driver's);
+      reward -(F_d - F)^2 / D on that new measurement; e-stop -> terminated; the episode's last
+      step -> truncated.
+    - ``trajectories``, ``episode_ids``, ``step_in_episode``: per element.
+- ``SeaEnv(cfg, env_cfg, trajectory=None)``: ``torchrl.envs.EnvBase`` around the core, batch
+  [B], explicit specs, ``set_seed``. Keys: action [B,1]; observation [B,5]; under "next" also
+  reward [B,1], done/terminated/truncated [B,1], applied_current_a, requested_current_a, limit,
+  overridden, safety_state, desired_force_n, force_n [B].
+
+Order of one control tick (docs/architecture.md), for element b at tick k: the observation of tick
+k is out; the agent's request for tick k goes to the supervisor (or the supervisor already answered
+tick k itself when not ARMED); the command acts for the next 10 ms (after ``command_latency_s`` of
+the previous command); tick k+1 is measured and fed to the supervisor, which may enter BOUNDARY
+or ESTOP on it.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from tensordict import TensorDict, TensorDictBase
+from torchrl.data import Binary, Categorical, Composite, Unbounded
+from torchrl.envs import EnvBase
+
+from sea_agent.config import AgentConfig
+from sea_agent.ppo.buffer import LIMIT_STALE, is_overridden
+from sea_agent.ppo.models import OBS_DIM
+from sea_common.derivatives import ForwardEuler
+from sea_common.packages import config_file
+from sea_safety.supervisor import SafetyConfig, SensorTick, State, Supervisor
+from sea_sim.plant import PlantParams, SeaPlant, load_plant_params
+from sea_task.reward import step_reward
+from sea_task.trajectory import ChirpTrajectory, SineTrajectory, training_trajectory
+
+Trajectory = SineTrajectory | ChirpTrajectory
+
+
+class EnvError(ValueError):
+    """Bad environment configuration or input; the message says what."""
+
+
+def load_safety_config(path: str | Path | None = None) -> SafetyConfig:
+    """SafetyConfig from ``sea_safety: ros__parameters:`` of config/safety.yaml (defaults if absent)."""
+    import yaml
+
+    file = Path(path) if path is not None else config_file("safety.yaml")
+    if path is None and not file.is_file():
+        return SafetyConfig()
+    doc = yaml.safe_load(file.read_text()) or {}
+    node = doc.get("sea_safety") if isinstance(doc, Mapping) else None
+    if not isinstance(node, Mapping) or not isinstance(node.get("ros__parameters"), Mapping):
+        if path is not None:
+            raise EnvError(f"{file}: no 'sea_safety: ros__parameters:' section")
+        return SafetyConfig()
+    return SafetyConfig.from_mapping(node["ros__parameters"])
+
+
+def load_plant(path: str | Path | None = None) -> PlantParams:
+    """PlantParams of config/sim.yaml (the file's defaults equal PlantParams', a sea_sim test says)."""
+    import yaml
+
+    file = Path(path) if path is not None else config_file("sim.yaml")
+    if path is None:
+        doc = yaml.safe_load(file.read_text()) if file.is_file() else None
+        if not (isinstance(doc, Mapping) and isinstance(doc.get("sea_sim"), Mapping)):
+            return PlantParams()  # no sim.yaml section yet: the documented defaults
+    return load_plant_params(file)
+
+
+@dataclass(frozen=True)
+class EnvConfig:
+    """How the in-process environment is built (the formulation comes from AgentConfig)."""
+
+    batch_size: int = 1  # independent plants stepped together
+    plant: PlantParams | None = None  # None: config/sim.yaml
+    safety: SafetyConfig | None = None  # None: config/safety.yaml
+    command_latency_s: float = 0.0  # the previous command holds this long into each period [s]
+    seed: int | None = None  # plant noise and trajectory-draw seed; None: formulation.seed
+
+
+@dataclass(frozen=True)
+class CoreStep:
+    """One step of every element, arrays of shape (B,) (obs: (B, 5))."""
+
+    obs: np.ndarray  # observation of the new tick
+    reward: np.ndarray
+    terminated: np.ndarray  # e-stop on the new tick
+    truncated: np.ndarray  # last step of the episode
+    requested_current_a: np.ndarray  # clip(u) x limit: what the agent asked for
+    applied_current_a: np.ndarray  # what the supervisor let through (reached the plant)
+    limit: np.ndarray  # CurrentCommand.LIMIT_* of that command
+    overridden: np.ndarray  # buffer.is_overridden(limit, requested, applied)
+    safety_state: np.ndarray  # supervisor state after the new tick
+    desired_force_n: np.ndarray  # F_d at the new tick
+    force_n: np.ndarray  # measured F at the new tick
+
+
+class SeaEnvCore:
+    """Batched plant + supervisor + Euler + reward, in numpy (see the module docstring)."""
+
+    def __init__(self, cfg: AgentConfig, env_cfg: EnvConfig | None = None,
+                 trajectory: Trajectory | None = None) -> None:
+        env_cfg = env_cfg or EnvConfig()
+        if env_cfg.batch_size < 1:
+            raise EnvError(f"batch_size must be >= 1, got {env_cfg.batch_size}")
+        self.cfg = cfg
+        self.env_cfg = env_cfg
+        f = cfg.formulation
+        self.b = env_cfg.batch_size
+        self.dt = f.dt_s
+        self.plant_params = env_cfg.plant or load_plant()
+        self.safety_config = env_cfg.safety or load_safety_config()
+        step = self.plant_params.integration_step_s
+        if abs(self.dt / step - round(self.dt / step)) > 1e-6:
+            raise EnvError(f"control period {self.dt} s is not a multiple of the plant step {step} s")
+        lat = env_cfg.command_latency_s
+        if lat < 0 or lat >= self.dt or abs(lat / step - round(lat / step)) > 1e-6:
+            raise EnvError(f"command_latency_s {lat} must be a multiple of {step} s in [0, {self.dt})")
+        self.fixed_trajectory = trajectory
+        self.seed(env_cfg.seed if env_cfg.seed is not None else f.seed)
+
+    # ---- set-up ----------------------------------------------------------------------------------
+    def seed(self, seed: int) -> None:
+        """Rebuild plant and supervisors with a new seed; episode indices restart at 0."""
+        self.run_seed = int(seed)
+        self.plant = SeaPlant(self.plant_params, self.b, self.run_seed)
+        self.supervisors = [Supervisor(self.safety_config) for _ in range(self.b)]
+        self.euler = ForwardEuler(batch_size=self.b)  # fixed 10 ms ticks: no gaps to restart on
+        self.next_episode = 0
+        self.episode_ids = np.full(self.b, -1, np.int64)
+        self.episode_seeds = np.zeros(self.b, np.int64)
+        self.step_in_episode = np.zeros(self.b, np.int64)
+        self.ticks = np.zeros(self.b, np.int64)  # ticks since construction: LLC seq and clock
+        self.trajectories: list[Trajectory | None] = [None] * self.b
+        self.obs = np.zeros((self.b, OBS_DIM))
+        self.pending: list[Any] = [None] * self.b  # supervisor's own answer to the open tick
+        self.last_cmd = np.zeros(self.b)
+
+    def _trajectory_for(self, episode: int) -> tuple[Trajectory, int]:
+        if self.fixed_trajectory is not None:
+            return self.fixed_trajectory, 0
+        form = self.cfg.formulation
+        if form.seed != self.run_seed:
+            form = replace(form, seed=self.run_seed)
+        return training_trajectory(form, episode)
+
+    def _draw(self, b: int) -> tuple[Trajectory, int, int]:
+        """(trajectory, its seed, episode index) of element b's next episode: one running index for all."""
+        episode = self.next_episode
+        self.next_episode += 1
+        return (*self._trajectory_for(episode), episode)
+
+    def _tick(self, b: int, q: float, force: float, q_dot: float, q_ddot: float) -> None:
+        """Feed tick ``ticks[b]`` of element b to its supervisor; keep its own answer if any."""
+        now = self.ticks[b] * self.dt
+        tick = SensorTick(int(self.ticks[b]), now, q, force, q_dot, q_ddot)
+        self.pending[b] = self.supervisors[b].on_tick(tick, now)
+
+    # ---- episode ----------------------------------------------------------------------------------
+    def reset(self, mask: np.ndarray | None = None) -> np.ndarray:
+        """Start a new episode on the masked elements (all if None); returns the observations [B, 5]."""
+        m = np.ones(self.b, bool) if mask is None else np.asarray(mask, bool).reshape(self.b)
+        if not m.any():
+            return self.obs.copy()
+        self.plant.reset(m, 0.0)
+        self.euler.reset(m)
+        meas = self.plant.measure()
+        q, force = meas.q_joint_rad, meas.force_n
+        q_dot, q_ddot = self.euler.update_batch(self.ticks * self.dt, q, m)
+        for b in np.flatnonzero(m):
+            traj, seed, self.episode_ids[b] = self._draw(b)
+            self.trajectories[b] = traj
+            self.episode_seeds[b] = seed
+            self.step_in_episode[b] = 0
+            self.ticks[b] += 1
+            self.last_cmd[b] = 0.0
+            self._tick(b, float(q[b]), float(force[b]), float(q_dot[b]), float(q_ddot[b]))
+            sup = self.supervisors[b]
+            if sup.state in (State.ESTOP, State.SHUTOFF):
+                now = self.ticks[b] * self.dt
+                sup.rearm(True, True, "in-process env reset", now)
+            self.obs[b] = (q[b], q_dot[b], q_ddot[b], force[b], float(traj.force_n(0.0)))
+        return self.obs.copy()
+
+    def step(self, action: np.ndarray | float) -> CoreStep:
+        """Advance every element one control period with the policy's normalised actions [B]."""
+        u = np.broadcast_to(np.asarray(action, dtype=np.float64).reshape(-1), (self.b,))
+        if not np.all(np.isfinite(u)):
+            raise EnvError("non-finite action: the policy must not send it (the graph's supervisor "
+                           "would zero it)")
+        if np.any(self.episode_ids < 0):
+            raise EnvError("reset() before step()")
+        lim = self.cfg.formulation.current_limit_a
+        requested = np.clip(u, -1.0, 1.0) * lim
+        applied = np.zeros(self.b)
+        limit = np.zeros(self.b, np.uint8)
+        enabled = np.ones(self.b, bool)
+        for b in range(self.b):
+            # The agent answers every tick; when not ARMED the supervisor has already answered it
+            # itself (``pending``) and only takes note of the agent (as in the graph).
+            now = self.ticks[b] * self.dt
+            answer = self.supervisors[b].on_agent_command(int(self.ticks[b]), float(requested[b]), now)
+            cmd = self.pending[b] if self.pending[b] is not None else answer
+            if cmd is None:  # cannot happen with one answer per tick; zero is the safe reading
+                applied[b], limit[b], enabled[b] = 0.0, LIMIT_STALE, True
+            else:
+                applied[b], limit[b], enabled[b] = cmd.current_a, int(cmd.limit), cmd.motor_enable
+            self.pending[b] = None
+        lat = self.env_cfg.command_latency_s
+        if lat > 0.0:
+            self.plant.step(self.last_cmd, lat, enabled)
+            self.plant.step(applied, self.dt - lat, enabled)
+        else:
+            self.plant.step(applied, self.dt, enabled)
+        self.last_cmd = applied.copy()
+        meas = self.plant.measure()
+        q, force = meas.q_joint_rad, meas.force_n
+        q_dot, q_ddot = self.euler.update_batch(self.ticks * self.dt, q)
+        self.step_in_episode += 1
+        self.ticks += 1
+        desired = np.array([float(self.trajectories[b].force_n(self.step_in_episode[b] * self.dt))
+                            for b in range(self.b)])
+        states = np.zeros(self.b, np.uint8)
+        for b in range(self.b):
+            self._tick(b, float(q[b]), float(force[b]), float(q_dot[b]), float(q_ddot[b]))
+            states[b] = int(self.supervisors[b].state)
+        self.obs = np.stack([q, q_dot, q_ddot, force, desired], axis=1)
+        terminated = states == int(State.ESTOP)
+        truncated = (self.step_in_episode >= self.cfg.formulation.steps_per_episode) & ~terminated
+        overridden = np.array([is_overridden(int(limit[b]), float(requested[b]), float(applied[b]))
+                               for b in range(self.b)])
+        return CoreStep(
+            obs=self.obs.copy(),
+            reward=np.asarray(step_reward(desired, force, self.cfg.formulation.reward_divisor)),
+            terminated=terminated, truncated=truncated, requested_current_a=requested,
+            applied_current_a=applied, limit=limit, overridden=overridden, safety_state=states,
+            desired_force_n=desired, force_n=force.copy())
+
+
+class SeaEnv(EnvBase):
+    """TorchRL EnvBase over ``SeaEnvCore`` (see the module docstring)."""
+
+    def __init__(self, cfg: AgentConfig, env_cfg: EnvConfig | None = None,
+                 trajectory: Trajectory | None = None, device: str | torch.device = "cpu") -> None:
+        env_cfg = env_cfg or EnvConfig()
+        super().__init__(device=device, batch_size=torch.Size([env_cfg.batch_size]))
+        self.core = SeaEnvCore(cfg, env_cfg, trajectory)
+        b = env_cfg.batch_size
+        f32 = torch.float32
+        self.observation_spec = Composite(
+            observation=Unbounded((b, OBS_DIM), dtype=f32),
+            requested_current_a=Unbounded((b,), dtype=f32),
+            applied_current_a=Unbounded((b,), dtype=f32),
+            limit=Categorical(9, (b,), dtype=torch.uint8),
+            overridden=Binary(shape=(b,), dtype=torch.bool),
+            safety_state=Categorical(6, (b,), dtype=torch.uint8),
+            desired_force_n=Unbounded((b,), dtype=f32),
+            force_n=Unbounded((b,), dtype=f32),
+            shape=(b,),
+        )
+        self.action_spec = Unbounded((b, 1), dtype=f32)
+        self.reward_spec = Unbounded((b, 1), dtype=f32)
+        self.done_spec = Composite(
+            done=Categorical(2, (b, 1), dtype=torch.bool),
+            terminated=Categorical(2, (b, 1), dtype=torch.bool),
+            truncated=Categorical(2, (b, 1), dtype=torch.bool),
+            shape=(b,),
+        )
+
+    def _obs_td(self, obs: np.ndarray, extra: Mapping[str, np.ndarray]) -> dict[str, torch.Tensor]:
+        out = {"observation": torch.as_tensor(obs, dtype=torch.float32)}
+        for key, spec in self.observation_spec.items():
+            if key != "observation":
+                out[key] = torch.as_tensor(np.asarray(extra[key]), dtype=spec.dtype)
+        return out
+
+    def _reset(self, tensordict: TensorDictBase | None, **kwargs: Any) -> TensorDictBase:
+        mask = None
+        if tensordict is not None and "_reset" in tensordict:
+            mask = tensordict.get("_reset").reshape(self.batch_size).cpu().numpy()
+        obs = self.core.reset(mask)
+        b = self.core.b
+        zeros = np.zeros(b)
+        extra = {"requested_current_a": zeros, "applied_current_a": zeros, "limit": np.zeros(b, np.uint8),
+                 "overridden": np.zeros(b, bool),
+                 "safety_state": np.array([int(s.state) for s in self.core.supervisors], np.uint8),
+                 "desired_force_n": obs[:, 4], "force_n": obs[:, 3]}
+        false = torch.zeros((b, 1), dtype=torch.bool)
+        return TensorDict({**self._obs_td(obs, extra), "done": false, "terminated": false.clone(),
+                           "truncated": false.clone()}, batch_size=self.batch_size, device=self.device)
+
+    def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
+        action = tensordict.get("action").reshape(self.core.b).detach().cpu().numpy()
+        s = self.core.step(action)
+        extra = {"requested_current_a": s.requested_current_a, "applied_current_a": s.applied_current_a,
+                 "limit": s.limit, "overridden": s.overridden, "safety_state": s.safety_state,
+                 "desired_force_n": s.desired_force_n, "force_n": s.force_n}
+        term = torch.as_tensor(s.terminated).reshape(-1, 1)
+        trunc = torch.as_tensor(s.truncated).reshape(-1, 1)
+        return TensorDict({**self._obs_td(s.obs, extra),
+                           "reward": torch.as_tensor(s.reward, dtype=torch.float32).reshape(-1, 1),
+                           "done": term | trunc, "terminated": term, "truncated": trunc},
+                          batch_size=self.batch_size, device=self.device)
+
+    def _set_seed(self, seed: int | None) -> None:
+        self.core.seed(0 if seed is None else int(seed))
+

@@ -1,0 +1,321 @@
+"""K independent PPO runs in one process: a batched in-process env, a stacked policy and the fused learner.
+
+API:
+
+- ``StackedEnvCore(cfgs, env_cfg=None)``: ``env.SeaEnvCore`` with one element per run: element k's
+  plant noise is the stream a batch-1 plant seeded ``cfgs[k].formulation.seed`` has, and its
+  trajectories are that run's own draws (``training_trajectory`` of its seed and its own episode
+  index). ``element_state(k)`` / ``set_element_state(k, state)``: what stepping changes in element k
+  (plant, sensors' Euler state, supervisor, counters): an element whose episode ended early is put
+  back to where it ended, so a run does not depend on the runs stacked beside it.
+- ``StackedPolicy(cfgs)``: the K policy networks stacked (one batched matmul per layer per step,
+  each run's own observation statistics and sampling generator); ``load(k, weights)``,
+  ``act(obs [K, 5], live [K]) -> (action, log_prob, loc, scale)`` (arrays [K]; finished runs draw
+  nothing), ``version(k)``, ``rng_state(k)`` / ``set_rng_state(k, state)``.
+- ``StackedRuns(cfgs, env_cfg=None)``: K runs' training: ``train_round()`` collects one episode per
+  run (all K together) and then updates, in one ``fused.FusedPPO`` step over the runs whose train
+  batch is complete, each run's ``learner.Learner`` (its own weights, Adam state, lr schedule, KL
+  coefficient, observation statistics and shuffling generator). ``run_state(k)`` /
+  ``load_run_state(k, state)``: one run's complete state at a round boundary (a checkpoint; runs may
+  be regrouped on resume). ``check_stackable(cfgs)`` says why configs cannot share one stack.
+
+Runs may differ in their seed, learning-rate schedule, KL settings, observation filter and the two
+RLlib switches (``ppo.bootstrap_timeout``, ``ppo.shuffle_minibatches``); everything else is shared.
+K = 1 is one run alone: a test holds K = 3 stacked runs equal to the three alone.
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import time
+from collections.abc import Sequence
+from dataclasses import replace
+from typing import Any
+
+import numpy as np
+import torch
+from tensordict import TensorDict
+from torch import nn
+
+from sea_agent.config import AgentConfig
+from sea_agent.ppo.buffer import EpisodeBuffer, concat_episodes
+from sea_agent.ppo.fused import FusedPPO
+from sea_agent.ppo.learner import Learner, LearnerError, UpdateMetrics
+from sea_agent.ppo.models import make_actor_critic
+from sea_agent.ppo.policy import PolicyOutput, PolicyWeights
+from sea_agent.sim.env import EnvConfig, SeaEnvCore, Trajectory
+from sea_agent.sim.inprocess import EpisodeRecord
+from sea_safety.supervisor import Supervisor
+from sea_task.reward import MetricsAccumulator
+from sea_task.trajectory import training_trajectory
+
+# PPO fields a run may set on its own; every other field must agree across a stack.
+PER_RUN_PPO = frozenset({"lr_start", "lr_mid", "lr_mid_episode", "lr_end", "lr_end_episode", "lr_decay_start_episode",
+                         "kl_coeff_init", "kl_target", "kl_raise_above", "kl_raise_factor", "kl_lower_below",
+                         "kl_lower_factor", "obs_norm", "bootstrap_timeout", "shuffle_minibatches",
+                         "learner_num_threads", "learner_nice"})
+_ACTIVATIONS = {"tanh": torch.tanh, "relu": torch.relu, "elu": nn.functional.elu}
+_LOG_SQRT_2PI = float(np.log(np.sqrt(2 * np.pi)))
+_CORE_ARRAYS = ("episode_ids", "episode_seeds", "step_in_episode", "ticks", "obs", "last_cmd", "next_episodes")
+_CORE_LISTS = ("supervisors", "pending", "trajectories")
+
+
+def check_stackable(cfgs: Sequence[AgentConfig]) -> str | None:
+    """None when the configs can share one stack; else which field differs."""
+    if not cfgs:
+        return "no runs"
+    first = cfgs[0]
+    for cfg in cfgs[1:]:
+        for f in dataclasses.fields(first.formulation):
+            if f.name != "seed" and getattr(cfg.formulation, f.name) != getattr(first.formulation, f.name):
+                return f"formulation.{f.name} differs between runs"
+        for f in dataclasses.fields(first.ppo):
+            if f.name not in PER_RUN_PPO and getattr(cfg.ppo, f.name) != getattr(first.ppo, f.name):
+                return f"ppo.{f.name} differs between runs"
+    return None
+
+
+class StackedEnvCore(SeaEnvCore):
+    """One SeaEnvCore element per run, each seeded and drawn as that run alone (see the module docstring)."""
+
+    def __init__(self, cfgs: Sequence[AgentConfig], env_cfg: EnvConfig | None = None) -> None:
+        self.cfgs = list(cfgs)
+        self.run_seeds = [int(c.formulation.seed) for c in cfgs]
+        env_cfg = replace(env_cfg or EnvConfig(), batch_size=len(cfgs), seed=self.run_seeds[0])
+        super().__init__(cfgs[0], env_cfg)
+
+    def seed(self, seed: int) -> None:
+        super().seed(seed)
+        for b, s in enumerate(self.run_seeds):
+            self.plant.seed_element(b, s)
+        self.plant.reset()  # the draws a fresh plant's own reset takes, now from each run's stream
+        self.next_episodes = np.zeros(self.b, np.int64)
+
+    def _draw(self, b: int) -> tuple[Trajectory, int, int]:
+        episode = int(self.next_episodes[b])
+        self.next_episodes[b] += 1
+        form = replace(self.cfg.formulation, seed=self.run_seeds[b])
+        return (*training_trajectory(form, episode), episode)
+
+    def element_state(self, b: int) -> dict[str, Any]:
+        return {"plant": self.plant.element_state(b),
+                "core": {n: copy.deepcopy(getattr(self, n)[b]) for n in _CORE_ARRAYS},
+                "euler": self.euler.element_state(b),
+                "lists": {n: copy.deepcopy(getattr(self, n)[b]) for n in _CORE_LISTS}}
+
+    def set_element_state(self, b: int, state: dict[str, Any]) -> None:
+        self.plant.set_element_state(b, state["plant"])
+        for n in _CORE_ARRAYS:
+            getattr(self, n)[b] = state["core"][n]
+        euler = state["euler"]
+        if "_t_s" not in euler:  # a checkpoint of the first stacked runs: Euler state without its clock
+            # (checkpoints are taken between rounds and every element restarts its Euler at the next
+            # round's reset, so the clock only has to be a valid one)
+            euler = {"_t_s": float(self.ticks[b] * self.dt), "_q_rad": euler["q"],
+                     "_q_dot_rad_s": euler["q_dot"], "_n": euler["n"]}
+        self.euler.set_element_state(b, euler)
+        for n in _CORE_LISTS:
+            getattr(self, n)[b] = copy.deepcopy(state["lists"][n])
+        # A supervisor pickled by older code lacks the attributes added since: those take a new
+        # supervisor's values (its defaults), so a study started before an update still resumes.
+        saved = self.supervisors[b]
+        fresh = Supervisor(self.safety_config)
+        missing = {k: v for k, v in vars(fresh).items() if k not in vars(saved)}
+        vars(saved).update(missing)
+
+
+class StackedPolicy:
+    """K policy networks evaluated together on [K, 5] observations (see the module docstring)."""
+
+    def __init__(self, cfgs: Sequence[AgentConfig]) -> None:
+        self.k = len(cfgs)
+        self.cfg = cfgs[0]
+        p = cfgs[0].ppo
+        self.act_fn = _ACTIVATIONS[p.activation]
+        self.nets = [make_actor_critic(c).policy_net for c in cfgs]
+        self.generators = [torch.Generator().manual_seed(int(c.formulation.seed)) for c in cfgs]
+        self.versions = [0] * self.k
+        self.limit_a = cfgs[0].formulation.current_limit_a
+        self._restack()
+
+    def load(self, k: int, weights: PolicyWeights) -> None:
+        with torch.no_grad():
+            self.nets[k].load_state_dict(dict(weights.state_dict), strict=True)
+        self.versions[k] = int(weights.version)
+        self._restack()
+
+    def weights(self, k: int) -> PolicyWeights:
+        return PolicyWeights(self.versions[k], {n: v.clone() for n, v in self.nets[k].state_dict().items()})
+
+    def rng_state(self, k: int) -> torch.Tensor:
+        return self.generators[k].get_state()
+
+    def set_rng_state(self, k: int, state: torch.Tensor) -> None:
+        self.generators[k].set_state(state)
+
+    def _restack(self) -> None:
+        with torch.no_grad():
+            layers = [[m for m in net.body.modules() if isinstance(m, nn.Linear)] for net in self.nets]
+            self.w = [torch.stack([run[i].weight.t() for run in layers]).contiguous() for i in range(len(layers[0]))]
+            self.b = [torch.stack([run[i].bias.unsqueeze(0) for run in layers]) for i in range(len(layers[0]))]
+            norms = [net.obs_norm for net in self.nets]
+            # A run without the filter (RLlib's NoFilter) gets loc 0, scale 1, no clip: x itself.
+            self.loc = torch.stack([n.loc if n.enabled else torch.zeros_like(n.loc) for n in norms])
+            self.scale = torch.stack([n.scale if n.enabled else torch.ones_like(n.scale) for n in norms])
+            self.clip = torch.tensor([[n.clip if n.enabled else float("inf")] for n in norms])
+            self.q_limit = torch.tensor([[n.q_limit_rad] for n in norms])
+            head = self.nets[0].head
+            self.log_std_min, self.log_std_max = head.log_std_min, head.log_std_max
+
+    @torch.inference_mode()
+    def act(self, obs: np.ndarray, live: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Sample every live run's action at its observation (raw, [K, 5]); others get zeros."""
+        x = torch.as_tensor(obs, dtype=torch.float32)
+        q = torch.maximum(torch.minimum(x[:, :1], self.q_limit), -self.q_limit)
+        x = torch.cat([q, x[:, 1:]], 1)
+        x = torch.maximum(torch.minimum((x - self.loc) / self.scale, self.clip), -self.clip)
+        h = x.unsqueeze(1)
+        last = len(self.w) - 1
+        for i, (w, b) in enumerate(zip(self.w, self.b, strict=True)):
+            h = torch.baddbmm(b, h, w)
+            if i < last:
+                h = self.act_fn(h)
+        loc = h[:, 0, 0]
+        scale = h[:, 0, 1].clamp(self.log_std_min, self.log_std_max).exp()
+        action = torch.zeros(self.k)
+        for k in np.flatnonzero(live):
+            action[k] = torch.normal(loc[k:k + 1], scale[k:k + 1], generator=self.generators[k])[0]
+        log_prob = -((action - loc) ** 2) / (2 * scale**2) - scale.log() - _LOG_SQRT_2PI
+        return action.numpy().astype(np.float64), log_prob.numpy(), loc.numpy(), scale.numpy()
+
+
+class StackedRuns:
+    """K runs trained together (see the module docstring)."""
+
+    def __init__(self, cfgs: Sequence[AgentConfig], env_cfg: EnvConfig | None = None) -> None:
+        reason = check_stackable(cfgs)
+        if reason is not None:
+            raise ValueError(f"these runs cannot share one stack: {reason}")
+        self.cfgs = list(cfgs)
+        self.k = len(cfgs)
+        self.learners = [Learner(c, fused=True) for c in cfgs]
+        self.env = StackedEnvCore(cfgs, env_cfg)
+        self.policy = StackedPolicy(cfgs)
+        for k, learner in enumerate(self.learners):
+            self.policy.load(k, learner.policy_weights())
+        steps = cfgs[0].formulation.steps_per_episode
+        self.buffers = [EpisodeBuffer(steps) for _ in range(self.k)]
+        self.pending: list[list[TensorDict]] = [[] for _ in range(self.k)]  # episodes of an unfilled batch
+        self.rounds = 0
+
+    # ---- collection --------------------------------------------------------------------------------
+    def collect(self) -> list[EpisodeRecord]:
+        """One episode of every run, stepped together; returns their records (with batches)."""
+        env, k_all = self.env, self.k
+        form = self.cfgs[0].formulation
+        t0 = time.perf_counter()
+        obs = env.reset()
+        trajectories = list(env.trajectories)
+        versions = list(self.policy.versions)
+        accs = [MetricsAccumulator(form.force_amplitude_n, form.reward_divisor) for _ in range(k_all)]
+        for buf in self.buffers:
+            buf.clear()
+        live = np.ones(k_all, bool)
+        ended: list[dict[str, Any] | None] = [None] * k_all
+        overridden = [0] * k_all
+        terminated = [False] * k_all
+        lim = self.policy.limit_a
+        while live.any():
+            action, log_prob, loc, scale = self.policy.act(obs, live)
+            s = env.step(np.where(live, action, 0.0))
+            for k in np.flatnonzero(live):
+                a = float(action[k])
+                out = PolicyOutput(min(max(a, -1.0), 1.0) * lim, a, float(log_prob[k]), float(loc[k]),
+                                   float(scale[k]), versions[k], False)
+                self.buffers[k].add(obs[k], out, float(s.reward[k]), s.obs[k], float(s.applied_current_a[k]),
+                                    int(s.limit[k]))
+                accs[k].add(float(s.desired_force_n[k]), float(s.force_n[k]))
+                overridden[k] += int(s.overridden[k])
+                if s.terminated[k] or s.truncated[k]:
+                    terminated[k] = bool(s.terminated[k])
+                    self.buffers[k].finish(terminated=terminated[k], truncated=not terminated[k])
+                    live[k] = False
+                    ended[k] = env.element_state(k)
+            obs = s.obs
+        for k, state in enumerate(ended):
+            if state is not None:  # undo the steps it idled through while others finished
+                env.set_element_state(k, state)
+        wall = (time.perf_counter() - t0) / k_all
+        return [EpisodeRecord(
+            episode=int(env.episode_ids[k]), seed=int(env.episode_seeds[k]), trajectory=trajectories[k].label,
+            frequency_hz=float(trajectories[k].start_frequency_hz), policy_version=versions[k],
+            metrics=accs[k].result(), terminated=terminated[k], overridden_steps=overridden[k], wall_time_s=wall,
+            batch=self.buffers[k].to_tensordict()) for k in range(k_all)]
+
+    # ---- learning ----------------------------------------------------------------------------------
+    def update(self, batches: dict[int, tuple[TensorDict, int]]) -> dict[int, UpdateMetrics]:
+        """One stacked update of the runs in ``batches`` (run -> (batch, episodes))."""
+        runs = sorted(batches)
+        if not runs:
+            return {}
+        learners = [self.learners[k] for k in runs]
+        jobs = [lr.begin_update(*batches[k]) for lr, k in zip(learners, runs, strict=True)]
+        fused = FusedPPO(self.cfgs[runs[0]].ppo, [(lr.models.policy_net, lr.models.value_net) for lr in learners],
+                         [lr.optimizer for lr in learners])
+        try:
+            results = fused.update([j.data for j in jobs], [j.lr for j in jobs], [j.kl_used for j in jobs],
+                                   [lr.generator for lr in learners],
+                                   shuffle=[lr.cfg.ppo.shuffle_minibatches for lr in learners])
+            fused.export()
+            for lr in learners:
+                lr.check_weights()
+        except Exception as exc:
+            for lr, job in zip(learners, jobs, strict=True):
+                lr._restore(job.backup)
+            if isinstance(exc, FloatingPointError):
+                raise LearnerError(str(exc)) from exc
+            raise
+        out = {}
+        for k, lr, job, res in zip(runs, learners, jobs, results, strict=True):
+            out[k] = lr.end_update(job, res)
+            self.policy.load(k, lr.policy_weights())
+        return out
+
+    def train_round(self) -> list[EpisodeRecord]:
+        """Collect one episode per run, then update every run whose train batch is complete."""
+        records = self.collect()
+        ready: dict[int, tuple[TensorDict, int]] = {}
+        for k, rec in enumerate(records):
+            assert rec.batch is not None
+            self.pending[k].append(rec.batch)
+            rec.batch = None
+            if sum(b.numel() for b in self.pending[k]) >= self.cfgs[k].ppo.train_batch_size:
+                eps = self.pending[k]
+                self.pending[k] = []
+                ready[k] = (concat_episodes(eps) if len(eps) > 1 else eps[0], len(eps))
+        t0 = time.perf_counter()
+        metrics = self.update(ready)
+        per_run_s = (time.perf_counter() - t0) / max(len(ready), 1)
+        for k, m in metrics.items():
+            records[k].update = dataclasses.replace(m, update_time_s=per_run_s)
+        self.rounds += 1
+        return records
+
+    # ---- state -------------------------------------------------------------------------------------
+    def run_state(self, k: int) -> dict[str, Any]:
+        """Run k's complete state at a round boundary (learner, sampling generator, its env element)."""
+        return {"learner": self.learners[k].state_dict(),
+                "obs_norm": copy.deepcopy(self.learners[k].models.obs_norm.state_dict()),
+                "policy_rng": self.policy.rng_state(k).clone(), "env": self.env.element_state(k),
+                "pending": [b.clone() for b in self.pending[k]], "rounds": self.rounds}
+
+    def load_run_state(self, k: int, state: dict[str, Any]) -> None:
+        learner = self.learners[k]
+        learner.load_state_dict(state["learner"])
+        learner.models.obs_norm.load_state_dict(state["obs_norm"])
+        self.policy.load(k, learner.policy_weights())
+        self.policy.set_rng_state(k, state["policy_rng"])
+        self.env.set_element_state(k, state["env"])
+        self.pending[k] = list(state["pending"])
+        self.rounds = int(state["rounds"])

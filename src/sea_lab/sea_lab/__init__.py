@@ -1,0 +1,1 @@
+"""Studies and comparisons: experiment, study, compare, tune-pid, identify."""
