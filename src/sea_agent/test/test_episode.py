@@ -137,7 +137,7 @@ def test_abort_ends_only_a_running_episode_and_the_next_waits_for_the_settle_and
 
 
 def test_recorder_gate_says_why_episodes_must_wait_or_stop() -> None:
-    from sea_agent.nodes.control_node import RecorderGate
+    from sea_agent.nodes.recorder_protocol import RecorderGate
 
     gate = RecorderGate(silence_s=2.0)
     s = 1_000_000_000
@@ -190,7 +190,7 @@ def test_a_resumed_run_runs_only_the_episodes_it_still_owes(total: int, complete
 
 
 def test_bag_confirmations_commit_in_order_only_the_bags_named_whole_and_refuse_the_late_ones() -> None:
-    from sea_agent.nodes.control_node import BagConfirmations, RecorderGate, whole_key
+    from sea_agent.nodes.recorder_protocol import BagConfirmations, RecorderGate, whole_key
 
     s = 1_000_000_000
     gate, bags = RecorderGate(silence_s=2.0), BagConfirmations(timeout_s=5.0)
@@ -213,7 +213,7 @@ def test_bag_confirmations_commit_in_order_only_the_bags_named_whole_and_refuse_
 
 
 def test_a_bag_that_cannot_become_whole_any_more_is_refused_at_once() -> None:
-    from sea_agent.nodes.control_node import BagConfirmations, RecorderGate, whole_key
+    from sea_agent.nodes.recorder_protocol import BagConfirmations, RecorderGate, whole_key
 
     s = 1_000_000_000
     gate, bags = RecorderGate(silence_s=2.0), BagConfirmations(timeout_s=30.0)

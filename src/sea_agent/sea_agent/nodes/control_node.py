@@ -23,6 +23,14 @@ from rclpy.node import Node
 from sea_agent.config import AgentConfig, from_ros_parameters, preset_spec
 from sea_agent.config import param_specs as agent_param_specs
 from sea_agent.nodes.episode import EpisodeController, Outcome
+from sea_agent.nodes.recorder_protocol import (
+    RECORDED_FROM_THE_START,
+    RECORDER_HARDWARE_ID,
+    RECORDER_NODE,
+    BagConfirmations,
+    RecorderGate,
+    whole_key,
+)
 from sea_agent.run_dir import wait_for_sim_clock
 from sea_common import topics
 from sea_common.deadline import DeadlineMonitor, StartupBacklog, deadline_status
@@ -69,136 +77,9 @@ class LoopParams(RealtimeParams):
 
 # How long the sign-off waits for the supervisor to acknowledge it [s] (a reliable topic: microseconds on a host).
 SIGN_OFF_ACK_S = 0.5
-RECORDER_NODE = "recorder"
-RECORDER_HARDWARE_ID = "recorder"  # its DiagnosticStatus
-# What a bag needs from the start of an episode: its events, F_d and F (wait_for_recorder).
-RECORDED_FROM_THE_START = (topics.EPISODE.name, topics.DESIRED_FORCE.name, topics.FORCE.name)
 
 
 LOOP_SPECS: list[ParamSpec] = param_specs(LoopParams)
-
-
-class RecorderGate:
-    """Whether the recorder records now, from its /diagnostics heartbeats (no ROS here).
-
-    Gone: no heartbeat for ``silence_s`` of ROS time; not recording: it says so (disk almost full,
-    a disk error); restarted: another ``instance`` than at the episode's start (the bag of the
-    episode in flight would lack its beginning).
-    """
-
-    def __init__(self, silence_s: float) -> None:
-        self.silence_ns = int(silence_s * 1e9)
-        self._instance = ""
-        self._recording = False
-        self._message = ""
-        self._beat_ns: int | None = None
-        self._episode_instance = ""
-        self._waiting_for = ""
-        self._whole: frozenset[str] = frozenset()
-
-    def heartbeat(self, values: dict[str, str], stamp_ns: int, message: str) -> None:
-        """One DiagnosticStatus of the recorder: its values (instance, recording, whole_episodes), stamp and
-        message."""
-        self._instance = values.get("instance", "")
-        self._recording = values.get("recording", "false") == "true"
-        self._message = message
-        self._beat_ns = stamp_ns
-        self._whole = frozenset(k for k in values.get("whole_episodes", "").split(",") if k)
-
-    def whole(self, key: str) -> bool:
-        """The recorder's last heartbeat names this episode's bag whole (key: sea_data's whole_key)."""
-        return key in self._whole
-
-    @property
-    def instance(self) -> str:
-        """The id of the recorder's life in its last heartbeat ("" before one)."""
-        return self._instance
-
-    @property
-    def recording(self) -> bool:
-        """Its last heartbeat says it records (waiting or writing); False before one."""
-        return self._beat_ns is not None and self._recording
-
-    def episode_started(self) -> None:
-        self._episode_instance = self._instance
-
-    def problem(self, now_ns: int, in_episode: bool) -> str:
-        """"" while the recorder records; else what is wrong, for the log and the ABORT event."""
-        if self._beat_ns is None:
-            return "not reporting yet"
-        if now_ns - self._beat_ns > self.silence_ns:
-            return f"silent for {(now_ns - self._beat_ns) / 1e9:.1f} s"
-        if not self._recording:
-            return f"not recording ({self._message})"
-        if in_episode and self._instance != self._episode_instance:
-            return "restarted"
-        return ""
-
-    def note_waiting(self, problem: str, logger: Any) -> None:
-        """Log once why episodes wait for the recorder."""
-        if not self._waiting_for:
-            text = f"no episode starts until the recorder records: {problem}"
-            if self._beat_ns is None:  # the start-up, not a fault
-                logger.info(text)
-            else:
-                logger.warning(text)
-        self._waiting_for = problem
-
-    def note_waiting_over(self, logger: Any) -> None:
-        if self._waiting_for:
-            logger.info("the recorder records again: episodes go on")
-        self._waiting_for = ""
-
-
-def whole_key(run_id: str, episode: int, start_ns: int) -> str:
-    """An episode as the recorder names its whole bag (sea_data.recorder.whole_key; no import of sea_data
-    here: the agent does not depend on the recorder's package)."""
-    return f"{run_id}:{episode}:{start_ns or 0}"
-
-
-@dataclass
-class AwaitedBag:
-    """An ended episode waiting for the recorder to name its bag whole before it is learned from."""
-
-    key: str
-    deadline_ns: int
-    instance: str  # the recorder's life when the episode ended
-    commit: Callable[[], None]
-    refuse: Callable[[str], None]
-
-
-class BagConfirmations:
-    """Ended episodes held until the recorder confirms their bags (no ROS here).
-
-    ``settle`` commits each episode the gate names whole, in the order they ended, and refuses one that
-    cannot become whole any more: the recorder restarted (a new life names only the whole bags it found
-    on disk) or stopped recording (it drops what comes), or its time ran out.
-    """
-
-    def __init__(self, timeout_s: float) -> None:
-        self.timeout_ns = int(timeout_s * 1e9)
-        self.awaited: list[AwaitedBag] = []
-
-    def expect(self, key: str, now_ns: int, instance: str, commit: Callable[[], None],
-               refuse: Callable[[str], None]) -> None:
-        self.awaited.append(AwaitedBag(key, now_ns + self.timeout_ns, instance, commit, refuse))
-
-    def settle(self, gate: RecorderGate, now_ns: int) -> None:
-        for bag in list(self.awaited):
-            why = ""
-            if gate.whole(bag.key):
-                self.awaited.remove(bag)
-                bag.commit()
-                continue
-            if gate.instance and bag.instance and gate.instance != bag.instance:
-                why = "the recorder restarted before it had the bag whole"
-            elif gate.instance and not gate.recording:
-                why = "the recorder stopped recording before it had the bag whole"
-            elif now_ns > bag.deadline_ns:
-                why = f"the recorder did not name its bag whole within {self.timeout_ns / 1e9:g} s"
-            if why:
-                self.awaited.remove(bag)
-                bag.refuse(why)
 
 
 @dataclass
@@ -222,8 +103,8 @@ class EpisodeData:
     policy_version: int
     started_wall_s: float
     started_stamp_ns: int
-    # Only the newest step is kept: 6,000 records an episode, alive till its end, made every collection of
-    # the garbage collector scan them (pauses of several ms on the 100 Hz thread). What outlives a step is
+    # Only the newest step is kept: an episode's 6,000 records, alive till its end, would be scanned by every
+    # collection of the garbage collector (pauses of several ms on the 100 Hz thread). What outlives a step is
     # in the subclass's buffer and in the counters.
     last_step: StepRecord | None = None
     step_count: int = 0
@@ -337,8 +218,8 @@ class ControlLoopNode(Node):
             self.episode.safety_events += 1
         if outcome is not None:
             # Stamped just after the newest tick this episode acted on, not at the status's own stamp: the
-            # recorder splits bags by it, and the supervisor runs ahead of this node's ticks (a STALE stamped
-            # 20 ms ahead put the ABORT after the retry's START: 3 of the retry's ticks went into no bag).
+            # recorder splits bags by it, and the supervisor runs ahead of this node's ticks (at the status's
+            # stamp the ABORT could come after the retry's START, and the retry's first ticks in no bag).
             end_ns = self._tick_ns + 1 if self._tick_ns else stamp_ns(msg.header.stamp)
             self._finish(outcome, None, f"{msg.state_name}: {msg.reason}", end_ns)
         if msg.state != previous and msg.state not in (SafetyStatus.STATE_ARMED, SafetyStatus.STATE_BOUNDARY):
