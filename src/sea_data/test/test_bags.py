@@ -22,7 +22,8 @@ from mcap_ros2.decoder import DecoderFactory
 from rosbags.highlevel import AnyReader
 from synthetic import synthetic_episode_messages
 
-from sea_data import recorder as recorder_module
+from sea_data import boundary as boundary_module
+from sea_data import disk_guard as disk_guard_module
 from sea_data.bags import (
     EPISODE_TOPIC,
     EVENT_ABORT,
@@ -530,7 +531,7 @@ def test_low_free_space_pauses_recording_and_it_resumes_at_the_next_episode(
         total, used, _ = real_usage(path)  # type: ignore[arg-type]
         return type("Usage", (), {"total": total, "used": used, "free": free["mb"] * 1e6})()
 
-    monkeypatch.setattr(recorder_module.shutil, "disk_usage", usage)
+    monkeypatch.setattr(disk_guard_module.shutil, "disk_usage", usage)
     recorder.start()
     ep = synthetic_episode_messages(0, seconds=0.5)
     feed(recorder, ep[:100])
@@ -543,7 +544,7 @@ def test_low_free_space_pauses_recording_and_it_resumes_at_the_next_episode(
         recorder.put(topic, cdr(msg), 0)  # never raises: counted as dropped
     wait_until(lambda: sum(c.dropped for c in recorder.stats().counts.values()) >= dropped_before + 50)
     # Space comes back, but not above the margin: still paused.
-    free["mb"] = 100.0 + recorder_module.RESUME_MARGIN_MB - 1.0
+    free["mb"] = 100.0 + disk_guard_module.RESUME_MARGIN_MB - 1.0
     feed_until = synthetic_episode_messages(9, seconds=0.05, start_ns=1_500_000_000_000)
     for topic, _, msg in feed_until:
         recorder.put(topic, cdr(msg), 0)
@@ -914,7 +915,7 @@ def test_a_tick_stream_that_never_reaches_the_end_leaves_the_bag_not_whole(tmp_p
                                                                           monkeypatch: pytest.MonkeyPatch) -> None:
     import time
 
-    monkeypatch.setattr(recorder_module, "PASSAGE_CAP_S", 0.3)
+    monkeypatch.setattr(boundary_module, "PASSAGE_CAP_S", 0.3)
     reports: list[tuple[str, str]] = []
     recorder = make_recorder(tmp_path, reports, boundary_grace_s=0.2)  # silent after 0.45 s
     recorder.start()
