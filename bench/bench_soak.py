@@ -66,6 +66,8 @@ from collections import Counter, deque
 from collections.abc import Callable, Iterator
 from pathlib import Path
 
+import yaml
+
 from sea_common.dds import dds_env
 from sea_common.executor import make_executor
 from sea_common.packages import find_executable
@@ -93,6 +95,12 @@ MOTOR_PATH_KILLS = ("kill_agent", "kill_trainer", "kill_supervisor", "kill_drive
 # it was back 70 ms of stand time after its kill in the second 2-hour soak. Every other fault latches
 # or leaves the agent dead for longer: zero 100 ms after it, too.
 MAY_RESUME_WITHIN_100MS = ("kill_driver",)
+# An agent's death during an excursion beyond the learning boundary: the supervisor finishes that one
+# excursion (the restoring current until q is back inside boundary_rad - boundary_hysteresis_rad), then
+# zero (docs/safety.md, "A dead agent and the learning boundary"). The 100 ms count from the last
+# restoring tick; an excursion longer than this is a violation.
+AGENT_KILLS = ("kill_agent", "kill_trainer")
+DEAD_AGENT_EXCURSION_MAX_S = 5.0
 ZERO_A = 0.005  # below this the motor counts as at zero [A]
 LOSS_PROB = 0.6  # packet_loss: both ways
 CONFIG_LOSS_PROB = 0.001  # config/sim.yaml's, restored after a burst
@@ -548,14 +556,33 @@ def truth_samples(bag: Path) -> Iterator[tuple[float, object]]:
         yield stamp_ns / 1e9, msg
 
 
+def boundary_config() -> tuple[float, float]:
+    """(restoring_current_a, the |q| inside which an excursion ends [rad]) from config/safety.yaml."""
+    doc = yaml.safe_load((Path(__file__).resolve().parents[1] / "config" / "safety.yaml").read_text())
+    params = next(iter(doc.values()))["ros__parameters"]
+    return float(params["restoring_current_a"]), float(params["boundary_rad"]) - float(
+        params["boundary_hysteresis_rad"])
+
+
+def restoring(m: object, restoring_a: float, inside_rad: float) -> bool:
+    """The LLC applies the supervisor's restoring current: full magnitude, sign -q, q not yet back inside."""
+    q = m.q_measured_rad
+    return (abs(abs(m.commanded_current_a) - restoring_a) < 1e-9 and m.commanded_current_a * q < 0.0
+            and abs(q) >= inside_rad - 1e-9)
+
+
 def check_truth(bag: Path, zero_by: list[tuple[str, float]]) -> Counter[str]:
     """Violations on the ground truth, read back from the soak's bag.
 
     Each (fault, by_s) of ``zero_by``: the motor reaches zero in the 100 ms before by_s, and is still at
-    zero at by_s unless the fault is one of MAY_RESUME_WITHIN_100MS.
+    zero at by_s unless the fault is one of MAY_RESUME_WITHIN_100MS. After AGENT_KILLS, a restoring current
+    still applied at by_s moves by_s to 100 ms after the last restoring sample, for at most
+    DEAD_AGENT_EXCURSION_MAX_S.
     """
     violations: Counter[str] = Counter()
-    windows = sorted(([by_s - 0.1, by_s, fault, False] for fault, by_s in zero_by), key=lambda w: w[0])
+    restoring_a, inside_rad = boundary_config()
+    # [from_s, by_s, fault, reached zero, restoring seen]
+    windows = sorted(([by_s - 0.1, by_s, fault, False, False] for fault, by_s in zero_by), key=lambda w: w[0])
     open_windows: list[list] = []
     n = 0
     for t_s, m in truth_samples(bag):
@@ -570,7 +597,18 @@ def check_truth(bag: Path, zero_by: list[tuple[str, float]]) -> Counter[str]:
             open_windows.append(windows.pop(0))
         zero = abs(m.motor_current_a) < ZERO_A
         for window in list(open_windows):
-            from_s, by_s, fault, reached = window
+            from_s, by_s, fault, reached, restored = window
+            if fault in AGENT_KILLS and restoring(m, restoring_a, inside_rad):
+                if (restored and reached) or t_s - from_s > DEAD_AGENT_EXCURSION_MAX_S:
+                    open_windows.remove(window)  # a second excursion for a dead agent, or one too long
+                    violations[f"{fault}: restoring current for a dead agent after zero or over "
+                               f"{DEAD_AGENT_EXCURSION_MAX_S} s"] += 1
+                    print(f"soak: {fault} at {from_s:.2f} s: restoring again or for too long at {t_s:.2f} s",
+                          flush=True)
+                    continue
+                # The 100 ms count from the last restoring tick; zero must come after the excursion.
+                window[1], window[3], window[4] = t_s + 0.1, False, True
+                continue
             if t_s < by_s:
                 window[3] = reached or zero
                 continue
@@ -582,7 +620,7 @@ def check_truth(bag: Path, zero_by: list[tuple[str, float]]) -> Counter[str]:
             violations[f"{fault}: {what}"] += 1
             print(f"soak: {fault} at {from_s:.2f} s: {what}: at +0.1 s {m.motor_current_a:.4f} A, commanded "
                   f"{m.commanded_current_a:.3f} A, enabled {m.motor_enabled}", flush=True)
-    for _, _, fault, _ in windows + open_windows:
+    for _, _, fault, _, _ in windows + open_windows:
         violations[f"{fault}: no ground truth 100 ms after"] += 1
     if n == 0:
         violations["no ground truth in the soak's bag"] += 1

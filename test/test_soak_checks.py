@@ -22,7 +22,7 @@ def truth(current_by_t: dict[float, float]):
             t_s = 9.0 + i * 0.01
             current = next((current_by_t[k] for k in reversed(keys) if k <= t_s + 1e-9), 0.3)
             yield t_s, SimpleNamespace(motor_current_a=current, commanded_current_a=current, estop_latched=False,
-                                       motor_enabled=current != 0.0)
+                                       motor_enabled=current != 0.0, q_measured_rad=0.1)
     return samples
 
 
@@ -46,3 +46,37 @@ def test_a_fault_without_ground_truth_after_it_is_a_violation(monkeypatch: pytes
     monkeypatch.setattr(bench_soak, "truth_samples", truth({9.0: 0.0}))
     assert dict(bench_soak.check_truth(Path("unused"), [("shutoff", 12.0)])) == {
         "shutoff: no ground truth 100 ms after": 1}
+
+
+def excursion_truth(spans: list[tuple[float, float, float]], end_s: float = 11.0):
+    """100 Hz ground truth from 9.0 s to end_s: (from_s, current_a, q_rad) spans, the latest that began."""
+
+    def samples(_bag: Path):
+        for i in range(round((end_s - 9.0) / 0.01) + 1):
+            t_s = 9.0 + i * 0.01
+            _, current, q = next(s for s in reversed(spans) if s[0] <= t_s + 1e-9)
+            yield t_s, SimpleNamespace(motor_current_a=current, commanded_current_a=current, estop_latched=False,
+                                       motor_enabled=True, q_measured_rad=q)
+    return samples
+
+
+@pytest.mark.parametrize(("spans", "end_s", "violation"), [
+    # killed during an excursion: restoring until q is back inside 0.2 rad, then zero within 100 ms
+    ([(9.0, 0.3, 0.1), (9.9, -0.2, 0.28), (10.5, -0.2, 0.19), (10.55, 0.0, 0.19)], 11.0, None),
+    # restoring although q is back inside: no excursion, so the motor must be at zero
+    ([(9.0, 0.3, 0.1), (9.9, -0.2, 0.1)], 11.0, "kill_trainer: motor never at zero in the 100 ms after"),
+    # a second excursion for the dead agent after the motor was at zero (within the 100 ms it is watched)
+    ([(9.0, 0.3, 0.1), (9.9, -0.2, 0.28), (10.3, 0.0, 0.15), (10.35, -0.2, 0.27)], 11.0,
+     "kill_trainer: restoring current for a dead agent after zero or over 5.0 s"),
+    # the wrong sign is no restoring current
+    ([(9.0, 0.3, 0.1), (9.9, 0.2, 0.28)], 11.0, "kill_trainer: motor never at zero in the 100 ms after"),
+    # an excursion without end
+    ([(9.0, 0.3, 0.1), (9.9, -0.2, 0.28)], 16.0,
+     "kill_trainer: restoring current for a dead agent after zero or over 5.0 s"),
+])
+def test_a_dead_agent_may_finish_one_excursion_beyond_the_boundary_then_zero(
+        monkeypatch: pytest.MonkeyPatch, spans: list[tuple[float, float, float]], end_s: float,
+        violation: str | None) -> None:
+    monkeypatch.setattr(bench_soak, "truth_samples", excursion_truth(spans, end_s))
+    found = bench_soak.check_truth(Path("unused"), [("kill_trainer", 10.0 + 0.1)])
+    assert dict(found) == ({violation: 1} if violation else {})

@@ -12,7 +12,9 @@ States, by priority (the first that applies wins)::
     STALE     sensors older than sensor_timeout_s or a non-finite sensor value: zero current
     DISARMED  no agent command yet, or the agent signed off (it stopped): zero current
     BOUNDARY  |q| beyond the learning boundary (2) (hysteresis on the way back): restoring
-              current of sign -q, whatever the agent asks (also while the agent is stale)
+              current of sign -q, whatever the agent asks. Entered only while the agent is live
+              (a command since it was last judged stale); once entered it lasts until q is back
+              inside, even if the agent dies meanwhile
     STALE     the agent is silent or not keeping up (below), or sent a non-finite value: zero
     ARMED     the agent's request passes, saturated to +-agent_limit_a
 
@@ -24,6 +26,12 @@ sea_sim), 5 remote monitoring (/safety/status, published by the node), 6 remote 
 The tick contract (docs/architecture.md): at most one command per LLC sequence number; in
 ARMED the supervisor waits for the agent's answer to tick k, in every other state it answers
 tick k itself as soon as the sensors of tick k are in.
+
+The restoring current hands control back to the agent. With the agent dead there is nobody to hand it
+to: an excursion that began before the death still ends with q back inside (the stand away from its
+e-stop limits), then the motor stays at zero, however the pendulum swings, until the agent commands
+again. Hysteresis makes the restoring current add energy on each excursion, so a dead agent gets at
+most one: the stand is left passive, and the e-stop limits still latch.
 
 An agent that stops on purpose signs off (``agent_signed_off``: a command with LIMIT_DISARMED on
 /agent/current_cmd): DISARMED, zero current at once, as before its first command; its silence after
@@ -600,7 +608,7 @@ class Supervisor:
             # Before the first agent command nothing is armed, not even the restoring current.
             state, mechanism, reason = (State.DISARMED, Limit.DISARMED,
                                         self._signed_off or "waiting for the first agent command")
-        elif cfg.boundary_enabled and self._boundary(tick):
+        elif cfg.boundary_enabled and self._boundary(tick) and (self._agent_heard or self._state == State.BOUNDARY):
             state, mechanism, reason = (State.BOUNDARY, Limit.BOUNDARY,
                                         f"|q| beyond the learning boundary {cfg.boundary_rad} rad: restoring")
         elif cfg.stale_enabled and self._agent_invalid is not None:

@@ -143,14 +143,34 @@ def test_boundary_hysteresis() -> None:
     assert d.sup.counters.boundary == 1
 
 
-def test_boundary_restores_while_the_agent_is_dead() -> None:
+def test_an_agent_judged_stale_gets_no_restoring_current_until_it_commands_again() -> None:
     d = Driver()
     d.arm()
     for _ in range(10):
         d.tick(q_rad=0.1)
     assert d.sup.state == State.STALE
     cmd = d.tick(q_rad=0.3)
+    assert d.sup.state == State.STALE and cmd is not None and cmd.current_a == 0.0
+    d.agent(0.1)  # alive again: the boundary hands control back as before
+    assert d.sup.state == State.BOUNDARY
+    cmd = d.tick(q_rad=0.3)
+    assert cmd is not None and cmd.current_a < 0.0
+
+
+def test_an_excursion_begun_before_the_agent_died_ends_back_inside_then_zero() -> None:
+    d = Driver()
+    d.arm()
+    cmd = d.tick(q_rad=0.3)
     assert d.sup.state == State.BOUNDARY and cmd is not None and cmd.current_a < 0.0
+    for q in (0.29, 0.27, 0.24, 0.21):  # the agent is dead: nothing answers these ticks but the supervisor
+        cmd = d.tick(q_rad=q)
+        assert d.sup.state == State.BOUNDARY and cmd is not None and cmd.current_a < 0.0, q
+    for _ in range(10):
+        cmd = d.tick(q_rad=0.1)
+    assert d.sup.state == State.STALE and cmd is not None and cmd.current_a == 0.0
+    for q in (0.27, 0.3, -0.3):  # it swings out again: no second excursion for a dead agent
+        cmd = d.tick(q_rad=q)
+        assert d.sup.state == State.STALE and (cmd is None or cmd.current_a == 0.0), q
 
 
 @pytest.mark.parametrize("q_rad, force_n", [(0.351, 0.0), (-0.36, 0.0), (0.0, 1700.1), (0.1, -2000.0)])

@@ -56,6 +56,7 @@ class SupervisorMachine(RuleBasedStateMachine):
         self.wait_since_s: float | None = None  # first tick awaiting the agent with nothing answered since
         self.switch_pressed = False  # the LLC's e-stop switch, as last reported
         self.signed_off = False  # the agent signed off, no agent command since
+        self.last_state: State | None = None  # the state of the last command emitted
 
     # ---- the world ----------------------------------------------------------------------------------
     @rule(q=angles, force=forces, skipped=st.integers(0, 3))
@@ -165,6 +166,10 @@ class SupervisorMachine(RuleBasedStateMachine):
             assert c == 0.0 and cmd.state != State.ARMED, cmd
         if cmd.state in ZERO_STATES:
             assert c == 0.0 and math.copysign(1.0, c) == 1.0, cmd  # exactly +0.0
+        if cmd.state == State.BOUNDARY and self.last_state != State.BOUNDARY:
+            # An excursion begins only with a live agent: a dead one gets no new restoring current.
+            assert self.agent_heard, "restoring current for an agent judged stale, with no command since"
+        self.last_state = cmd.state
         if cmd.state == State.BOUNDARY:
             # Positive current pushes toward q > 0: restoring means the sign of -q, full magnitude.
             assert c == -math.copysign(self.cfg.restoring_current_a, self.q_rad), (cmd, self.q_rad)
@@ -252,3 +257,48 @@ def test_restoring_current_brings_a_toy_pendulum_back_inside(gain: float, restor
             excursion_ticks = 0
         assert abs(q) < math.pi / 2
     assert longest < 300, f"stuck beyond the boundary for {longest} ticks"
+
+
+@given(
+    restoring_a=st.floats(0.1, 0.5),
+    death_tick=st.integers(250, 500),
+    outward_a=st.floats(0.3, 0.75),
+    damping=st.floats(0.0, 0.3),
+)
+@settings(max_examples=60, deadline=None)
+def test_a_dead_agent_gets_at_most_one_return_then_zero(restoring_a: float, death_tick: int, outward_a: float,
+                                                        damping: float) -> None:
+    """A toy pendulum swinging through the boundary; the agent dies at death_tick (it answers no more).
+
+    After the death the motor carries at most the one restoring excursion already begun, then exactly
+    zero for good, however often the pendulum swings out again.
+    """
+    sup = Supervisor(SafetyConfig(restoring_current_a=restoring_a, estop_enabled=False))
+    gain, omega2, dt = 15.0, 9.81 / 0.3, 0.001
+    q, q_dot, current, seq, t = 0.1, 0.0, 0.0, 0, 0.0
+    after: list[tuple[State, float]] = []
+    excursions = 0
+    for k in range(1200):  # 12 s
+        for _ in range(10):
+            q_ddot = -omega2 * math.sin(q) - damping * q_dot + gain * current
+            q_dot += q_ddot * dt
+            q += q_dot * dt
+        seq, t = seq + 4, t + 0.01
+        cmd = sup.on_tick(SensorTick(seq, t, q, 0.0), t)
+        if k < death_tick:  # alive: pushes outward with the swing
+            answer = sup.on_agent_command(seq, math.copysign(outward_a, q_dot), t)
+            cmd = cmd or answer
+        else:
+            sup.check_timeouts(t)
+        if cmd is None:
+            continue  # awaiting the (dead) agent: no command this tick
+        current = cmd.current_a
+        excursions += cmd.state == State.BOUNDARY
+        if k >= death_tick:
+            after.append((cmd.state, current))
+    assert excursions > 0, "the pendulum never reached the boundary"
+    states = [s for s, _ in after]
+    first_other = next((i for i, s in enumerate(states) if s != State.BOUNDARY), len(states))
+    assert all(s == State.BOUNDARY for s in states[:first_other])  # the excursion begun before the death
+    assert all(c == 0.0 and s != State.BOUNDARY for s, c in after[first_other:]), after[first_other:][:5]
+    assert after, "no command after the death"
