@@ -336,6 +336,22 @@ def test_sigkill_of_the_agent_leaves_the_motor_at_zero(launch, spawn, ros_node, 
     assert "agent" in status.reason and status.mechanism == CurrentCommand.LIMIT_STALE
 
 
+def test_a_stopped_scripted_agent_signs_off_and_its_silence_is_no_stale(launch, spawn, ros_node, wait_for) -> None:
+    stand = Stand(launch, spawn, ros_node, wait_for, agent_a=0.1)
+    stand.plant(applying(0.1), "0.1 A applied")
+    before = len(stand.status)
+    agent = stand.procs["agent"]
+    agent.send(signal.SIGINT)  # type: ignore[attr-defined]
+    assert agent.proc.wait(30) == 0  # type: ignore[attr-defined]
+    status = stand.state("DISARMED")
+    assert "signed off" in status.reason, status.reason
+    stopped_s = stand.sim_time_s()
+    stand.plant(lambda m: motor_at_zero(m) and m.commanded_current_a == 0.0, "zero after the sign-off")
+    stand.plant(lambda m: stamp_s(m) > stopped_s + 1.0, "a second of stand time after the stop")
+    assert [s.state_name for s in stand.status[before:] if s.state_name == "STALE"] == []
+    assert stand.status[-1].state_name == "DISARMED"
+
+
 def test_sigkill_of_sea_safety_leaves_the_motor_at_zero(launch, spawn, ros_node, wait_for) -> None:
     stand = Stand(launch, spawn, ros_node, wait_for, agent_a=0.1)
     stand.plant(applying(0.1), "0.1 A applied")

@@ -5,6 +5,7 @@ before any learning: ``ros2 run sea_bringup scripted_agent --ros-args -p current
 The current can be changed while it runs by publishing std_msgs/Float64 on
 ``/scripted_agent/current_a``. It answers each tick as soon as the tick's derivatives message
 (the last of the driver's three) arrives, with ``llc_seq`` of that tick, as the tick contract asks.
+On Ctrl-C it signs off (``sea_common.sign_off``): the supervisor disarms with zero current, no STALE.
 """
 
 from __future__ import annotations
@@ -21,6 +22,7 @@ from sea_common.node_main import run_node
 from sea_common.params import declare_config, param, param_specs
 from sea_common.qos import COMMAND_PUB_QOS, SENSOR_QOS
 from sea_common.realtime import RealtimeParams
+from sea_common.sign_off import sign_off
 from sea_msgs.msg import CurrentCommand, JointDerivatives
 
 NODE_NAME = "scripted_agent"
@@ -54,6 +56,7 @@ class ScriptedAgent(Node):
         self.create_subscription(JointDerivatives, topics.JOINT_DERIVATIVES.name, self.on_tick, SENSOR_QOS)
         self.create_subscription(Float64, topics.SCRIPTED_SETPOINT, self.on_setpoint, 10)
         self._msg = CurrentCommand(source=CurrentCommand.SOURCE_SCRIPT, motor_enable=True)
+        self._answered_seq = 0
         self.get_logger().info(f"answering every tick with {self._current_a} A")
 
     def on_setpoint(self, msg: Float64) -> None:
@@ -73,11 +76,16 @@ class ScriptedAgent(Node):
         out.current_a = current
         out.requested_a = current
         self._pub.publish(out)
+        self._answered_seq = msg.llc_seq
+
+    def sign_off(self) -> bool:
+        """The supervisor disarms at once, and this agent's silence after it is no STALE."""
+        return sign_off(self, self._pub, self._answered_seq, CurrentCommand.SOURCE_SCRIPT)
 
 
 def main(args: list[str] | None = None) -> int:
     """Entry point: ``ros2 run sea_bringup scripted_agent``."""
-    return run_node(ScriptedAgent, args, name=NODE_NAME)
+    return run_node(ScriptedAgent, args, name=NODE_NAME, close=ScriptedAgent.sign_off, sigint_keeps_context=True)
 
 
 if __name__ == "__main__":

@@ -17,7 +17,6 @@ from typing import Any
 
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.clock import Clock, ClockType
-from rclpy.duration import Duration
 from rclpy.node import Node
 
 from sea_agent.config import AgentConfig, from_ros_parameters, preset_spec
@@ -39,6 +38,7 @@ from sea_common.packages import config_file
 from sea_common.params import ParamSpec, declare_parameters, param, param_specs
 from sea_common.qos import COMMAND_PUB_QOS, EVENT_QOS, SENSOR_PUB_QOS, SENSOR_QOS, STATUS_QOS
 from sea_common.realtime import RealtimeParams
+from sea_common.sign_off import SIGN_OFF_ACK_S, sign_off
 from sea_common.tick_join import JoinedTick
 from sea_common.tick_subscriber import stamp_ns, subscribe_ticks
 from sea_msgs.msg import CurrentCommand, EpisodeEvent, ForceStamped, SafetyStatus
@@ -73,10 +73,6 @@ class LoopParams(RealtimeParams):
                                          "recorder names its bag whole on /diagnostics; not within this long of ROS "
                                          "time (a restarted recorder names those it finds on disk), it is not "
                                          "learned from", "s", 1.0, 3600.0)
-
-
-# How long the sign-off waits for the supervisor to acknowledge it [s] (a reliable topic: microseconds on a host).
-SIGN_OFF_ACK_S = 0.5
 
 
 LOOP_SPECS: list[ParamSpec] = param_specs(LoopParams)
@@ -380,24 +376,10 @@ class ControlLoopNode(Node):
         self.deadline.add((now.nanoseconds - sample.stamp_ns) / 1e9)
 
     def sign_off(self, ack_timeout_s: float = SIGN_OFF_ACK_S) -> bool:
-        """Tell the supervisor this agent stops: it disarms (zero current) at once, and the silence that
-        follows is no STALE. Called first on the way out, before the slow part of ``shutdown`` (the
-        learner's last update, the checkpoint), while nothing answers the ticks any more.
-
-        Returns whether the supervisor's reader acknowledged it within ``ack_timeout_s`` (False after
-        the context went down: a SIGTERM; the supervisor then counts the silence as STALE, safely).
-        """
-        if not self.context.ok():
-            return False
-        msg = CurrentCommand(llc_seq=self._answered_seq, source=self.source, current_a=0.0, requested_a=0.0,
-                             limit=CurrentCommand.LIMIT_DISARMED, motor_enable=True, llc_rearm=False)
-        msg.header.stamp = self.get_clock().now().to_msg()
-        self.cmd_pub.publish(msg)
-        acked = self.cmd_pub.wait_for_all_acked(Duration(seconds=ack_timeout_s))
-        if not acked:
-            self.get_logger().warning(f"sign-off not acknowledged within {ack_timeout_s:g} s: the supervisor "
-                                      "may count this stop as STALE")
-        return acked
+        """Tell the supervisor this agent stops (``sea_common.sign_off``). Called first on the way out,
+        before the slow part of ``shutdown`` (the learner's last update, the checkpoint), while nothing
+        answers the ticks any more; returns whether the supervisor's reader acknowledged it."""
+        return sign_off(self, self.cmd_pub, self._answered_seq, self.source, ack_timeout_s)
 
     def on_diagnostics_timer(self) -> None:
         status = deadline_status(f"{self.get_name()}: control loop", self.deadline.report(), self.deadline.deadline_s)
