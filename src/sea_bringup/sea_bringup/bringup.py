@@ -438,6 +438,30 @@ class GraphLauncher:
             for child in group:
                 self._reap_group(child)
             return
+        deadline, stage = self._send_sigint(running)
+        while True:
+            for child in running:
+                code = child.proc.poll()
+                if code is not None:
+                    self._note_exit(child.spec.name, code)
+            pending = [c for c in running if c.returncode is None]
+            if not pending:
+                break
+            self._escalate(pending, deadline, stage)
+            try:
+                kind, payload = self._events.get(timeout=0.05)
+            except queue.Empty:
+                continue
+            if kind == "signal":
+                self._hurry(payload, pending, deadline, stage)
+            else:
+                name, code = payload  # type: ignore[misc]
+                self._note_exit(name, code)
+        for child in group:
+            self._reap_group(child)
+
+    def _send_sigint(self, running: list[_Child]) -> tuple[dict[str, float], dict[str, int]]:
+        """SIGINT to each running node; per node, when to escalate and the stage reached (0: SIGINT)."""
         now = time.monotonic()
         deadline: dict[str, float] = {}
         stage: dict[str, int] = {}
@@ -450,45 +474,34 @@ class GraphLauncher:
             stage[child.spec.name] = 0
             deadline[child.spec.name] = now + child.spec.stop_grace_s
             self.say(f"stopping {child.spec.name} (SIGINT; up to {child.spec.stop_grace_s:g} s)")
-        while True:
-            for child in running:
-                code = child.proc.poll()
-                if code is not None:
-                    self._note_exit(child.spec.name, code)
-            pending = [c for c in running if c.returncode is None]
-            if not pending:
-                break
-            now = time.monotonic()
-            for child in pending:
-                name = child.spec.name
-                if now < deadline[name]:
-                    continue
-                if stage[name] == 0:
-                    self.say(f"{name} did not stop within {child.spec.stop_grace_s:g} s: SIGTERM")
-                    _signal_group(child.proc.pid, signal.SIGTERM)
-                    stage[name], deadline[name] = 1, now + self._sigterm_grace_s
-                else:
-                    self.say(f"{name} did not stop after SIGTERM: SIGKILL")
-                    _signal_group(child.proc.pid, signal.SIGKILL)
-                    stage[name], deadline[name] = 2, now + 3600.0
-                child.forced = True
-            try:
-                kind, payload = self._events.get(timeout=0.05)
-            except queue.Empty:
+        return deadline, stage
+
+    def _escalate(self, pending: list[_Child], deadline: dict[str, float], stage: dict[str, int]) -> None:
+        """SIGTERM to the group of each node past its grace, SIGKILL to one past SIGTERM's (it was forced)."""
+        now = time.monotonic()
+        for child in pending:
+            name = child.spec.name
+            if now < deadline[name]:
                 continue
-            if kind == "signal":
-                self._signals += 1
-                # A second Ctrl-C: SIGTERM now; a third: SIGKILL now.
-                for child in pending:
-                    deadline[child.spec.name] = 0.0
-                    if self._signals >= 3:
-                        stage[child.spec.name] = max(stage[child.spec.name], 1)
-                self.say(f"{signal.Signals(payload).name} again: hurrying")  # type: ignore[arg-type]
+            if stage[name] == 0:
+                self.say(f"{name} did not stop within {child.spec.stop_grace_s:g} s: SIGTERM")
+                _signal_group(child.proc.pid, signal.SIGTERM)
+                stage[name], deadline[name] = 1, now + self._sigterm_grace_s
             else:
-                name, code = payload  # type: ignore[misc]
-                self._note_exit(name, code)
-        for child in group:
-            self._reap_group(child)
+                self.say(f"{name} did not stop after SIGTERM: SIGKILL")
+                _signal_group(child.proc.pid, signal.SIGKILL)
+                stage[name], deadline[name] = 2, now + 3600.0
+            child.forced = True
+
+    def _hurry(self, signum: object, pending: list[_Child], deadline: dict[str, float],
+               stage: dict[str, int]) -> None:
+        """Another Ctrl-C (or SIGTERM) while stopping: a second means SIGTERM now; a third, SIGKILL now."""
+        self._signals += 1
+        for child in pending:
+            deadline[child.spec.name] = 0.0
+            if self._signals >= 3:
+                stage[child.spec.name] = max(stage[child.spec.name], 1)
+        self.say(f"{signal.Signals(signum).name} again: hurrying")  # type: ignore[arg-type]
 
     def _reap_group(self, child: _Child) -> None:
         """Kill what the node left behind in its process group (its own subprocesses)."""

@@ -138,6 +138,29 @@ def plan_graph(mode: str, *, realtime: bool = False, no_sim: bool = False, llc_h
     Raises:
         BringupError: Inconsistent options, or an executable or parameter file missing.
     """
+    _check_options(mode, agent=agent, no_sim=no_sim, llc_host=llc_host, trainer_args=trainer_args,
+                   sim_params=sim_params, udp_ports=udp_ports)
+    simulated = not (realtime or no_sim)
+    build = _NodeBuilder(resolve, config_dir, ["-p", f"use_sim_time:={'true' if simulated else 'false'}"])
+    nodes: list[NodeSpec] = []
+    if console_args is not None:
+        nodes.append(_console_node(build, console_args, trainer_args))
+    run_root: str | None
+    if mode == "train":
+        run_root = _train_nodes(build, nodes, trainer_args, simulated)
+    elif mode == "evaluate":
+        run_root = _evaluate_nodes(build, nodes, agent, trainer_args, simulated)
+    else:
+        run_root = None
+    nodes += _motor_path_nodes(build, run_root, simulated=simulated, no_sim=no_sim, llc_host=llc_host,
+                               sim_params=sim_params, udp_ports=udp_ports)
+    return GraphPlan(description=f"{mode} ({_clock_description(simulated, no_sim, llc_host)})", nodes=nodes,
+                     safe_state=_safe_state_actions(no_sim), run_dir=run_root)
+
+
+def _check_options(mode: str, *, agent: str, no_sim: bool, llc_host: str | None, trainer_args: Sequence[str],
+                   sim_params: Sequence[str], udp_ports: tuple[int, int] | None) -> None:
+    """Raises BringupError for options that contradict each other (before anything is resolved)."""
     if mode not in ("stand", "train", "evaluate"):
         raise BringupError(f"unknown mode {mode!r}: use stand, train or evaluate")
     if mode == "evaluate" and agent not in ("pid", "evaluate"):
@@ -149,81 +172,110 @@ def plan_graph(mode: str, *, realtime: bool = False, no_sim: bool = False, llc_h
                            "(a real stand has no simulator)")
     if trainer_args and mode == "stand":
         raise BringupError(f"unknown arguments for stand: {' '.join(trainer_args)}")
-    simulated = not (realtime or no_sim)
-    time_args = ["-p", f"use_sim_time:={'true' if simulated else 'false'}"]
 
-    def node(name: str, package: str, executable: str, config: str | None, *, extra: Sequence[str] = (),
-             params: Sequence[str] = (), **spec: object) -> NodeSpec:
+
+@dataclass(frozen=True)
+class _NodeBuilder:
+    """Makes the NodeSpec of a package's executable: its path, parameter file and clock arguments."""
+
+    resolve: Callable[[str, str], Path]
+    config_dir: Path | None
+    time_args: list[str]
+
+    def __call__(self, name: str, package: str, executable: str, config: str | None, *,
+                 extra: Sequence[str] = (), params: Sequence[str] = (), **spec: object) -> NodeSpec:
         try:
-            path = resolve(package, executable)
+            path = self.resolve(package, executable)
         except PackageError as exc:
             raise BringupError(f"{name}: {exc} (build the workspace: bash tools/bootstrap.sh)") from None
         # None: the node finds its own files (pid adds pid_tuned.yaml or pid_dob.yaml to agent.yaml).
-        files = ["--params-file", str(params_file(config, config_dir))] if config else []
-        argv = [str(path), *extra, "--ros-args", *files, *time_args, *params]
+        files = ["--params-file", str(params_file(config, self.config_dir))] if config else []
+        argv = [str(path), *extra, "--ros-args", *files, *self.time_args, *params]
         return NodeSpec(name=name, argv=argv, **spec)  # type: ignore[arg-type]
 
-    nodes: list[NodeSpec] = []
-    if console_args is not None:
-        # Watches and calls services only; stopped first, and its death stops nothing (optional): it is
-        # restarted within the budget, as the trainer and the recorder.
-        try:
-            console = resolve("sea_console", "console")
-        except PackageError as exc:
-            raise BringupError(f"sea_console: {exc} (build the workspace, or leave it out: --no-console)") from None
-        run_dir_arg = _option_value(trainer_args, "--run-dir")
-        nodes.append(NodeSpec(name="sea_console", argv=[
-            str(console), *console_args, *(["--run-dir", run_dir_arg] if run_dir_arg else []),
-            "--ros-args", *time_args], stop_rank=0, stop_grace_s=5.0, optional=True, respawn=True))
-    if mode == "train":
-        extra = list(trainer_args)
-        if not simulated and "--realtime" not in extra:
-            extra.append("--realtime")
-        resume = _option_value(extra, "--resume")
-        run_dir = _option_value(extra, "--run-dir") or (str(run_folder_of(resume)) if resume else None)
-        if run_dir is None:
-            # A run folder of the bring-up's choosing, so that a respawned trainer can resume it.
-            run_dir = str(Path("runs") / time.strftime("%Y%m%d-%H%M%S", time.gmtime()))
-            extra += ["--run-dir", run_dir]
-        run_root = run_dir
-        # Every learned episode has its whole bag: episodes wait for the recorder, and one in flight
-        # when it stops recording or dies is aborted (docs/cli.md).
-        nodes.append(node("trainer", "sea_agent", "trainer", "agent.yaml", extra=extra, stop_rank=0,
-                          stop_grace_s=60.0, finishes=True, respawn=True, resume_dir=run_dir,
-                          params=["-p", "wait_for_recorder:=true"]))
-        nodes.append(node("recorder", "sea_data", "recorder", "recorder.yaml", stop_rank=1,
-                          stop_grace_s=20.0, params=["-p", f"run_dir:={run_dir}"], respawn=True))
-    elif mode == "evaluate":
-        # The controller's run folder (episodes.csv, traces) is the recorder's (bags/); its episodes wait
-        # for the recorder; it is not respawned (a restart would be another episode).
-        extra = list(trainer_args)
-        run_dir = _option_value(extra, "--out")
-        if run_dir is None:
-            run_dir = str(Path("runs") / time.strftime(f"eval-%Y%m%d-%H%M%S-{agent}", time.gmtime()))
-            extra += ["--out", run_dir]
-        if not simulated and "--realtime" not in extra:
-            extra.append("--realtime")
-        run_root = run_dir
-        nodes.append(node(agent, "sea_agent", agent, None, extra=extra, stop_rank=0, finishes=True,
-                          params=["-p", "wait_for_recorder:=true"]))
-        nodes.append(node("recorder", "sea_data", "recorder", "recorder.yaml", stop_rank=1,
-                          stop_grace_s=20.0, params=["-p", f"run_dir:={run_dir}"], respawn=True))
-    else:
-        run_root = None
+
+def _console_node(build: _NodeBuilder, console_args: Sequence[str], trainer_args: Sequence[str]) -> NodeSpec:
+    """sea_console: watches and calls services only; stopped first, and its death stops nothing (optional):
+    it is restarted within the budget, as the trainer and the recorder."""
+    try:
+        console = build.resolve("sea_console", "console")
+    except PackageError as exc:
+        raise BringupError(f"sea_console: {exc} (build the workspace, or leave it out: --no-console)") from None
+    run_dir_arg = _option_value(trainer_args, "--run-dir")
+    return NodeSpec(name="sea_console", argv=[
+        str(console), *console_args, *(["--run-dir", run_dir_arg] if run_dir_arg else []),
+        "--ros-args", *build.time_args], stop_rank=0, stop_grace_s=5.0, optional=True, respawn=True)
+
+
+def _recorder_node(build: _NodeBuilder, run_dir: str) -> NodeSpec:
+    """sea_data's recorder, writing the bags of the run folder; stopped after the trainer or controller."""
+    return build("recorder", "sea_data", "recorder", "recorder.yaml", stop_rank=1,
+                 stop_grace_s=20.0, params=["-p", f"run_dir:={run_dir}"], respawn=True)
+
+
+def _train_nodes(build: _NodeBuilder, nodes: list[NodeSpec], trainer_args: Sequence[str], simulated: bool) -> str:
+    """Appends the trainer and the recorder to `nodes`; the run folder (given, resumed, or a new one)."""
+    extra = list(trainer_args)
+    if not simulated and "--realtime" not in extra:
+        extra.append("--realtime")
+    resume = _option_value(extra, "--resume")
+    run_dir = _option_value(extra, "--run-dir") or (str(run_folder_of(resume)) if resume else None)
+    if run_dir is None:
+        # A run folder of the bring-up's choosing, so that a respawned trainer can resume it.
+        run_dir = str(Path("runs") / time.strftime("%Y%m%d-%H%M%S", time.gmtime()))
+        extra += ["--run-dir", run_dir]
+    # Every learned episode has its whole bag: episodes wait for the recorder, and one in flight
+    # when it stops recording or dies is aborted (docs/cli.md).
+    nodes.append(build("trainer", "sea_agent", "trainer", "agent.yaml", extra=extra, stop_rank=0,
+                       stop_grace_s=60.0, finishes=True, respawn=True, resume_dir=run_dir,
+                       params=["-p", "wait_for_recorder:=true"]))
+    nodes.append(_recorder_node(build, run_dir))
+    return run_dir
+
+
+def _evaluate_nodes(build: _NodeBuilder, nodes: list[NodeSpec], agent: str, trainer_args: Sequence[str],
+                    simulated: bool) -> str:
+    """Appends the controller and the recorder to `nodes`; the run folder (its --out, or a new one).
+
+    The controller's run folder (episodes.csv, traces) is the recorder's (bags/); its episodes wait
+    for the recorder; it is not respawned (a restart would be another episode).
+    """
+    extra = list(trainer_args)
+    run_dir = _option_value(extra, "--out")
+    if run_dir is None:
+        run_dir = str(Path("runs") / time.strftime(f"eval-%Y%m%d-%H%M%S-{agent}", time.gmtime()))
+        extra += ["--out", run_dir]
+    if not simulated and "--realtime" not in extra:
+        extra.append("--realtime")
+    nodes.append(build(agent, "sea_agent", agent, None, extra=extra, stop_rank=0, finishes=True,
+                       params=["-p", "wait_for_recorder:=true"]))
+    nodes.append(_recorder_node(build, run_dir))
+    return run_dir
+
+
+def _motor_path_nodes(build: _NodeBuilder, run_root: str | None, *, simulated: bool, no_sim: bool,
+                      llc_host: str | None, sim_params: Sequence[str],
+                      udp_ports: tuple[int, int] | None) -> list[NodeSpec]:
+    """The supervisor, the driver and (unless a real stand) the simulator, in their stop order."""
     # A respawned supervisor comes up latched (docs/safety.md "Restarts"); its marker lives in the run folder.
     marker = ["-p", f"marker_dir:={Path(run_root).resolve()}"] if run_root else []
-    nodes.append(node("sea_safety", "sea_safety", "supervisor", "safety.yaml", stop_rank=2, stop_grace_s=5.0,
-                      motor_path=True, params=marker, respawn=True, restart_args=("-p", "restarted:=true")))
+    nodes = [build("sea_safety", "sea_safety", "supervisor", "safety.yaml", stop_rank=2, stop_grace_s=5.0,
+                   motor_path=True, params=marker, respawn=True, restart_args=("-p", "restarted:=true"))]
     ports = [f"llc_port:={udp_ports[0]}", f"local_port:={udp_ports[1]}"] if udp_ports else []
     driver = [*([f"llc_host:={llc_host}"] if llc_host else []), *ports]
-    nodes.append(node("sea_driver", "sea_driver", "driver", "driver.yaml", stop_rank=3, stop_grace_s=5.0,
-                      motor_path=True, params=[a for p in driver for a in ("-p", p)], respawn=True))
+    nodes.append(build("sea_driver", "sea_driver", "driver", "driver.yaml", stop_rank=3, stop_grace_s=5.0,
+                       motor_path=True, params=[a for p in driver for a in ("-p", p)], respawn=True))
     if not no_sim:
         clock_mode = "lockstep" if simulated else "realtime"
         ports = [f"port:={udp_ports[0]}", f"driver_port:={udp_ports[1]}"] if udp_ports else []
         sim = [f"clock_mode:={clock_mode}", *ports, *sim_params]
-        nodes.append(node("sea_sim", "sea_sim", "sim", "sim.yaml", stop_rank=4, stop_grace_s=5.0,
-                          motor_path=True, params=[a for p in sim for a in ("-p", p)]))
+        nodes.append(build("sea_sim", "sea_sim", "sim", "sim.yaml", stop_rank=4, stop_grace_s=5.0,
+                           motor_path=True, params=[a for p in sim for a in ("-p", p)]))
+    return nodes
+
+
+def _safe_state_actions(no_sim: bool) -> list[SafeStateAction]:
+    """The service calls that make the graph safe when a node died."""
     call_timeout = str(SAFE_STATE_TIMEOUT_S - 2)  # the call reports its own timeout before we kill it
     safe_state = [
         # Cut the motor, latched, as an operator would from anywhere (safety mechanism 6).
@@ -238,11 +290,13 @@ def plan_graph(mode: str, *, realtime: bool = False, no_sim: bool = False, llc_h
             "estop_switch", _ros2cli("service", "call", topics.ESTOP_SWITCH.name, "std_srvs/srv/SetBool",
                                      "{data: true}", "--timeout", call_timeout),
             needs_alive=("sea_sim",), on_death_of=("sea_safety", "sea_driver")))
+    return safe_state
+
+
+def _clock_description(simulated: bool, no_sim: bool, llc_host: str | None) -> str:
+    """How the graph keeps time, for the plan's description."""
     if simulated:
-        clock = "simulated time, sea_sim lockstep"
-    elif no_sim:
-        clock = "real time, real stand" + (f" at {llc_host}" if llc_host else "")
-    else:
-        clock = "real time, sea_sim realtime"
-    return GraphPlan(description=f"{mode} ({clock})", nodes=nodes, safe_state=safe_state,
-                     run_dir=run_root)
+        return "simulated time, sea_sim lockstep"
+    if no_sim:
+        return "real time, real stand" + (f" at {llc_host}" if llc_host else "")
+    return "real time, sea_sim realtime"

@@ -74,88 +74,120 @@ def _spin_time(parser: argparse.ArgumentParser) -> None:
 
 
 def _parser(command: str, verb: str) -> argparse.ArgumentParser:
+    """The argument parser of `ros2 COMMAND VERB` (ros2cli's options, those this project implements)."""
     p = argparse.ArgumentParser(prog=f"ros2 {command} {verb}")
-    if (command, verb) == ("service", "call"):
-        p.description = "Call a service"
-        p.add_argument("service_name", help="Name of the ROS service to call to (e.g. '/add_two_ints')")
-        p.add_argument("service_type", help="Type of the ROS service (e.g. 'std_srvs/srv/Empty')")
-        p.add_argument("values", nargs="?", default="{}",
-                       help="Values to fill the service request with in YAML format "
-                            "(e.g. '{a: 1, b: 2}'), otherwise the service request will be published "
-                            "with default values")
-        p.add_argument("-r", "--rate", type=_positive_float, default=None, metavar="N",
-                       help="Repeat the call at a specific rate in Hz")
-        p.add_argument("--timeout", type=_nonnegative_float, default=10.0, metavar="S",
-                       help="seconds to wait for the service and for its response (0: forever; default 10)")
-    elif verb == "list":
-        p.description = f"Output a list of available {command}s"
-        if command == "node":
-            p.add_argument("-a", "--all", action="store_true", help="Display all nodes even hidden ones")
-            p.add_argument("-c", "--count-nodes", action="store_true",
-                           help="Only display the number of nodes")
-        else:
-            p.add_argument("-t", "--show-types", action="store_true", help="Additionally show the types")
-            p.add_argument("-c", f"--count-{command}s", dest="count", action="store_true",
-                           help=f"Only display the number of {command}s discovered")
-            p.add_argument(f"--include-hidden-{command}s", dest="include_hidden", action="store_true",
-                           help=f"Consider hidden {command}s as well")
-        _spin_time(p)
-    elif (command, verb) == ("topic", "echo"):
-        p.description = "Output messages from a topic"
-        p.add_argument("topic_name", help="Name of the ROS topic to listen to (e.g. '/chatter')")
-        p.add_argument("message_type", nargs="?", help="Type of the ROS message (e.g. 'std_msgs/msg/String')")
-        p.add_argument("--once", action="store_true", help="Print the first message received and then exit.")
-        p.add_argument("--field", default=None,
-                       help="Echo a selected field of a message. Use '.' to select sub-fields "
-                            "(e.g. --field header.stamp)")
-        p.add_argument("--timeout", type=_positive_float, default=None, metavar="N",
-                       help="Set a timeout in seconds for waiting")
-        p.add_argument("--csv", action="store_true", help="Output all recursive fields separated by commas")
-        p.add_argument("-f", "--full-length", action="store_true",
-                       help="Output all elements for arrays, bytes, and string")
-        p.add_argument("-l", "--truncate-length", type=_unsigned_int, default=128,
-                       help="The length to truncate arrays, bytes, and string to (default: 128)")
-        p.add_argument("--no-arr", action="store_true", help="Don't print array fields of messages")
-        p.add_argument("--no-str", action="store_true", help="Don't print string fields of messages")
-        p.add_argument("--flow-style", action="store_true", help="Print collections in the flow style")
-        p.add_argument("--qos-reliability", choices=["reliable", "best_effort"], default=None)
-        p.add_argument("--qos-durability", choices=["transient_local", "volatile"], default=None)
-        p.add_argument("--qos-depth", type=_positive_int, default=None, metavar="N")
-        p.add_argument("--spin-time", type=_nonnegative_float, default=5.0, metavar="S",
-                       help="how long to wait for the topic to be discovered when no type is given "
-                            "(default 5)")
-    elif (command, verb) == ("topic", "hz"):
-        p.description = ("Print the average receiving rate to screen (by receipt time: the system "
-                         "clock, or /clock with --use-sim-time)")
-        p.add_argument("topic_name", help="Name of the ROS topic to listen to (e.g. '/chatter')")
-        p.add_argument("-w", "--window", dest="window_size", type=_positive_int, default=10000,
-                       metavar="WINDOW",
-                       help="window size, in # of messages, for calculating rate (default: 10000)")
-        p.add_argument("-s", "--use-sim-time", action="store_true",
-                       help="measure on the ROS clock driven by /clock (simulated time)")
-        p.add_argument("--wall-time", action="store_true",
-                       help="calculates rate using wall time (overrides --use-sim-time)")
-    elif (command, verb) == ("bag", "info"):
-        p.description = "Print information about a bag to the screen"
-        p.add_argument("bag_path", type=Path, help="Bag to open (folder, .mcap or .db3 file)")
-    elif (command, verb) == ("bag", "play"):
-        p.description = "Play back ROS data from a bag"
-        p.add_argument("bag_path", type=Path, help="Bag to open (folder, .mcap or .db3 file)")
-        p.add_argument("-r", "--rate", type=_positive_float, default=1.0,
-                       help="rate at which to play back messages")
-        p.add_argument("-l", "--loop", action="store_true",
-                       help="enables loop playback when playing a bagfile")
-        p.add_argument("--clock", type=_positive_float, nargs="?", const=CLOCK_DEFAULT_HZ, default=None,
-                       metavar="HZ", help=f"publish to /clock at a specific frequency in Hz (default "
-                       f"{CLOCK_DEFAULT_HZ:g}); the bag's own /clock is then not replayed")
-        p.add_argument("--topics", nargs="+", default=None, metavar="TOPIC",
-                       help="topics to replay (default all)")
-        p.add_argument("-d", "--delay", type=_nonnegative_float, default=0.0, metavar="S",
-                       help="sleep duration before play (each loop), in seconds")
-        p.add_argument("--spin-time", type=_nonnegative_float, default=3.0, metavar="S",
-                       help="at most this long to wait until the subscribers seen are matched (default 3); "
-                            "use --delay to give slow discovery time")
+    if verb == "list":
+        _list_arguments(p, command)
+    elif (add_arguments := _VERB_ARGUMENTS.get((command, verb))) is not None:
+        add_arguments(p)
     return p
+
+
+def _service_call_arguments(p: argparse.ArgumentParser) -> None:
+    """`ros2 service call NAME TYPE [VALUES]`: once, or repeated with --rate."""
+    p.description = "Call a service"
+    p.add_argument("service_name", help="Name of the ROS service to call to (e.g. '/add_two_ints')")
+    p.add_argument("service_type", help="Type of the ROS service (e.g. 'std_srvs/srv/Empty')")
+    p.add_argument("values", nargs="?", default="{}",
+                   help="Values to fill the service request with in YAML format "
+                        "(e.g. '{a: 1, b: 2}'), otherwise the service request will be published "
+                        "with default values")
+    p.add_argument("-r", "--rate", type=_positive_float, default=None, metavar="N",
+                   help="Repeat the call at a specific rate in Hz")
+    p.add_argument("--timeout", type=_nonnegative_float, default=10.0, metavar="S",
+                   help="seconds to wait for the service and for its response (0: forever; default 10)")
+
+
+def _list_arguments(p: argparse.ArgumentParser, command: str) -> None:
+    """`ros2 node|service|topic list`: names (with types), counts, hidden ones."""
+    p.description = f"Output a list of available {command}s"
+    if command == "node":
+        p.add_argument("-a", "--all", action="store_true", help="Display all nodes even hidden ones")
+        p.add_argument("-c", "--count-nodes", action="store_true",
+                       help="Only display the number of nodes")
+    else:
+        p.add_argument("-t", "--show-types", action="store_true", help="Additionally show the types")
+        p.add_argument("-c", f"--count-{command}s", dest="count", action="store_true",
+                       help=f"Only display the number of {command}s discovered")
+        p.add_argument(f"--include-hidden-{command}s", dest="include_hidden", action="store_true",
+                       help=f"Consider hidden {command}s as well")
+    _spin_time(p)
+
+
+def _topic_echo_arguments(p: argparse.ArgumentParser) -> None:
+    """`ros2 topic echo TOPIC [TYPE]`: printing, truncation and QoS options."""
+    p.description = "Output messages from a topic"
+    p.add_argument("topic_name", help="Name of the ROS topic to listen to (e.g. '/chatter')")
+    p.add_argument("message_type", nargs="?", help="Type of the ROS message (e.g. 'std_msgs/msg/String')")
+    p.add_argument("--once", action="store_true", help="Print the first message received and then exit.")
+    p.add_argument("--field", default=None,
+                   help="Echo a selected field of a message. Use '.' to select sub-fields "
+                        "(e.g. --field header.stamp)")
+    p.add_argument("--timeout", type=_positive_float, default=None, metavar="N",
+                   help="Set a timeout in seconds for waiting")
+    p.add_argument("--csv", action="store_true", help="Output all recursive fields separated by commas")
+    p.add_argument("-f", "--full-length", action="store_true",
+                   help="Output all elements for arrays, bytes, and string")
+    p.add_argument("-l", "--truncate-length", type=_unsigned_int, default=128,
+                   help="The length to truncate arrays, bytes, and string to (default: 128)")
+    p.add_argument("--no-arr", action="store_true", help="Don't print array fields of messages")
+    p.add_argument("--no-str", action="store_true", help="Don't print string fields of messages")
+    p.add_argument("--flow-style", action="store_true", help="Print collections in the flow style")
+    p.add_argument("--qos-reliability", choices=["reliable", "best_effort"], default=None)
+    p.add_argument("--qos-durability", choices=["transient_local", "volatile"], default=None)
+    p.add_argument("--qos-depth", type=_positive_int, default=None, metavar="N")
+    p.add_argument("--spin-time", type=_nonnegative_float, default=5.0, metavar="S",
+                   help="how long to wait for the topic to be discovered when no type is given "
+                        "(default 5)")
+
+
+def _topic_hz_arguments(p: argparse.ArgumentParser) -> None:
+    """`ros2 topic hz TOPIC`: the window and which clock measures the rate."""
+    p.description = ("Print the average receiving rate to screen (by receipt time: the system "
+                     "clock, or /clock with --use-sim-time)")
+    p.add_argument("topic_name", help="Name of the ROS topic to listen to (e.g. '/chatter')")
+    p.add_argument("-w", "--window", dest="window_size", type=_positive_int, default=10000,
+                   metavar="WINDOW",
+                   help="window size, in # of messages, for calculating rate (default: 10000)")
+    p.add_argument("-s", "--use-sim-time", action="store_true",
+                   help="measure on the ROS clock driven by /clock (simulated time)")
+    p.add_argument("--wall-time", action="store_true",
+                   help="calculates rate using wall time (overrides --use-sim-time)")
+
+
+def _bag_info_arguments(p: argparse.ArgumentParser) -> None:
+    """`ros2 bag info BAG`."""
+    p.description = "Print information about a bag to the screen"
+    p.add_argument("bag_path", type=Path, help="Bag to open (folder, .mcap or .db3 file)")
+
+
+def _bag_play_arguments(p: argparse.ArgumentParser) -> None:
+    """`ros2 bag play BAG`: rate, loop, /clock, topics, delay, discovery wait."""
+    p.description = "Play back ROS data from a bag"
+    p.add_argument("bag_path", type=Path, help="Bag to open (folder, .mcap or .db3 file)")
+    p.add_argument("-r", "--rate", type=_positive_float, default=1.0,
+                   help="rate at which to play back messages")
+    p.add_argument("-l", "--loop", action="store_true",
+                   help="enables loop playback when playing a bagfile")
+    p.add_argument("--clock", type=_positive_float, nargs="?", const=CLOCK_DEFAULT_HZ, default=None,
+                   metavar="HZ", help=f"publish to /clock at a specific frequency in Hz (default "
+                   f"{CLOCK_DEFAULT_HZ:g}); the bag's own /clock is then not replayed")
+    p.add_argument("--topics", nargs="+", default=None, metavar="TOPIC",
+                   help="topics to replay (default all)")
+    p.add_argument("-d", "--delay", type=_nonnegative_float, default=0.0, metavar="S",
+                   help="sleep duration before play (each loop), in seconds")
+    p.add_argument("--spin-time", type=_nonnegative_float, default=3.0, metavar="S",
+                   help="at most this long to wait until the subscribers seen are matched (default 3); "
+                        "use --delay to give slow discovery time")
+
+
+_VERB_ARGUMENTS: dict[tuple[str, str], Callable[[argparse.ArgumentParser], None]] = {
+    ("service", "call"): _service_call_arguments,
+    ("topic", "echo"): _topic_echo_arguments,
+    ("topic", "hz"): _topic_hz_arguments,
+    ("bag", "info"): _bag_info_arguments,
+    ("bag", "play"): _bag_play_arguments,
+}
 
 
 def _run(argv: list[str]) -> int:

@@ -167,6 +167,26 @@ def service_call(service_name: str, service_type: str, values: str, rate_hz: flo
     Raises:
         CliError: Bad type or request, service not available or no response within timeout_s.
     """
+    srv, request, stamp_setters = _service_request(service_type, values)
+    with cli_node("_requester") as node:
+        client = node.create_client(srv, service_name)
+        if not client.service_is_ready():
+            _wait_for_service(node, client, service_name, _full_type(service_type, "srv"), timeout_s)
+        executor = SingleThreadedExecutor(context=node.context)
+        executor.add_node(node)
+        while True:
+            last_call = _call_once(node, executor, client, request, stamp_setters, service_name, timeout_s)
+            if rate_hz is None:
+                return 0
+            time.sleep(max(0.0, last_call + 1.0 / rate_hz - time.monotonic()))
+
+
+def _service_request(service_type: str, values: str) -> tuple[Any, Any, list[convert.TimeSetter]]:
+    """The service class, its request filled from the YAML `values`, and the setters of its `now` stamps.
+
+    Raises:
+        CliError: Unknown type, or a field the request does not have or cannot take.
+    """
     try:
         srv = convert.get_service(service_type)
         request = srv.Request()
@@ -175,53 +195,62 @@ def service_call(service_name: str, service_type: str, values: str, rate_hz: flo
         raise CliError(str(exc)) from None
     except convert.FieldError as exc:
         raise CliError(f"Failed to populate field: {exc}") from None
-    wanted = _full_type(service_type, "srv")
-    with cli_node("_requester") as node:
-        client = node.create_client(srv, service_name)
-        if not client.service_is_ready():
-            print("waiting for service to become available...")
+    return srv, request, stamp_setters
 
-            other_type_since: list[float] = []
 
-            def ready_or_wrong_type() -> str | bool:
-                if client.service_is_ready():
-                    return True
-                # The graph lists the types of clients too (ours among them): another type
-                # there, and our client still unmatched a second later, means a wrong type.
-                for name, types in node.get_service_names_and_types():
-                    others = [t for t in types if t != wanted]
-                    if name == service_name and others:
-                        other_type_since.append(time.monotonic())
-                        if other_type_since[-1] - other_type_since[0] > 1.0:
-                            return f"service {service_name} has type {', '.join(others)}, not {wanted}"
-                return False
+def _wait_for_service(node: Node, client: Any, service_name: str, wanted: str, timeout_s: float | None) -> None:
+    """Waits (saying so) until the service is up.
 
-            state = _wait_until(ready_or_wrong_type, timeout_s)
-            if isinstance(state, str):
-                raise CliError(state)
-            if not state:
-                raise CliError(f"service {service_name} not available after {timeout_s:g} s "
-                               "(is the node that offers it running? `ros2 service list` shows what is up)")
-        executor = SingleThreadedExecutor(context=node.context)
-        executor.add_node(node)
-        while True:
-            stamp = node.get_clock().now().to_msg()
-            for setter in stamp_setters:
-                setter(stamp)
-            print(f"requester: making request: {request!r}\n")
-            last_call = time.monotonic()
-            future = client.call_async(request)
-            executor.spin_until_future_complete(future, timeout_sec=timeout_s)
-            if not future.done():
-                client.remove_pending_request(future)
-                raise CliError(f"no response from {service_name} within {timeout_s:g} s "
-                               "(the request may or may not have been carried out)")
-            if future.exception() is not None:
-                raise CliError(f"Exception while calling service: {future.exception()!r}")
-            print(f"response:\n{future.result()!r}\n")
-            if rate_hz is None:
-                return 0
-            time.sleep(max(0.0, last_call + 1.0 / rate_hz - time.monotonic()))
+    Raises:
+        CliError: Not up within timeout_s, or offered with another type than `wanted`.
+    """
+    print("waiting for service to become available...")
+
+    other_type_since: list[float] = []
+
+    def ready_or_wrong_type() -> str | bool:
+        if client.service_is_ready():
+            return True
+        # The graph lists the types of clients too (ours among them): another type
+        # there, and our client still unmatched a second later, means a wrong type.
+        for name, types in node.get_service_names_and_types():
+            others = [t for t in types if t != wanted]
+            if name == service_name and others:
+                other_type_since.append(time.monotonic())
+                if other_type_since[-1] - other_type_since[0] > 1.0:
+                    return f"service {service_name} has type {', '.join(others)}, not {wanted}"
+        return False
+
+    state = _wait_until(ready_or_wrong_type, timeout_s)
+    if isinstance(state, str):
+        raise CliError(state)
+    if not state:
+        raise CliError(f"service {service_name} not available after {timeout_s:g} s "
+                       "(is the node that offers it running? `ros2 service list` shows what is up)")
+
+
+def _call_once(node: Node, executor: SingleThreadedExecutor, client: Any, request: Any,
+               stamp_setters: list[convert.TimeSetter], service_name: str, timeout_s: float | None) -> float:
+    """One call, its request and response printed; when it was made (monotonic), for the --rate pacing.
+
+    Raises:
+        CliError: No response within timeout_s, or the call raised.
+    """
+    stamp = node.get_clock().now().to_msg()
+    for setter in stamp_setters:
+        setter(stamp)
+    print(f"requester: making request: {request!r}\n")
+    last_call = time.monotonic()
+    future = client.call_async(request)
+    executor.spin_until_future_complete(future, timeout_sec=timeout_s)
+    if not future.done():
+        client.remove_pending_request(future)
+        raise CliError(f"no response from {service_name} within {timeout_s:g} s "
+                       "(the request may or may not have been carried out)")
+    if future.exception() is not None:
+        raise CliError(f"Exception while calling service: {future.exception()!r}")
+    print(f"response:\n{future.result()!r}\n")
+    return last_call
 
 
 # ---- topic echo / hz ------------------------------------------------------------------

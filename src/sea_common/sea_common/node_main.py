@@ -18,7 +18,7 @@ from collections.abc import Callable
 from typing import TypeVar
 
 import rclpy
-from rclpy.executors import ExternalShutdownException
+from rclpy.executors import Executor, ExternalShutdownException
 from rclpy.node import Node
 
 from sea_common.executor import make_executor
@@ -60,31 +60,13 @@ def run_node(factory: Callable[[], N], args: list[str] | None = None, *, name: s
     faulthandler.register(signal.SIGUSR1, all_threads=True)
     rclpy.init(args=args)
     node: N | None = None
-    executor = None
+    executor: Executor | None = None
     try:
-        try:
-            node = factory()
-        except (KeyboardInterrupt, ExternalShutdownException):
-            return EXIT_INTERRUPTED
-        except setup_errors as exc:
-            if not rclpy.ok():  # Ctrl-C or SIGTERM while building: rclpy shut the context down under it
-                return EXIT_INTERRUPTED
-            print(f"{name}: {exc}", file=sys.stderr, flush=True)
-            return EXIT_SETUP_ERROR
-        except Exception:
-            if not rclpy.ok():
-                return EXIT_INTERRUPTED
-            raise
-        if not rclpy.ok():
-            return EXIT_INTERRUPTED
-        # What start-up built (modules, the node, torch's objects) lives till the end: out of the
-        # collector's sight, a full collection scans only what the running node allocates, and takes
-        # microseconds, not the tens of ms that stall a 100 Hz tick.
-        gc.collect()
-        gc.freeze()
-        # Once the node exists, so that its own threads and the DDS threads are all covered.
-        if node.has_parameter(REALTIME_PARAMETER):
-            apply_realtime_priority(node.get_parameter(REALTIME_PARAMETER).value, node.get_logger())
+        built = _build_node(factory, name, setup_errors)
+        if isinstance(built, int):
+            return built
+        node = built
+        _settle(node)
         stop = SigintStop(node) if sigint_keeps_context else contextlib.nullcontext()
         # Single-threaded (sea_common.executor): every node's callbacks are short and share its state.
         try:
@@ -94,20 +76,62 @@ def run_node(factory: Callable[[], N], args: list[str] | None = None, *, name: s
             if not rclpy.ok():  # Ctrl-C or SIGTERM just now: rclpy shut the context down under it
                 return EXIT_INTERRUPTED
             raise
-        try:
-            with stop:
-                spin_until_shutdown(executor)
-        except LateSetupError as exc:
-            print(f"{name}: {exc}", file=sys.stderr, flush=True)
-            return EXIT_SETUP_ERROR
+        return _spin(executor, stop, name)
     finally:
-        if node is not None:
-            try:
-                if close is not None:
-                    close(node)
-            finally:
-                node.destroy_node()
-        if executor is not None:
-            executor.shutdown()
-        rclpy.try_shutdown()
+        _clean_up(node, executor, close)
+
+
+def _build_node(factory: Callable[[], N], name: str, setup_errors: tuple[type[Exception], ...]) -> N | int:
+    """The node, or the exit status when it could not be built (a set-up error, or a stop while building)."""
+    try:
+        node = factory()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        return EXIT_INTERRUPTED
+    except setup_errors as exc:
+        if not rclpy.ok():  # Ctrl-C or SIGTERM while building: rclpy shut the context down under it
+            return EXIT_INTERRUPTED
+        print(f"{name}: {exc}", file=sys.stderr, flush=True)
+        return EXIT_SETUP_ERROR
+    except Exception:
+        if not rclpy.ok():
+            return EXIT_INTERRUPTED
+        raise
+    if not rclpy.ok():
+        return EXIT_INTERRUPTED
+    return node
+
+
+def _settle(node: Node) -> None:
+    """Readies the process for running: start-up's objects out of the collector's sight, realtime priority."""
+    # What start-up built (modules, the node, torch's objects) lives till the end: out of the
+    # collector's sight, a full collection scans only what the running node allocates, and takes
+    # microseconds, not the tens of ms that stall a 100 Hz tick.
+    gc.collect()
+    gc.freeze()
+    # Once the node exists, so that its own threads and the DDS threads are all covered.
+    if node.has_parameter(REALTIME_PARAMETER):
+        apply_realtime_priority(node.get_parameter(REALTIME_PARAMETER).value, node.get_logger())
+
+
+def _spin(executor: Executor, stop: contextlib.AbstractContextManager, name: str) -> int:
+    """Spins until shutdown; 0, or EXIT_SETUP_ERROR when a callback raised LateSetupError."""
+    try:
+        with stop:
+            spin_until_shutdown(executor)
+    except LateSetupError as exc:
+        print(f"{name}: {exc}", file=sys.stderr, flush=True)
+        return EXIT_SETUP_ERROR
     return 0
+
+
+def _clean_up(node: N | None, executor: Executor | None, close: Callable[[N], None] | None) -> None:
+    """The node's own clean-up, then its destruction (even if that failed), the executor, the context."""
+    if node is not None:
+        try:
+            if close is not None:
+                close(node)
+        finally:
+            node.destroy_node()
+    if executor is not None:
+        executor.shutdown()
+    rclpy.try_shutdown()

@@ -167,6 +167,24 @@ def create_app(model: LiveModel, caller: ServiceCaller, guard: Guard, *,
                frame_period_s: float = FRAME_PERIOD_S, send_timeout_s: float = WS_SEND_TIMEOUT_S) -> FastAPI:
     """The app. `caller` is the only way to the motor; every call through it is logged."""
     clients: dict[int, tuple[Outbox, asyncio.Event]] = {}
+    app = FastAPI(title="sea_console", lifespan=_lifespan(model, clients, frame_period_s),
+                  docs_url=None, redoc_url=None, openapi_url=None)
+    app.add_middleware(BodyLimitMiddleware)
+    app.middleware("http")(_security_headers)
+    _add_read_routes(app, model, guard)
+    _add_control_routes(app, caller, guard)
+
+    @app.websocket("/ws")
+    async def ws(socket: WebSocket) -> None:
+        await _serve_socket(socket, model, guard, clients, send_timeout_s)
+
+    app.mount("/static", StaticFiles(directory=STATIC_DIR), name="static")
+    return app
+
+
+def _lifespan(model: LiveModel, clients: dict[int, tuple[Outbox, asyncio.Event]],
+              frame_period_s: float) -> Callable[[FastAPI], contextlib.AbstractAsyncContextManager[None]]:
+    """The app's lifespan: broadcasts a frame to every client each `frame_period_s` while it runs."""
 
     async def broadcast() -> None:
         while True:
@@ -186,59 +204,66 @@ def create_app(model: LiveModel, caller: ServiceCaller, guard: Guard, *,
             with contextlib.suppress(asyncio.CancelledError):
                 await task
 
-    app = FastAPI(title="sea_console", lifespan=lifespan, docs_url=None, redoc_url=None, openapi_url=None)
-    app.add_middleware(BodyLimitMiddleware)
+    return lifespan
 
-    @app.middleware("http")
-    async def headers(request: Request, call_next: Callable[[Request], Awaitable[Response]]) -> Response:
-        response = await call_next(request)
-        # The page loads nothing from elsewhere and must not be framed (a hidden shutoff button).
-        response.headers["Content-Security-Policy"] = (
-            "default-src 'self'; img-src 'self' data: blob:; style-src 'self' 'unsafe-inline'; "
-            "connect-src 'self'; frame-ancestors 'none'")
-        response.headers["X-Frame-Options"] = "DENY"
-        response.headers["Referrer-Policy"] = "no-referrer"
-        response.headers["X-Content-Type-Options"] = "nosniff"
-        if request.url.path.startswith("/api/"):
-            response.headers["Cache-Control"] = "no-store"
-        return response
 
-    def authorize(request: Request, *, control: bool) -> str:
-        """The client's address if its token is right; else HTTPException 401 (or 429 when locked out).
+async def _security_headers(request: Request, call_next: Callable[[Request], Awaitable[Response]]) -> Response:
+    """HTTP middleware: the headers every response carries (and no caching of the API)."""
+    response = await call_next(request)
+    # The page loads nothing from elsewhere and must not be framed (a hidden shutoff button).
+    response.headers["Content-Security-Policy"] = (
+        "default-src 'self'; img-src 'self' data: blob:; style-src 'self' 'unsafe-inline'; "
+        "connect-src 'self'; frame-ancestors 'none'")
+    response.headers["X-Frame-Options"] = "DENY"
+    response.headers["Referrer-Policy"] = "no-referrer"
+    response.headers["X-Content-Type-Options"] = "nosniff"
+    if request.url.path.startswith("/api/"):
+        response.headers["Cache-Control"] = "no-store"
+    return response
 
-        Control requests (POST) need the token in the Authorization header; a cookie alone is
-        what another site could make a browser send, so it only opens the GET routes.
-        """
-        client = client_address(request)
-        what = f"{request.method} {request.url.path}"
-        left = guard.locked_out(client)
-        if left > 0:
-            if control:
-                audit.warning(f"{client} {what}: refused (locked out for {left:.0f} s more)")
-            raise HTTPException(429, f"too many wrong tokens from {client}: locked out for {left:.0f} s",
-                                headers={"Retry-After": str(int(left) + 1)})
-        token = _bearer(request.headers.get("authorization"))
-        if token is None and not control:
-            token = request.cookies.get(COOKIE_NAME)
-        if not guard.check(client, token):
-            if control:
-                why = "no token in the Authorization header" if token is None else "wrong token"
-                audit.warning(f"{client} {what}: refused (401, {why})")
-            raise HTTPException(401, "missing or wrong token", headers={"WWW-Authenticate": "Bearer"})
-        return client
 
-    def call(client: str, what: str, fn: Callable[[], ServiceResult]) -> JSONResponse:
-        try:
-            result = fn()
-        except ServiceUnavailableError as exc:
-            audit.error(f"{client} {what}: FAILED ({exc})")
-            raise HTTPException(503, str(exc)) from None
-        outcome = "done" if result.success else "refused"
-        log = audit.warning if result.success else audit.error
-        message = result.message.removeprefix(f"{outcome}: ")  # the supervisor's refusals say "refused: ..."
-        log(f"{client} {what}: {outcome}: {message}")
-        return JSONResponse({"success": result.success, "message": result.message, "state": result.state},
-                            status_code=200 if result.success else 409)
+def _authorize(guard: Guard, request: Request, *, control: bool) -> str:
+    """The client's address if its token is right; else HTTPException 401 (or 429 when locked out).
+
+    Control requests (POST) need the token in the Authorization header; a cookie alone is
+    what another site could make a browser send, so it only opens the GET routes.
+    """
+    client = client_address(request)
+    what = f"{request.method} {request.url.path}"
+    left = guard.locked_out(client)
+    if left > 0:
+        if control:
+            audit.warning(f"{client} {what}: refused (locked out for {left:.0f} s more)")
+        raise HTTPException(429, f"too many wrong tokens from {client}: locked out for {left:.0f} s",
+                            headers={"Retry-After": str(int(left) + 1)})
+    token = _bearer(request.headers.get("authorization"))
+    if token is None and not control:
+        token = request.cookies.get(COOKIE_NAME)
+    if not guard.check(client, token):
+        if control:
+            why = "no token in the Authorization header" if token is None else "wrong token"
+            audit.warning(f"{client} {what}: refused (401, {why})")
+        raise HTTPException(401, "missing or wrong token", headers={"WWW-Authenticate": "Bearer"})
+    return client
+
+
+def _call(client: str, what: str, fn: Callable[[], ServiceResult]) -> JSONResponse:
+    """Calls a service (in a worker thread) and logs the outcome; 200 done, 409 refused, 503 unavailable."""
+    try:
+        result = fn()
+    except ServiceUnavailableError as exc:
+        audit.error(f"{client} {what}: FAILED ({exc})")
+        raise HTTPException(503, str(exc)) from None
+    outcome = "done" if result.success else "refused"
+    log = audit.warning if result.success else audit.error
+    message = result.message.removeprefix(f"{outcome}: ")  # the supervisor's refusals say "refused: ..."
+    log(f"{client} {what}: {outcome}: {message}")
+    return JSONResponse({"success": result.success, "message": result.message, "state": result.state},
+                        status_code=200 if result.success else 409)
+
+
+def _add_read_routes(app: FastAPI, model: LiveModel, guard: Guard) -> None:
+    """The page and the GET routes (token by header or cookie): status and camera."""
 
     @app.get("/", include_in_schema=False)
     def index() -> FileResponse:
@@ -246,7 +271,7 @@ def create_app(model: LiveModel, caller: ServiceCaller, guard: Guard, *,
 
     @app.get("/api/status")
     def get_status(request: Request) -> JSONResponse:
-        authorize(request, control=False)
+        _authorize(guard, request, control=False)
         status = model.status()
         if status is None:
             raise HTTPException(503, "no /safety/status received yet (is sea_safety running?)")
@@ -254,7 +279,7 @@ def create_app(model: LiveModel, caller: ServiceCaller, guard: Guard, *,
 
     @app.get("/api/camera")
     def get_camera(request: Request) -> Response:
-        authorize(request, control=False)
+        _authorize(guard, request, control=False)
         frame = model.camera()
         if frame is None:
             raise HTTPException(404, "no sensor_msgs/CompressedImage topic seen")
@@ -262,9 +287,13 @@ def create_app(model: LiveModel, caller: ServiceCaller, guard: Guard, *,
         media = "image/png" if "png" in fmt.lower() else "image/jpeg"
         return Response(data, media_type=media)
 
+
+def _add_control_routes(app: FastAPI, caller: ServiceCaller, guard: Guard) -> None:
+    """The POST routes to the stand's services (token in the Authorization header only), each call audited."""
+
     @app.post("/api/shutoff")
     async def post_shutoff(request: Request) -> JSONResponse:
-        client = authorize(request, control=True)
+        client = _authorize(guard, request, control=True)
         body = await request.body()
         try:
             if _parse_json_object(body, empty_ok=True):
@@ -272,31 +301,24 @@ def create_app(model: LiveModel, caller: ServiceCaller, guard: Guard, *,
         except HTTPException as exc:
             audit.warning(f"{client} POST /api/shutoff: refused ({exc.status_code}, {exc.detail})")
             raise
-        return await asyncio.to_thread(call, client, "POST /api/shutoff", caller.shutoff)
+        return await asyncio.to_thread(_call, client, "POST /api/shutoff", caller.shutoff)
 
     @app.post("/api/rearm")
     async def post_rearm(request: Request) -> JSONResponse:
-        client = authorize(request, control=True)
+        client = _authorize(guard, request, control=True)
         parsed = _parse_body(client, "POST /api/rearm", await request.body(), RearmBody)
         note = f"sea_console from {client}"
         return await asyncio.to_thread(
-            call, client, f"POST /api/rearm (area_clear={parsed.area_clear}, "
+            _call, client, f"POST /api/rearm (area_clear={parsed.area_clear}, "
             f"encoder_recalibrated={parsed.encoder_recalibrated})",
             lambda: caller.rearm(parsed.area_clear, parsed.encoder_recalibrated, note))
 
     @app.post("/api/estop_switch")
     async def post_estop_switch(request: Request) -> JSONResponse:
-        client = authorize(request, control=True)
+        client = _authorize(guard, request, control=True)
         parsed = _parse_body(client, "POST /api/estop_switch", await request.body(), EstopSwitchBody)
-        return await asyncio.to_thread(call, client, f"POST /api/estop_switch (pressed={parsed.pressed})",
+        return await asyncio.to_thread(_call, client, f"POST /api/estop_switch (pressed={parsed.pressed})",
                                        lambda: caller.estop_switch(parsed.pressed))
-
-    @app.websocket("/ws")
-    async def ws(socket: WebSocket) -> None:
-        await _serve_socket(socket, model, guard, clients, send_timeout_s)
-
-    app.mount("/static", StaticFiles(directory=STATIC_DIR), name="static")
-    return app
 
 
 def _parse_body(client: str, what: str, body: bytes, schema: type[BaseModel]) -> Any:

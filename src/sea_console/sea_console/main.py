@@ -11,6 +11,16 @@ import sys
 import threading
 from collections.abc import Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    import uvicorn
+    from rclpy.executors import SingleThreadedExecutor
+
+    from sea_console.foxglove_bridge import FoxgloveBridge
+    from sea_console.live import LiveModel
+    from sea_console.node import ConsoleNode
+    from sea_console.security import Guard
 
 TOKEN_ENV = "SEA_CONSOLE_TOKEN"  # how the bring-up hands over the token (not on the command line: ps shows it)
 EXIT_USAGE = 2
@@ -114,17 +124,15 @@ def main(argv: Sequence[str] | None = None) -> None:
 
 
 def run(args: argparse.Namespace, ros_argv: list[str], token: str, print_token: bool) -> None:
+    """The console until SIGINT/SIGTERM: the node spinning on its own thread, the web server on this one."""
     import faulthandler
     import signal
 
     import rclpy
-    import uvicorn
-    from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
     from rclpy.signals import SignalHandlerOptions
 
-    from sea_console.api import WS_MAX_MESSAGE_BYTES, create_app
     from sea_console.live import LiveModel
-    from sea_console.node import ConsoleNode, serialize
+    from sea_console.node import ConsoleNode
     from sea_console.security import Guard
 
     logging.basicConfig(level=logging.INFO, format="[sea_console] %(message)s", stream=sys.stdout)
@@ -134,45 +142,10 @@ def run(args: argparse.Namespace, ros_argv: list[str], token: str, print_token: 
     rclpy.init(args=ros_argv, signal_handler_options=SignalHandlerOptions.NO)
     guard = Guard(token)
     model = LiveModel(run_root=args.run_root.resolve(), run_dir=args.run_dir.resolve() if args.run_dir else None)
-    bridge = None
     node = ConsoleNode(model)
-    if not args.no_foxglove:
-        from sea_console.foxglove_bridge import FoxgloveBridge
-
-        def shutoff() -> tuple[bool, str]:
-            result = node.stand_services.shutoff()
-            return result.success, result.message
-
-        try:
-            bridge = FoxgloveBridge(args.foxglove_host, args.foxglove_port,
-                                    lambda client, tok: not guard.locked_out(client) and guard.check(client, tok),
-                                    shutoff, serialize)
-            node.foxglove_sink = bridge.publish
-            node.create_timer(1.0, bridge.resend_status)
-            where = "" if is_loopback(args.foxglove_host) else " (NOT loopback: anyone on the network can watch)"
-            log.info(f"Foxglove: ws://{args.foxglove_host}:{args.foxglove_port}{where}")
-        except Exception as exc:  # the page works without it: say why and go on
-            log.error(f"Foxglove server not started on port {args.foxglove_port}: {exc}")
-    executor = SingleThreadedExecutor()
-    executor.add_node(node)
-
-    def spin() -> None:
-        with contextlib.suppress(KeyboardInterrupt, ExternalShutdownException):
-            executor.spin()
-
-    thread = threading.Thread(target=spin, name="ros", daemon=True)
-    thread.start()
-
-    https = args.certfile is not None
-    if not is_loopback(args.host) and not https:
-        log.warning(f"listening on {args.host} without --certfile: the token crosses the network in clear text")
-    app = create_app(model, node.stand_services, guard)
-    config = uvicorn.Config(app, host=args.host, port=args.port, log_level="warning", access_log=False,
-                            ws_max_size=WS_MAX_MESSAGE_BYTES, timeout_graceful_shutdown=2,
-                            ssl_certfile=str(args.certfile) if https else None,
-                            ssl_keyfile=str(args.keyfile) if https else None)
-    server = uvicorn.Server(config)
-    log.info(f"console: {console_url(args.host, args.port, https, token if print_token else None)}")
+    bridge = None if args.no_foxglove else _start_foxglove(args, node, guard, log)
+    executor, thread = _spin_in_thread(node)
+    server = _web_server(args, model, node, guard, token if print_token else None, log)
     # uvicorn stops on SIGINT/SIGTERM, then raises the signal again for whoever installed a handler
     # before it: here that is Python's default one, so a clean stop ends in KeyboardInterrupt.
     with contextlib.suppress(KeyboardInterrupt):
@@ -183,6 +156,66 @@ def run(args: argparse.Namespace, ros_argv: list[str], token: str, print_token: 
     thread.join(2.0)
     node.destroy_node()
     rclpy.try_shutdown()
+
+
+def _start_foxglove(args: argparse.Namespace, node: ConsoleNode, guard: Guard,
+                    log: logging.Logger) -> FoxgloveBridge | None:
+    """The Foxglove server fed by the node (None: it did not start; the page works without it)."""
+    from sea_console.foxglove_bridge import FoxgloveBridge
+    from sea_console.node import serialize
+
+    def shutoff() -> tuple[bool, str]:
+        result = node.stand_services.shutoff()
+        return result.success, result.message
+
+    try:
+        bridge = FoxgloveBridge(args.foxglove_host, args.foxglove_port,
+                                lambda client, tok: not guard.locked_out(client) and guard.check(client, tok),
+                                shutoff, serialize)
+        node.foxglove_sink = bridge.publish
+        node.create_timer(1.0, bridge.resend_status)
+        where = "" if is_loopback(args.foxglove_host) else " (NOT loopback: anyone on the network can watch)"
+        log.info(f"Foxglove: ws://{args.foxglove_host}:{args.foxglove_port}{where}")
+    except Exception as exc:  # the page works without it: say why and go on
+        log.error(f"Foxglove server not started on port {args.foxglove_port}: {exc}")
+        return None
+    return bridge
+
+
+def _spin_in_thread(node: ConsoleNode) -> tuple[SingleThreadedExecutor, threading.Thread]:
+    """The node's executor, spinning on a daemon thread until it is shut down."""
+    from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+
+    executor = SingleThreadedExecutor()
+    executor.add_node(node)
+
+    def spin() -> None:
+        with contextlib.suppress(KeyboardInterrupt, ExternalShutdownException):
+            executor.spin()
+
+    thread = threading.Thread(target=spin, name="ros", daemon=True)
+    thread.start()
+    return executor, thread
+
+
+def _web_server(args: argparse.Namespace, model: LiveModel, node: ConsoleNode, guard: Guard, shown_token: str | None,
+                log: logging.Logger) -> uvicorn.Server:
+    """The uvicorn server of the page, the API and the live WebSocket (HTTPS with --certfile); logs its URL."""
+    import uvicorn
+
+    from sea_console.api import WS_MAX_MESSAGE_BYTES, create_app
+
+    https = args.certfile is not None
+    if not is_loopback(args.host) and not https:
+        log.warning(f"listening on {args.host} without --certfile: the token crosses the network in clear text")
+    app = create_app(model, node.stand_services, guard)
+    config = uvicorn.Config(app, host=args.host, port=args.port, log_level="warning", access_log=False,
+                            ws_max_size=WS_MAX_MESSAGE_BYTES, timeout_graceful_shutdown=2,
+                            ssl_certfile=str(args.certfile) if https else None,
+                            ssl_keyfile=str(args.keyfile) if https else None)
+    server = uvicorn.Server(config)
+    log.info(f"console: {console_url(args.host, args.port, https, shown_token)}")
+    return server
 
 
 if __name__ == "__main__":

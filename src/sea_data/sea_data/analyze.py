@@ -155,35 +155,54 @@ def scan_run(paths: Sequence[Path | str], recompute: bool = False, log: Any = pr
         raise AnalyzeError(str(exc)) from exc
     scan = RunScan()
     starts: list[int] = []
-    pending: list[tuple[BagInfo, list[tuple[int, Any]], list[tuple[int, Any]], str]] = []
-    for path in dirs:
-        info = bag_info(path)
-        if not info.complete:
-            scan.skipped.append(f"{path.name}: skipped: {info.problem}")
-            continue
-        try:
-            events, status, source = _light_read(info)
-        except BagError as exc:
-            scan.skipped.append(f"{path.name}: skipped: {exc}")
-            continue
-        for stamp, msg in status:
-            scan.safety.append((stamp, int(msg.state), str(msg.reason)))
-        scan.end_ns = max(scan.end_ns, info.start_ns + info.duration_ns)
-        for stamp, msg in events:
-            scan.events.append((stamp, int(msg.event), int(msg.episode)))
-            if msg.event == EVENT_START:
-                starts.append(stamp)
-            elif msg.event == EVENT_UPDATE:
-                # Episode k's update arrives during episode k+1 (or after the last one, in a
-                # between bag): its learner fields belong to episode k's row.
-                scan.updates[int(msg.episode)] = {name: float(getattr(msg, name)) for name in LEARNER_FIELDS}
-        # Episode bags, and plain bags (not the recorder's, `ros2 bag record` say) with ticks in them.
-        if info.kind == "episode" or (info.kind == "" and (events or topics.FORCE.name in info.counts)):
-            pending.append((info, events, status, source))
+    pending = [bag for path in dirs if (bag := _scan_bag(scan, starts, path)) is not None]
     if not pending and not scan.safety:
         raise AnalyzeError(f"no readable episode bags under {', '.join(str(p) for p in paths)}"
                            + (f" ({len(scan.skipped)} skipped)" if scan.skipped else ""))
     scan.t0_ns = min(starts) if starts else min((i.start_ns for i, *_ in pending), default=0)
+    _add_rows(scan, pending, recompute)
+    scan.rows.sort(key=lambda r: (r.start_min, r.episode))
+    scan.safety.sort()
+    scan.events.sort()
+    for line in scan.skipped:
+        log(line)
+    return scan
+
+
+_PendingBag = tuple[BagInfo, list[tuple[int, Any]], list[tuple[int, Any]], str]  # info, events, status, source
+
+
+def _scan_bag(scan: RunScan, starts: list[int], path: Path) -> _PendingBag | None:
+    """The light read of one bag into `scan` (its safety status, events, updates; START stamps into
+    `starts`); the bag, if it holds an episode's row (None: skipped, or no episode in it)."""
+    info = bag_info(path)
+    if not info.complete:
+        scan.skipped.append(f"{path.name}: skipped: {info.problem}")
+        return None
+    try:
+        events, status, source = _light_read(info)
+    except BagError as exc:
+        scan.skipped.append(f"{path.name}: skipped: {exc}")
+        return None
+    for stamp, msg in status:
+        scan.safety.append((stamp, int(msg.state), str(msg.reason)))
+    scan.end_ns = max(scan.end_ns, info.start_ns + info.duration_ns)
+    for stamp, msg in events:
+        scan.events.append((stamp, int(msg.event), int(msg.episode)))
+        if msg.event == EVENT_START:
+            starts.append(stamp)
+        elif msg.event == EVENT_UPDATE:
+            # Episode k's update arrives during episode k+1 (or after the last one, in a
+            # between bag): its learner fields belong to episode k's row.
+            scan.updates[int(msg.episode)] = {name: float(getattr(msg, name)) for name in LEARNER_FIELDS}
+    # Episode bags, and plain bags (not the recorder's, `ros2 bag record` say) with ticks in them.
+    if info.kind == "episode" or (info.kind == "" and (events or topics.FORCE.name in info.counts)):
+        return info, events, status, source
+    return None
+
+
+def _add_rows(scan: RunScan, pending: list[_PendingBag], recompute: bool) -> None:
+    """One row per episode bag (relative to scan.t0_ns), with the learner fields of its update."""
     for info, events, status, source in pending:
         row = _row(info, events, status, source, scan.t0_ns, recompute)
         if row is None:
@@ -195,12 +214,6 @@ def scan_run(paths: Sequence[Path | str], recompute: bool = False, log: Any = pr
         update = scan.updates.get(row.episode)
         if update is not None and row.kind == "train":
             row.entropy, row.approx_kl, row.lr = update["entropy"], update["approx_kl"], update["lr"]
-    scan.rows.sort(key=lambda r: (r.start_min, r.episode))
-    scan.safety.sort()
-    scan.events.sort()
-    for line in scan.skipped:
-        log(line)
-    return scan
 
 
 def _row(info: BagInfo, events: list[tuple[int, Any]], status: list[tuple[int, Any]], source: str,

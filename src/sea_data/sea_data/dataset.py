@@ -170,6 +170,19 @@ def load_episode(path: Path | str, typestore: Typestore | None = None) -> Record
     info = bag_info(path)
     if not info.complete:
         raise BagError(f"{path}: {info.problem}")
+    cols, events = _read_columns(path, typestore)
+    data = RecordedEpisode(path=path, info=info, events=events)
+    ticks = _TickAligner(cols[topics.FORCE.name]).ticks(cols)
+    data.ticks = ticks
+    data.safety = _safety_arrays(cols[topics.SAFETY_STATUS.name])
+    truth = cols[topics.GROUND_TRUTH.name]
+    if truth:
+        data.truth = _truth_arrays(truth, ticks["stamp_ns"])
+    return data
+
+
+def _read_columns(path: Path, typestore: Typestore | None) -> tuple[dict[str, list[Any]], list[tuple[int, dict]]]:
+    """The bag's messages per topic (the tick topics, safety status, ground truth) and its episode events."""
     cols: dict[str, list[Any]] = {t: [] for t in (*TICK_TOPICS, topics.SAFETY_STATUS.name, topics.GROUND_TRUTH.name)}
     events: list[tuple[int, dict[str, Any]]] = []
     for topic, stamp, msg in read_messages(path, [*cols, EPISODE_TOPIC], typestore):
@@ -177,26 +190,31 @@ def load_episode(path: Path | str, typestore: Typestore | None = None) -> Record
             events.append((stamp, _event_dict(msg)))
         else:
             cols[topic].append(msg)
-    data = RecordedEpisode(path=path, info=info, events=events)
+    return cols, events
 
-    force = cols[topics.FORCE.name]
-    stamps = np.array([_stamp_ns(m.header) for m in force], dtype=np.int64)
-    seqs = np.array([m.llc_seq for m in force], dtype=np.int64)
-    order = np.argsort(stamps, kind="stable")
-    stamps, seqs = stamps[order], seqs[order]
-    ticks: dict[str, np.ndarray] = {"stamp_ns": stamps, "llc_seq": seqs,
-                                    "force_n": np.array([m.force_n for m in force], dtype=np.float64)[order]}
-    base_kind, _ = _key_of(seqs, stamps)
 
-    def by_seq_or_stamp(msgs: Sequence[Any], getter: Any, latest_ok: bool = False) -> np.ndarray:
+class _TickAligner:
+    """The control ticks (the driver's force samples, by stamp) and how other topics' messages map onto them."""
+
+    def __init__(self, force: Sequence[Any]) -> None:
+        stamps = np.array([_stamp_ns(m.header) for m in force], dtype=np.int64)
+        seqs = np.array([m.llc_seq for m in force], dtype=np.int64)
+        self.order = np.argsort(stamps, kind="stable")
+        self.stamps, self.seqs = stamps[self.order], seqs[self.order]
+        self.force_n = np.array([m.force_n for m in force], dtype=np.float64)[self.order]
+        self.base_kind, _ = _key_of(self.seqs, self.stamps)
+
+    def align(self, msgs: Sequence[Any], getter: Any, latest_ok: bool = False) -> np.ndarray:
+        """getter(message) per tick: matched by llc_seq where both sides have one, else by stamp (NaN: none)."""
+        stamps = self.stamps
         if not msgs:
             return np.full(len(stamps), np.nan)
         m_stamps = np.array([_stamp_ns(m.header) for m in msgs], dtype=np.int64)
         m_seqs = np.array([getattr(m, "llc_seq", 0) for m in msgs], dtype=np.int64)
         values = np.array([getter(m) for m in msgs], dtype=np.float64)
         kind, keys = _key_of(m_seqs, m_stamps)
-        if kind == base_kind == "seq":
-            out = _align(seqs, keys, values)
+        if kind == self.base_kind == "seq":
+            out = _align(self.seqs, keys, values)
         else:
             out = _align(stamps, m_stamps, values)
         if latest_ok and np.mean(np.isnan(out)) > 0.5:
@@ -204,40 +222,47 @@ def load_episode(path: Path | str, typestore: Typestore | None = None) -> Record
             out = _align_latest(stamps, m_stamps, values)
         return out
 
-    joints = cols[topics.JOINT_STATES.name]
-    j_stamps = np.array([_stamp_ns(m.header) for m in joints], dtype=np.int64)
-    q = np.array([m.position[0] if len(m.position) else np.nan for m in joints], dtype=np.float64)
-    ticks["q_rad"] = _align(stamps, j_stamps, q)
-    ticks["q_dot_rad_s"] = by_seq_or_stamp(cols[topics.JOINT_DERIVATIVES.name], lambda m: m.q_dot_rad_s)
-    ticks["q_ddot_rad_s2"] = by_seq_or_stamp(cols[topics.JOINT_DERIVATIVES.name], lambda m: m.q_ddot_rad_s2)
-    ticks["desired_force_n"] = by_seq_or_stamp(cols[topics.DESIRED_FORCE.name], lambda m: m.force_n,
-                                               latest_ok=True)
-    agent = cols[topics.AGENT_COMMAND.name]
-    ticks["action_a"] = by_seq_or_stamp(agent, lambda m: m.current_a)
-    ticks["source"] = np.nan_to_num(by_seq_or_stamp(agent, lambda m: m.source), nan=-1).astype(np.int64)
-    applied = cols[topics.MOTOR_COMMAND.name]
-    ticks["applied_a"] = by_seq_or_stamp(applied, lambda m: m.current_a)
-    ticks["limit"] = np.nan_to_num(by_seq_or_stamp(applied, lambda m: m.limit), nan=-1).astype(np.int64)
-    policy = by_seq_or_stamp(agent, lambda m: m.policy_version)
-    ticks["policy_version"] = np.nan_to_num(policy, nan=-1).astype(np.int64)
-    data.ticks = ticks
+    def ticks(self, cols: dict[str, list[Any]]) -> dict[str, np.ndarray]:
+        """RecordedEpisode.ticks: the sensor columns, the commands, and what sea_safety let through."""
+        stamps, align = self.stamps, self.align
+        ticks: dict[str, np.ndarray] = {"stamp_ns": stamps, "llc_seq": self.seqs, "force_n": self.force_n}
+        joints = cols[topics.JOINT_STATES.name]
+        j_stamps = np.array([_stamp_ns(m.header) for m in joints], dtype=np.int64)
+        q = np.array([m.position[0] if len(m.position) else np.nan for m in joints], dtype=np.float64)
+        ticks["q_rad"] = _align(stamps, j_stamps, q)
+        ticks["q_dot_rad_s"] = align(cols[topics.JOINT_DERIVATIVES.name], lambda m: m.q_dot_rad_s)
+        ticks["q_ddot_rad_s2"] = align(cols[topics.JOINT_DERIVATIVES.name], lambda m: m.q_ddot_rad_s2)
+        ticks["desired_force_n"] = align(cols[topics.DESIRED_FORCE.name], lambda m: m.force_n, latest_ok=True)
+        agent = cols[topics.AGENT_COMMAND.name]
+        ticks["action_a"] = align(agent, lambda m: m.current_a)
+        ticks["source"] = np.nan_to_num(align(agent, lambda m: m.source), nan=-1).astype(np.int64)
+        applied = cols[topics.MOTOR_COMMAND.name]
+        ticks["applied_a"] = align(applied, lambda m: m.current_a)
+        ticks["limit"] = np.nan_to_num(align(applied, lambda m: m.limit), nan=-1).astype(np.int64)
+        policy = align(agent, lambda m: m.policy_version)
+        ticks["policy_version"] = np.nan_to_num(policy, nan=-1).astype(np.int64)
+        return ticks
 
-    status = cols[topics.SAFETY_STATUS.name]
-    data.safety = {
+
+def _safety_arrays(status: Sequence[Any]) -> dict[str, np.ndarray]:
+    """RecordedEpisode.safety: one row per /safety/status message."""
+    safety = {
         "stamp_ns": np.array([_stamp_ns(m.header) for m in status], dtype=np.int64),
         "state": np.array([m.state for m in status], dtype=np.int64),
         "mechanism": np.array([m.mechanism for m in status], dtype=np.int64),
     }
-    data.safety["reason"] = np.array([m.reason for m in status], dtype=object)
-    truth = cols[topics.GROUND_TRUTH.name]
-    if truth:
-        t_stamps = np.array([_stamp_ns(m.header) for m in truth], dtype=np.int64)
-        data.truth = {
-            "force_true_n": _align(stamps, t_stamps, np.array([m.force_true_n for m in truth])),
-            "encoder_offset_rad": _align(stamps, t_stamps, np.array([m.encoder_offset_rad for m in truth])),
-            "motor_current_a": _align(stamps, t_stamps, np.array([m.motor_current_a for m in truth])),
-        }
-    return data
+    safety["reason"] = np.array([m.reason for m in status], dtype=object)
+    return safety
+
+
+def _truth_arrays(truth: Sequence[Any], stamps: np.ndarray) -> dict[str, np.ndarray]:
+    """RecordedEpisode.truth: the simulator's ground truth at each tick (matched by stamp)."""
+    t_stamps = np.array([_stamp_ns(m.header) for m in truth], dtype=np.int64)
+    return {
+        "force_true_n": _align(stamps, t_stamps, np.array([m.force_true_n for m in truth])),
+        "encoder_offset_rad": _align(stamps, t_stamps, np.array([m.encoder_offset_rad for m in truth])),
+        "motor_current_a": _align(stamps, t_stamps, np.array([m.motor_current_a for m in truth])),
+    }
 
 
 def summary_of(info: BagInfo) -> dict[str, Any]:

@@ -35,6 +35,7 @@ import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -294,19 +295,46 @@ def plot_figures(rows: Sequence[Row], contenders: Sequence[Contender], cfg: Agen
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    written: list[Path] = []
     nominal = [r for r in rows if not r.condition.perturbed and r.condition.encoder_offset_rad == 0.0]
+    figures = _Figures(plt, nominal, cfg.formulation.dt_s, seed)
+    return [_plot_tracking(figures, contenders, cfg, seconds, out, max_checkpoints),
+            _plot_chirp(figures, contenders, out),
+            _plot_error_vs_frequency(figures, contenders, cfg, out)]
 
-    def first(name: str, traj: str) -> Outcome | None:
-        for r in nominal:
-            if r.contender == name and r.condition.trajectory == traj and r.plant_seed == seed and r.train_index == 0:
+
+@dataclass(frozen=True)
+class _Figures:
+    """What the three figures share: pyplot, the nominal rows, the time step and the plant seed they show."""
+
+    plt: Any  # matplotlib.pyplot, imported by plot_figures (only when plotting)
+    nominal: list[Row]
+    dt_s: float
+    seed: int
+
+    def first(self, name: str, traj: str) -> Outcome | None:
+        """The outcome of `name` on `traj` at the shown plant seed, first training seed (None: not run)."""
+        for r in self.nominal:
+            if (r.contender == name and r.condition.trajectory == traj and r.plant_seed == self.seed
+                    and r.train_index == 0):
                 return r.outcome
         return None
 
-    t_axis = lambda o: np.arange(1, len(o.desired_n) + 1) * cfg.formulation.dt_s  # noqa: E731
-    # ---- (a) 0.1 Hz tracking after increasing training (a PPO run's checkpoints; else every controller)
+    def t_axis(self, o: Outcome) -> np.ndarray:
+        """The time of each step of an outcome [s]."""
+        return np.arange(1, len(o.desired_n) + 1) * self.dt_s
+
+    def save(self, fig: Any, path: Path) -> Path:
+        """Lays out, writes and closes a figure; its path."""
+        fig.tight_layout()
+        fig.savefig(path, dpi=110)
+        self.plt.close(fig)
+        return path
+
+
+def _tracking_series(figures: _Figures, contenders: Sequence[Contender], cfg: AgentConfig, seconds: float,
+                     max_checkpoints: int) -> tuple[list[tuple[str, Outcome]], str]:
+    """Fig. 5a's curves (a PPO run's checkpoints, else each PPO's final; then the baselines) and its title."""
     ppo = [c for c in contenders if c.kind == "ppo"]
-    fig, ax = plt.subplots(figsize=(10, 4.5))
     series: list[tuple[str, Outcome]] = []
     if ppo:
         run = ppo[0].sources[0]
@@ -314,49 +342,60 @@ def plot_figures(rows: Sequence[Row], contenders: Sequence[Contender], cfg: Agen
         pick = [ckpts[int(i)] for i in np.unique(np.linspace(0, len(ckpts) - 1, min(max_checkpoints, len(ckpts))))]
         for p in pick or []:
             _, pol, pcfg = load_policy(str(p), cfg)
-            o = run_policy(pcfg, pol, SineTrajectory(0.1, cfg.formulation.force_amplitude_n), seed, seconds,
+            o = run_policy(pcfg, pol, SineTrajectory(0.1, cfg.formulation.force_amplitude_n), figures.seed, seconds,
                            keep_trace=True)
             series.append((f"PPO after {ckpt.load(p).completed} episodes", o))
         if not series:  # no checkpoint series (a study run keeps its latest state only): each PPO's final
-            series += [(c.name, o) for c in ppo if (o := first(c.name, "sine 0.1")) is not None]
+            series += [(c.name, o) for c in ppo if (o := figures.first(c.name, "sine 0.1")) is not None]
         title = f"0.1 Hz, 50 N: {ppo[0].name} after increasing training"
     else:
         title = "0.1 Hz, 50 N: the baselines (no PPO checkpoint given)"
     for c in contenders:
-        if c.kind == "baseline" and (o := first(c.name, "sine 0.1")) is not None:
+        if c.kind == "baseline" and (o := figures.first(c.name, "sine 0.1")) is not None:
             series.append((c.name, o))
+    return series, title
+
+
+def _plot_tracking(figures: _Figures, contenders: Sequence[Contender], cfg: AgentConfig, seconds: float,
+                   out: Path, max_checkpoints: int) -> Path:
+    """Fig. 5a: 0.1 Hz tracking after increasing training (a PPO run's checkpoints; else every controller)."""
+    fig, ax = figures.plt.subplots(figsize=(10, 4.5))
+    series, title = _tracking_series(figures, contenders, cfg, seconds, max_checkpoints)
     if series:
-        ax.plot(t_axis(series[0][1]), series[0][1].desired_n, color="k", lw=1.4, label="F_d")
+        ax.plot(figures.t_axis(series[0][1]), series[0][1].desired_n, color="k", lw=1.4, label="F_d")
         for label, o in series:
-            ax.plot(t_axis(o), o.force_n, lw=0.8, label=f"{label} (MAE {o.mae_n:.1f} N)")
+            ax.plot(figures.t_axis(o), o.force_n, lw=0.8, label=f"{label} (MAE {o.mae_n:.1f} N)")
     ax.set(xlabel="time [s]", ylabel="force [N]", title=title)
     ax.legend(fontsize=8, loc="upper right")
-    fig.tight_layout()
-    written.append(out / "fig5a_tracking_0.1hz.png")
-    fig.savefig(written[-1], dpi=110)
-    plt.close(fig)
-    # ---- (b) chirp tracking: PPO against each baseline
+    return figures.save(fig, out / "fig5a_tracking_0.1hz.png")
+
+
+def _plot_chirp(figures: _Figures, contenders: Sequence[Contender], out: Path) -> Path:
+    """Fig. 5b: chirp tracking, PPO against each baseline (one panel per baseline)."""
+    ppo = [c for c in contenders if c.kind == "ppo"]
     baselines = [c for c in contenders if c.kind == "baseline"]
     panels = baselines or ppo
-    fig, axes = plt.subplots(len(panels), 1, figsize=(11, 2.8 * len(panels)), sharex=True, squeeze=False)
+    fig, axes = figures.plt.subplots(len(panels), 1, figsize=(11, 2.8 * len(panels)), sharex=True, squeeze=False)
     for a, c in zip(axes[:, 0], panels, strict=True):
-        o = first(c.name, "chirp")
+        o = figures.first(c.name, "chirp")
         if o is None:
             continue
-        a.plot(t_axis(o), o.desired_n, color="k", lw=1.2, label="F_d (chirp 0.05 -> 0.35 Hz)")
-        if ppo and (p := first(ppo[0].name, "chirp")) is not None and c.kind == "baseline":
-            a.plot(t_axis(p), p.force_n, color="C0", lw=0.8, label=f"{ppo[0].name} (MAE {p.mae_n:.1f} N)")
-        a.plot(t_axis(o), o.force_n, color="C3", lw=0.8, alpha=0.85, label=f"{c.name} (MAE {o.mae_n:.1f} N)")
+        a.plot(figures.t_axis(o), o.desired_n, color="k", lw=1.2, label="F_d (chirp 0.05 -> 0.35 Hz)")
+        if ppo and (p := figures.first(ppo[0].name, "chirp")) is not None and c.kind == "baseline":
+            a.plot(figures.t_axis(p), p.force_n, color="C0", lw=0.8, label=f"{ppo[0].name} (MAE {p.mae_n:.1f} N)")
+        a.plot(figures.t_axis(o), o.force_n, color="C3", lw=0.8, alpha=0.85, label=f"{c.name} (MAE {o.mae_n:.1f} N)")
         a.set_ylabel("force [N]")
         a.legend(fontsize=8, loc="upper left")
     axes[-1, 0].set_xlabel("time [s]")
     fig.suptitle("Chirp tracking" + (f": {ppo[0].name} against each baseline" if ppo and baselines else ""))
-    fig.tight_layout()
-    written.append(out / "fig5b_chirp.png")
-    fig.savefig(written[-1], dpi=110)
-    plt.close(fig)
-    # ---- (c) absolute error against frequency: chirp bins and the sines (in- and out-of-distribution)
-    fig, ax = plt.subplots(figsize=(8, 4.5))
+    return figures.save(fig, out / "fig5b_chirp.png")
+
+
+def _plot_error_vs_frequency(figures: _Figures, contenders: Sequence[Contender], cfg: AgentConfig,
+                             out: Path) -> Path:
+    """Fig. 5c: absolute error against frequency: chirp bins and the sines (in- and out-of-distribution)."""
+    nominal = figures.nominal
+    fig, ax = figures.plt.subplots(figsize=(8, 4.5))
     centers = 0.5 * (BIN_EDGES_HZ[:-1] + BIN_EDGES_HZ[1:])
     for i, c in enumerate(contenders):
         sel = [r for r in nominal if r.contender == c.name and r.condition.trajectory == "chirp"]
@@ -365,14 +404,8 @@ def plot_figures(rows: Sequence[Row], contenders: Sequence[Contender], cfg: Agen
             stats = [mean_ci95(b[:, j]) for j in range(b.shape[1])]
             ax.errorbar(centers, [s[0] for s in stats], yerr=[0 if not math.isfinite(s[1]) else s[1] for s in stats],
                         fmt="o-", color=f"C{i}", capsize=3, label=f"{c.name}: chirp")
-        sines = []
-        for traj in TRAJECTORIES:
-            if traj.startswith("sine"):
-                vals = [r.outcome.mae_n for r in nominal if r.contender == c.name and r.condition.trajectory == traj]
-                if vals:
-                    sines.append((float(traj.split()[1]), mean_ci95(vals)[0]))
+        sines = _sine_errors(nominal, c.name)
         if sines:
-            sines.sort()
             ax.plot([s[0] for s in sines], [s[1] for s in sines], "s", color=f"C{i}", mfc="none", ms=8,
                     label=f"{c.name}: sines")
     ax.axvspan(cfg.formulation.freq_min_hz, cfg.formulation.freq_max_hz, color="0.93", zorder=0,
@@ -380,11 +413,19 @@ def plot_figures(rows: Sequence[Row], contenders: Sequence[Contender], cfg: Agen
     ax.set(xlabel="frequency [Hz]", ylabel="mean |F_d - F| [N]", title="Absolute error against frequency")
     ax.set_ylim(bottom=0)
     ax.legend(fontsize=7, ncol=2)
-    fig.tight_layout()
-    written.append(out / "fig5c_error_vs_frequency.png")
-    fig.savefig(written[-1], dpi=110)
-    plt.close(fig)
-    return written
+    return figures.save(fig, out / "fig5c_error_vs_frequency.png")
+
+
+def _sine_errors(nominal: Sequence[Row], name: str) -> list[tuple[float, float]]:
+    """(frequency, mean MAE) of each sine `name` ran, by frequency."""
+    sines = []
+    for traj in TRAJECTORIES:
+        if traj.startswith("sine"):
+            vals = [r.outcome.mae_n for r in nominal if r.contender == name and r.condition.trajectory == traj]
+            if vals:
+                sines.append((float(traj.split()[1]), mean_ci95(vals)[0]))
+    sines.sort()
+    return sines
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -31,6 +31,7 @@ import queue
 import signal
 import sys
 import time
+from collections.abc import Callable
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any, NoReturn
@@ -149,22 +150,43 @@ def _worker_main(folder: str, episodes: int | None, names: list[str], messages: 
 
 
 def _work(folder: Path, episodes: int | None, names: list[str], messages: Any, stop: Any) -> None:
+    """Trains this worker's runs round by round until done or ``stop``; reports every round to the parent."""
+    study = study_from_record(folder, episodes)
+    specs = [s for s in study.runs() if s.name in set(names)]
+    wall: dict[str, float] = {}
+    stacks = _open_stacks(folder, study, specs, wall)
+    dt_s = specs[0].cfg.formulation.dt_s
+    while any(runs.rounds < study.episodes for _, runs in stacks):
+        for group, runs in stacks:
+            if stop.is_set():
+                for g, r in stacks:
+                    _checkpoint(folder, g, r, wall)
+                messages.put(("stopped", os.getpid(), [s.name for s in specs]))
+                return
+            if runs.rounds >= study.episodes:
+                continue
+            report = _train_round(folder, group, runs, wall, dt_s)
+            if runs.rounds % study.checkpoint_every == 0 or runs.rounds >= study.episodes:
+                _checkpoint(folder, group, runs, wall)
+            messages.put(("round", os.getpid(), report))
+    messages.put(("done", os.getpid(), _finish_stacks(folder, stacks, wall)))
+
+
+def _open_stacks(folder: Path, study: Study, specs: list[RunSpec], wall: dict[str, float]) -> list[tuple[list, Any]]:
+    """The runs as (group, StackedRuns), each resumed from its checkpoint or started with a config.yaml;
+    fills ``wall`` (training wall time so far per run)."""
     from sea_agent.config import to_yaml_dict
+    from sea_agent.moved import torch_load
     from sea_agent.sim.stacked import StackedRuns
     from sea_common.provenance import git_revision
 
-    study = study_from_record(folder, episodes)
-    specs = [s for s in study.runs() if s.name in set(names)]
-    from sea_agent.moved import torch_load
-
-    stacks = []
-    wall: dict[str, float] = {}
     states = {}
     for spec in specs:
         ckpt = folder / spec.name / "checkpoints" / "state.pt"
         if ckpt.is_file():
             states[spec.name] = torch_load(ckpt)
     done = {s.name: int(states[s.name]["episodes_done"]) if s.name in states else 0 for s in specs}
+    stacks = []
     for group in _groups(specs, done):
         runs = StackedRuns([s.cfg for s in group])
         for k, spec in enumerate(group):
@@ -183,46 +205,45 @@ def _work(folder: Path, episodes: int | None, names: list[str], messages: Any, s
                 (run_dir / "config.yaml").write_text(yaml.safe_dump(record, sort_keys=False))
                 wall[spec.name] = 0.0
         stacks.append((group, runs))
+    return stacks
 
-    def checkpoint(group: list[RunSpec], runs: StackedRuns) -> None:
-        for k, spec in enumerate(group):
-            _save(folder / spec.name / "checkpoints" / "state.pt",
-                  {"run": runs.run_state(k), "episodes_done": runs.rounds, "train_wall_s": wall[spec.name]})
 
-    dt_s = specs[0].cfg.formulation.dt_s
-    while any(runs.rounds < study.episodes for _, runs in stacks):
-        for group, runs in stacks:
-            if stop.is_set():
-                for g, r in stacks:
-                    checkpoint(g, r)
-                messages.put(("stopped", os.getpid(), [s.name for s in specs]))
-                return
-            if runs.rounds >= study.episodes:
-                continue
-            t0 = time.perf_counter()
-            records = runs.train_round()
-            round_s = time.perf_counter() - t0
-            report = []
-            for spec, rec in zip(group, records, strict=True):
-                wall[spec.name] += round_s / len(group)
-                append_csv_row(folder / spec.name / "episodes.csv", _episode_row(rec, dt_s))
-                if rec.update is not None:
-                    append_csv_row(folder / spec.name / "updates.csv",
-                            {"episode": rec.update.episodes_seen - 1, **rec.update.as_dict()})
-                report.append((spec.name, rec.episode, rec.metrics.reward_sum,
-                               rec.update.kl if rec.update is not None else float("nan")))
-            if runs.rounds % study.checkpoint_every == 0 or runs.rounds >= study.episodes:
-                checkpoint(group, runs)
-            messages.put(("round", os.getpid(), report))
+def _checkpoint(folder: Path, group: list[RunSpec], runs: Any, wall: dict[str, float]) -> None:
+    """Saves the state of every run of a stack (a resume continues from it exactly)."""
+    for k, spec in enumerate(group):
+        _save(folder / spec.name / "checkpoints" / "state.pt",
+              {"run": runs.run_state(k), "episodes_done": runs.rounds, "train_wall_s": wall[spec.name]})
+
+
+def _train_round(folder: Path, group: list[RunSpec], runs: Any, wall: dict[str, float],
+                 dt_s: float) -> list[tuple[str, int, float, float]]:
+    """One episode of every run of a stack, its rows appended; (name, episode, reward, kl) per run."""
+    t0 = time.perf_counter()
+    records = runs.train_round()
+    round_s = time.perf_counter() - t0
+    report = []
+    for spec, rec in zip(group, records, strict=True):
+        wall[spec.name] += round_s / len(group)
+        append_csv_row(folder / spec.name / "episodes.csv", _episode_row(rec, dt_s))
+        if rec.update is not None:
+            append_csv_row(folder / spec.name / "updates.csv",
+                           {"episode": rec.update.episodes_seen - 1, **rec.update.as_dict()})
+        report.append((spec.name, rec.episode, rec.metrics.reward_sum,
+                       rec.update.kl if rec.update is not None else float("nan")))
+    return report
+
+
+def _finish_stacks(folder: Path, stacks: list[tuple[list, Any]], wall: dict[str, float]) -> list[dict[str, Any]]:
+    """Checkpoints and evaluates every trained run (its eval.json); the results for the parent."""
     results = []
     for group, runs in stacks:
-        checkpoint(group, runs)
+        _checkpoint(folder, group, runs, wall)
         for k, spec in enumerate(group):
             ev = _evaluate(spec, runs.learners[k].policy_weights())
             (folder / spec.name / "eval.json").write_text(json.dumps({**ev, "episodes_done": runs.rounds}, indent=2)
                                                           + "\n")
             results.append({"name": spec.name, "eval": ev, "train_wall_s": wall[spec.name]})
-    messages.put(("done", os.getpid(), results))
+    return results
 
 
 # ---- the parent ------------------------------------------------------------------------------------
@@ -356,96 +377,24 @@ def _note_parted(config_path: Path) -> None:
 
 
 def _run_study(study: Study, folder: Path, workers: int, resumed: bool, reuse: list[Path]) -> int:
+    """run_study without the RUNNING marker's removal: the workers and their progress, then the twins and the report."""
     twins = identical_runs(study)
     specs = [s for s in study.runs() if s.name not in twins]
-    if not resumed:
-        folder.mkdir(parents=True, exist_ok=True)
-        (folder / "study.yaml").write_text(yaml.safe_dump(study_record(study), sort_keys=False))
-    else:  # the episode count may have grown with --episodes
-        (folder / "study.yaml").write_text(yaml.safe_dump(study_record(study), sort_keys=False))
-    (folder / "RUNNING").write_text(f"{os.getpid()}\n")
-    for spec in specs:  # a former copy that a longer resume now trains on its own
-        _note_parted(folder / spec.name / "config.yaml")
-    for line in reuse_runs(study, folder, specs, reuse):
-        print(f"[experiment] reused {line}", flush=True)
+    _prepare_folder(study, folder, specs, reuse, resumed)
     shares = [[s.name for s in specs[i::workers]] for i in range(workers)]
     ctx = mp.get_context("spawn")
     messages = ctx.Queue()
     stop = ctx.Event()
     procs = [ctx.Process(target=_worker_main, args=(str(folder), study.episodes, share, messages, stop),
                          name=f"sea-experiment-{i}", daemon=False) for i, share in enumerate(shares)]
-    interrupted = {"n": 0}
-
-    def on_signal(signum: int, _frame: Any) -> None:
-        interrupted["n"] += 1
-        stop.set()
-        if interrupted["n"] == 1:
-            print("[experiment] stopping: every worker finishes its round and checkpoints its runs "
-                  "(Ctrl-C again to kill them; the last periodic checkpoints stay)", flush=True)
-        else:
-            for p in procs:
-                if p.is_alive():
-                    p.kill()
-
+    on_signal = _stop_handler(stop, procs)
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
-    done_eps = {s.name: 0 for s in specs}
-    from sea_lab.study_report import read_rows
-
-    for s in specs:  # rows so far (resumed, reused; a few past the checkpoint at most: the worker drops those)
-        if (folder / s.name / "episodes.csv").is_file():
-            done_eps[s.name] = len(read_rows(folder / s.name / "episodes.csv"))
-    total = study.episodes * len(specs)
-    t0 = time.monotonic()
-    start_done: int | None = None
-    last_print = 0
-    results: list[dict[str, Any]] = []
-    finished: set[int] = set()
-    errors: list[str] = []
-    print(f"[experiment] {study.name}: {len(study.runs())} runs ({len(study.variants)} variants x {study.seeds} seeds) "
-          f"x {study.episodes} episodes of {study.episode_seconds:g} s on {len(procs)} worker(s) -> {folder}",
-          flush=True)
-    if twins:
-        print(f"[experiment] {len(twins)} run(s) train exactly like another over {study.episodes} episodes, "
-              "so they are trained once and copied: " + ", ".join(f"{t} = {s}" for t, s in twins.items()),
-              flush=True)
+    progress = _Progress(study, folder, specs)
+    _print_start(study, folder, len(procs), twins)
     for p in procs:
         p.start()
     try:
-        while len(finished) < len(procs):
-            try:
-                kind, pid, payload = messages.get(timeout=1.0)
-            except queue.Empty:
-                for p in procs:
-                    if not p.is_alive() and p.pid not in finished:
-                        finished.add(p.pid)
-                        if p.exitcode != 0:
-                            errors.append(f"worker {p.pid} died (exit code {p.exitcode})")
-                continue
-            if kind == "round":
-                for name, episode, _reward, _kl in payload:
-                    done_eps[name] = episode + 1
-                done = sum(done_eps.values())
-                if start_done is None:
-                    start_done = done - len(payload)
-                per_run = min(done_eps.values())
-                if done - last_print >= study.progress_every * len(specs) or per_run >= study.episodes:
-                    last_print = done
-                    elapsed = time.monotonic() - t0
-                    rate = (done - start_done) / elapsed if elapsed > 0 else 0.0
-                    eta = (total - done) / rate if rate > 0 else float("inf")
-                    rewards = [r for _, _, r, _ in payload]
-                    print(f"[experiment] {study.name}: {done}/{total} episodes ({100 * done / total:.0f} %) | "
-                          f"{_fmt_s(elapsed)} elapsed | ETA {_fmt_s(eta)} | last round's reward "
-                          f"{sum(rewards) / len(rewards):.3f}", flush=True)
-            elif kind == "done":
-                results.extend(payload)
-                finished.add(pid)
-            elif kind == "stopped":
-                finished.add(pid)
-            elif kind == "error":
-                errors.append(payload)
-                finished.add(pid)
-                stop.set()
+        results, errors = _collect(messages, procs, stop, progress)
     finally:
         for p in procs:
             p.join(timeout=60)
@@ -462,11 +411,119 @@ def _run_study(study: Study, folder: Path, workers: int, resumed: bool, reuse: l
               flush=True)
         return EXIT_INTERRUPTED
     summary, plots = write_report(study, folder, {r["name"]: r for r in results})
-    wall = time.monotonic() - t0
+    wall = time.monotonic() - progress.t0
     (folder / "wall_time.txt").write_text(f"{wall:.1f} s on {workers} worker(s), this session\n")
     print(f"[experiment] {study.name} done in {_fmt_s(wall)}: {summary}, {len(plots)} plot(s) in {folder / 'plots'}",
           flush=True)
     return 0
+
+
+def _prepare_folder(study: Study, folder: Path, specs: list[RunSpec], reuse: list[Path], resumed: bool) -> None:
+    """study.yaml (the episode count may have grown with --episodes on a resume), the RUNNING marker,
+    former copies that now train on their own, and the runs reused from other study folders."""
+    if not resumed:
+        folder.mkdir(parents=True, exist_ok=True)
+    (folder / "study.yaml").write_text(yaml.safe_dump(study_record(study), sort_keys=False))
+    (folder / "RUNNING").write_text(f"{os.getpid()}\n")
+    for spec in specs:  # a former copy that a longer resume now trains on its own
+        _note_parted(folder / spec.name / "config.yaml")
+    for line in reuse_runs(study, folder, specs, reuse):
+        print(f"[experiment] reused {line}", flush=True)
+
+
+def _stop_handler(stop: Any, procs: list[Any]) -> Callable[[int, Any], None]:
+    """The parent's SIGINT/SIGTERM handler: the first asks the workers to checkpoint and stop, the next kills them."""
+    interrupted = {"n": 0}
+
+    def on_signal(signum: int, _frame: Any) -> None:
+        interrupted["n"] += 1
+        stop.set()
+        if interrupted["n"] == 1:
+            print("[experiment] stopping: every worker finishes its round and checkpoints its runs "
+                  "(Ctrl-C again to kill them; the last periodic checkpoints stay)", flush=True)
+        else:
+            for p in procs:
+                if p.is_alive():
+                    p.kill()
+
+    return on_signal
+
+
+def _print_start(study: Study, folder: Path, n_workers: int, twins: dict[str, str]) -> None:
+    """The study's opening lines: its size, and the runs trained once for two."""
+    print(f"[experiment] {study.name}: {len(study.runs())} runs ({len(study.variants)} variants x {study.seeds} seeds) "
+          f"x {study.episodes} episodes of {study.episode_seconds:g} s on {n_workers} worker(s) -> {folder}",
+          flush=True)
+    if twins:
+        print(f"[experiment] {len(twins)} run(s) train exactly like another over {study.episodes} episodes, "
+              "so they are trained once and copied: " + ", ".join(f"{t} = {s}" for t, s in twins.items()),
+              flush=True)
+
+
+class _Progress:
+    """The parent's count of episodes done per run, and its progress line with an ETA."""
+
+    def __init__(self, study: Study, folder: Path, specs: list[RunSpec]) -> None:
+        from sea_lab.study_report import read_rows
+
+        self.study = study
+        self.runs = len(specs)
+        self.done_eps = {s.name: 0 for s in specs}
+        for s in specs:  # rows so far (resumed, reused; a few past the checkpoint at most: the worker drops those)
+            if (folder / s.name / "episodes.csv").is_file():
+                self.done_eps[s.name] = len(read_rows(folder / s.name / "episodes.csv"))
+        self.total = study.episodes * len(specs)
+        self.t0 = time.monotonic()
+        self.start_done: int | None = None
+        self.last_print = 0
+
+    def round(self, payload: list[tuple[str, int, float, float]]) -> None:
+        """A worker's round report; prints every ``progress_every`` episodes per run, and at the end."""
+        study = self.study
+        for name, episode, _reward, _kl in payload:
+            self.done_eps[name] = episode + 1
+        done = sum(self.done_eps.values())
+        if self.start_done is None:
+            self.start_done = done - len(payload)
+        per_run = min(self.done_eps.values())
+        if done - self.last_print >= study.progress_every * self.runs or per_run >= study.episodes:
+            self.last_print = done
+            elapsed = time.monotonic() - self.t0
+            rate = (done - self.start_done) / elapsed if elapsed > 0 else 0.0
+            eta = (self.total - done) / rate if rate > 0 else float("inf")
+            rewards = [r for _, _, r, _ in payload]
+            print(f"[experiment] {study.name}: {done}/{self.total} episodes ({100 * done / self.total:.0f} %) | "
+                  f"{_fmt_s(elapsed)} elapsed | ETA {_fmt_s(eta)} | last round's reward "
+                  f"{sum(rewards) / len(rewards):.3f}", flush=True)
+
+
+def _collect(messages: Any, procs: list[Any], stop: Any, progress: _Progress) -> tuple[list[dict[str, Any]], list[str]]:
+    """The workers' messages until every worker has finished (or died); their results and errors."""
+    results: list[dict[str, Any]] = []
+    finished: set[int] = set()
+    errors: list[str] = []
+    while len(finished) < len(procs):
+        try:
+            kind, pid, payload = messages.get(timeout=1.0)
+        except queue.Empty:
+            for p in procs:
+                if not p.is_alive() and p.pid not in finished:
+                    finished.add(p.pid)
+                    if p.exitcode != 0:
+                        errors.append(f"worker {p.pid} died (exit code {p.exitcode})")
+            continue
+        if kind == "round":
+            progress.round(payload)
+        elif kind == "done":
+            results.extend(payload)
+            finished.add(pid)
+        elif kind == "stopped":
+            finished.add(pid)
+        elif kind == "error":
+            errors.append(payload)
+            finished.add(pid)
+            stop.set()
+    return results, errors
 
 
 def write_report(study: Study, folder: Path, results: dict[str, dict[str, Any]] | None = None) -> tuple[Path, list]:

@@ -7,7 +7,10 @@ import csv
 import math
 import sys
 import time
+from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import yaml
 
@@ -24,7 +27,16 @@ from sea_agent.control.baselines import (
 )
 from sea_agent.control.dob import DobError, NominalModel
 from sea_agent.control.pid import PidGains
-from sea_lab.tuning import MARGIN_FACTOR, BaselineObjective, GainSearch, Param, TrialRecord, gain_margin
+from sea_lab.tuning import (
+    MARGIN_FACTOR,
+    BaselineObjective,
+    GainSearch,
+    MarginReport,
+    Param,
+    SearchResult,
+    TrialRecord,
+    gain_margin,
+)
 
 PID_SPACE = (Param("kp_a_per_n", 1e-3, 0.05), Param("ki_a_per_n_s", 1e-5, 0.02),
              Param("kd_a_s_per_n", 1e-6, 2e-3), Param("error_filter_hz", 0.3, 10.0))
@@ -69,6 +81,20 @@ def read_model(path: Path) -> tuple[NominalModel, dict]:
         raise BaselineError(f"{path}: not a model file of `identify --out` ({exc})") from exc
 
 
+@dataclass(frozen=True)
+class _Search:
+    """What the search of one controller needs: its space, fixed gains, controller factory, starting points,
+    the parameter file it writes, and (dob) the nominal model and its fit."""
+
+    space: tuple[Param, ...]
+    base: PidGains
+    factory: Callable[..., Any]
+    enqueue: list[dict[str, float]]
+    out: Path
+    model: NominalModel | None = None
+    fit: dict | None = None
+
+
 def main(args: list[str] | None = None) -> int:
     argv = sys.argv[1:] if args is None else args
     opts = parser().parse_args(argv)
@@ -78,33 +104,56 @@ def main(args: list[str] | None = None) -> int:
         return 2
     cfg = load_agent_config()
     try:
-        if opts.controller == "pid":
-            space, base = PID_SPACE, PidGains()
-            factory = pid_factory(base)
-            # Known starting points: the paper's gains and the issue's hand-found Kp 0.01, Ki ~0.
-            enqueue = [{"kp_a_per_n": 0.02, "ki_a_per_n_s": 0.002, "kd_a_s_per_n": 1e-6, "error_filter_hz": 1.0},
-                       {"kp_a_per_n": 0.01, "ki_a_per_n_s": 1e-5, "kd_a_s_per_n": 1e-6, "error_filter_hz": 1.0}]
-            out = opts.out or config_dir() / TUNED_FILE
-        else:
-            if opts.model is None:
-                print("tune-pid: error: --controller dob needs --model FILE (from `identify --out`)",
-                      file=sys.stderr)
-                return 2
-            model, fit = read_model(opts.model)
-            base = PidGains(kd_a_s_per_n=0.0)
-            space = DOB_SPACE
-            factory = dob_factory(base, model)
-            enqueue = [{"q_cutoff_hz": 2.0, "kp_a_per_n": 0.01, "ki_a_per_n_s": 1e-4, "error_filter_hz": 1.0}]
-            out = opts.out or config_dir() / DOB_FILE
+        search = _search_for(opts)
     except (BaselineError, DobError) as exc:
         print(f"tune-pid: error: {exc}", file=sys.stderr)
         return 2
-    objective = BaselineObjective(cfg, factory, opts.plant_seeds, opts.frequencies, opts.episode_seconds)
-    log_path = opts.log or out.with_suffix(".trials.csv")
+    objective = BaselineObjective(cfg, search.factory, opts.plant_seeds, opts.frequencies, opts.episode_seconds)
+    log_path = opts.log or search.out.with_suffix(".trials.csv")
     log_path.parent.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
+    result = _run_search(opts, search, objective, log_path, t0)
+    if result.best_params is None:
+        print(f"tune-pid: no feasible candidate in {opts.trials} trials (all e-stopped or oscillated at "
+              f"Kp x {MARGIN_FACTOR}); nothing written", file=sys.stderr)
+        return 1
+    margin = gain_margin(objective, result.best_params)
+    params, tuning = _best_params(opts, search, objective, result, margin, t0)
+    header = (f"Written by `ros2 run sea_lab tune-pid {' '.join(argv)}`.\n"
+              "ROS parameters of the `pid` node; the commented `tuning:` block is provenance.")
+    write_params(search.out, params, tuning, header)
+    print(f"best: {params} mean MAE {result.best.cost:.2f} N; gain margin {margin.margin:g} "
+          f"({margin.reason or 'no failure on the ladder'}); {result.feasible_trials}/{len(result.trials)} feasible; "
+          f"wrote {search.out}, trials {log_path}", flush=True)
+    return 0
+
+
+def _search_for(opts: argparse.Namespace) -> _Search:
+    """The search of --controller (pid, or dob with its --model).
+
+    Raises:
+        BaselineError, DobError: dob without a (readable) model.
+    """
+    if opts.controller == "pid":
+        base = PidGains()
+        # Known starting points: the paper's gains and the issue's hand-found Kp 0.01, Ki ~0.
+        enqueue = [{"kp_a_per_n": 0.02, "ki_a_per_n_s": 0.002, "kd_a_s_per_n": 1e-6, "error_filter_hz": 1.0},
+                   {"kp_a_per_n": 0.01, "ki_a_per_n_s": 1e-5, "kd_a_s_per_n": 1e-6, "error_filter_hz": 1.0}]
+        return _Search(PID_SPACE, base, pid_factory(base), enqueue, opts.out or config_dir() / TUNED_FILE)
+    if opts.model is None:
+        raise BaselineError("--controller dob needs --model FILE (from `identify --out`)")
+    model, fit = read_model(opts.model)
+    base = PidGains(kd_a_s_per_n=0.0)
+    factory = dob_factory(base, model)
+    enqueue = [{"q_cutoff_hz": 2.0, "kp_a_per_n": 0.01, "ki_a_per_n_s": 1e-4, "error_filter_hz": 1.0}]
+    return _Search(DOB_SPACE, base, factory, enqueue, opts.out or config_dir() / DOB_FILE, model, fit)
+
+
+def _run_search(opts: argparse.Namespace, search: _Search, objective: BaselineObjective, log_path: Path,
+                t0: float) -> SearchResult:
+    """The gain search; every trial is a row of the CSV log and a progress line."""
     with open(log_path, "w", newline="") as fh:
-        names = [p.name for p in space]
+        names = [p.name for p in search.space]
         w = csv.writer(fh)
         w.writerow(["trial", *names, "mae_n", "estops", "oscillating", "feasible", "reason"])
 
@@ -117,16 +166,17 @@ def main(args: list[str] | None = None) -> int:
                   + f" -> MAE {v.cost:.2f} N" + ("" if v.feasible else f" REJECTED ({v.detail.get('reason')})")
                   + f" | {time.perf_counter() - t0:.0f} s", flush=True)
 
-        result = GainSearch(space, objective, opts.trials, opts.seed, enqueue=enqueue, on_trial=on_trial,
-                            timeout_s=opts.timeout_min * 60 if opts.timeout_min else None).run()
-    if result.best_params is None:
-        print(f"tune-pid: no feasible candidate in {opts.trials} trials (all e-stopped or oscillated at "
-              f"Kp x {MARGIN_FACTOR}); nothing written", file=sys.stderr)
-        return 1
-    margin = gain_margin(objective, result.best_params)
-    full = {**{k: getattr(base, k) for k in ("kp_a_per_n", "ki_a_per_n_s", "kd_a_s_per_n", "error_filter_hz")},
-            **result.best_params}
-    gains = PidGains(**{k: full[k] for k in ("kp_a_per_n", "ki_a_per_n_s", "kd_a_s_per_n", "error_filter_hz")})
+        return GainSearch(search.space, objective, opts.trials, opts.seed, enqueue=search.enqueue, on_trial=on_trial,
+                          timeout_s=opts.timeout_min * 60 if opts.timeout_min else None).run()
+
+
+def _best_params(opts: argparse.Namespace, search: _Search, objective: BaselineObjective, result: SearchResult,
+                 margin: MarginReport, t0: float) -> tuple[dict, dict]:
+    """The ROS parameters of the best candidate, and the `tuning:` provenance block written with them."""
+    space = search.space
+    gain_names = ("kp_a_per_n", "ki_a_per_n_s", "kd_a_s_per_n", "error_filter_hz")
+    full = {**{k: getattr(search.base, k) for k in gain_names}, **result.best_params}
+    gains = PidGains(**{k: full[k] for k in gain_names})
     params: dict = gains_to_params(gains)
     tuning = {"method": "optuna TPESampler (multivariate, constraints: no e-stop, no oscillation at Kp x "
                         f"{MARGIN_FACTOR})", "sampler_seed": opts.seed, "trials": len(result.trials),
@@ -140,17 +190,13 @@ def main(args: list[str] | None = None) -> int:
               "search_space": {p.name: [p.low, p.high, "log" if p.log else "linear"] for p in space},
               "wall_s": round(time.perf_counter() - t0, 1)}
     if opts.controller == "dob":
+        model = search.model
+        assert model is not None  # a dob search has its model (_search_for)
         params.update({"dob.q_cutoff_hz": float(full["q_cutoff_hz"]), "dob.q_order": 2,
                        "dob.model_a": list(model.a), "dob.model_b": list(model.b)})
         tuning["model_file"] = str(opts.model)
-        tuning["model_fit"] = fit
-    header = (f"Written by `ros2 run sea_lab tune-pid {' '.join(argv)}`.\n"
-              "ROS parameters of the `pid` node; the commented `tuning:` block is provenance.")
-    write_params(out, params, tuning, header)
-    print(f"best: {params} mean MAE {result.best.cost:.2f} N; gain margin {margin.margin:g} "
-          f"({margin.reason or 'no failure on the ladder'}); {result.feasible_trials}/{len(result.trials)} feasible; "
-          f"wrote {out}, trials {log_path}", flush=True)
-    return 0
+        tuning["model_fit"] = search.fit
+    return params, tuning
 
 
 if __name__ == "__main__":

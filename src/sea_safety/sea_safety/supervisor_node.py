@@ -91,7 +91,23 @@ class SupervisorNode(Node):
 
     def __init__(self) -> None:
         super().__init__(NODE_NAME)
-        p = config = declare_config(self, SupervisorParams)  # a SupervisorParams is the SafetyConfig
+        p = declare_config(self, SupervisorParams)  # a SupervisorParams is the SafetyConfig
+        self._claim_start(p)
+        self._agent_gate = CommanderGate(topics.AGENT_COMMAND.name)
+        self._agent_policy: tuple[int, int] = (-1, 0)  # llc_seq, policy_version of the newest request
+        self._published: tuple[int, int] | None = None  # state, mechanism last put on /safety/status
+        self._status_period_s = p.status_period_s
+        self._last_status_s = -math.inf
+        self._create_diagnostics(p)
+        self._create_motor_path(p)
+        self._create_rival_watch()
+        self._log_config(p)
+        self._publish_status(self._now_s())
+        # realtime_priority: applied by sea_common.node_main once the node (and its DDS threads) exists.
+
+    def _claim_start(self, p: SupervisorParams) -> None:
+        """The only supervisor on the domain and of its marker, or ParameterError; the state machine,
+        latched in SHUTOFF when this start follows a supervisor that died."""
         self._marker_dir = Path(p.marker_dir) if p.marker_dir else None
         self._rivals_heard: set[str] = set()
         self._elder_unlisted_said = False
@@ -102,23 +118,23 @@ class SupervisorNode(Node):
             start = lifemark.claim(self._marker_dir, p.restarted)
         except lifemark.SecondSupervisorError as exc:
             raise ParameterError(f"parameter 'marker_dir': {exc}") from exc
-        self._sup = Supervisor(config)
+        self._sup = Supervisor(p)
         if start.restarted:
             self._sup.latch("supervisor restarted", 0.0)
             self.get_logger().error(f"supervisor restarted ({start.why}): SHUTOFF until an operator re-arms")
-        self._agent_gate = CommanderGate(topics.AGENT_COMMAND.name)
-        self._agent_policy: tuple[int, int] = (-1, 0)  # llc_seq, policy_version of the newest request
-        self._published: tuple[int, int] | None = None  # state, mechanism last put on /safety/status
-        self._status_period_s = p.status_period_s
-        self._last_status_s = -math.inf
-        # The agent's answer latency as the motor path sees it: the answered tick's stamp to its arrival here,
-        # for the answers that come while ARMED (the agent drives the motor).
-        # 16 ticks of stamps kept (160 ms): far past the STALE.
+
+    def _create_diagnostics(self, p: SupervisorParams) -> None:
+        """/diagnostics on the steady clock: the agent's answer latency as the motor path sees it."""
+        # The answered tick's stamp to its arrival here, for the answers that come while ARMED (the agent
+        # drives the motor). 16 ticks of stamps kept (160 ms): far past the STALE.
         self._answers = AnswerTimer(DeadlineMonitor(p.agent_timeout_s), kept=16)
         self._pub_diag = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS.name, 10)
         self.create_timer(p.diagnostics_period_s, self.on_diagnostics_timer,
                           clock=Clock(clock_type=ClockType.STEADY_TIME))
 
+    def _create_motor_path(self, p: SupervisorParams) -> None:
+        """/current_cmd and /safety/status, the sensor ticks and the agent's requests, the LLC's reports,
+        the shutoff and re-arm services, and the staleness check."""
         self._pub_cmd = self.create_publisher(CurrentCommand, topics.MOTOR_COMMAND.name, COMMAND_PUB_QOS)
         self._pub_status = self.create_publisher(SafetyStatus, topics.SAFETY_STATUS.name, STATUS_QOS)
         self._ticks = subscribe_ticks(self, self.on_tick, joint_name=p.joint_name)
@@ -130,17 +146,23 @@ class SupervisorNode(Node):
         self.create_service(Rearm, topics.REARM.name, self.on_rearm)
         # On the ROS clock: simulated time in the simulated modes, so a paused graph is not "stale".
         self.create_timer(p.check_period_s, self.on_check_timer)
-        # One supervisor per domain, whenever discovery finds the other one (sea_safety.rival). Latched, and
-        # again every second on the steady clock (a stalled /clock must not stop it): Fast DDS does not always
-        # hand a late reader the latched sample (eProsima/Fast-DDS#3822; seen in CI: 60 s without it).
+
+    def _create_rival_watch(self) -> None:
+        """One supervisor per domain, whenever discovery finds the other one (sea_safety.rival).
+
+        Latched, and again every second on the steady clock (a stalled /clock must not stop it): Fast DDS does
+        not always hand a late reader the latched sample (eProsima/Fast-DDS#3822; seen in CI: 60 s without it).
+        """
         self.create_subscription(Header, topics.SUPERVISOR_START.name, self.on_supervisor_start, STATUS_QOS)
         self._start_pub = self.create_publisher(Header, topics.SUPERVISOR_START.name, STATUS_QOS)
         self._announce_start()
         self.create_timer(_ANNOUNCE_PERIOD_S, self.on_announce_timer, clock=Clock(clock_type=ClockType.STEADY_TIME))
 
+    def _log_config(self, config: SupervisorParams) -> None:
+        """The mechanisms disabled by parameter (a warning), and the limits in force."""
         disabled = [name for name in ("saturation_enabled", "boundary_enabled", "estop_enabled",
                                       "current_monitor_enabled", "stale_enabled", "shutoff_enabled")
-                    if not getattr(p, name)]
+                    if not getattr(config, name)]
         if disabled:
             self.get_logger().warning("safety mechanisms DISABLED by parameter: " + ", ".join(disabled))
         self.get_logger().info(
@@ -149,8 +171,6 @@ class SupervisorNode(Node):
             f"{config.estop_q_rad} rad / {config.estop_force_n} N, clamp {config.current_limit_a} A, "
             f"timeouts sensor {config.sensor_timeout_s} s / agent {config.agent_timeout_s} s"
         )
-        self._publish_status(self._now_s())
-        # realtime_priority: applied by sea_common.node_main once the node (and its DDS threads) exists.
 
     def _now_s(self) -> float:
         return self.get_clock().now().nanoseconds * 1e-9

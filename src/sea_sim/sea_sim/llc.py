@@ -266,6 +266,33 @@ class SimulatedLlc:
         now = self._time_s
         self._deliver(now)
         q, q_motor, force, current = self.plant.sample()
+        self._protect(q, force, now)
+        cmd = self._applied
+        enabled = (
+            cmd is not None and cmd.enable and not self._watchdog and not self._estop_latched
+            and not self._power_switch_pressed
+        )
+        self._motor_enabled = enabled
+        limit = self.plant.params.supply_current_limit_a
+        current_limited = enabled and cmd is not None and abs(cmd.current_a) > limit
+        if current_limited:
+            self.counters.current_limit_cycles += 1
+        status = proto.STATUS_SIMULATED | self._estop_cause
+        if enabled:
+            status |= proto.STATUS_MOTOR_ENABLED
+        if self._estop_latched:
+            status |= proto.STATUS_ESTOP_LATCHED
+        if self._watchdog:
+            status |= proto.STATUS_WATCHDOG
+        if current_limited:
+            status |= proto.STATUS_CURRENT_LIMIT
+        if self._power_switch_pressed:
+            status |= proto.STATUS_POWER_SWITCH_OFF
+        self._status = status
+        return self._send_state(cmd, q, q_motor, force, current, status, now)
+
+    def _protect(self, q: float, force: float, now: float) -> None:
+        """The protections on this cycle's sample: the e-stop latch, a pending re-arm, the watchdog."""
         within = abs(q) <= self.config.estop_q_rad and abs(force) <= self.config.estop_force_n
         # E-stop: latch on the first sample beyond either limit; the cause bits stay until re-armed.
         cause = 0
@@ -292,28 +319,10 @@ class SimulatedLlc:
         if stale and not self._watchdog:
             self.counters.watchdog_trips += 1
         self._watchdog = stale
-        cmd = self._applied
-        enabled = (
-            cmd is not None and cmd.enable and not self._watchdog and not self._estop_latched
-            and not self._power_switch_pressed
-        )
-        self._motor_enabled = enabled
-        limit = self.plant.params.supply_current_limit_a
-        current_limited = enabled and cmd is not None and abs(cmd.current_a) > limit
-        if current_limited:
-            self.counters.current_limit_cycles += 1
-        status = proto.STATUS_SIMULATED | self._estop_cause
-        if enabled:
-            status |= proto.STATUS_MOTOR_ENABLED
-        if self._estop_latched:
-            status |= proto.STATUS_ESTOP_LATCHED
-        if self._watchdog:
-            status |= proto.STATUS_WATCHDOG
-        if current_limited:
-            status |= proto.STATUS_CURRENT_LIMIT
-        if self._power_switch_pressed:
-            status |= proto.STATUS_POWER_SWITCH_OFF
-        self._status = status
+
+    def _send_state(self, cmd: proto.CommandDatagram | None, q: float, q_motor: float, force: float,
+                    current: float, status: int, now: float) -> CycleOutput:
+        """This cycle's state datagram (its sequence advanced), and whether the simulated link loses it."""
         state = proto.StateDatagram(
             seq=self._state_seq,
             ack_cmd_seq=cmd.seq % proto.SEQ_MOD if cmd is not None else 0,
