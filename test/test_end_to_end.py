@@ -145,3 +145,25 @@ def test_train_record_shutoff_report_replay(ros_node, wait_for, tmp_path) -> Non
     assert play.returncode == 0, play.stdout + play.stderr
     wait_for(lambda: len(received) >= expected, 20, f"all {expected} replayed /sea/force messages")
     assert len(received) == expected
+
+
+# A line of a ROS log at WARN or above, or a Python traceback or warning.
+_BAD_LINE = re.compile(r"\[(WARN|ERROR|FATAL)\]|Traceback|Warning:|warning:")
+
+
+def test_a_normal_training_run_prints_no_warning_or_error(tmp_path) -> None:
+    """`make train ARGS="--episodes 3 --episode-seconds 10"`: start to finish, no WARN or ERROR line."""
+    import socket
+
+    with socket.socket() as sock:  # a free port for the console, as --free-ports does for UDP
+        sock.bind(("127.0.0.1", 0))
+        console_port = sock.getsockname()[1]
+    proc = subprocess.run(
+        [sys.executable, "-m", "sea_bringup", "train", "--free-ports", "--console-port", str(console_port),
+         "--episodes", "3", "--episode-seconds", "10", "--run-dir", str(tmp_path / "run")],
+        cwd=WORKSPACE, capture_output=True, text=True, timeout=600)
+    log = proc.stdout + proc.stderr
+    assert proc.returncode == 0, log[-4000:]
+    assert "bring-up exits with 0" in log
+    bad = [line for line in log.splitlines() if _BAD_LINE.search(line)]
+    assert bad == [], "\n".join(bad)
