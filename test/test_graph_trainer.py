@@ -32,12 +32,13 @@ def free_udp_ports(n: int) -> list[int]:
     return ports
 
 
-def start_stand(launch):
+def start_stand(launch, state_loss_prob: float = 0.0):
     # Ports of our own: another stand (a user's, a concurrent test) may hold the default ones.
     llc_port, driver_port = free_udp_ports(2)
     sim = launch("sea_sim", "sim", params_file=CONFIG / "sim.yaml",
                  params={"clock_mode": "lockstep", "use_sim_time": True, "port": llc_port,
-                         "driver_port": driver_port, "command_loss_prob": 0.0, "state_loss_prob": 0.0})
+                         "driver_port": driver_port, "command_loss_prob": 0.0, "state_loss_prob": state_loss_prob,
+                         "lockstep_timeout_s": 0.05})
     driver = launch("sea_driver", "driver", params_file=CONFIG / "driver.yaml",
                     params={"use_sim_time": True, "llc_port": llc_port, "local_port": driver_port})
     safety = launch("sea_safety", "supervisor", params_file=CONFIG / "safety.yaml", params={"use_sim_time": True})
@@ -191,3 +192,42 @@ def test_episode_boundaries_with_weight_swaps_and_checkpoints_leave_no_tick_unan
     assert not log.of(EpisodeEvent.EVENT_ABORT) and not log.of(EpisodeEvent.EVENT_PAUSE)
     # Each checkpoint waits until the learner has taken every finished episode: the last holds all 3.
     assert sorted((run / "checkpoints").glob("ckpt_*.pt"))[-1].name == "ckpt_000003.pt"
+
+
+def test_desired_force_follows_the_stands_clock_when_state_datagrams_are_lost(launch, ros_node, wait_for,
+                                                                              tmp_path) -> None:
+    """F_d(t) with t on the stand's clock: each /agent/desired_force equals F_d at its tick's ground-truth
+    time into the episode, across lost state datagrams (step counting shifts it 10 ms at each loss)."""
+    from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+    from sea_msgs.msg import ForceStamped, PlantTruth
+    from sea_task.trajectory import trajectory_from_label
+
+    def stamp_ns(msg) -> int:
+        return msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+
+    desired: list[ForceStamped] = []
+    truth: list[PlantTruth] = []
+    log = EventLog(ros_node)
+    deep = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=5000, reliability=ReliabilityPolicy.BEST_EFFORT)
+    ros_node.create_subscription(ForceStamped, "/agent/desired_force", desired.append, deep)
+    ros_node.create_subscription(PlantTruth, "/sea_sim/ground_truth", truth.append, deep)
+    start_stand(launch, state_loss_prob=0.05)
+    pid = launch("sea_agent", "pid", "--trajectory", "chirp", "--episodes", "1", "--episode-seconds", "3",
+                 "--out", str(tmp_path / "pid"))
+    wait_for(lambda: log.of(EpisodeEvent.EVENT_END), 180, f"the episode's end\n{pid.output()[-3000:]}")
+    start = log.of(EpisodeEvent.EVENT_START)[0]
+    t0_ns = stamp_ns(start)
+    end_ns = stamp_ns(log.of(EpisodeEvent.EVENT_END)[0])
+    wait_for(lambda: truth and stamp_ns(truth[-1]) >= end_ns, 60, "ground truth up to the episode's end")
+    episode = [m for m in desired if t0_ns <= stamp_ns(m) <= end_ns]
+    assert len(episode) > 250, len(episode)
+    truth_ns = {stamp_ns(m) for m in truth}
+    gaps = [b - a for a, b in zip(map(stamp_ns, episode), map(stamp_ns, episode[1:]), strict=False)]
+    assert sum(g > 15_000_000 for g in gaps) >= 3, "no lost ticks: the test would prove nothing"
+    trajectory = trajectory_from_label(start.trajectory, 3.0)
+    # The tick's stamp is the stand's clock (the probe may miss a sample of either topic under load).
+    assert sum(stamp_ns(m) in truth_ns for m in episode) >= 0.9 * len(episode)
+    for msg in episode:
+        t_s = (stamp_ns(msg) - t0_ns) / 1e9
+        assert msg.force_n == pytest.approx(float(trajectory.force_n(t_s)), abs=1e-9), t_s

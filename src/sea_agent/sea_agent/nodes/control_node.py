@@ -112,6 +112,14 @@ class EpisodeData:
     outcome: Outcome | None = None
     end_reason: str = ""
 
+    def stand_time_s(self, stamp_ns: int) -> float:
+        """Time into the episode on the stand's clock [s]: the tick's stamp against the first tick's.
+
+        F_d(t) follows the stand, not the step count: a state datagram lost on the way is in no topic,
+        and counting steps would shift F_d 10 ms against the plant at each loss.
+        """
+        return (stamp_ns - self.started_stamp_ns) / 1e9
+
     def applied_for(self, record: StepRecord) -> tuple[float, int]:
         """(current that reached the motor [A], CurrentCommand.LIMIT_*) for a step; unknown -> request."""
         return self.applied.get(record.sample.llc_seq, (record.requested_a, CurrentCommand.LIMIT_NONE))
@@ -334,8 +342,7 @@ class ControlLoopNode(Node):
     def _act(self, sample: JoinedTick) -> None:
         episode = self.episode
         assert episode is not None
-        t_s = episode.step_count / self.rate_hz
-        desired_n = float(episode.trajectory.force_n(t_s))
+        desired_n = float(episode.trajectory.force_n(episode.stand_time_s(sample.stamp_ns)))
         obs = [sample.q_rad, sample.q_dot_rad_s, sample.q_ddot_rad_s2, sample.force_n, desired_n]
         if episode.last_step is not None and sample.is_finite():
             # Step t is scored on tick t+1: the first measurement its action can have changed.
@@ -401,7 +408,7 @@ class ControlLoopNode(Node):
         last = episode.last_step
         if final is not None and final.is_finite() and last is not None:
             episode.final_sample = final
-            episode.final_desired_n = float(episode.trajectory.force_n(episode.step_count / self.rate_hz))
+            episode.final_desired_n = float(episode.trajectory.force_n(episode.stand_time_s(final.stamp_ns)))
             reward = self.metrics.add(episode.final_desired_n, final.force_n)
             next_obs = [final.q_rad, final.q_dot_rad_s, final.q_ddot_rad_s2, final.force_n, episode.final_desired_n]
             self._complete(episode, last, next_obs, reward)

@@ -56,11 +56,11 @@ class EvaluationNode(ControlLoopNode):
     def on_transition(self, episode: EpisodeData, step: StepRecord, next_obs: list[float] | None,
                       reward: float | None) -> None:
         applied_a, limit = episode.applied_for(step)
-        self.trace.append({"t_s": (len(self.trace)) / self.rate_hz, "desired_force_n": step.desired_force_n,
+        t_s = episode.stand_time_s(step.sample.stamp_ns)  # the stand's clock, as F_d (lost ticks leave gaps)
+        self.trace.append({"t_s": t_s, "desired_force_n": step.desired_force_n,
                            "force_n": step.sample.force_n, "q_rad": step.sample.q_rad,
                            "requested_current_a": step.requested_a, "applied_current_a": applied_a,
-                           "limit": limit, "frequency_hz": float(episode.trajectory.frequency_at_hz(
-                               len(self.trace) / self.rate_hz))})
+                           "limit": limit, "frequency_hz": float(episode.trajectory.frequency_at_hz(t_s))})
 
     def on_episode_start(self, episode: EpisodeData) -> None:
         self.trace = []
