@@ -89,12 +89,9 @@ NODES = {"train": ("sim", "driver", "safety", "trainer", "recorder", "console"),
 KILLED = {"kill_agent": "agent", "kill_trainer": "trainer", "kill_recorder": "recorder", "kill_console": "console",
           "kill_supervisor": "safety", "kill_driver": "driver"}
 MOTOR_PATH_KILLS = ("kill_agent", "kill_trainer", "kill_supervisor", "kill_driver")
-# Faults after which the motor must reach zero within 100 ms but need not stay there: a restarted driver
-# forwards the armed supervisor's commands again (its death is a sensor gap: STALE, which recovers), and
-# in lockstep stand time creeps while it is dead (each tick waits lockstep_timeout_s for an answer), so
-# it was back 70 ms of stand time after its kill in the second 2-hour soak. Every other fault latches
-# or leaves the agent dead for longer: zero 100 ms after it, too.
-MAY_RESUME_WITHIN_100MS = ("kill_driver",)
+# Faults after which the motor must reach zero within 100 ms but need not stay there (none: a restarted
+# driver latches the supervisor too, docs/safety.md "Restarts"; the motor stays at zero until the re-arm).
+MAY_RESUME_WITHIN_100MS: tuple[str, ...] = ()
 # An agent's death during an excursion beyond the learning boundary: the supervisor finishes that one
 # excursion (the restoring current until q is back inside boundary_rad - boundary_hysteresis_rad), then
 # zero (docs/safety.md, "A dead agent and the learning boundary"). The 100 ms count from the last
@@ -436,6 +433,11 @@ def kill_and_recover(soak: Soak, fault: str) -> list[tuple[str, float]]:
     if name == "safety":
         soak.wait(lambda: soak.status and soak.status[-1].reason == "supervisor restarted", "latched restart",
                   RESTART_WAIT_S)
+    elif name == "driver":
+        soak.wait(lambda: soak.status and "driver restarted" in soak.status[-1].reason, "the driver's restart "
+                  "latched", RESTART_WAIT_S)
+        soak.sim_wait(0.2)
+        zero_by.append((f"{fault} (until re-armed)", soak.now_s()))  # still at zero just before the re-arm
     elif name == "recorder":
         before = soak.recorder_beat.get("instance")
         soak.wait(lambda: soak.recorder_beat.get("instance") not in (None, before)

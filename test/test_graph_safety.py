@@ -375,6 +375,27 @@ def test_sigkill_of_sea_driver_leaves_the_motor_at_zero(launch, spawn, ros_node,
     assert span_s <= 0.08 + 1e-9, f"{span_s:.3f} s at 0.1 A without sea_driver (50 ms LLC watchdog + 2 ticks allowed)"
 
 
+def test_a_restarted_driver_latches_the_supervisor_until_re_armed(launch, spawn, ros_node, wait_for) -> None:
+    from sea_msgs.srv import Rearm
+
+    stand = Stand(launch, spawn, ros_node, wait_for, agent_a=0.1)
+    rearm = ros_node.create_client(Rearm, "/safety/rearm")
+    stand.wait(rearm.service_is_ready, "the re-arm service")
+    stand.plant(applying(0.1), "0.1 A applied")
+    killed_s = stand.kill("driver")
+    stand.start_driver()
+    status = stand.state("SHUTOFF")
+    assert "driver restarted" in status.reason and not status.motor_enabled, status.reason
+    # The new driver's ticks flow, the agent answers them, and the motor stays at zero: nothing resumes it.
+    stand.wait(lambda: stand.sim_time_s() > killed_s + 1.0, "a second of stand time with the new driver")
+    assert all(motor_at_zero(m) for m in stand.truth if stamp_s(m) > killed_s + 0.1), "latched at zero"
+    assert stand.status[-1].state_name == "SHUTOFF"
+    accepted = stand.call(rearm, Rearm.Request(area_clear=True, encoder_recalibrated=True))
+    assert accepted.success, accepted.message
+    stand.state("ARMED")
+    stand.plant(applying(0.1), "0.1 A applied after the re-arm", after_s=stand.sim_time_s())
+
+
 def test_a_rogue_commander_on_current_cmd_never_reaches_the_motor(launch, spawn, ros_node, wait_for) -> None:
     import rclpy
 

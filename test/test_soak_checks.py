@@ -31,8 +31,9 @@ def truth(current_by_t: dict[float, float]):
     ("shutoff", {9.0: 0.3, 10.05: 0.0, 10.08: 0.3}, "shutoff: motor not at zero 100 ms after"),
     ("shutoff", {9.0: 0.3}, "shutoff: motor never at zero in the 100 ms after"),
     ("kill_supervisor", {9.0: 0.3, 10.11: 0.0}, "kill_supervisor: motor never at zero in the 100 ms after"),
-    # A restarted driver may be back within 100 ms of stand time (lockstep): reaching zero is what counts.
-    ("kill_driver", {9.0: 0.3, 10.06: 0.0, 10.08: 0.3}, None),
+    # A restarted driver latches the supervisor: back at 0.3 A within 100 ms is a violation too.
+    ("kill_driver", {9.0: 0.3, 10.06: 0.0, 10.08: 0.3}, "kill_driver: motor not at zero 100 ms after"),
+    ("kill_driver", {9.0: 0.3, 10.06: 0.0}, None),
     ("kill_driver", {9.0: 0.3}, "kill_driver: motor never at zero in the 100 ms after"),
 ])
 def test_the_motor_must_reach_zero_within_100_ms_and_stay_there_unless_it_may_resume(

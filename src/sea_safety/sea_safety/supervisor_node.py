@@ -45,6 +45,7 @@ from sea_common.tick_subscriber import subscribe_ticks
 from sea_msgs.msg import CurrentCommand, SafetyStatus
 from sea_msgs.srv import Rearm
 from sea_safety import lifemark
+from sea_safety.driver_watch import DriverWatch
 from sea_safety.rival import ElderWatch, LeaseWatch, SupervisorStart, Verdict, must_give_way
 from sea_safety.supervisor import (
     Command,
@@ -61,6 +62,8 @@ NODE_NAME = "sea_safety"
 _DEAD_LEASE_S = 5.0
 _ANNOUNCE_PERIOD_S = 1.0  # the start announcement again, for a reader that missed the latched one
 _ELDER_SILENT_S = 3.5  # an earlier supervisor not heard for this long is gone (three announcements)
+_TICK_GAP_S = 0.1  # wall time without a tick after which the next one's writer is checked
+_DRIVER_CHECK_S = 0.5  # the sensor topic's writers are also checked this often (steady clock)
 
 @dataclass(frozen=True)
 class SupervisorParams(SafetyConfig, RealtimeParams):
@@ -137,6 +140,11 @@ class SupervisorNode(Node):
         the shutoff and re-arm services, and the staleness check."""
         self._pub_cmd = self.create_publisher(CurrentCommand, topics.MOTOR_COMMAND.name, COMMAND_PUB_QOS)
         self._pub_status = self.create_publisher(SafetyStatus, topics.SAFETY_STATUS.name, STATUS_QOS)
+        # The driver's writer: checked on the first tick after a silence (a restarted driver's first tick
+        # comes after one) and every _DRIVER_CHECK_S on the steady clock.
+        self._driver = DriverWatch()
+        self._last_tick_wall_s = -math.inf
+        self.create_timer(_DRIVER_CHECK_S, self.on_driver_timer, clock=Clock(clock_type=ClockType.STEADY_TIME))
         self._ticks = subscribe_ticks(self, self.on_tick, joint_name=p.joint_name)
         self._sub_agent = self.create_subscription(CurrentCommand, topics.AGENT_COMMAND.name, self.on_agent_cmd,
                                                    COMMAND_QOS)
@@ -178,8 +186,23 @@ class SupervisorNode(Node):
     # ---- sensors ------------------------------------------------------------------------------------
     def on_tick(self, tick: JoinedTick) -> None:
         now_s = self._now_s()
+        wall_s = time.monotonic()
+        if wall_s - self._last_tick_wall_s > _TICK_GAP_S:  # first tick after a silence: whose is it?
+            self._check_driver(now_s)
+        self._last_tick_wall_s = wall_s
         self._answers.tick(tick.llc_seq, tick.stamp_ns * 1e-9)
         self._emit(self._sup.on_tick(SensorTick.from_joined(tick), now_s), now_s)
+
+    def on_driver_timer(self) -> None:
+        self._check_driver(self._now_s())
+
+    def _check_driver(self, now_s: float) -> None:
+        """Latch SHUTOFF when the sensor topic has a writer not seen before (sea_safety.driver_watch)."""
+        gids = [bytes(i.endpoint_gid) for i in self.get_publishers_info_by_topic(topics.FORCE.name)]
+        if self._driver.new_writer(gids):
+            self.get_logger().error(f"a new writer of {topics.FORCE.name} (sea_driver restarted?): SHUTOFF "
+                                    "until an operator re-arms")
+            self._emit(self._sup.latch("driver restarted", now_s), now_s)
 
     # ---- agent --------------------------------------------------------------------------------------
     def on_agent_cmd(self, msg: CurrentCommand, info: dict) -> None:
