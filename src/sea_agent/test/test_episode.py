@@ -231,3 +231,20 @@ def test_a_bag_that_cannot_become_whole_any_more_is_refused_at_once() -> None:
     gate.heartbeat({"instance": "b", "recording": "false"}, 13 * s, "paused: disk almost full")
     bags.settle(gate, 13 * s)  # a paused recorder drops what comes: the END too
     assert done[-1] == "3: the recorder stopped recording before it had the bag whole"
+
+
+def test_a_bag_the_recorder_names_never_whole_is_refused_at_once_not_after_the_timeout() -> None:
+    from sea_agent.nodes.recorder_protocol import BagConfirmations, RecorderGate, whole_key
+
+    s = 1_000_000_000
+    gate, bags = RecorderGate(silence_s=2.0), BagConfirmations(timeout_s=30.0)
+    done: list[str] = []
+    gate.heartbeat({"instance": "a", "recording": "true"}, 10 * s, "")
+    for episode in (1, 2):
+        bags.expect(whole_key("run", episode, episode * s), 11 * s, gate.instance,
+                    lambda e=episode: done.append(f"learn {e}"), lambda why, e=episode: done.append(f"{e}: {why}"))
+    gate.heartbeat({"instance": "a", "recording": "true", "whole_episodes": f"run:2:{2 * s}",
+                    "never_whole_episodes": f"run:1:{s}"}, 11 * s, "")
+    bags.settle(gate, 11 * s)  # the same second: no 30 s wait
+    assert done == ["1: the recorder says its bag will never be whole (recorded from after the episode's start)",
+                    "learn 2"] and not bags.awaited

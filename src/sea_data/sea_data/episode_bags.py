@@ -40,7 +40,8 @@ class EpisodeBags:
         topics: the recorded topics (shared with the recorder, which adds discovered ones).
         before_open: called before each bag opens; raises to keep it from opening (a full disk).
         report: report(level, message), as EpisodeRecorder's on_report.
-        on_whole: on_whole(key) once an episode's bag is whole on disk to its END.
+        on_whole: on_whole(key) once an episode's bag is whole on disk to its END, and once an ended
+            episode's bag is known never to become whole (``never_whole``): the verdict is news either way.
     """
 
     def __init__(self, config: Callable[[], RecorderConfig], typestore: Typestore, topics: Mapping[str, TopicSpec],
@@ -63,6 +64,8 @@ class EpisodeBags:
         self.episode_start_ns: int | None = None
         # The newest whole episode bags (this recorder's and, after a restart, those found on disk).
         self.whole: collections.deque[str] = collections.deque(maxlen=WHOLE_KEPT)
+        # The newest ended episodes whose bags lack their beginning: never whole, the trainer need not wait.
+        self.never_whole: collections.deque[str] = collections.deque(maxlen=WHOLE_KEPT)
         self.closed = 0
         self.closed_bags: list[Path] = []
 
@@ -125,6 +128,7 @@ class EpisodeBags:
         bag.set_custom_data("end_reason", event.end_reason)
         bag.set_custom_data("summary", json.dumps(summary, sort_keys=True))
         first, start = self.first_tick_ns, self.episode_start_ns
+        key = whole_key(event.run_id, int(event.episode), start)
         if start and (first is None or first - start > LATE_START_NS):
             # Its beginning is in no bag of ours (the START was replayed to a restarted recorder).
             bag.set_custom_data("begun_late", "true")
@@ -132,8 +136,10 @@ class EpisodeBags:
                                  f"{(first - start) / 1e9 if first else float('nan'):.2f} s after the episode's "
                                  "start only (the recorder started late, or missed the first ticks of a "
                                  "restarted driver): not complete")
+            self.never_whole.append(key)
+            self._confirm(key)
             return None
-        return whole_key(event.run_id, int(event.episode), start)
+        return key
 
     def detach(self) -> tuple[EpisodeBagWriter | None, str]:
         """Let go of the bag in progress (its writer and kind), leaving it open: none is in progress then."""
@@ -188,6 +194,10 @@ class EpisodeBags:
         # On disk now, messages and metadata: a kill within the boundary grace leaves it whole to END.
         bag.flush()
         self.whole.append(key)
+        self._confirm(key)
+
+    def _confirm(self, key: str) -> None:
+        """Tell the verdict on an episode's bag at once (on_whole)."""
         if self._on_whole is not None:
             with contextlib.suppress(Exception):  # a failing publisher must not stop the writer
                 self._on_whole(key)

@@ -164,7 +164,7 @@ class EpisodeRecorder:
             bags_closed=self._bags.closed, queue_depth=self._queue.qsize() + self._router.held,
             counts={t: TopicCounts(c.received, c.written, c.skipped, c.dropped)
                     for t, c in list(self._counts.items())},
-            whole_episodes=tuple(self._bags.whole),
+            whole_episodes=tuple(self._bags.whole), never_whole_episodes=tuple(self._bags.never_whole),
         )
 
     # -- writer thread ------------------------------------------------------------------

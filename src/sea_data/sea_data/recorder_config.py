@@ -42,6 +42,7 @@ class RecorderStats:
     queue_depth: int
     counts: dict[str, TopicCounts] = field(default_factory=dict)
     whole_episodes: tuple[str, ...] = ()  # "run_id:episode" of the newest whole episode bags, oldest first
+    never_whole_episodes: tuple[str, ...] = ()  # ended episodes whose bags lack their beginning, oldest first
 
 
 @dataclass(frozen=True)

@@ -276,6 +276,8 @@ class RecorderNode(Node):
             "queue_depth": str(stats.queue_depth),
             # The trainer's confirmation that an episode it ended may be learned (RecorderGate).
             "whole_episodes": ",".join(stats.whole_episodes),
+            # ... and that one will never be whole (its bag lacks the beginning): no need to wait for it.
+            "never_whole_episodes": ",".join(stats.never_whole_episodes),
         }
         for topic, c in sorted(stats.counts.items()):
             key = f"{topic} received/written/skipped/dropped"

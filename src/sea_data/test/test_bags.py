@@ -603,6 +603,24 @@ def test_an_episode_bag_without_its_first_tick_is_never_complete(tmp_path: Path)
     assert any(level == "warn" and "first ticks" in msg for level, msg in reports)
 
 
+def test_the_recorder_names_a_bag_that_will_never_be_whole_at_its_end(tmp_path: Path) -> None:
+    # The trainer learns an episode only once its bag is whole: told at the END that it never will be,
+    # it reruns the episode at once instead of waiting out bag_confirm_timeout_s.
+    told: list[str] = []
+    config = RecorderConfig(bags_dir=tmp_path, topics=dict(KNOWN_TOPICS), min_free_mb=0.0)
+    recorder = EpisodeRecorder(config, on_whole=told.append)
+    recorder.start()
+    ep = synthetic_episode_messages(0, seconds=1.0)
+    start = next(m for m in ep if m[0] == EPISODE_TOPIC)
+    late = [m for m in ep if m[0] != EPISODE_TOPIC and m[1] >= ep[0][1] + 500_000_000]
+    end = [m for m in ep if m[0] == EPISODE_TOPIC][1:]
+    feed(recorder, [start, *late, *end])
+    recorder.stop()
+    stats = recorder.stats()
+    assert len(stats.never_whole_episodes) == 1 and not stats.whole_episodes
+    assert told == list(stats.never_whole_episodes)  # said at once, as a whole bag is
+
+
 def test_queue_overflow_is_counted_as_dropped(tmp_path: Path) -> None:
     recorder = make_recorder(tmp_path, queue_size=5)  # writer thread not started: nothing drains
     ep = synthetic_episode_messages(0, seconds=0.05)

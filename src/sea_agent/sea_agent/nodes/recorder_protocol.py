@@ -36,19 +36,25 @@ class RecorderGate:
         self._episode_instance = ""
         self._waiting_for = ""
         self._whole: frozenset[str] = frozenset()
+        self._never_whole: frozenset[str] = frozenset()
 
     def heartbeat(self, values: dict[str, str], stamp_ns: int, message: str) -> None:
-        """One DiagnosticStatus of the recorder: its values (instance, recording, whole_episodes), stamp and
-        message."""
+        """One DiagnosticStatus of the recorder: its values (instance, recording, whole_episodes,
+        never_whole_episodes), stamp and message."""
         self._instance = values.get("instance", "")
         self._recording = values.get("recording", "false") == "true"
         self._message = message
         self._beat_ns = stamp_ns
         self._whole = frozenset(k for k in values.get("whole_episodes", "").split(",") if k)
+        self._never_whole = frozenset(k for k in values.get("never_whole_episodes", "").split(",") if k)
 
     def whole(self, key: str) -> bool:
         """The recorder's last heartbeat names this episode's bag whole (key: ``whole_key``)."""
         return key in self._whole
+
+    def never_whole(self, key: str) -> bool:
+        """The recorder's last heartbeat says this episode's bag will never be whole (it lacks the beginning)."""
+        return key in self._never_whole
 
     @property
     def instance(self) -> str:
@@ -112,8 +118,9 @@ class BagConfirmations:
     """Ended episodes held until the recorder confirms their bags.
 
     ``settle`` commits each episode the gate names whole, in the order they ended, and refuses one that
-    cannot become whole any more: the recorder restarted (a new life names only the whole bags it found
-    on disk) or stopped recording (it drops what comes), or its time ran out.
+    cannot become whole any more: the recorder says so (the bag lacks its beginning), it restarted (a new
+    life names only the whole bags it found on disk) or stopped recording (it drops what comes), or its
+    time ran out.
     """
 
     def __init__(self, timeout_s: float) -> None:
@@ -131,7 +138,9 @@ class BagConfirmations:
                 self.awaited.remove(bag)
                 bag.commit()
                 continue
-            if gate.instance and bag.instance and gate.instance != bag.instance:
+            if gate.never_whole(bag.key):
+                why = "the recorder says its bag will never be whole (recorded from after the episode's start)"
+            elif gate.instance and bag.instance and gate.instance != bag.instance:
                 why = "the recorder restarted before it had the bag whole"
             elif gate.instance and not gate.recording:
                 why = "the recorder stopped recording before it had the bag whole"
