@@ -15,7 +15,7 @@ from typing import Any
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
@@ -706,6 +706,11 @@ def test_data_stamped_before_the_first_start_that_comes_after_it_is_not_lost(rec
 
 @settings(max_examples=30, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(stream=EVENT_STREAM, record_between=st.booleans())
+# Repeated STARTs of one episode, then data stamped before, at and after them (once: received 1, written 0,
+# dropped 1; data before the first START that comes after it is between-time since 222f6a2).
+@example(stream=[("start", 0), ("start", 0), ("data", 1, 0)], record_between=False)
+@example(stream=[("start", 0), ("start", 0), ("data", 1, 19)], record_between=True)
+@example(stream=[("start", 1), ("start", 1), ("start", 1), ("data", 3, 21)], record_between=False)
 def test_recorder_conserves_messages_for_any_event_order(stream: list[tuple[Any, ...]],
                                                          record_between: bool) -> None:
     template = synthetic_episode_messages(0, seconds=0.05)
