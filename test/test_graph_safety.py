@@ -396,6 +396,37 @@ def test_a_restarted_driver_latches_the_supervisor_until_re_armed(launch, spawn,
     stand.plant(applying(0.1), "0.1 A applied after the re-arm", after_s=stand.sim_time_s())
 
 
+def test_restarting_the_driver_and_the_agent_again_and_again_never_wedges_the_supervisor(
+        launch, spawn, ros_node, wait_for) -> None:
+    """Each restart latches; each re-arm must give the agent the motor back within seconds, never a refusal
+    for a writer that is gone (a restarted participant, a stale endpoint, discovery order)."""
+    from sea_msgs.srv import Rearm
+
+    stand = Stand(launch, spawn, ros_node, wait_for, agent_a=0.1)
+    rearm = ros_node.create_client(Rearm, "/safety/rearm")
+    stand.wait(rearm.service_is_ready, "the re-arm service")
+    stand.plant(applying(0.1), "0.1 A applied")
+    contested: list[str] = []
+    for round_ in range(6):
+        stand.kill("driver")
+        if round_ % 2:
+            stand.kill("agent")
+            stand.start_agent(0.1)
+        stand.start_driver()
+        stand.state("SHUTOFF")
+
+        def rearmed() -> bool:
+            return stand.call(rearm, Rearm.Request(area_clear=True, encoder_recalibrated=True)).success
+
+        stand.wait(rearmed, f"round {round_}: a re-arm accepted")
+        armed_by = stand.sim_time_s()
+        stand.wait(lambda: stand.status and stand.status[-1].state_name == "ARMED",
+                   f"round {round_}: ARMED after the re-arm", timeout_s=20.0)
+        stand.plant(applying(0.1), f"round {round_}: 0.1 A applied", after_s=armed_by)
+        contested += [s.reason for s in stand.status if "writer(s)" in s.reason]
+    print("contested reasons seen:", sorted(set(contested)))
+
+
 def test_a_rogue_commander_on_current_cmd_never_reaches_the_motor(launch, spawn, ros_node, wait_for) -> None:
     import rclpy
 

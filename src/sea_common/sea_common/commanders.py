@@ -58,6 +58,21 @@ def writers_from_graph(infos: Iterable[EndpointInfo]) -> list[Writer]:
     return out
 
 
+# How the ROS graph names the node of an endpoint whose node's discovery info has not arrived (rmw).
+UNKNOWN_NODE = "_NODE_NAME_UNKNOWN_"
+
+
+def _one_per_gid(writers: Iterable[Writer]) -> list[Writer]:
+    """One entry per writer: a GID is one DDS writer, whatever names the graph lists it under (a writer
+    listed both under its node and, while discovery info is re-sent, under the unknown node is one)."""
+    by_gid: dict[bytes, Writer] = {}
+    for writer in writers:
+        known = by_gid.get(writer.gid)
+        if known is None or (known.node.endswith(UNKNOWN_NODE) and not writer.node.endswith(UNKNOWN_NODE)):
+            by_gid[writer.gid] = writer
+    return list(by_gid.values())
+
+
 @dataclass
 class GateCounters:
     """Counters since start (the driver reports them on /diagnostics)."""
@@ -113,7 +128,7 @@ class CommanderGate:
         until its node's discovery info arrives, and was seen to drop a live writer of a process with
         two nodes, so the reader's own matches count too. Returns True when the verdict changed.
         """
-        current = tuple(sorted(set(writers), key=lambda w: (w.node, w.gid)))
+        current = tuple(sorted(_one_per_gid(writers), key=lambda w: (w.node, w.gid)))
         if current != self._writers:
             self.counters.graph_changes += 1
             self._writers = current

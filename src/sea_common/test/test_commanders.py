@@ -73,3 +73,17 @@ class _Info:
 def test_writers_from_graph_qualifies_names() -> None:
     writers = writers_from_graph([_Info("sea_safety", "/", [1] * 16), _Info("x", "/ns", [2] * 16)])
     assert writers == [Writer("/sea_safety", b"\x01" * 16), Writer("/ns/x", b"\x02" * 16)]
+
+
+def test_one_writer_listed_under_two_node_names_is_one_writer_and_two_gids_are_two() -> None:
+    gate = CommanderGate("/agent/current_cmd")
+    pid = Writer("/pid", b"g1")
+    listed_twice = [pid, Writer("_NODE_NAMESPACE_UNKNOWN_/_NODE_NAME_UNKNOWN_", b"g1")]
+    gate.update(listed_twice, matched_writers=1)
+    assert gate.verdict is Verdict.TRUSTED and gate.writers == (pid,)  # the known name is kept
+    assert gate.admit(1)
+    # A writer under the unknown name with a GID of its own is a second writer: refused, as any other.
+    gate.update([pid, Writer("_NODE_NAMESPACE_UNKNOWN_/_NODE_NAME_UNKNOWN_", b"g2")], matched_writers=1)
+    assert gate.contested and not gate.admit(1)
+    gate.update([pid], matched_writers=1)  # once the graph says it is gone, the stand recovers by itself
+    assert gate.verdict is Verdict.TRUSTED and gate.admit(1)
