@@ -100,51 +100,25 @@ class _Child:
     forced: bool = False
 
 
-class GraphLauncher:
-    """Starts the nodes, prefixes their output, and stops them all, safely, when one dies or on request.
+class PrefixedOutput:
+    """Every node's output and the launcher's own, line by line with a [name] prefix, through one writer thread.
 
-    Every node runs in a process group of its own (a Ctrl-C at the terminal reaches only the
-    launcher, which then stops the nodes in order) and gets SIGINT if the launcher is killed.
-    Stopping: SIGINT to the node, SIGTERM then SIGKILL to its process group, and SIGKILL to
-    whatever the node left behind in its group.
+    Never blocks a node: a full queue (a paused terminal, stdout not read) drops lines and says how many;
+    a closed stdout (``make train | head``) is drained on.
     """
 
-    def __init__(self, plan: GraphPlan, out: IO[str] | None = None, env: dict[str, str] | None = None,
-                 sigterm_grace_s: float = SIGTERM_GRACE_S, respawn: RespawnPolicy | None = None) -> None:
-        """Args:
-        plan: What to start.
-        out: Where the prefixed output goes (default sys.stdout).
-        env: Environment of the nodes (default os.environ).
-        sigterm_grace_s: After SIGTERM, how long until SIGKILL.
-        respawn: Restart budget and backoff for the nodes marked respawn (None: the default policy).
-        """
-        self.plan = plan
-        record = Path(plan.run_dir) / "bringup" if plan.run_dir else None
-        self.ledger = RestartLedger(respawn or RespawnPolicy(), record)
-        self._respawn_due: dict[str, float] = {}  # node -> monotonic time of its restart
-        self._out = out or sys.stdout
-        self._env = dict(os.environ if env is None else env)
-        # Line-buffered output from every node (Python and rcutils), so prefixes land on whole lines.
-        self._env.update(PYTHONUNBUFFERED="1", RCUTILS_LOGGING_BUFFERED_STREAM="1")
-        self._sigterm_grace_s = sigterm_grace_s
-        self._events: queue.SimpleQueue[tuple[str, object]] = queue.SimpleQueue()
+    def __init__(self, out: IO[str]) -> None:
+        self._out = out
         self._lines: queue.Queue[str | None] = queue.Queue(maxsize=OUTPUT_QUEUE_LINES)
         self._dropped = 0
         self._dropped_lock = threading.Lock()
-        self._children: dict[str, _Child] = {}
-        self._threads: list[threading.Thread] = []
-        self._signals = 0
-        self._died: str | None = None
-        self._shutting_down = False
-
-    # -- output --
 
     def say(self, text: str) -> None:
         """A line of the launcher's own, prefixed [bringup]."""
         for line in text.splitlines() or [""]:
-            self._emit(f"[bringup] {line}")
+            self.emit(f"[bringup] {line}")
 
-    def _emit(self, line: str) -> None:
+    def emit(self, line: str) -> None:
         try:
             self._lines.put_nowait(line)
         except queue.Full:
@@ -152,7 +126,8 @@ class GraphLauncher:
             with self._dropped_lock:
                 self._dropped += 1
 
-    def _writer(self) -> None:
+    def write_lines(self) -> None:
+        """The writer thread: until close()."""
         reported = 0
         broken = False
         while True:
@@ -176,13 +151,53 @@ class GraphLauncher:
         with contextlib.suppress(OSError, ValueError):
             self._out.flush()
 
-    def _reader(self, name: str, stream: IO[bytes]) -> None:
+    def read_stream(self, name: str, stream: IO[bytes]) -> None:
+        """A reader thread: one node's output, prefixed [name]."""
         prefix = f"[{name}] "
         for raw in iter(stream.readline, b""):
             line = raw.decode("utf-8", errors="replace").rstrip()
             # A node that prefixes its own lines (the trainer's progress line) is not prefixed twice.
-            self._emit(line if line.startswith(prefix) else prefix + line)
+            self.emit(line if line.startswith(prefix) else prefix + line)
         stream.close()
+
+    def close(self, timeout_s: float) -> None:
+        """Let the writer thread finish what is queued."""
+        self._lines.put(None, timeout=timeout_s)
+
+
+class GraphLauncher:
+    """Starts the nodes, prefixes their output, and stops them all, safely, when one dies or on request.
+
+    Every node runs in a process group of its own (a Ctrl-C at the terminal reaches only the
+    launcher, which then stops the nodes in order) and gets SIGINT if the launcher is killed.
+    Stopping: SIGINT to the node, SIGTERM then SIGKILL to its process group, and SIGKILL to
+    whatever the node left behind in its group.
+    """
+
+    def __init__(self, plan: GraphPlan, out: IO[str] | None = None, env: dict[str, str] | None = None,
+                 sigterm_grace_s: float = SIGTERM_GRACE_S, respawn: RespawnPolicy | None = None) -> None:
+        """Args:
+        plan: What to start.
+        out: Where the prefixed output goes (default sys.stdout).
+        env: Environment of the nodes (default os.environ).
+        sigterm_grace_s: After SIGTERM, how long until SIGKILL.
+        respawn: Restart budget and backoff for the nodes marked respawn (None: the default policy).
+        """
+        self.plan = plan
+        record = Path(plan.run_dir) / "bringup" if plan.run_dir else None
+        self.ledger = RestartLedger(respawn or RespawnPolicy(), record)
+        self._respawn_due: dict[str, float] = {}  # node -> monotonic time of its restart
+        self.output = PrefixedOutput(out or sys.stdout)
+        self._env = dict(os.environ if env is None else env)
+        # Line-buffered output from every node (Python and rcutils), so prefixes land on whole lines.
+        self._env.update(PYTHONUNBUFFERED="1", RCUTILS_LOGGING_BUFFERED_STREAM="1")
+        self._sigterm_grace_s = sigterm_grace_s
+        self._events: queue.SimpleQueue[tuple[str, object]] = queue.SimpleQueue()
+        self._children: dict[str, _Child] = {}
+        self._threads: list[threading.Thread] = []
+        self._signals = 0
+        self._died: str | None = None
+        self._shutting_down = False
 
     def _waiter(self, child: _Child) -> None:
         code = child.proc.wait()
@@ -240,10 +255,10 @@ class GraphLauncher:
             return
         child.returncode = code
         if child.stopping:
-            self.say(f"{name} stopped in {time.monotonic() - child.stop_sent_s:.1f} s (exit code {code})")
+            self.output.say(f"{name} stopped in {time.monotonic() - child.stop_sent_s:.1f} s (exit code {code})")
         if self._shutting_down and code not in CLEAN_EXIT_CODES and not child.forced:
             when = "while stopping" if child.stopping else "during the shutdown"
-            self.say(f"{name} exited with code {code} {when}")
+            self.output.say(f"{name} exited with code {code} {when}")
 
     # -- the run --
 
@@ -257,23 +272,23 @@ class GraphLauncher:
                 signal.signal(sig, handler)  # type: ignore[arg-type]
 
     def _run(self) -> int:
-        self._start_thread(self._writer, name="bringup-writer")
-        self.say(f"starting {self.plan.description}: {', '.join(s.name for s in self.plan.nodes)}; "
+        self._start_thread(self.output.write_lines, name="bringup-writer")
+        self.output.say(f"starting {self.plan.description}: {', '.join(s.name for s in self.plan.nodes)}; "
                  "Ctrl-C stops all")
         preexec = _parent_death_signal()
         for spec in self.plan.nodes:
-            self.say(f"{spec.name}: {' '.join(spec.argv)}")
+            self.output.say(f"{spec.name}: {' '.join(spec.argv)}")
             try:
                 self._children[spec.name] = self._spawn(spec, preexec)
             except OSError as exc:
-                self.say(f"cannot start {spec.name}: {exc}; stopping")
+                self.output.say(f"cannot start {spec.name}: {exc}; stopping")
                 self._stop_all()
                 self._finish()
                 return EXIT_USAGE
         for child in self._children.values():
             assert child.proc.stdout is not None
             name = child.spec.name
-            self._start_thread(self._reader, name, child.proc.stdout, name=f"out-{name}")
+            self._start_thread(self.output.read_stream, name, child.proc.stdout, name=f"out-{name}")
             self._start_thread(self._waiter, child, name=f"wait-{child.spec.name}")
 
         self._preexec = preexec
@@ -284,12 +299,12 @@ class GraphLauncher:
 
     def _start_child(self, spec: NodeSpec, argv: list[str]) -> None:
         """Spawn a node again (a restart) with its output and exit watched like the first time."""
-        self.say(f"{spec.name}: {' '.join(argv)}")
+        self.output.say(f"{spec.name}: {' '.join(argv)}")
         child = self._spawn(NodeSpec(**{**spec.__dict__, "argv": argv}), self._preexec)
         child.spec = spec  # the plan's spec: the next restart is built from it again
         self._children[spec.name] = child
         assert child.proc.stdout is not None
-        self._start_thread(self._reader, spec.name, child.proc.stdout, name=f"out-{spec.name}")
+        self._start_thread(self.output.read_stream, spec.name, child.proc.stdout, name=f"out-{spec.name}")
         self._start_thread(self._waiter, child, name=f"wait-{spec.name}")
 
     def _restart_or_die(self, name: str, code: int, how: str, ran_s: float) -> bool:
@@ -298,7 +313,7 @@ class GraphLauncher:
         if not spec.respawn or self.ledger.policy.max_per_hour <= 0:
             return False
         if not self.ledger.allowed(name):
-            self.say(f"{name} DIED ({how}) after {ran_s:.1f} s: {self.ledger.policy.max_per_hour} restarts "
+            self.output.say(f"{name} DIED ({how}) after {ran_s:.1f} s: {self.ledger.policy.max_per_hour} restarts "
                      "within the hour already, no more")
             self.ledger.note_fault(name, code, "restart budget spent")
             return False
@@ -307,7 +322,7 @@ class GraphLauncher:
         # (the resumed trainer starts the next one) and it is not learned from.
         n = self.ledger.record(name, code, delay_s, aborted_episode=name == "trainer")
         self._respawn_due[name] = time.monotonic() + delay_s
-        self.say(f"{name} DIED ({how}) after {ran_s:.1f} s: restart #{n} in {delay_s:g} s")
+        self.output.say(f"{name} DIED ({how}) after {ran_s:.1f} s: restart #{n} in {delay_s:g} s")
         return True
 
     def _supervise(self) -> str:
@@ -327,26 +342,26 @@ class GraphLauncher:
                 continue
             if kind == "signal":
                 self._signals += 1
-                self.say(f"{signal.Signals(payload).name} received: stopping all nodes")  # type: ignore[arg-type]
+                self.output.say(f"{signal.Signals(payload).name} received: stopping all nodes")  # type: ignore[arg-type]
                 return "requested"
             name, code = payload  # type: ignore[misc]
             self._note_exit(name, code)
             child = self._children[name]
             ran_s = time.monotonic() - child.started_s
             if child.spec.finishes and code == 0 and not child.spec.optional:
-                self.say(f"{name} finished (after {ran_s:.1f} s): stopping the rest")
+                self.output.say(f"{name} finished (after {ran_s:.1f} s): stopping the rest")
                 return "finished"
             how = f"killed by {signal.Signals(-code).name}" if code < 0 else f"exit code {code}"
             if child.spec.optional:  # restarted if it may be; its death never stops the graph
                 if not self._restart_or_die(name, code, how, ran_s):
-                    self.say(f"{name} exited (code {code}) after {ran_s:.1f} s: the graph goes on without it")
+                    self.output.say(f"{name} exited (code {code}) after {ran_s:.1f} s: the graph goes on without it")
                 continue
             if self._restart_or_die(name, code, how, ran_s):
                 continue
             self._died = name
             if not child.spec.respawn or self.ledger.policy.max_per_hour <= 0:
                 self.ledger.note_fault(name, code, "died: the run stops")  # (a spent budget is noted already)
-            self.say(f"{name} DIED ({how}) after {ran_s:.1f} s: "
+            self.output.say(f"{name} DIED ({how}) after {ran_s:.1f} s: "
                      "putting the graph in a safe state and stopping it")
             return "died"
 
@@ -357,16 +372,16 @@ class GraphLauncher:
         for action in self.plan.safe_state:
             if not action.applies(self._died, alive):
                 continue
-            self.say(f"safe state: {action.name} ({' '.join(action.argv[3:])})")
+            self.output.say(f"safe state: {action.name} ({' '.join(action.argv[3:])})")
             try:
                 proc = subprocess.Popen(
                     action.argv, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
                     env=self._env, start_new_session=True)
             except OSError as exc:
-                self.say(f"safe state: {action.name} could not start: {exc}")
+                self.output.say(f"safe state: {action.name} could not start: {exc}")
                 continue
             assert proc.stdout is not None
-            self._start_thread(self._reader, action.name, proc.stdout, name=f"out-{action.name}")
+            self._start_thread(self.output.read_stream, action.name, proc.stdout, name=f"out-{action.name}")
             started.append((action, proc))
         return started
 
@@ -382,9 +397,10 @@ class GraphLauncher:
                     _signal_group(proc.pid, signal.SIGKILL)
                     code = proc.wait()
                     why = f"{', '.join(gone)} exited meanwhile" if gone else f"no answer in {SAFE_STATE_TIMEOUT_S:g} s"
-                    self.say(f"safe state: {action.name} FAILED ({why})")
+                    self.output.say(f"safe state: {action.name} FAILED ({why})")
                 elif code is not None:
-                    self.say(f"safe state: {action.name} {'done' if code == 0 else f'FAILED (exit code {code})'}")
+                    result = "done" if code == 0 else f"FAILED (exit code {code})"
+                    self.output.say(f"safe state: {action.name} {result}")
                 if code is not None:
                     pending.remove((action, proc))
             time.sleep(0.02)
@@ -418,10 +434,10 @@ class GraphLauncher:
         summary = self.ledger.summary(status, outcome)
         if summary["faults"]:
             where = f" ({self.ledger.record_dir})" if self.ledger.record_dir else ""
-            self.say(f"the night: {summary['restarts_total']} restart(s) {summary['restarts']}, "
+            self.output.say(f"the night: {summary['restarts_total']} restart(s) {summary['restarts']}, "
                      f"{summary['aborted_episodes']} aborted episode(s), {summary['faults']} fault(s){where}")
         codes = ", ".join(f"{n}={c.returncode}" for n, c in self._children.items())
-        self.say(f"{text}; exit codes: {codes}; bring-up exits with {status}")
+        self.output.say(f"{text}; exit codes: {codes}; bring-up exits with {status}")
         return status
 
     def _stop_all(self) -> None:
@@ -473,7 +489,7 @@ class GraphLauncher:
                 os.kill(child.proc.pid, signal.SIGINT)
             stage[child.spec.name] = 0
             deadline[child.spec.name] = now + child.spec.stop_grace_s
-            self.say(f"stopping {child.spec.name} (SIGINT; up to {child.spec.stop_grace_s:g} s)")
+            self.output.say(f"stopping {child.spec.name} (SIGINT; up to {child.spec.stop_grace_s:g} s)")
         return deadline, stage
 
     def _escalate(self, pending: list[_Child], deadline: dict[str, float], stage: dict[str, int]) -> None:
@@ -484,11 +500,11 @@ class GraphLauncher:
             if now < deadline[name]:
                 continue
             if stage[name] == 0:
-                self.say(f"{name} did not stop within {child.spec.stop_grace_s:g} s: SIGTERM")
+                self.output.say(f"{name} did not stop within {child.spec.stop_grace_s:g} s: SIGTERM")
                 _signal_group(child.proc.pid, signal.SIGTERM)
                 stage[name], deadline[name] = 1, now + self._sigterm_grace_s
             else:
-                self.say(f"{name} did not stop after SIGTERM: SIGKILL")
+                self.output.say(f"{name} did not stop after SIGTERM: SIGKILL")
                 _signal_group(child.proc.pid, signal.SIGKILL)
                 stage[name], deadline[name] = 2, now + 3600.0
             child.forced = True
@@ -501,7 +517,7 @@ class GraphLauncher:
             deadline[child.spec.name] = 0.0
             if self._signals >= 3:
                 stage[child.spec.name] = max(stage[child.spec.name], 1)
-        self.say(f"{signal.Signals(signum).name} again: hurrying")  # type: ignore[arg-type]
+        self.output.say(f"{signal.Signals(signum).name} again: hurrying")  # type: ignore[arg-type]
 
     def _reap_group(self, child: _Child) -> None:
         """Kill what the node left behind in its process group (its own subprocesses)."""
@@ -512,7 +528,7 @@ class GraphLauncher:
         while _group_alive(pgid) and time.monotonic() < grace_deadline:
             time.sleep(0.02)
         if _group_alive(pgid):
-            self.say(f"{child.spec.name} left processes behind: SIGKILL to its process group")
+            self.output.say(f"{child.spec.name} left processes behind: SIGKILL to its process group")
             _signal_group(pgid, signal.SIGKILL)
             deadline = time.monotonic() + 2.0
             while _group_alive(pgid) and time.monotonic() < deadline:
@@ -523,7 +539,7 @@ class GraphLauncher:
             if thread.name.startswith("out-"):
                 thread.join(timeout=2.0)
         try:
-            self._lines.put(None, timeout=5.0)
+            self.output.close(5.0)
         except queue.Full:
             return  # the writer is stuck on a blocked stdout; it is a daemon thread
         for thread in self._threads:
