@@ -116,7 +116,7 @@ function applyStatus(s) {
 }
 
 // The e-stop switch as the LLC reports it (sea_driver's "LLC status": power_switch_off), not as this
-// page last asked: the supervisor does not see the switch, so its state stays ARMED while it is pressed.
+// page last asked. A press also latches the supervisor in SHUTOFF; a release leaves it there until a re-arm.
 function showPowerSwitch(list) {
   const llc = list.find((d) => d.values && d.values.power_switch_off !== undefined);
   if (!llc) return;
