@@ -181,9 +181,11 @@ def test_lockstep_answers_datagrams_survives_garbage_and_the_watchdog_stops_the_
     assert truth.commanded_current_a == pytest.approx(0.15)
     assert truth.power_switch_on and not truth.estop_latched
     assert abs(truth.motor_current_a - 0.15) < 0.03
+    # The probe's /clock reader may match after its ground-truth reader (a loaded machine): wait for it.
+    wait_for(lambda: len(probe.clock) > 5, 30.0, "more than five /clock messages at the probe")
     with probe.lock:
         clocks = list(probe.clock)
-    assert len(clocks) > 5 and all(b > a for a, b in itertools.pairwise(clocks))
+    assert all(b > a for a, b in itertools.pairwise(clocks))
     assert all(abs(c / 0.01 - round(c / 0.01)) < 1e-6 for c in clocks)
     wait_for(lambda: any(i.node_name == "sea_sim" for i in ros_node.get_publishers_info_by_topic("/clock")),
              30.0, "sea_sim's /clock publisher in the graph")
