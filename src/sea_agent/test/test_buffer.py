@@ -150,3 +150,64 @@ def test_mask_never_lets_an_overridden_step_into_the_policy_loss(steps):
     mask = learn_mask(td, "mask")
     for i, (limit, applied) in enumerate(steps):
         assert bool(mask[i]) is not is_overridden(limit, 0.15, applied)
+
+
+def test_overridden_mask_is_is_overridden_element_by_element():
+    rng = np.random.default_rng(0)
+    limit = np.repeat(np.arange(9, dtype=np.uint8), 50)
+    requested = rng.uniform(-0.75, 0.75, limit.size)
+    applied = np.where(rng.random(limit.size) < 0.5, requested, requested + rng.choice([1e-7, 1e-5, -0.2], limit.size))
+    got = limits.overridden_mask(limit, requested, applied)
+    assert got.tolist() == [is_overridden(int(c), float(r), float(a))
+                            for c, r, a in zip(limit, requested, applied, strict=True)]
+
+
+@pytest.mark.parametrize("lengths", [(7, 7, 7), (3, 9, 1, 9), (12,)])
+def test_batch_buffer_gives_the_tensordicts_of_episode_buffers(lengths):
+    """B episodes written a step of all at a time give, element by element, the EpisodeBuffer's TensorDict."""
+    rng = np.random.default_rng(len(lengths))
+    b = len(lengths)
+    batch = limits.BatchEpisodeBuffer(b, capacity_steps=4)  # grows past its capacity
+    alone = [EpisodeBuffer(4) for _ in range(b)]
+    obs = rng.normal(size=(b, 5))
+    for t in range(max(lengths)):
+        action, log_prob, loc, scale = (rng.normal(size=b) for _ in range(4))
+        requested = np.clip(action, -1.0, 1.0) * 0.75
+        applied = np.where(rng.random(b) < 0.7, requested, -0.2)
+        limit = np.where(applied == requested, limits.LIMIT_NONE, limits.LIMIT_BOUNDARY).astype(np.uint8)
+        reward, next_obs, version = -rng.random(b), rng.normal(size=(b, 5)), np.full(b, 3 + t, np.int64)
+        batch.add(obs, action, log_prob, loc, scale, version, reward, next_obs, requested, applied, limit,
+                  limits.overridden_mask(limit, requested, applied))
+        for k, buf in enumerate(alone):
+            if t < lengths[k]:
+                buf.add(obs[k], PolicyOutput(float(requested[k]), float(action[k]), float(log_prob[k]),
+                                             float(loc[k]), float(scale[k]), int(version[k]), False),
+                        float(reward[k]), next_obs[k], float(applied[k]), int(limit[k]))
+            if t == lengths[k] - 1:
+                ended_early = lengths[k] < max(lengths)
+                buf.finish(terminated=ended_early, truncated=not ended_early)
+                batch.finish(k, terminated=ended_early, truncated=not ended_early)
+        obs = next_obs
+    for k, buf in enumerate(alone):
+        want, got = buf.to_tensordict(), batch.to_tensordict(k)
+        assert list(got.keys(True, True)) == list(want.keys(True, True)) and got.batch_size == want.batch_size
+        for key in want.keys(True, True):
+            assert got[key].dtype == want[key].dtype and torch.equal(got[key], want[key]), (k, key)
+        assert batch.overridden_steps(k) == buf.overridden_steps
+
+
+def test_batch_buffer_refuses_non_finite_data_and_double_ends():
+    batch = limits.BatchEpisodeBuffer(2, 8)
+    zeros, obs = np.zeros(2), np.zeros((2, 5))
+    bad = obs.copy()
+    bad[1, 3] = np.nan
+    for next_obs in (obs, bad):
+        batch.add(obs, zeros, zeros, zeros, np.ones(2), np.zeros(2, np.int64), zeros, next_obs, zeros, zeros,
+                  np.zeros(2, np.uint8), np.zeros(2, bool))
+    batch.finish(0, terminated=False, truncated=True)
+    with pytest.raises(BufferError, match="already finished"):
+        batch.finish(0, terminated=False, truncated=True)
+    with pytest.raises(BufferError, match="non-finite data at step 1 of element 1"):
+        batch.finish(1, terminated=False, truncated=True)
+    with pytest.raises(BufferError, match="finish"):
+        batch.to_tensordict(1)

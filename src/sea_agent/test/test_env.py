@@ -14,7 +14,7 @@ from sea_agent.ppo.buffer import LIMIT_BOUNDARY, LIMIT_DISARMED, LIMIT_ESTOP, LI
 from sea_agent.ppo.models import make_actor_critic
 from sea_agent.sim.env import EnvConfig, EnvError, SeaEnv, SeaEnvCore
 from sea_common.derivatives import ForwardEuler
-from sea_safety.supervisor import SafetyConfig, State
+from sea_safety.supervisor import SafetyConfig, SensorTick, State
 from sea_sim.plant import PlantParams
 from sea_task.reward import step_reward
 from sea_task.trajectory import SineTrajectory, training_trajectory
@@ -103,7 +103,7 @@ def test_estop_terminates_and_reset_rearms():
     assert s.terminated[0] and not s.truncated[0] and s.safety_state[0] == State.ESTOP
     assert abs(s.obs[0, 0]) > 0.35 or abs(s.force_n[0]) > 1700
     obs = c.reset()
-    assert c.supervisors[0].state != State.ESTOP and abs(obs[0, 0]) < 0.01
+    assert c.safety.state[0] != State.ESTOP and abs(obs[0, 0]) < 0.01
     s = c.step(np.array([0.2]))
     assert s.limit[0] == LIMIT_ESTOP  # the tick the supervisor answered before the re-arm
     s = c.step(np.array([0.2]))
@@ -194,3 +194,37 @@ def test_what_reaches_the_plant_stays_within_the_safety_limits(actions, seed):
         if s.terminated[0] or s.truncated[0]:
             c.reset()
             q_before = c.obs[0, 0]
+
+
+def test_desired_force_past_the_episode_end_is_the_trajectorys():
+    """F_d comes from a grid computed at reset; an element stepped past its episode's end (no reset)
+    still gets the trajectory's F_d."""
+    c = core(batch=2, trajectory=SineTrajectory(0.3, 50.0))
+    c.reset()
+    steps = CFG.formulation.steps_per_episode
+    for k in range(1, steps + 20):
+        s = c.step(np.zeros(2))
+        assert s.desired_force_n.tolist() == [float(c.trajectories[0].force_n(k * 0.01))] * 2
+    assert s.truncated.all()
+
+
+def test_the_supervisors_go_on_as_scalar_supervisors():
+    """safety.supervisor(b) is element b as the graph's Supervisor: fed the same ticks, it decides the same."""
+    c = core(batch=2, safety=SafetyConfig(boundary_enabled=False, estop_q_rad=0.05))
+    c.reset()
+    for _ in range(30):
+        c.step(np.array([1.0, -0.5]))
+    scalar = [c.safety.supervisor(b) for b in range(2)]
+    for _ in range(200):
+        now = c.ticks * c.dt
+        answers = [sup.on_agent_command(int(c.ticks[b]), 0.75 * u, float(now[b]))
+                   for b, (sup, u) in enumerate(zip(scalar, (1.0, -0.5), strict=True))]
+        s = c.step(np.array([1.0, -0.5]))
+        for b, sup in enumerate(scalar):
+            tick = SensorTick(int(c.ticks[b]), float(c.ticks[b] * c.dt), float(s.obs[b, 0]), float(s.obs[b, 3]),
+                              float(s.obs[b, 1]), float(s.obs[b, 2]))
+            sup.on_tick(tick, float(c.ticks[b] * c.dt))
+            assert s.safety_state[b] == sup.state
+            if answers[b] is not None:
+                assert (s.applied_current_a[b], s.limit[b]) == (answers[b].current_a, answers[b].limit)
+    assert (s.safety_state == State.ESTOP).any()

@@ -7,6 +7,9 @@ API:
 - ``episode_metrics(desired_n, measured_n, amplitude_n, divisor)``: from whole arrays.
 - ``MetricsAccumulator(amplitude_n, divisor)``: the same, one tick at a time, O(1) memory, for the
   100 Hz loop (``add(desired, measured)`` -> that step's reward; ``result()``).
+- ``accumulated_metrics(desired_n, measured_n, amplitude_n, divisor)``: what a MetricsAccumulator fed
+  these arrays step by step gives, bit for bit (its running sums, in its order), from whole arrays:
+  for episodes stepped together, whose (F_d, F) are kept as arrays.
 
 Max overshoot is the peak |F| beyond the desired amplitude in % of the amplitude:
 max(0, max|F| - A) / A x 100 (so the paper's "250 % overshoot" is a 175 N peak on a 50 N sine).
@@ -111,13 +114,48 @@ class MetricsAccumulator:
 
     def result(self) -> EpisodeMetrics:
         """Metrics of the steps added since the last reset (NaN tracking figures when empty)."""
-        if self._n == 0:
-            return EpisodeMetrics(0, 0.0, math.nan, math.nan, math.nan, math.nan)
-        return EpisodeMetrics(
-            steps=self._n,
-            reward_sum=self._reward,
-            mae_n=self._abs / self._n,
-            rmse_n=math.sqrt(self._sq / self._n),
-            max_overshoot_pct=_overshoot_pct(self._max_abs_force, self.amplitude_n),
-            max_abs_force_n=self._max_abs_force,
-        )
+        return _accumulated(self._n, self._reward, self._abs, self._sq, self._max_abs_force, self.amplitude_n)
+
+
+def _accumulated(n: int, reward_sum: float, abs_sum: float, sq_sum: float, max_abs_force_n: float,
+                 amplitude_n: float) -> EpisodeMetrics:
+    """EpisodeMetrics from an accumulator's sums (NaN tracking figures when empty)."""
+    if n == 0:
+        return EpisodeMetrics(0, 0.0, math.nan, math.nan, math.nan, math.nan)
+    return EpisodeMetrics(
+        steps=n,
+        reward_sum=reward_sum,
+        mae_n=abs_sum / n,
+        rmse_n=math.sqrt(sq_sum / n),
+        max_overshoot_pct=_overshoot_pct(max_abs_force_n, amplitude_n),
+        max_abs_force_n=max_abs_force_n,
+    )
+
+
+def accumulated_metrics(desired_n: np.ndarray, measured_n: np.ndarray, amplitude_n: float,
+                        divisor: float = REWARD_DIVISOR) -> EpisodeMetrics:
+    """``MetricsAccumulator`` fed (desired_n[t], measured_n[t]) for t = 0, 1, ...: the same metrics, bit for bit.
+
+    The sums are running sums in step order (``np.cumsum``, not the pairwise ``np.sum`` of
+    ``episode_metrics``), each term computed as ``MetricsAccumulator.add`` computes it.
+
+    Raises:
+        ValueError: a non-finite force (as ``MetricsAccumulator.add`` would).
+    """
+    desired = np.asarray(desired_n, dtype=np.float64).ravel()
+    measured = np.asarray(measured_n, dtype=np.float64).ravel()
+    if desired.shape != measured.shape:
+        raise ValueError(f"desired and measured differ in length: {desired.size} vs {measured.size}")
+    if desired.size == 0:
+        return _accumulated(0, 0.0, 0.0, 0.0, 0.0, amplitude_n)
+    finite = np.isfinite(desired) & np.isfinite(measured)
+    if not finite.all():
+        t = int(np.argmin(finite))
+        raise ValueError(f"non-finite force in metrics at step {t}: desired {float(desired[t])!r}, "
+                         f"measured {float(measured[t])!r}")
+    err = desired - measured
+    sq = err * err
+    # The accumulator's sums start at +0.0: "+ 0.0" turns a sum of -0.0 terms into its +0.0.
+    reward_sum = float(np.cumsum(-sq / divisor)[-1]) + 0.0
+    return _accumulated(desired.size, reward_sum, float(np.cumsum(np.abs(err))[-1]), float(np.cumsum(sq)[-1]),
+                        max(0.0, float(np.max(np.abs(measured)))), amplitude_n)

@@ -9,6 +9,8 @@ API:
   state).
 - ``ChirpTrajectory(start_hz, end_hz, duration_s, amplitude_n)``: linear chirp,
   F_d = A sin(2 pi (f0 t + (f1 - f0) t^2 / (2 T))); the frequency is held at f1 after T.
+- ``force_on_grid_n(trajectory, dt_s, steps)``: F_d at t = k dt_s for k = 0..steps as one array, bit
+  for bit what ``force_n(k * dt_s)`` gives point by point (an episode's F_d on the control grid).
 - ``episode_seed(run_seed, episode)``: the uint32 seed of an episode's draw, a pure function of
   (run seed, episode index), so a resumed run draws exactly what the original would have.
 - ``training_trajectory(formulation, episode)``: the episode's F_d as the formulation says
@@ -78,10 +80,15 @@ class SineTrajectory:
     def start_frequency_hz(self) -> float:
         return self.frequency_hz
 
+    def phase_rad(self, t_s: float | np.ndarray) -> float | np.ndarray:
+        """2 pi f t."""
+        return 2.0 * math.pi * self.frequency_hz * t_s
+
     def force_n(self, t_s: float | np.ndarray) -> float | np.ndarray:
-        if isinstance(t_s, np.ndarray):
-            return self.amplitude_n * np.sin(2.0 * np.pi * self.frequency_hz * t_s)
-        return self.amplitude_n * math.sin(2.0 * math.pi * self.frequency_hz * t_s)
+        phase = self.phase_rad(t_s)
+        if isinstance(phase, np.ndarray):
+            return self.amplitude_n * np.sin(phase)
+        return self.amplitude_n * math.sin(phase)
 
     def frequency_at_hz(self, t_s: float | np.ndarray) -> float | np.ndarray:
         if isinstance(t_s, np.ndarray):
@@ -137,6 +144,22 @@ class ChirpTrajectory:
         t = np.asarray(t_s, dtype=float)
         f = self.start_hz + self._rate_hz_s * np.clip(t, 0.0, self.duration_s)
         return f if isinstance(t_s, np.ndarray) else float(f)
+
+
+def force_on_grid_n(trajectory: Trajectory, dt_s: float, steps: int) -> np.ndarray:
+    """F_d at t = k dt_s for k = 0..steps (steps + 1 values), equal bit for bit to ``force_n(k * dt_s)``.
+
+    The phases come from numpy (the same IEEE operations, element by element, as for one point) and
+    the sines from ``math.sin``: numpy's own sin may differ from the C library's in the last bit, and
+    F_d must be the one the point-by-point path gives. A trajectory without ``phase_rad`` and
+    ``amplitude_n`` is evaluated point by point.
+    """
+    t_s = np.arange(steps + 1) * dt_s
+    phase_rad = getattr(trajectory, "phase_rad", None)
+    amplitude_n = getattr(trajectory, "amplitude_n", None)
+    if phase_rad is None or amplitude_n is None:
+        return np.array([float(trajectory.force_n(float(t))) for t in t_s])
+    return amplitude_n * np.fromiter(map(math.sin, phase_rad(t_s)), np.float64, steps + 1)
 
 
 def episode_seed(run_seed: int, episode: int) -> int:

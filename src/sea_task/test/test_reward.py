@@ -7,7 +7,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from sea_task.reward import MetricsAccumulator, episode_metrics, step_reward
+from sea_task.reward import MetricsAccumulator, accumulated_metrics, episode_metrics, step_reward
 
 
 def test_step_reward_is_minus_squared_error_over_d():
@@ -65,3 +65,25 @@ def test_accumulator_reset_and_bad_input():
     with pytest.raises(ValueError, match="non-finite"):
         acc.add(float("nan"), 0.0)
     assert acc.steps == 0
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.lists(st.tuples(st.floats(-2000, 2000), st.floats(-2000, 2000)), max_size=120),
+       st.floats(1.0, 100.0), st.floats(1.0, 1e7))
+def test_accumulated_metrics_equal_the_accumulator_bit_for_bit(pairs, amplitude_n, divisor):
+    acc = MetricsAccumulator(amplitude_n, divisor)
+    for d, f in pairs:
+        acc.add(d, f)
+    whole = accumulated_metrics(np.array([p[0] for p in pairs]), np.array([p[1] for p in pairs]),
+                                amplitude_n, divisor)
+    # repr compares bits (-0.0 vs 0.0 too); NaN (empty episode) equals NaN there
+    assert repr(whole) == repr(acc.result())
+
+
+def test_accumulated_metrics_refuse_what_the_accumulator_refuses():
+    with pytest.raises(ValueError, match="differ in length"):
+        accumulated_metrics(np.zeros(3), np.zeros(4), 50.0)
+    with pytest.raises(ValueError, match="non-finite force in metrics at step 2"):
+        accumulated_metrics(np.array([0.0, 1.0, np.inf]), np.zeros(3), 50.0)
+    with pytest.raises(ValueError, match="non-finite"):
+        accumulated_metrics(np.zeros(2), np.array([0.0, np.nan]), 50.0)

@@ -11,6 +11,7 @@ from sea_task.trajectory import (
     SineTrajectory,
     TrajectoryError,
     episode_seed,
+    force_on_grid_n,
     parse_trajectory,
     training_trajectory,
 )
@@ -96,3 +97,33 @@ def test_parse_trajectory(spec, expected):
 def test_parse_trajectory_errors(spec, match):
     with pytest.raises(TrajectoryError, match=match):
         parse_trajectory(spec, FormulationConfig())
+
+
+@pytest.mark.parametrize("trajectory", [SineTrajectory(0.1, 50.0), SineTrajectory(0.3173, 42.5),
+                                        ChirpTrajectory(0.05, 0.35, 60.0, 50.0), ChirpTrajectory(0.1, 0.2, 1.5, 3.0)])
+def test_force_on_grid_is_force_n_point_by_point_bit_for_bit(trajectory):
+    """An episode's F_d on the 10 ms grid at once equals force_n(k x dt) one point at a time (past a
+    chirp's end too)."""
+    grid = force_on_grid_n(trajectory, 0.01, 6000)
+    assert grid.shape == (6001,) and grid[0] == trajectory.force_n(0.0)
+    assert grid.tolist() == [float(trajectory.force_n(k * 0.01)) for k in range(6001)]
+    assert grid.tolist() == [float(trajectory.force_n(np.int64(k) * 0.01)) for k in range(6001)]  # the env's t
+
+
+def test_force_on_grid_of_any_trajectory():
+    class Ramp:
+        label, start_frequency_hz = "ramp", 0.0
+
+        def force_n(self, t_s: float) -> float:
+            return 10.0 * t_s
+
+        def frequency_at_hz(self, t_s: float) -> float:
+            return 0.0
+
+    assert force_on_grid_n(Ramp(), 0.5, 4).tolist() == [0.0, 5.0, 10.0, 15.0, 20.0]
+
+
+def test_sine_phase():
+    s = SineTrajectory(0.25, 50.0)
+    assert s.phase_rad(1.0) == 2.0 * math.pi * 0.25
+    assert s.force_n(1.0) == 50.0 * math.sin(s.phase_rad(1.0))

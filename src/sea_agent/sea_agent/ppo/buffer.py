@@ -10,9 +10,14 @@ API:
     - ``finish(terminated=..., truncated=...)``: flags of the last step. E-stop -> terminated (no
       bootstrap); time limit -> truncated (the learner bootstraps from V(next_obs)).
     - ``to_tensordict()`` -> TensorDict [T] (keys below), ``clear()``, ``len()``, ``overridden_steps``.
+- ``BatchEpisodeBuffer(batch_size, capacity_steps)``: B episodes that start together (stacked runs),
+  each step of all B written at once: ``add(...)`` with arrays [B], ``finish(b, terminated=...,
+  truncated=...)``, ``to_tensordict(b)`` (the TensorDict an ``EpisodeBuffer`` gives for those steps),
+  ``overridden_steps(b)``.
 - ``LIMIT_*``: mirror of ``sea_msgs/CurrentCommand`` LIMIT_* (kept ROS-free; a test pins them).
 - ``OVERRIDE_LIMITS``: limit codes that mean "the action that reached the motor is not the policy's".
-- ``is_overridden(limit, requested_a, applied_a)``.
+- ``is_overridden(limit, requested_a, applied_a)``; ``overridden_mask(limit, requested_a, applied_a)``
+  of arrays.
 - ``learn_mask(td, override_handling)``: the policy-loss mask of a batch.
 
 TensorDict keys: observation [T,5] f32, action [T,1] (the unclipped normalised sample),
@@ -57,6 +62,7 @@ LIMIT_DISARMED = 8
 
 OVERRIDE_LIMITS = frozenset({LIMIT_BOUNDARY, LIMIT_ESTOP, LIMIT_SHUTOFF, LIMIT_STALE, LIMIT_INVALID,
                              LIMIT_CLAMP, LIMIT_DISARMED})
+_IS_OVERRIDE = np.isin(np.arange(256), sorted(OVERRIDE_LIMITS))  # by uint8 limit code
 APPLIED_TOLERANCE_A = 1e-6  # float32 round trip of the command through messages and the driver
 
 
@@ -69,6 +75,11 @@ def is_overridden(limit: int, requested_a: float, applied_a: float | None) -> bo
     if limit in OVERRIDE_LIMITS:
         return True
     return applied_a is not None and abs(applied_a - requested_a) > APPLIED_TOLERANCE_A
+
+
+def overridden_mask(limit: np.ndarray, requested_a: np.ndarray, applied_a: np.ndarray) -> np.ndarray:
+    """``is_overridden`` element by element: limit codes (uint8) and currents of shape (B,)."""
+    return _IS_OVERRIDE[limit] | (np.abs(applied_a - requested_a) > APPLIED_TOLERANCE_A)
 
 
 def learn_mask(td: TensorDict, override_handling: str) -> torch.Tensor:
@@ -179,34 +190,156 @@ class EpisodeBuffer:
         if not self._finished:
             raise BufferError("finish() the episode first (terminated or truncated)")
         n = self._n
+        return _episode_tensordict({name: getattr(self, name)[:n] for name in _STEP_ARRAYS})
 
-        def t(a: np.ndarray) -> torch.Tensor:
-            return torch.from_numpy(a[:n].copy())
 
-        terminated = t(self.terminated).unsqueeze(-1)
-        truncated = t(self.truncated).unsqueeze(-1)
-        return TensorDict(
-            {
-                OBS_KEY: t(self.obs),
-                ACTION_KEY: t(self.action).unsqueeze(-1),
-                LOG_PROB_KEY: t(self.log_prob),
-                LOC_KEY: t(self.loc).unsqueeze(-1),
-                SCALE_KEY: t(self.scale).unsqueeze(-1),
-                "requested_current_a": t(self.requested),
-                "applied_current_a": t(self.applied),
-                "limit": t(self.limit),
-                "overridden": t(self.overridden),
-                "policy_version": t(self.version),
-                "next": {
-                    OBS_KEY: t(self.next_obs),
-                    "reward": t(self.reward).unsqueeze(-1),
-                    "done": terminated | truncated,
-                    "terminated": terminated,
-                    "truncated": truncated,
-                },
+# The per-step arrays of both buffers, by attribute name.
+_STEP_ARRAYS = ("obs", "next_obs", "action", "log_prob", "loc", "scale", "reward", "requested", "applied", "limit",
+                "overridden", "version", "terminated", "truncated")
+
+
+def _episode_tensordict(steps: dict[str, np.ndarray]) -> TensorDict:
+    """One episode's TensorDict [T] from its per-step arrays (views of length T; copied here)."""
+
+    def t(name: str) -> torch.Tensor:
+        return torch.from_numpy(steps[name].copy())
+
+    terminated = t("terminated").unsqueeze(-1)
+    truncated = t("truncated").unsqueeze(-1)
+    return TensorDict(
+        {
+            OBS_KEY: t("obs"),
+            ACTION_KEY: t("action").unsqueeze(-1),
+            LOG_PROB_KEY: t("log_prob"),
+            LOC_KEY: t("loc").unsqueeze(-1),
+            SCALE_KEY: t("scale").unsqueeze(-1),
+            "requested_current_a": t("requested"),
+            "applied_current_a": t("applied"),
+            "limit": t("limit"),
+            "overridden": t("overridden"),
+            "policy_version": t("version"),
+            "next": {
+                OBS_KEY: t("next_obs"),
+                "reward": t("reward").unsqueeze(-1),
+                "done": terminated | truncated,
+                "terminated": terminated,
+                "truncated": truncated,
             },
-            batch_size=[n],
-        )
+        },
+        batch_size=[len(steps["obs"])],
+    )
+
+
+class BatchEpisodeBuffer:
+    """B episodes stepped together, in time-major arrays [T, B]: step t of all B in one write per field.
+
+    The episodes start together (``clear``); element b's ends at ``finish(b)`` with the last step
+    added, and the rows written for it after that are ignored. The checks ``EpisodeBuffer.add`` makes
+    step by step (finite reward, applied current and observations, as stored) are made at ``finish``.
+    """
+
+    def __init__(self, batch_size: int, capacity_steps: int = 6000) -> None:
+        if batch_size < 1 or capacity_steps < 1:
+            raise ValueError(f"batch size and capacity must be >= 1, got {batch_size}, {capacity_steps}")
+        self.batch_size = int(batch_size)
+        self._alloc(int(capacity_steps))
+        self.clear()
+
+    def _alloc(self, cap: int) -> None:
+        b = self.batch_size
+        self._cap = cap
+        self.obs = np.zeros((cap, b, OBS_DIM), np.float32)
+        self.next_obs = np.zeros((cap, b, OBS_DIM), np.float32)
+        self.action = np.zeros((cap, b), np.float32)
+        self.log_prob = np.zeros((cap, b), np.float32)
+        self.loc = np.zeros((cap, b), np.float32)
+        self.scale = np.ones((cap, b), np.float32)
+        self.reward = np.zeros((cap, b), np.float32)
+        self.requested = np.zeros((cap, b), np.float32)
+        self.applied = np.zeros((cap, b), np.float32)
+        self.limit = np.zeros((cap, b), np.uint8)
+        self.overridden = np.zeros((cap, b), bool)
+        self.version = np.zeros((cap, b), np.int64)
+        self.terminated = np.zeros((cap, b), bool)
+        self.truncated = np.zeros((cap, b), bool)
+
+    def _grow(self) -> None:
+        old = {name: getattr(self, name) for name in _STEP_ARRAYS}
+        self._alloc(self._cap * 2)
+        for name, v in old.items():
+            getattr(self, name)[: len(v)] = v
+
+    def clear(self) -> None:
+        """Every element starts a new episode (arrays are reused)."""
+        self._t = 0
+        self.lengths = np.zeros(self.batch_size, np.int64)  # steps of each finished episode
+        self.finished = np.zeros(self.batch_size, bool)
+        self.terminated[:] = False
+        self.truncated[:] = False
+
+    def __len__(self) -> int:
+        """Steps added (rows written) since ``clear``."""
+        return self._t
+
+    def overridden_steps(self, b: int) -> int:
+        """Overridden steps of element b's finished episode."""
+        return int(self.overridden[: self.lengths[b], b].sum())
+
+    def add(self, obs: np.ndarray, action: np.ndarray, log_prob: np.ndarray, loc: np.ndarray, scale: np.ndarray,
+            policy_version: np.ndarray, reward: np.ndarray, next_obs: np.ndarray, requested_current_a: np.ndarray,
+            applied_current_a: np.ndarray, limit: np.ndarray, overridden: np.ndarray) -> int:
+        """Record step t of every element (arrays [B], observations [B, 5]); returns t.
+
+        As ``EpisodeBuffer.add`` with ``output`` = (requested_current_a, action, log_prob, loc, scale,
+        policy_version): the values are stored as float32 (limit uint8, version int64).
+        """
+        if self._t == self._cap:
+            self._grow()
+        t = self._t
+        self.obs[t] = obs
+        self.next_obs[t] = next_obs
+        self.action[t] = action
+        self.log_prob[t] = log_prob
+        self.loc[t] = loc
+        self.scale[t] = scale
+        self.version[t] = policy_version
+        self.reward[t] = reward
+        self.requested[t] = requested_current_a
+        self.applied[t] = applied_current_a
+        self.limit[t] = limit
+        self.overridden[t] = overridden
+        self._t += 1
+        return t
+
+    def finish(self, b: int, *, terminated: bool, truncated: bool) -> None:
+        """Close element b's episode with the last step added: its flags (exactly one of them True)."""
+        n = self._t
+        if n == 0:
+            raise BufferError("cannot finish an empty episode")
+        if self.finished[b]:
+            raise BufferError(f"element {b}'s episode is already finished: clear() the buffer first")
+        if terminated == truncated:
+            raise BufferError(f"an episode ends either terminated or truncated, got terminated={terminated}, "
+                              f"truncated={truncated}")
+        bad = ~np.isfinite(self.reward[:n, b])
+        bad |= ~np.isfinite(self.applied[:n, b])
+        bad |= ~(np.isfinite(self.obs[:n, b]).all(axis=1) & np.isfinite(self.next_obs[:n, b]).all(axis=1))
+        if bad.any():
+            i = int(np.argmax(bad))
+            raise BufferError(f"non-finite data at step {i} of element {b}: reward {self.reward[i, b]!r}, applied "
+                              f"current {self.applied[i, b]!r}, observation {self.obs[i, b].tolist()} -> "
+                              f"{self.next_obs[i, b].tolist()}")
+        self.terminated[n - 1, b] = terminated
+        self.truncated[n - 1, b] = truncated
+        self.lengths[b] = n
+        self.finished[b] = True
+
+    def to_tensordict(self, b: int) -> TensorDict:
+        """Element b's finished episode as a TensorDict [T] (copies: the buffer can be reused at once)."""
+        if not self.finished[b]:
+            raise BufferError(f"finish() element {b}'s episode first (terminated or truncated)")
+        n = int(self.lengths[b])
+        return _episode_tensordict({name: getattr(self, name)[:n, b] for name in _STEP_ARRAYS})
 
 
 def concat_episodes(episodes: Sequence[TensorDict]) -> TensorDict:

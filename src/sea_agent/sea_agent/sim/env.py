@@ -10,12 +10,16 @@ API:
       (F_d from ``trajectory.training_trajectory`` of a running episode index, or the fixed
       ``trajectory``); a latched e-stop is re-armed (the operator's job on the stand).
     - ``step(action [B]) -> CoreStep``: action = normalised policy sample u; request =
-      clip(u, -1, 1) x current_limit_a; the supervisor (``sea_safety.supervisor.Supervisor``, the
-      graph's own state machine) decides what reaches the motor; the plant runs one control period;
-      the sensors are read, q_dot and q_ddot by forward Euler (``sea_common.derivatives``, the driver's);
-      reward -(F_d - F)^2 / D on that new measurement; e-stop -> terminated; the episode's last
-      step -> truncated.
-    - ``trajectories``, ``episode_ids``, ``step_in_episode``: per element.
+      clip(u, -1, 1) x current_limit_a; the supervisor (the graph's own state machine,
+      ``sea_safety.supervisor.Supervisor``, here for all B as its batched twin
+      ``sea_safety.supervisor_batch.SupervisorBatch``) decides what reaches the motor; the plant runs
+      one control period; the sensors are read, q_dot and q_ddot by forward Euler
+      (``sea_common.derivatives``, the driver's); reward -(F_d - F)^2 / D on that new measurement;
+      e-stop -> terminated; the episode's last step -> truncated.
+    - ``trajectories``, ``episode_ids``, ``step_in_episode``: per element; ``safety``: the B supervisors
+      (``safety.state``, ``safety.supervisor(b)``: element b's as a scalar ``Supervisor``).
+    - Every step is array operations over the B elements; F_d of each episode is computed once, at its
+      reset, on the control grid (``sea_task.trajectory.force_on_grid_n``).
 - ``SeaEnv(cfg, env_cfg, trajectory=None)``: ``torchrl.envs.EnvBase`` around the core, batch
   [B], explicit specs, ``set_seed``. Keys: action [B,1]; observation [B,5]; under "next" also
   reward [B,1], done/terminated/truncated [B,1], applied_current_a, requested_current_a, limit,
@@ -42,14 +46,15 @@ from torchrl.data import Binary, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
 from sea_agent.config import AgentConfig
-from sea_agent.ppo.buffer import LIMIT_STALE, is_overridden
+from sea_agent.ppo.buffer import LIMIT_STALE, overridden_mask
 from sea_agent.ppo.models import OBS_DIM
 from sea_common.derivatives import ForwardEuler
 from sea_common.packages import config_file
-from sea_safety.supervisor import SafetyConfig, SensorTick, State, Supervisor
+from sea_safety.supervisor import SafetyConfig, State
+from sea_safety.supervisor_batch import SupervisorBatch
 from sea_sim.plant import PlantParams, SeaPlant, load_plant_params
 from sea_task.reward import step_reward
-from sea_task.trajectory import ChirpTrajectory, SineTrajectory, training_trajectory
+from sea_task.trajectory import ChirpTrajectory, SineTrajectory, force_on_grid_n, training_trajectory
 
 Trajectory = SineTrajectory | ChirpTrajectory
 
@@ -143,7 +148,7 @@ class SeaEnvCore:
         """Rebuild plant and supervisors with a new seed; episode indices restart at 0."""
         self.run_seed = int(seed)
         self.plant = SeaPlant(self.plant_params, self.b, self.run_seed)
-        self.supervisors = [Supervisor(self.safety_config) for _ in range(self.b)]
+        self.safety = SupervisorBatch(self.safety_config, self.b)
         self.euler = ForwardEuler(batch_size=self.b)  # fixed 10 ms ticks: no gaps to restart on
         self.next_episode = 0
         self.episode_ids = np.full(self.b, -1, np.int64)
@@ -151,9 +156,30 @@ class SeaEnvCore:
         self.step_in_episode = np.zeros(self.b, np.int64)
         self.ticks = np.zeros(self.b, np.int64)  # ticks since construction: LLC seq and clock
         self.trajectories: list[Trajectory | None] = [None] * self.b
+        steps = self.cfg.formulation.steps_per_episode
+        self.desired_grid_n = np.zeros((self.b, steps + 1))  # F_d of each element's episode at k x dt
         self.obs = np.zeros((self.b, OBS_DIM))
-        self.pending: list[Any] = [None] * self.b  # supervisor's own answer to the open tick
+        self.pending = self.safety.no_command  # the supervisor's own answer to the open tick
+        self._started = False  # every element has had a reset
         self.last_cmd = np.zeros(self.b)
+        self._rows = np.arange(self.b)
+
+    def set_trajectory(self, b: int, trajectory: Trajectory) -> None:
+        """Element b follows ``trajectory`` from its episode start (F_d on the control grid)."""
+        self.trajectories[b] = trajectory
+        steps = self.desired_grid_n.shape[1] - 1
+        self.desired_grid_n[b] = force_on_grid_n(trajectory, self.dt, steps)
+
+    def _desired(self) -> np.ndarray:
+        """F_d of every element at its step_in_episode (beyond the grid: point by point)."""
+        k = self.step_in_episode
+        last = self.desired_grid_n.shape[1] - 1
+        if np.count_nonzero(k > last):  # an episode stepped past its length (no reset): rare
+            out = self.desired_grid_n[self._rows, np.minimum(k, last)]
+            for b in np.flatnonzero(k > last).tolist():
+                out[b] = float(self.trajectories[b].force_n(k[b] * self.dt))
+            return out
+        return self.desired_grid_n[self._rows, k]
 
     def _trajectory_for(self, episode: int) -> tuple[Trajectory, int]:
         if self.fixed_trajectory is not None:
@@ -169,12 +195,6 @@ class SeaEnvCore:
         self.next_episode += 1
         return (*self._trajectory_for(episode), episode)
 
-    def _tick(self, b: int, q: float, force: float, q_dot: float, q_ddot: float) -> None:
-        """Feed tick ``ticks[b]`` of element b to its supervisor; keep its own answer if any."""
-        now = self.ticks[b] * self.dt
-        tick = SensorTick(int(self.ticks[b]), now, q, force, q_dot, q_ddot)
-        self.pending[b] = self.supervisors[b].on_tick(tick, now)
-
     # ---- episode ----------------------------------------------------------------------------------
     def reset(self, mask: np.ndarray | None = None) -> np.ndarray:
         """Start a new episode on the masked elements (all if None); returns the observations [B, 5]."""
@@ -186,45 +206,50 @@ class SeaEnvCore:
         meas = self.plant.measure()
         q, force = meas.q_joint_rad, meas.force_n
         q_dot, q_ddot = self.euler.update_batch(self.ticks * self.dt, q, m)
-        for b in np.flatnonzero(m):
+        for b in np.flatnonzero(m).tolist():
             traj, seed, self.episode_ids[b] = self._draw(b)
-            self.trajectories[b] = traj
+            self.set_trajectory(b, traj)
             self.episode_seeds[b] = seed
-            self.step_in_episode[b] = 0
-            self.ticks[b] += 1
-            self.last_cmd[b] = 0.0
-            self._tick(b, float(q[b]), float(force[b]), float(q_dot[b]), float(q_ddot[b]))
-            sup = self.supervisors[b]
-            if sup.state in (State.ESTOP, State.SHUTOFF):
-                now = self.ticks[b] * self.dt
-                sup.rearm(True, True, "in-process env reset", now)
-            self.obs[b] = (q[b], q_dot[b], q_ddot[b], force[b], float(traj.force_n(0.0)))
+        self.step_in_episode[m] = 0
+        self.ticks[m] += 1
+        self.last_cmd[m] = 0.0
+        now = self.ticks * self.dt
+        answer = self.safety.on_tick(self.ticks, now, q, force, q_dot, q_ddot, now, m)
+        self.pending = self.pending.merged(answer, m)
+        latched = m & ((self.safety.state == State.ESTOP) | (self.safety.state == State.SHUTOFF))
+        if latched.any():
+            self.safety.rearm("in-process env reset", now, latched)
+        self.obs[m] = np.stack([q, q_dot, q_ddot, force, self.desired_grid_n[:, 0]], axis=1)[m]
         return self.obs.copy()
 
     def step(self, action: np.ndarray | float) -> CoreStep:
         """Advance every element one control period with the policy's normalised actions [B]."""
-        u = np.broadcast_to(np.asarray(action, dtype=np.float64).reshape(-1), (self.b,))
-        if not np.all(np.isfinite(u)):
+        u = np.asarray(action, dtype=np.float64)
+        if u.shape != (self.b,):
+            u = np.broadcast_to(u.reshape(-1), (self.b,))
+        if not np.isfinite(u).all():
             raise EnvError("non-finite action: the policy must not send it (the graph's supervisor "
                            "would zero it)")
-        if np.any(self.episode_ids < 0):
+        if not self._started and np.any(self.episode_ids < 0):
             raise EnvError("reset() before step()")
-        lim = self.cfg.formulation.current_limit_a
-        requested = np.clip(u, -1.0, 1.0) * lim
-        applied = np.zeros(self.b)
-        limit = np.zeros(self.b, np.uint8)
-        enabled = np.ones(self.b, bool)
-        for b in range(self.b):
-            # The agent answers every tick; when not ARMED the supervisor has already answered it
-            # itself (``pending``) and only takes note of the agent (as in the graph).
-            now = self.ticks[b] * self.dt
-            answer = self.supervisors[b].on_agent_command(int(self.ticks[b]), float(requested[b]), now)
-            cmd = self.pending[b] if self.pending[b] is not None else answer
-            if cmd is None:  # cannot happen with one answer per tick; zero is the safe reading
-                applied[b], limit[b], enabled[b] = 0.0, LIMIT_STALE, True
-            else:
-                applied[b], limit[b], enabled[b] = cmd.current_a, int(cmd.limit), cmd.motor_enable
-            self.pending[b] = None
+        self._started = True
+        requested = np.minimum(np.maximum(u, -1.0), 1.0) * self.cfg.formulation.current_limit_a
+        # The agent answers every tick; when not ARMED the supervisor has already answered it itself
+        # (``pending``) and only takes note of the agent (as in the graph).
+        now = self.ticks * self.dt
+        answer = self.safety.on_agent_command(self.ticks, requested, now)
+        pending = self.pending
+        if pending is self.safety.no_command and np.count_nonzero(answer.answered) == self.b:
+            applied, limit, enabled = answer.current_a, answer.limit, answer.motor_enable
+        else:
+            own = pending.answered
+            applied = np.where(own, pending.current_a, answer.current_a)
+            limit = np.where(own, pending.limit, answer.limit)
+            enabled = np.where(own, pending.motor_enable, answer.motor_enable)
+            unanswered = ~(own | answer.answered)
+            if np.count_nonzero(unanswered):  # cannot happen with one answer per tick; zero is the safe reading
+                applied[unanswered], limit[unanswered], enabled[unanswered] = 0.0, LIMIT_STALE, True
+        self.pending = self.safety.no_command
         lat = self.env_cfg.command_latency_s
         if lat > 0.0:
             self.plant.step(self.last_cmd, lat, enabled)
@@ -234,26 +259,23 @@ class SeaEnvCore:
         self.last_cmd = applied.copy()
         meas = self.plant.measure()
         q, force = meas.q_joint_rad, meas.force_n
-        q_dot, q_ddot = self.euler.update_batch(self.ticks * self.dt, q)
+        q_dot, q_ddot = self.euler.update_batch(now, q)
         self.step_in_episode += 1
         self.ticks += 1
-        desired = np.array([float(self.trajectories[b].force_n(self.step_in_episode[b] * self.dt))
-                            for b in range(self.b)])
-        states = np.zeros(self.b, np.uint8)
-        for b in range(self.b):
-            self._tick(b, float(q[b]), float(force[b]), float(q_dot[b]), float(q_ddot[b]))
-            states[b] = int(self.supervisors[b].state)
-        self.obs = np.stack([q, q_dot, q_ddot, force, desired], axis=1)
-        terminated = states == int(State.ESTOP)
+        desired = self._desired()
+        now = self.ticks * self.dt
+        self.pending = self.safety.on_tick(self.ticks, now, q, force, q_dot, q_ddot, now)
+        states = self.safety.state.copy()
+        obs = self.obs
+        obs[:, 0], obs[:, 1], obs[:, 2], obs[:, 3], obs[:, 4] = q, q_dot, q_ddot, force, desired
+        terminated = states == State.ESTOP
         truncated = (self.step_in_episode >= self.cfg.formulation.steps_per_episode) & ~terminated
-        overridden = np.array([is_overridden(int(limit[b]), float(requested[b]), float(applied[b]))
-                               for b in range(self.b)])
         return CoreStep(
-            obs=self.obs.copy(),
+            obs=obs.copy(),
             reward=np.asarray(step_reward(desired, force, self.cfg.formulation.reward_divisor)),
             terminated=terminated, truncated=truncated, requested_current_a=requested,
-            applied_current_a=applied, limit=limit, overridden=overridden, safety_state=states,
-            desired_force_n=desired, force_n=force.copy())
+            applied_current_a=applied, limit=limit, overridden=overridden_mask(limit, requested, applied),
+            safety_state=states, desired_force_n=desired, force_n=force)
 
 
 class SeaEnv(EnvBase):
@@ -302,7 +324,7 @@ class SeaEnv(EnvBase):
         zeros = np.zeros(b)
         extra = {"requested_current_a": zeros, "applied_current_a": zeros, "limit": np.zeros(b, np.uint8),
                  "overridden": np.zeros(b, bool),
-                 "safety_state": np.array([int(s.state) for s in self.core.supervisors], np.uint8),
+                 "safety_state": self.core.safety.state.copy(),
                  "desired_force_n": obs[:, 4], "force_n": obs[:, 3]}
         false = torch.zeros((b, 1), dtype=torch.bool)
         return TensorDict({**self._obs_td(obs, extra), "done": false, "terminated": false.clone(),

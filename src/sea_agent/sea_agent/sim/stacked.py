@@ -13,7 +13,8 @@ API:
   ``act(obs [K, 5], live [K]) -> (action, log_prob, loc, scale)`` (arrays [K]; finished runs draw
   nothing), ``version(k)``, ``rng_state(k)`` / ``set_rng_state(k, state)``.
 - ``StackedRuns(cfgs, env_cfg=None)``: K runs' training: ``train_round()`` collects one episode per
-  run (all K together) and then updates, in one ``fused.FusedPPO`` step over the runs whose train
+  run (all K together: ``collect()``, each step array operations over the K runs, the episodes in one
+  ``buffer.BatchEpisodeBuffer``) and then updates, in one ``fused.FusedPPO`` step over the runs whose train
   batch is complete, each run's ``learner.Learner`` (its own weights, Adam state, lr schedule, KL
   coefficient, observation statistics and shuffling generator). ``run_state(k)`` /
   ``load_run_state(k, state)``: one run's complete state at a round boundary (a checkpoint; runs may
@@ -28,6 +29,7 @@ from __future__ import annotations
 
 import copy
 import dataclasses
+import math
 import time
 from collections.abc import Sequence
 from dataclasses import replace
@@ -39,15 +41,15 @@ from tensordict import TensorDict
 from torch import nn
 
 from sea_agent.config import AgentConfig
-from sea_agent.ppo.buffer import EpisodeBuffer, concat_episodes
+from sea_agent.ppo.buffer import BatchEpisodeBuffer, concat_episodes
 from sea_agent.ppo.fused import FusedPPO
 from sea_agent.ppo.learner import Learner, LearnerError, UpdateMetrics
-from sea_agent.ppo.models import make_actor_critic
-from sea_agent.ppo.policy import PolicyOutput, PolicyWeights
+from sea_agent.ppo.models import OBS_DIM, make_actor_critic
+from sea_agent.ppo.policy import PolicyWeights
 from sea_agent.sim.env import EnvConfig, SeaEnvCore, Trajectory
 from sea_agent.sim.inprocess import EpisodeRecord
 from sea_safety.supervisor import Supervisor
-from sea_task.reward import MetricsAccumulator
+from sea_task.reward import accumulated_metrics
 from sea_task.trajectory import training_trajectory
 
 # PPO fields a run may set on its own; every other field must agree across a stack.
@@ -58,7 +60,6 @@ PER_RUN_PPO = frozenset({"lr_start", "lr_mid", "lr_mid_episode", "lr_end", "lr_e
 _ACTIVATIONS = {"tanh": torch.tanh, "relu": torch.relu, "elu": nn.functional.elu}
 _LOG_SQRT_2PI = float(np.log(np.sqrt(2 * np.pi)))
 _CORE_ARRAYS = ("episode_ids", "episode_seeds", "step_in_episode", "ticks", "obs", "last_cmd", "next_episodes")
-_CORE_LISTS = ("supervisors", "pending", "trajectories")
 
 
 def check_stackable(cfgs: Sequence[AgentConfig]) -> str | None:
@@ -99,10 +100,13 @@ class StackedEnvCore(SeaEnvCore):
         return (*training_trajectory(form, episode), episode)
 
     def element_state(self, b: int) -> dict[str, Any]:
+        # The supervisor and its pending command as scalar objects: the checkpoint format of the
+        # per-element code, which either code resumes.
         return {"plant": self.plant.element_state(b),
                 "core": {n: copy.deepcopy(getattr(self, n)[b]) for n in _CORE_ARRAYS},
                 "euler": self.euler.element_state(b),
-                "lists": {n: copy.deepcopy(getattr(self, n)[b]) for n in _CORE_LISTS}}
+                "lists": {"supervisors": self.safety.supervisor(b), "pending": self.pending.command(b),
+                          "trajectories": copy.deepcopy(self.trajectories[b])}}
 
     def set_element_state(self, b: int, state: dict[str, Any]) -> None:
         self.plant.set_element_state(b, state["plant"])
@@ -115,14 +119,17 @@ class StackedEnvCore(SeaEnvCore):
             euler = {"_t_s": float(self.ticks[b] * self.dt), "_q_rad": euler["q"],
                      "_q_dot_rad_s": euler["q_dot"], "_n": euler["n"]}
         self.euler.set_element_state(b, euler)
-        for n in _CORE_LISTS:
-            getattr(self, n)[b] = copy.deepcopy(state["lists"][n])
+        lists = state["lists"]
+        trajectory = lists["trajectories"]
+        if trajectory is not None:
+            self.set_trajectory(b, copy.deepcopy(trajectory))
+        self.pending = self.pending.with_command(b, lists["pending"])
         # A supervisor pickled by older code lacks the attributes added since: those take a new
         # supervisor's values (its defaults), so a study started before an update still resumes.
-        saved = self.supervisors[b]
+        saved = copy.copy(lists["supervisors"])
         fresh = Supervisor(self.safety_config)
-        missing = {k: v for k, v in vars(fresh).items() if k not in vars(saved)}
-        vars(saved).update(missing)
+        vars(saved).update({k: v for k, v in vars(fresh).items() if k not in vars(saved)})
+        self.safety.load(b, saved)
 
 
 class StackedPolicy:
@@ -137,6 +144,9 @@ class StackedPolicy:
         self.generators = [torch.Generator().manual_seed(int(c.formulation.seed)) for c in cfgs]
         self.versions = [0] * self.k
         self.limit_a = cfgs[0].formulation.current_limit_a
+        self._z = torch.zeros(self.k)  # each run's standard normal draw, into its own 1-element view
+        self._z_views = [self._z[k:k + 1] for k in range(self.k)]
+        self._z_np = self._z.numpy()
         self._restack()
 
     def load(self, k: int, weights: PolicyWeights) -> None:
@@ -167,27 +177,55 @@ class StackedPolicy:
             self.q_limit = torch.tensor([[n.q_limit_rad] for n in norms])
             head = self.nets[0].head
             self.log_std_min, self.log_std_max = head.log_std_min, head.log_std_max
+            # act's input side in numpy float32 (the same IEEE operations): q clamped to +-q_limit (the
+            # other inputs unbounded), then the filter's (x - loc) / scale clamped to +-clip.
+            self._obs_high = torch.cat([self.q_limit, torch.full((self.k, OBS_DIM - 1), math.inf)], 1).numpy()
+            self._obs_low = -self._obs_high
+            self._loc, self._scale = self.loc.numpy(), self.scale.numpy()
+            self._clip_high = self.clip.numpy()
+            self._clip_low = -self._clip_high
 
-    @torch.inference_mode()
     def act(self, obs: np.ndarray, live: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Sample every live run's action at its observation (raw, [K, 5]); others get zeros."""
-        x = torch.as_tensor(obs, dtype=torch.float32)
-        q = torch.maximum(torch.minimum(x[:, :1], self.q_limit), -self.q_limit)
-        x = torch.cat([q, x[:, 1:]], 1)
-        x = torch.maximum(torch.minimum((x - self.loc) / self.scale, self.clip), -self.clip)
-        h = x.unsqueeze(1)
+        with torch.inference_mode():
+            return self.act_inference(obs, live)
+
+    def act_inference(self, obs: np.ndarray, live: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray,
+                                                                        np.ndarray]:
+        """``act`` for a caller already in ``torch.inference_mode`` (a loop enters it once, not every step).
+
+        Each live run draws one standard normal z from its own generator; its action is z x scale + loc,
+        which is what ``torch.normal(loc, scale, generator)`` computes (the same draw, the same two
+        roundings), for all K at once. The layers, exp, log and the draws are torch's; the element-wise
+        arithmetic around them is numpy's float32, the same IEEE operations at a fraction of the
+        per-call cost.
+        """
+        x = np.array(obs, np.float32)  # a new array: the steps below work in place
+        np.minimum(x, self._obs_high, out=x)
+        np.maximum(x, self._obs_low, out=x)
+        np.subtract(x, self._loc, out=x)
+        np.divide(x, self._scale, out=x)
+        np.minimum(x, self._clip_high, out=x)
+        np.maximum(x, self._clip_low, out=x)
+        h = torch.from_numpy(x.reshape(self.k, 1, OBS_DIM))
         last = len(self.w) - 1
         for i, (w, b) in enumerate(zip(self.w, self.b, strict=True)):
             h = torch.baddbmm(b, h, w)
             if i < last:
                 h = self.act_fn(h)
-        loc = h[:, 0, 0]
-        scale = h[:, 0, 1].clamp(self.log_std_min, self.log_std_max).exp()
-        action = torch.zeros(self.k)
-        for k in np.flatnonzero(live):
-            action[k] = torch.normal(loc[k:k + 1], scale[k:k + 1], generator=self.generators[k])[0]
-        log_prob = -((action - loc) ** 2) / (2 * scale**2) - scale.log() - _LOG_SQRT_2PI
-        return action.numpy().astype(np.float64), log_prob.numpy(), loc.numpy(), scale.numpy()
+        head = h.numpy()  # [K, 1, 2]: loc, log-std
+        loc = head[:, 0, 0]
+        scale_t = torch.from_numpy(np.maximum(np.minimum(head[:, 0, 1], self.log_std_max), self.log_std_min)).exp()
+        scale = scale_t.numpy()
+        every = bool(live.all())
+        for k, g in enumerate(self.generators):
+            if every or live[k]:
+                self._z_views[k].normal_(generator=g)
+        action = self._z_np * scale + loc
+        if not every:
+            action = np.where(live, action, np.float32(0.0))
+        log_prob = -((action - loc) ** 2) / (2 * scale**2) - scale_t.log().numpy() - _LOG_SQRT_2PI
+        return action.astype(np.float64), log_prob, loc, scale
 
 
 class StackedRuns:
@@ -205,53 +243,66 @@ class StackedRuns:
         for k, learner in enumerate(self.learners):
             self.policy.load(k, learner.policy_weights())
         steps = cfgs[0].formulation.steps_per_episode
-        self.buffers = [EpisodeBuffer(steps) for _ in range(self.k)]
+        self.buffer = BatchEpisodeBuffer(self.k, steps)
+        self._forces_n = np.zeros((steps, 2, self.k))  # (F_d, F) per step, for the episode metrics
         self.pending: list[list[TensorDict]] = [[] for _ in range(self.k)]  # episodes of an unfilled batch
         self.rounds = 0
 
     # ---- collection --------------------------------------------------------------------------------
     def collect(self) -> list[EpisodeRecord]:
-        """One episode of every run, stepped together; returns their records (with batches)."""
+        """One episode of every run, stepped together; returns their records (with batches).
+
+        Each step is array operations over the K runs: their policies, plants, supervisors, F_d,
+        buffer rows and metrics. A run whose episode ended idles (action 0, rows ignored) until the
+        last one ends, and is then put back to where its episode ended.
+        """
         env, k_all = self.env, self.k
         form = self.cfgs[0].formulation
         t0 = time.perf_counter()
         obs = env.reset()
         trajectories = list(env.trajectories)
-        versions = list(self.policy.versions)
-        accs = [MetricsAccumulator(form.force_amplitude_n, form.reward_divisor) for _ in range(k_all)]
-        for buf in self.buffers:
-            buf.clear()
+        versions = np.array(self.policy.versions, np.int64)
+        buf = self.buffer
+        buf.clear()
         live = np.ones(k_all, bool)
         ended: list[dict[str, Any] | None] = [None] * k_all
-        overridden = [0] * k_all
-        terminated = [False] * k_all
-        lim = self.policy.limit_a
-        while live.any():
-            action, log_prob, loc, scale = self.policy.act(obs, live)
-            s = env.step(np.where(live, action, 0.0))
-            for k in np.flatnonzero(live):
-                a = float(action[k])
-                out = PolicyOutput(min(max(a, -1.0), 1.0) * lim, a, float(log_prob[k]), float(loc[k]),
-                                   float(scale[k]), versions[k], False)
-                self.buffers[k].add(obs[k], out, float(s.reward[k]), s.obs[k], float(s.applied_current_a[k]),
-                                    int(s.limit[k]))
-                accs[k].add(float(s.desired_force_n[k]), float(s.force_n[k]))
-                overridden[k] += int(s.overridden[k])
-                if s.terminated[k] or s.truncated[k]:
-                    terminated[k] = bool(s.terminated[k])
-                    self.buffers[k].finish(terminated=terminated[k], truncated=not terminated[k])
-                    live[k] = False
-                    ended[k] = env.element_state(k)
-            obs = s.obs
+        terminated = np.zeros(k_all, bool)
+        forces = self._forces_n
+        act = self.policy.act_inference
+        with torch.inference_mode():  # entered once for the episode, not at every step
+            while True:
+                action, log_prob, loc, scale = act(obs, live)  # 0 for the runs that ended
+                s = env.step(action)
+                t = buf.add(obs, action, log_prob, loc, scale, versions, s.reward, s.obs, s.requested_current_a,
+                            s.applied_current_a, s.limit, s.overridden)
+                if t == len(forces):
+                    forces = self._forces_n = np.concatenate([forces, np.zeros_like(forces)])
+                forces[t, 0], forces[t, 1] = s.desired_force_n, s.force_n
+                done = (s.terminated | s.truncated) & live
+                if np.count_nonzero(done):
+                    for k in np.flatnonzero(done).tolist():
+                        terminated[k] = s.terminated[k]
+                        buf.finish(k, terminated=bool(terminated[k]), truncated=not terminated[k])
+                        ended[k] = env.element_state(k)
+                    live &= ~done
+                    if not live.any():
+                        break
+                obs = s.obs
         for k, state in enumerate(ended):
             if state is not None:  # undo the steps it idled through while others finished
                 env.set_element_state(k, state)
         wall = (time.perf_counter() - t0) / k_all
-        return [EpisodeRecord(
-            episode=int(env.episode_ids[k]), seed=int(env.episode_seeds[k]), trajectory=trajectories[k].label,
-            frequency_hz=float(trajectories[k].start_frequency_hz), policy_version=versions[k],
-            metrics=accs[k].result(), terminated=terminated[k], overridden_steps=overridden[k], wall_time_s=wall,
-            batch=self.buffers[k].to_tensordict()) for k in range(k_all)]
+        records = []
+        for k in range(k_all):
+            n = int(buf.lengths[k])
+            metrics = accumulated_metrics(forces[:n, 0, k], forces[:n, 1, k], form.force_amplitude_n,
+                                          form.reward_divisor)
+            records.append(EpisodeRecord(
+                episode=int(env.episode_ids[k]), seed=int(env.episode_seeds[k]), trajectory=trajectories[k].label,
+                frequency_hz=float(trajectories[k].start_frequency_hz), policy_version=int(versions[k]),
+                metrics=metrics, terminated=bool(terminated[k]), overridden_steps=buf.overridden_steps(k),
+                wall_time_s=wall, batch=buf.to_tensordict(k)))
+        return records
 
     # ---- learning ----------------------------------------------------------------------------------
     def update(self, batches: dict[int, tuple[TensorDict, int]]) -> dict[int, UpdateMetrics]:
