@@ -25,7 +25,7 @@ from sea_data.episode_bags import EpisodeBags
 from sea_data.format import BAGS_SUBDIR, EPISODE_EVENT_TYPE, EPISODE_TOPIC, BagError, TopicSpec
 from sea_data.reader import list_bags
 from sea_data.recorder_config import RecorderConfig, RecorderState, RecorderStats, TopicCounts, whole_key
-from sea_data.repair import REPAIR_IDLE_S, close_partial_bag, partial_custom_data
+from sea_data.repair import REPAIR_IDLE_S, close_partial_bag, partial_custom_data, remove_unopened_bags
 from sea_data.typestore import default_typestore
 from sea_data.writer import CLOSED_KEY
 
@@ -267,12 +267,12 @@ class EpisodeRecorder:
         # Confirmed again after a restart: the trainer may still wait for these bags.
         self._bags.whole.extend(whole_key(*episode) for episode in on_disk)
         self._report("info", f"recording to {bags_dir}")
-        # Bags a killed recorder left open are closed in place, beside the recording (sea_data.repair).
+        # Bags a killed recorder left open are closed in place, beside the recording (sea_data.repair);
+        # one it was killed opening, which holds no message, is removed.
         partial = [i.path for i in found if i.custom_data.get(CLOSED_KEY) == "false"]
-        if partial:
-            self._repairer = threading.Thread(target=_repair, args=(partial, self.typestore, self._report),
-                                              name="bag-repair", daemon=True)
-            self._repairer.start()
+        self._repairer = threading.Thread(target=_repair, args=(bags_dir, partial, self.typestore, self._report),
+                                          name="bag-repair", daemon=True)
+        self._repairer.start()
 
     # -- a full disk, a failed write ----------------------------------------------------------
 
@@ -317,8 +317,10 @@ class _StoppedError(Exception):
     """Internal: recording is stopped; the message at hand is dropped."""
 
 
-def _repair(paths: list[Path], typestore: Typestore, report: Callable[[str, str], None]) -> None:
-    """Close each partial bag once its old writer has been quiet for REPAIR_IDLE_S (repair thread)."""
+def _repair(bags_dir: Path, paths: list[Path], typestore: Typestore, report: Callable[[str, str], None]) -> None:
+    """Close each partial bag once its old writer has been quiet for REPAIR_IDLE_S, and remove the
+    folders of bags a killed writer did not finish opening (repair thread)."""
+    started = time.monotonic()
     for path in paths:
         deadline = time.monotonic() + REPAIR_WAIT_S
         while True:
@@ -333,3 +335,7 @@ def _repair(paths: list[Path], typestore: Typestore, report: Callable[[str, str]
             if partial_custom_data(path) is None or time.monotonic() > deadline:
                 break  # closed meanwhile, or a writer that stays alive: not ours to touch
             time.sleep(REPAIR_IDLE_S / 3)
+    # Past the idle time, a folder the old writer was opening in its last moments is quiet.
+    time.sleep(max(0.0, REPAIR_IDLE_S - (time.monotonic() - started)))
+    for name in remove_unopened_bags(bags_dir):
+        report("info", f"{name}: removed the folder of a bag a killed recorder was opening (no messages in it)")

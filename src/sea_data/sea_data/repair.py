@@ -19,7 +19,7 @@ import yaml
 from rosbags.typesys.store import Typestore
 
 from sea_data.format import METADATA_FILE, BagError
-from sea_data.writer import CLOSED_KEY, EpisodeBagWriter
+from sea_data.writer import CLOSED_KEY, OPENING_PREFIX, EpisodeBagWriter
 
 # A bag written to within this long may still have a live writer (it flushes every 0.5 s): left alone [s].
 REPAIR_IDLE_S = 3.0
@@ -113,3 +113,35 @@ def close_partial_bag(path: Path | str, *, typestore: Typestore | None = None, r
         raise BagError(f"{path}: not rewritten: {exc}") from exc
     shutil.rmtree(staging, ignore_errors=True)
     return len(messages)
+
+
+def remove_unopened_bags(bags_dir: Path | str, *, idle_s: float = REPAIR_IDLE_S) -> list[str]:
+    """Remove what a writer killed while opening a bag left: folders without metadata.yaml or a message.
+
+    That is the hidden staging folder ``EpisodeBagWriter.open`` builds a bag in (``OPENING_PREFIX``),
+    and a bag folder holding only an MCAP file without any whole message (what a writer that created
+    its folder in place left). A folder written to within ``idle_s`` is left alone (its writer may be
+    alive), and so is any folder with a message in it.
+
+    Returns:
+        The names of the folders removed.
+    """
+    bags_dir = Path(bags_dir)
+    removed: list[str] = []
+    if not bags_dir.is_dir():
+        return removed
+    for path in sorted(bags_dir.iterdir()):
+        if not path.is_dir() or (path / METADATA_FILE).exists():
+            continue
+        staging = path.name.startswith(OPENING_PREFIX)
+        mcaps = sorted(path.rglob("*.mcap")) if staging else sorted(path.glob("*.mcap"))
+        if not staging and not mcaps:
+            continue  # not a bag folder: not ours to touch
+        if any(p.stat().st_mtime > time.time() - idle_s for p in (path, *path.rglob("*"))):
+            continue
+        if any(_messages(m) for m in mcaps):
+            continue
+        shutil.rmtree(path, ignore_errors=True)
+        if not path.exists():
+            removed.append(path.name)
+    return removed

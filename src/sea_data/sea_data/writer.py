@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import contextlib
 import os
+import shutil
+import tempfile
 import time
 from collections.abc import Mapping
 from io import StringIO
@@ -33,6 +35,8 @@ FLUSH_PERIOD_S = 0.5
 # until close() writes the MCAP summary and rosbags' own metadata.yaml (without the key) replaces it.
 # A partial bag is read by scanning (ros2 bag info, mcap's StreamReader).
 CLOSED_KEY = "closed"
+# Name prefix of the hidden folder a bag is built in while it opens (EpisodeBagWriter.open).
+OPENING_PREFIX = ".opening-"
 
 # ---- writing -------------------------------------------------------------------------
 
@@ -103,17 +107,39 @@ class EpisodeBagWriter:
             self.abort()
 
     def open(self) -> None:
-        """Create the bag folder and the MCAP file."""
+        """Create the bag folder, its MCAP file and its provisional metadata.yaml, as one step.
+
+        The folder is built under a hidden staging folder beside it (``OPENING_PREFIX``) and renamed
+        into place once both files are there: a writer killed while opening leaves no bag folder
+        without its metadata.yaml, only a staging folder without messages (``remove_unopened_bags``).
+        """
         if self.path.exists():
             raise BagError(f"{self.path} exists already: choose a new bag folder")
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        writer = Writer(self.path, version=BAG_VERSION, storage_plugin=StoragePlugin.MCAP)
+        parent = self.path.parent
+        parent.mkdir(parents=True, exist_ok=True)
+        staging = Path(tempfile.mkdtemp(prefix=f"{OPENING_PREFIX}{self.path.name}.", dir=parent))
+        writer = Writer(staging / self.path.name, version=BAG_VERSION, storage_plugin=StoragePlugin.MCAP)
         if self.compression == "zstd":
             writer.set_compression(CompressionMode.STORAGE, CompressionFormat.ZSTD)
         writer.open()
         self._writer = writer
         self._open = True
         self.flush()  # metadata.yaml from the start: even an empty partial bag is a bag
+        try:
+            if self.path.exists():  # rename() would replace an empty folder made meanwhile
+                raise BagError(f"{self.path} exists already: choose a new bag folder")
+            os.rename(writer.path, self.path)
+        except (OSError, BagError):
+            self.abort()
+            shutil.rmtree(staging, ignore_errors=True)
+            raise
+        # The open MCAP file moves with its folder; rosbags' close() writes to these paths.
+        writer.path, writer.metapath = self.path, self.path / METADATA_FILE
+        assert writer.storage is not None
+        writer.storage.path = self.path / writer.storage.path.name
+        os.rmdir(staging)
+        with contextlib.suppress(OSError):
+            _fsync_path(parent)
 
     def flush(self) -> None:
         """Write the MCAP chunk in memory out and metadata.yaml anew (marked not closed).
@@ -174,7 +200,7 @@ class EpisodeBagWriter:
         yaml.default_flow_style = False
         text = StringIO()
         yaml.dump({"rosbag2_bagfile_information": info}, text)
-        path = self.path / METADATA_FILE
+        path = Path(w.path) / METADATA_FILE  # the staging folder while open() runs
         tmp = path.with_suffix(".yaml.tmp")
         tmp.write_text(text.getvalue(), "utf8")
         tmp.replace(path)  # atomic: a kill leaves the old or the new one, never half of one

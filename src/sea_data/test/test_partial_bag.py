@@ -134,7 +134,8 @@ def test_a_restarted_recorder_closes_the_bags_its_killed_predecessor_left_open(t
     assert proc.stdout is not None and proc.stdout.readline().strip() == "ready"
     proc.send_signal(signal.SIGKILL)
     proc.wait(10)
-    before = {p.name: bag_info(p) for p in bags.iterdir()}
+    opening = killed_while_opening(bags, "episode_00002")
+    before = {p.name: bag_info(p) for p in bags.iterdir() if p != opening}
     assert not before["episode_00000"].complete and not before["episode_00001"].complete  # both left open
     assert before["episode_00000"].custom_data["complete"] == "true"  # whole to its END
 
@@ -153,3 +154,64 @@ def test_a_restarted_recorder_closes_the_bags_its_killed_predecessor_left_open(t
     assert whole.counts == before["episode_00000"].counts  # nothing of the whole episode lost
     assert sum(1 for _ in read_messages(bags / "episode_00001")) == cut.message_count > 0
     assert sum("closed the bag a killed recorder left open" in msg for _, msg in reports) == 2, reports
+    assert any(opening.name in msg and "removed the folder" in msg for _, msg in reports), reports
+
+
+# The child dies by SIGKILL inside EpisodeBagWriter.open: its MCAP file exists, its metadata.yaml not yet.
+OPENING_CHILD = r"""
+import os, signal, sys
+from sea_data.writer import EpisodeBagWriter
+EpisodeBagWriter._write_metadata_yaml = lambda self: os.kill(os.getpid(), signal.SIGKILL)
+EpisodeBagWriter(sys.argv[1]).open()
+"""
+
+
+def killed_while_opening(bags: Path, name: str) -> Path:
+    """The folder a writer SIGKILLed while opening bags/name left (the one new folder in bags)."""
+    bags.mkdir(parents=True, exist_ok=True)
+    before = set(bags.iterdir())
+    proc = subprocess.run([sys.executable, "-c", OPENING_CHILD, str(bags / name)], timeout=60)
+    assert proc.returncode == -signal.SIGKILL
+    (left,) = set(bags.iterdir()) - before
+    return left
+
+
+def test_a_writer_killed_while_opening_leaves_no_bag_without_its_metadata(tmp_path: Path) -> None:
+    from sea_data.reader import find_bag_dirs
+    from sea_data.repair import remove_unopened_bags
+    from sea_data.writer import OPENING_PREFIX
+
+    bags = tmp_path / "bags"
+    left = killed_while_opening(bags, "episode_00003")
+    # Not at the bag's name: a hidden staging folder, which holds the MCAP file and is no bag.
+    assert not (bags / "episode_00003").exists()
+    assert left.name.startswith(OPENING_PREFIX + "episode_00003") and list(left.rglob("*.mcap"))
+    assert find_bag_dirs([bags]) == []
+    assert remove_unopened_bags(bags, idle_s=3600.0) == []  # maybe its writer is alive: left alone
+    assert remove_unopened_bags(bags, idle_s=0.0) == [left.name]
+    assert list(bags.iterdir()) == []
+
+
+def test_remove_unopened_bags_removes_only_folders_without_metadata_or_a_message(tmp_path: Path) -> None:
+    from sea_data.repair import remove_unopened_bags
+    from sea_data.typestore import default_typestore
+    from sea_data.writer import EpisodeBagWriter
+
+    float64 = default_typestore().types["std_msgs/msg/Float64"]
+
+    def bag(name: str, messages: int, metadata: bool) -> Path:
+        writer = EpisodeBagWriter(tmp_path / name)
+        writer.open()
+        for i in range(messages):
+            writer.write("/x", 1_000 + i, float64(data=float(i)), msgtype="std_msgs/msg/Float64")
+        writer.flush()
+        if not metadata:  # what a writer that made its folder in place and died before metadata.yaml left
+            (tmp_path / name / "metadata.yaml").unlink()
+        return tmp_path / name
+
+    bag("empty_no_metadata", 0, metadata=False)
+    bag("messages_no_metadata", 3, metadata=False)  # its messages are data: kept for a repair by hand
+    bag("empty_partial", 0, metadata=True)  # a partial bag with its metadata.yaml: close_partial_bag's
+    (tmp_path / "not_a_bag").mkdir()
+    assert remove_unopened_bags(tmp_path, idle_s=0.0) == ["empty_no_metadata"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["empty_partial", "messages_no_metadata", "not_a_bag"]
