@@ -42,7 +42,8 @@ THIRD_PARTY_KEYS = {
     "matplotlib": "python3-matplotlib", "rosbags": "python3-rosbags-pip", "ruamel": "python3-ruamel.yaml",
     "mcap": "python3-mcap-pip", "optuna": "python3-optuna-pip", "fastapi": "python3-fastapi",
     "uvicorn": "python3-uvicorn", "pydantic": "python3-pydantic", "foxglove": "python3-foxglove-sdk-pip",
-    "selenium": "python3-selenium", "gymnasium": "python3-gymnasium-pip",
+    "selenium": "python3-selenium", "gymnasium": "python3-gymnasium-pip", "ray": "python3-ray-pip",
+    "minari": "python3-minari-pip",
 }
 ROS_MODULES = {"rclpy", "rcl_interfaces", "std_msgs", "std_srvs", "sensor_msgs", "diagnostic_msgs", "rosgraph_msgs",
                "builtin_interfaces", "rosidl_parser", "ament_index_python", "sea_msgs", *PYTHON_PACKAGES}

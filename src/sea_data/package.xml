@@ -24,6 +24,9 @@
   <exec_depend>ament_index_python</exec_depend>
   <exec_depend>python3-tensordict-pip</exec_depend>
   <exec_depend>python3-ruamel.yaml</exec_depend>
+  <exec_depend>python3-gymnasium-pip</exec_depend>
+  <exec_depend>python3-minari-pip</exec_depend>
+  <exec_depend>python3-h5py</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
 

@@ -26,6 +26,7 @@ setup(
         'console_scripts': [
             'recorder = sea_data.recorder_node:main',
             'analyze = sea_data.analyze:main',
+            'export = sea_data.export:main',
             'identify = sea_common.aliases:sea_data_identify',  # moved to sea_lab
         ],
     },
