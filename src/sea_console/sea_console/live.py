@@ -14,6 +14,8 @@ from typing import Any
 
 import yaml
 
+from sea_common.eta import read_progress
+
 WINDOW_S = 30.0  # the plots' span of stand time [s]
 FRAME_PERIOD_S = 0.05  # frames to browsers at most 20 Hz (wall clock) [s]
 MAX_ROWS = 1200  # rows kept for a client that connects: 30 s at 20 Hz of wall time, with margin for lockstep
@@ -154,7 +156,18 @@ class LiveModel:
         with self._lock:
             for status in statuses:
                 self._diagnostics[str(status["name"])] = dict(status)
+                progress = read_progress(status.get("values") or {})
+                if progress is not None:
+                    self._on_progress(progress)
             self._diag_changed = True
+
+    def _on_progress(self, progress: dict[str, Any]) -> None:
+        """The trainer's progress entry (sea_common.eta): its count, budget and ETA go to the training card."""
+        if progress["run_id"]:
+            self._enter_run(progress["run_id"])
+        if self._training.get("progress") != progress:
+            self._training["progress"] = progress
+            self._training_changed = True
 
     def on_services(self, services: Mapping[str, bool]) -> None:
         """Which of the stand's services are offered (the page shows a control only when its service is)."""
@@ -173,9 +186,8 @@ class LiveModel:
         episode = int(event.get("episode", 0))
         with self._lock:
             run_id = str(event.get("run_id", ""))
-            if run_id and run_id != self._training.get("run_id"):
-                self._training = {"run_id": run_id, "started_wall_s": time.time(), "done": 0}
-                self._find_run(run_id)
+            if run_id:
+                self._enter_run(run_id)
             if kind == "START":
                 self._training.update(episode=episode, trajectory=event.get("trajectory", ""),
                                       episode_started_wall_s=time.time(), paused=False)
@@ -184,13 +196,17 @@ class LiveModel:
                 self._episodes.merge(episode, {k: v for k, v in event.items() if k not in LEARNER_FIELDS})
                 if kind == "END" and event.get("used_for_learning"):
                     self._training["done"] = self._training.get("done", 0) + 1
-                    self._training["mean_episode_wall_s"] = _running_mean(
-                        self._training.get("mean_episode_wall_s"), float(event.get("wall_time_s", 0.0)),
-                        self._training["done"])
             elif kind == "UPDATE":
                 self._episodes.merge(episode, {k: event[k] for k in LEARNER_FIELDS if k in event})
             elif kind in ("PAUSE", "RESUME"):
                 self._training["paused"] = kind == "PAUSE"
+            self._training_changed = True
+
+    def _enter_run(self, run_id: str) -> None:
+        """A run id seen (an episode event, the trainer's progress): a new one starts the training card over."""
+        if run_id != self._training.get("run_id"):
+            self._training = {"run_id": run_id, "started_wall_s": time.time(), "done": 0}
+            self._find_run(run_id)
             self._training_changed = True
 
     def _find_run(self, run_id: str) -> None:
@@ -252,10 +268,6 @@ class LiveModel:
     def camera(self) -> tuple[str, str, bytes] | None:
         with self._lock:
             return self._camera
-
-
-def _running_mean(mean: float | None, value: float, n: int) -> float:
-    return value if mean is None or n <= 1 else mean + (value - mean) / n
 
 
 class Outbox:

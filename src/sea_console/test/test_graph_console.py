@@ -82,11 +82,25 @@ def browser():
         driver.quit()
 
 
+def trainer_progress(run_id: str, done: int, total: int, seconds_per_episode: float):
+    """The trainer's /diagnostics entry (sea_common.eta.progress_status) after 10 episodes at this pace."""
+    from diagnostic_msgs.msg import DiagnosticArray
+
+    from sea_common.eta import STAND_TIME, EtaEstimator, progress_status
+
+    eta = EtaEstimator(total)
+    for k in range(11):
+        eta.episode_done(done - 10 + k, k * seconds_per_episode)
+    return DiagnosticArray(status=[progress_status("trainer: progress", run_id, done, eta, STAND_TIME)])
+
+
 def test_the_page_logs_in_shows_live_values_and_the_camera_shuts_off_rearms_and_works_the_estop_switch(
         launch, ros_node, wait_for, browser, tmp_path) -> None:
+    from diagnostic_msgs.msg import DiagnosticArray
     from sensor_msgs.msg import CompressedImage
 
-    from sea_msgs.msg import CurrentCommand, PlantTruth, SafetyStatus
+    from sea_common.qos import EVENT_QOS
+    from sea_msgs.msg import CurrentCommand, EpisodeEvent, PlantTruth, SafetyStatus
 
     status: list = []
     commands: list = []
@@ -160,6 +174,18 @@ def test_the_page_logs_in_shows_live_values_and_the_camera_shuts_off_rearms_and_
         "const i = document.getElementById('camera'); return i.complete && i.naturalWidth && "
         "[i.naturalWidth, i.naturalHeight];"), "the camera image decoded in the page")
     assert tuple(size) == CAMERA_SIZE_PX
+
+    # A trainer's episode and its progress on /diagnostics: the ETA it computed is shown beside the counter.
+    ros_node.create_publisher(EpisodeEvent, "/agent/episode", EVENT_QOS).publish(
+        EpisodeEvent(run_id="run-eta", episode=12, event=EpisodeEvent.EVENT_START, trajectory="sine 0.10 Hz"))
+    diagnostics = ros_node.create_publisher(DiagnosticArray, "/diagnostics", 10)
+    progress = trainer_progress("run-eta", 12, 2048, 58.7)  # 2036 episodes left x 58.7 s: 33.2 h
+    progress_timer = ros_node.create_timer(1.0, lambda: diagnostics.publish(progress))  # the trainer's period
+    eta_text = "const e = document.getElementById('training-eta'); return e ? e.textContent : '';"
+    wait(lambda: browser.execute_script(eta_text) == "ETA 1 d 09 h (stand time)", "the trainer's ETA on the page")
+    assert shown("training-eta")
+    assert "episode 12" in text("training-info") and "progress 12/2048" in text("training-info")
+    ros_node.destroy_timer(progress_timer)
 
     # A few seconds of plot for the picture (stand time; in lockstep that is about a second of wall time).
     wait(lambda: float(text("v-time")) > float(first) + 5.0, "5 s more of stand time on the page")

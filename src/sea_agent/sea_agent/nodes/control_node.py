@@ -390,10 +390,14 @@ class ControlLoopNode(Node):
 
     def on_diagnostics_timer(self) -> None:
         status = deadline_status(f"{self.get_name()}: control loop", self.deadline.report(), self.deadline.deadline_s)
-        array = DiagnosticArray(status=[status])
+        array = DiagnosticArray(status=[status, *self.extra_diagnostics()])
         array.header.stamp = self.get_clock().now().to_msg()
         if self.context.ok():
             self.diag_pub.publish(array)
+
+    def extra_diagnostics(self) -> list[Any]:
+        """Further /diagnostics entries of the subclass, sent with the loop's (the trainer's progress)."""
+        return []
 
     def _finish(self, outcome: Outcome, final: JoinedTick | None, reason: str,
                 end_stamp_ns: int | None = None) -> None:

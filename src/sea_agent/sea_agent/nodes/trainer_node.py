@@ -27,6 +27,7 @@ from sea_agent.nodes.learner_feed import LearnerFeed
 from sea_agent.ppo.learner import LearnerError, UpdateMetrics, UpdateResult
 from sea_agent.ppo.metrics import PruningMonitor
 from sea_agent.ppo.policy import FastPolicy, configure_torch_threads
+from sea_common.eta import STAND_TIME, WALL, EtaEstimator, progress_status
 from sea_common.params import param, param_specs
 from sea_msgs.msg import CurrentCommand, EpisodeEvent
 from sea_task.trajectory import training_trajectory
@@ -89,6 +90,9 @@ class Trainer(ControlLoopNode):
         super().__init__("trainer", TRAINER_SPECS, episode_seconds=opts.episode_seconds)
         total = opts.episodes if opts.episodes is not None else self.values["episodes"]
         self.episodes.episodes = total
+        # The ETA is in wall time; in real time (stand, realtime sim) that is the stand's time too.
+        self.eta = EtaEstimator(total)
+        self.eta_clock = WALL if self.get_parameter("use_sim_time").value else STAND_TIME
         configure_torch_threads(1)
         self.run = resume.open_run(opts.run_dir, Path(self.values["run_root"]))
         self.run_id = self.run.run_id
@@ -240,7 +244,9 @@ class Trainer(ControlLoopNode):
                "overridden_steps": summary.overridden_steps, "wall_time_s": summary.wall_time_s,
                "sim_time_s": sim_s, "speed_x_realtime": speed}
         self.run.append_row("episodes.csv", row)
+        now_s = time.monotonic()
         if used:
+            self.eta.episode_done(self.learned_episodes, now_s)
             for key in ("episode_reward", "mae_n", "max_overshoot_pct", "safety_events", "overridden_steps"):
                 self.logger.log_scalar(f"train/{key}", float(row[key]), step=episode.index)
         u = self.feed.last_update
@@ -248,15 +254,26 @@ class Trainer(ControlLoopNode):
         # The newest finished update (it runs beside the next episode): none yet prints dashes.
         learned = (f"KL {u['kl']:.4f} | entropy {u['entropy']:.3f} | lr {u['lr']:.2e} (v{int(u['policy_version'])})"
                    if u else "KL      - | entropy     - | lr        -     ")
-        print(f"[trainer] ep {episode.index:5d} {note}| reward {summary.episode_reward:8.3f}"
+        print(f"[trainer] ep {episode.index:5d} ({self.learned_episodes}/{self.episodes.episodes}) {note}"
+              f"| reward {summary.episode_reward:8.3f}"
               f" | MAE {summary.mae_n:6.1f} N | overshoot {summary.max_overshoot_pct:6.1f} %"
               f" | {summary.trajectory:>16s} | {learned} | {speed:5.1f}x real time | safety {summary.safety_events}"
-              f" | {summary.end_reason}", flush=True)
+              f" | {summary.end_reason} | {self.eta.describe(self.eta_clock, now_s)}", flush=True)
+
+    @property
+    def learned_episodes(self) -> int:
+        """Learning episodes done: ended and learned from (one waiting for its bag's confirmation is not)."""
+        return max(0, self.episodes.completed - self.bags_awaited)
+
+    def extra_diagnostics(self) -> list[Any]:
+        """The progress and ETA on /diagnostics (``sea_common.eta.PROGRESS_KEYS``): the console shows them."""
+        return [progress_status(f"{self.get_name()}: progress", self.run_id, self.learned_episodes, self.eta,
+                                self.eta_clock, time.monotonic())]
 
     def _trainer_state_fields(self) -> dict[str, Any]:
         """The trainer's side of a checkpoint, as it stands now (the learner adds its state)."""
         # An episode still waiting for its bag's confirmation is not learned yet: not counted.
-        return {"next_episode": self.next_episode_index, "completed": self.episodes.completed - self.bags_awaited,
+        return {"next_episode": self.next_episode_index, "completed": self.learned_episodes,
                 "policy_rng": self.policy.rng_state(), "run_id": self.run_id,
                 "extra": {"training_s": self.training_s, "prune": self.prune.state_dict(),
                           "queued_batches": list(self.feed.batches),

@@ -138,30 +138,29 @@ function escapeHtml(text) {
   return String(text).replace(/[&<>"']/g, (ch) => ({ "&": "&amp;", "<": "&lt;", ">": "&gt;", '"': "&quot;", "'": "&#39;" }[ch]));
 }
 
+// The trainer's own count, budget and ETA (its "progress" on /diagnostics, sea_common/eta.py) come first;
+// without them (another agent, an older trainer) the count from the episode events and config.yaml.
 function showTraining() {
   const t = training;
   if (!t.run_id) return;
+  const p = t.progress || {};
+  const done = p.done ?? t.done ?? 0;
+  const budget = p.total ?? t.budget;
   const parts = [`run <b>${escapeHtml(t.run_id)}</b>`, `episode <b>${t.episode ?? "–"}</b>`];
-  if (t.budget) {
-    const pct = (100 * t.done / t.budget).toFixed(1);
-    parts.push(`progress ${t.done}/${t.budget} (${pct} %)`);
-    if (t.mean_episode_wall_s) {
-      const etaS = (t.budget - t.done) * t.mean_episode_wall_s;
-      parts.push(`ETA ${formatDuration(etaS)}`);
-    }
+  if (budget) {
+    const pct = (100 * done / budget).toFixed(1);
+    parts.push(`progress ${done}/${budget} (${pct} %)`);
   } else {
-    parts.push(`${t.done || 0} learning episodes done`);
+    parts.push(`${done} learning episodes done`);
+  }
+  if (p.eta) {
+    const clock = p.eta_s !== null && p.clock ? ` (${escapeHtml(p.clock)})` : "";
+    parts.push(`<span id="training-eta">ETA ${escapeHtml(p.eta)}${clock}</span>`);
   }
   if (t.trajectory) parts.push(escapeHtml(t.trajectory));
   if (t.paused) parts.push("<b>paused (safety)</b>");
   $("training-info").innerHTML = parts.join(" · ");
   dirty = true;
-}
-
-function formatDuration(s) {
-  if (!isFinite(s)) return "–";
-  const h = Math.floor(s / 3600), m = Math.floor((s % 3600) / 60);
-  return h ? `${h} h ${m} min` : `${m} min ${Math.floor(s % 60)} s`;
 }
 
 function refreshCamera() {
