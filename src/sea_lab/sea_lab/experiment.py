@@ -4,6 +4,7 @@ Usage::
 
     experiment STUDY [--seeds N] [--episodes N] [--episode-seconds S] [--workers W] [--out DIR]
     experiment --resume DIR [--episodes N] [--workers W] [--reuse STUDY_DIR...]
+    experiment STUDY|--resume DIR ... --ray [ADDRESS]    # the stacks of runs as Ray tasks (experiment_ray.py)
 
 STUDY is a name in config/experiments/ (or a path to a study YAML; see ``study.py``). DIR (default
 runs/experiments/<study>-<date-time>) gets ``study.yaml`` (the resolved study), one folder per run
@@ -17,7 +18,9 @@ study's length (``study.identical_runs``: paper-lr's constant and lr_beta before
 trained once; the other gets a copy and says so in its config.yaml (``trained_as``). ``--reuse
 STUDY_DIR...`` does the same across studies: a run of another study folder that trains exactly as one
 of this study's (obs-filter's running_filter and paper-lr's lr_alpha) is copied, then trained on if it
-is shorter (``copied_from``). Bad input: one line on stderr, exit 2, nothing written.
+is shorter (``copied_from``). ``--ray [ADDRESS]``: the same shares, each of their stacks a Ray task
+on a local Ray instance (no ADDRESS) or a cluster whose nodes share the study folder's filesystem;
+``experiment_ray`` says how. Bad input: one line on stderr, exit 2, nothing written.
 """
 
 from __future__ import annotations
@@ -28,6 +31,7 @@ import json
 import multiprocessing as mp
 import os
 import queue
+import re
 import signal
 import sys
 import time
@@ -40,6 +44,7 @@ import yaml
 
 from sea_agent.run_dir import append_csv_row
 from sea_common.cli import strip_ros_args as _strip_ros_args
+from sea_common.eta import format_duration
 from sea_lab.study import (
     RunSpec,
     Study,
@@ -59,6 +64,8 @@ EPISODE_COLUMNS = ("episode", "used_for_learning", "end_reason", "trajectory", "
                    "policy_version", "steps", "episode_reward", "mae_n", "max_overshoot_pct", "safety_events",
                    "overridden_steps", "wall_time_s", "sim_time_s", "speed_x_realtime")
 EVAL_SEED = 12345  # plant seed of the final evaluation episodes (the same for every run)
+# --ray's value: "local" (no value), "auto" (RAY_ADDRESS or the cluster on this node), or a head node.
+_RAY_ADDRESS = re.compile(r"^(local|auto|(ray://)?[A-Za-z0-9_.-]+:[0-9]{1,5})$")
 
 
 # ---- one run's folder ------------------------------------------------------------------------------
@@ -142,15 +149,20 @@ def _worker_main(folder: str, episodes: int | None, names: list[str], messages: 
 
     configure_torch_threads(1)
     try:
-        _work(Path(folder), episodes, names, messages, stop)
+        results = _work(Path(folder), episodes, names, messages, stop)
+        messages.put(("stopped", os.getpid(), names) if results is None else ("done", os.getpid(), results))
     except BaseException as exc:  # reported to the parent, which exits non-zero
         import traceback
 
         messages.put(("error", os.getpid(), f"{type(exc).__name__}: {exc}\n{traceback.format_exc()}"))
 
 
-def _work(folder: Path, episodes: int | None, names: list[str], messages: Any, stop: Any) -> None:
-    """Trains this worker's runs round by round until done or ``stop``; reports every round to the parent."""
+def _work(folder: Path, episodes: int | None, names: list[str], messages: Any,
+          stop: Any) -> list[dict[str, Any]] | None:
+    """Trains runs ``names`` of the study in ``folder`` round by round, each from its checkpoint, until
+    done (their evaluations, see ``_finish_stacks``) or ``stop.is_set()`` (None, every run checkpointed);
+    ``messages.put(("round", pid, report))`` after every round. What a local worker runs for its share
+    and a Ray task for its stack (``experiment_ray``)."""
     study = study_from_record(folder, episodes)
     specs = [s for s in study.runs() if s.name in set(names)]
     wall: dict[str, float] = {}
@@ -161,15 +173,14 @@ def _work(folder: Path, episodes: int | None, names: list[str], messages: Any, s
             if stop.is_set():
                 for g, r in stacks:
                     _checkpoint(folder, g, r, wall)
-                messages.put(("stopped", os.getpid(), [s.name for s in specs]))
-                return
+                return None
             if runs.rounds >= study.episodes:
                 continue
             report = _train_round(folder, group, runs, wall, dt_s)
             if runs.rounds % study.checkpoint_every == 0 or runs.rounds >= study.episodes:
                 _checkpoint(folder, group, runs, wall)
             messages.put(("round", os.getpid(), report))
-    messages.put(("done", os.getpid(), _finish_stacks(folder, stacks, wall)))
+    return _finish_stacks(folder, stacks, wall)
 
 
 def _open_stacks(folder: Path, study: Study, specs: list[RunSpec], wall: dict[str, float]) -> list[tuple[list, Any]]:
@@ -197,7 +208,9 @@ def _open_stacks(folder: Path, study: Study, specs: list[RunSpec], wall: dict[st
                 wall[spec.name] = float(state["train_wall_s"])
                 for name in ("episodes.csv", "updates.csv"):
                     _truncate(run_dir / name, runs.rounds)
-            else:
+            else:  # from scratch: rows of an attempt that died before its first checkpoint go
+                for name in ("episodes.csv", "updates.csv"):
+                    _truncate(run_dir / name, 0)
                 (run_dir / "checkpoints").mkdir(parents=True, exist_ok=True)
                 record = {"agent": to_yaml_dict(spec.cfg), "study": study.name, "variant": spec.variant,
                           "seed": spec.seed, "git_revision": git_revision(),
@@ -258,10 +271,6 @@ def _fail(message: str) -> NoReturn:
     raise SystemExit(EXIT_BAD_INPUT)
 
 
-def _fmt_s(s: float) -> str:
-    return f"{s / 60:.1f} min" if s < 5400 else f"{s / 3600:.2f} h"
-
-
 def _resolve(args: argparse.Namespace) -> tuple[Study, Path, bool]:
     """The study and its folder, everything checked before anything is written."""
     if args.resume is not None:
@@ -294,11 +303,13 @@ def _running(folder: Path) -> int | None:
     return pid
 
 
-def run_study(study: Study, folder: Path, workers: int, resumed: bool, reuse: list[Path] | None = None) -> int:
+def run_study(study: Study, folder: Path, workers: int, resumed: bool, reuse: list[Path] | None = None,
+              ray: Any = None) -> int:
     """Start the workers, print progress, write summary and plots; the exit code. ``reuse``: other
-    study folders whose runs this study may copy (``reuse_runs``)."""
+    study folders whose runs this study may copy (``reuse_runs``). ``ray``: an ``experiment_ray.RaySession``
+    whose Ray tasks train the stacks of the ``workers`` shares instead of local worker processes."""
     try:
-        return _run_study(study, folder, workers, resumed, reuse or [])
+        return _run_study(study, folder, workers, resumed, reuse or [], ray)
     finally:
         (folder / "RUNNING").unlink(missing_ok=True)
 
@@ -376,45 +387,39 @@ def _note_parted(config_path: Path) -> None:
         config_path.write_text(yaml.safe_dump(record, sort_keys=False))
 
 
-def _run_study(study: Study, folder: Path, workers: int, resumed: bool, reuse: list[Path]) -> int:
+def _run_study(study: Study, folder: Path, workers: int, resumed: bool, reuse: list[Path], ray: Any) -> int:
     """run_study without the RUNNING marker's removal: the workers and their progress, then the twins and the report."""
     twins = identical_runs(study)
     specs = [s for s in study.runs() if s.name not in twins]
     _prepare_folder(study, folder, specs, reuse, resumed)
     shares = [[s.name for s in specs[i::workers]] for i in range(workers)]
-    ctx = mp.get_context("spawn")
-    messages = ctx.Queue()
-    stop = ctx.Event()
-    procs = [ctx.Process(target=_worker_main, args=(str(folder), study.episodes, share, messages, stop),
-                         name=f"sea-experiment-{i}", daemon=False) for i, share in enumerate(shares)]
-    on_signal = _stop_handler(stop, procs)
-    old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     progress = _Progress(study, folder, specs)
-    _print_start(study, folder, len(procs), twins)
-    for p in procs:
-        p.start()
-    try:
-        results, errors = _collect(messages, procs, stop, progress)
-    finally:
-        for p in procs:
-            p.join(timeout=60)
-        for s, h in old.items():
-            signal.signal(s, h)
+    if ray is None:
+        where = f"{workers} worker(s)"
+        _print_start(study, folder, where, twins)
+        results, errors, stopped = _run_local(folder, study.episodes, shares, progress)
+    else:  # the same shares, each of its stacks a Ray task (the same numbers as local workers)
+        from sea_lab.experiment_ray import run_tasks, stacks_of
+
+        stacks = stacks_of(study, folder, shares)
+        where = f"{len(stacks)} Ray task(s) on {ray.where}"
+        _print_start(study, folder, where, twins)
+        results, errors, stopped = run_tasks(folder, study.episodes, stacks, progress)
     if errors:
         print(f"[experiment] failed: {errors[0]}", file=sys.stderr)
         return 1
     by_name = {s.name: s for s in study.runs()}
     for twin, source in twins.items():  # (also on Ctrl-C: a twin is as far as its source got)
         _copy_twin(folder, by_name[twin], source, study.episodes)
-    if stop.is_set():
+    if stopped:
         print(f"[experiment] interrupted; every run checkpointed: continue with experiment --resume {folder}",
               flush=True)
         return EXIT_INTERRUPTED
     summary, plots = write_report(study, folder, {r["name"]: r for r in results})
     wall = time.monotonic() - progress.t0
-    (folder / "wall_time.txt").write_text(f"{wall:.1f} s on {workers} worker(s), this session\n")
-    print(f"[experiment] {study.name} done in {_fmt_s(wall)}: {summary}, {len(plots)} plot(s) in {folder / 'plots'}",
-          flush=True)
+    (folder / "wall_time.txt").write_text(f"{wall:.1f} s on {where}, this session\n")
+    print(f"[experiment] {study.name} done in {format_duration(wall)}: {summary}, {len(plots)} plot(s) in "
+          f"{folder / 'plots'}", flush=True)
     return 0
 
 
@@ -429,6 +434,29 @@ def _prepare_folder(study: Study, folder: Path, specs: list[RunSpec], reuse: lis
         _note_parted(folder / spec.name / "config.yaml")
     for line in reuse_runs(study, folder, specs, reuse):
         print(f"[experiment] reused {line}", flush=True)
+
+
+def _run_local(folder: Path, episodes: int, shares: list[list[str]],
+               progress: _Progress) -> tuple[list[dict[str, Any]], list[str], bool]:
+    """The shares on worker processes of our own: their results, their errors, and whether they were
+    stopped (Ctrl-C, SIGTERM, or another worker's error)."""
+    ctx = mp.get_context("spawn")
+    messages = ctx.Queue()
+    stop = ctx.Event()
+    procs = [ctx.Process(target=_worker_main, args=(str(folder), episodes, share, messages, stop),
+                         name=f"sea-experiment-{i}", daemon=False) for i, share in enumerate(shares)]
+    on_signal = _stop_handler(stop, procs)
+    old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    for p in procs:
+        p.start()
+    try:
+        results, errors = _collect(messages, procs, stop, progress)
+    finally:
+        for p in procs:
+            p.join(timeout=60)
+        for s, h in old.items():
+            signal.signal(s, h)
+    return results, errors, stop.is_set()
 
 
 def _stop_handler(stop: Any, procs: list[Any]) -> Callable[[int, Any], None]:
@@ -449,10 +477,10 @@ def _stop_handler(stop: Any, procs: list[Any]) -> Callable[[int, Any], None]:
     return on_signal
 
 
-def _print_start(study: Study, folder: Path, n_workers: int, twins: dict[str, str]) -> None:
-    """The study's opening lines: its size, and the runs trained once for two."""
+def _print_start(study: Study, folder: Path, where: str, twins: dict[str, str]) -> None:
+    """The study's opening lines: its size, where it runs, and the runs trained once for two."""
     print(f"[experiment] {study.name}: {len(study.runs())} runs ({len(study.variants)} variants x {study.seeds} seeds) "
-          f"x {study.episodes} episodes of {study.episode_seconds:g} s on {n_workers} worker(s) -> {folder}",
+          f"x {study.episodes} episodes of {study.episode_seconds:g} s on {where} -> {folder}",
           flush=True)
     if twins:
         print(f"[experiment] {len(twins)} run(s) train exactly like another over {study.episodes} episodes, "
@@ -490,10 +518,10 @@ class _Progress:
             self.last_print = done
             elapsed = time.monotonic() - self.t0
             rate = (done - self.start_done) / elapsed if elapsed > 0 else 0.0
-            eta = (self.total - done) / rate if rate > 0 else float("inf")
+            eta = max(0, self.total - done) / rate if rate > 0 else float("inf")  # inf prints as "--"
             rewards = [r for _, _, r, _ in payload]
             print(f"[experiment] {study.name}: {done}/{self.total} episodes ({100 * done / self.total:.0f} %) | "
-                  f"{_fmt_s(elapsed)} elapsed | ETA {_fmt_s(eta)} | last round's reward "
+                  f"{format_duration(elapsed)} elapsed | ETA {format_duration(eta)} | last round's reward "
                   f"{sum(rewards) / len(rewards):.3f}", flush=True)
 
 
@@ -558,16 +586,29 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seeds", type=int, help="seeds per variant (default: the study's)")
     parser.add_argument("--episodes", type=int, help="training episodes per run (default: the study's)")
     parser.add_argument("--episode-seconds", type=float, help="episode length [s] (default: the study's)")
-    parser.add_argument("--workers", type=int, default=1, help="worker processes, one core each (default 1)")
+    parser.add_argument("--workers", type=int,
+                        help="worker processes, one core each (default 1); with --ray: the runs are split into W "
+                             "shares as for local workers, each of their stacks a Ray task (default: the Ray CPUs, "
+                             "at most the runs); the same W gives the same numbers either way")
     parser.add_argument("--out", type=Path, help="study folder (default runs/experiments/<study>-<date-time>)")
     parser.add_argument("--resume", type=Path, metavar="DIR", help="continue the study in DIR")
     parser.add_argument("--reuse", type=Path, nargs="+", default=[], metavar="STUDY_DIR",
                         help="copy the runs of these study folders that train exactly as runs of this study "
                              "(same seed and config, the same lr at every update) instead of training them")
+    parser.add_argument("--ray", nargs="?", const="local", metavar="ADDRESS",
+                        help="train on Ray: no ADDRESS starts a local Ray instance (--workers CPUs, default all "
+                             "cores); auto, HOST:6379 or ray://HOST:10001 joins a running cluster, whose nodes "
+                             "must see the study folder at the same path (a shared filesystem) and have sea_lab "
+                             "installed. A task whose worker dies is rerun from its runs' checkpoints")
     parser.add_argument("--report", type=Path, metavar="DIR",
                         help="only write DIR's summary.csv and plots (an interrupted study: from its checkpoints)")
     args = parser.parse_args(_strip_ros_args(list(sys.argv[1:] if argv is None else argv)))
+    if args.ray is not None and not _RAY_ADDRESS.match(args.ray):
+        _fail(f"--ray {args.ray}: not a Ray address; give none (a local instance), auto, HOST:PORT or "
+              "ray://HOST:PORT (a cluster), and STUDY before --ray")
     if args.report is not None:
+        if args.ray is not None:
+            _fail("--report trains nothing: --ray does not apply")
         try:
             study = study_from_record(args.report)
         except StudyError as exc:
@@ -585,7 +626,7 @@ def main(argv: list[str] | None = None) -> int:
     except StudyError as exc:
         _fail(str(exc))
     n_runs = len(study.runs()) - len(identical_runs(study))
-    if args.workers < 1 or args.workers > n_runs:
+    if args.workers is not None and not 1 <= args.workers <= n_runs:
         _fail(f"--workers {args.workers}: between 1 and the study's {n_runs} runs to train")
     for other in args.reuse:
         if not (other / "study.yaml").is_file():
@@ -598,7 +639,33 @@ def main(argv: list[str] | None = None) -> int:
             _fail(f"--reuse {other}: that is this study's own folder")
         if _running(other) is not None:
             _fail(f"--reuse {other} is still running (pid {_running(other)}): reuse it when it has stopped")
-    return run_study(study, folder, args.workers, resumed, args.reuse)
+    if args.ray is None:
+        return run_study(study, folder, args.workers or 1, resumed, args.reuse)
+    session = _connect_ray(args.ray, args.workers)
+    try:
+        return run_study(study, folder, args.workers or min(n_runs, session.cpus), resumed, args.reuse, session)
+    finally:
+        session.close()
+
+
+def _connect_ray(address: str, workers: int | None) -> Any:
+    """The Ray session of ``--ray ADDRESS`` (a local instance of ``workers`` CPUs, or a cluster); bad
+    input (Ray missing, no cluster there) exits 2 before anything is written."""
+    try:
+        from sea_lab import experiment_ray
+    except ModuleNotFoundError as exc:
+        if exc.name is None or exc.name.split(".")[0] != "ray":
+            raise
+        _fail("--ray needs Ray, which is not installed: pip install 'ray==2.61.0' (the version "
+              "requirements/python.txt pins)")
+    try:
+        return experiment_ray.connect(address, workers)
+    except experiment_ray.RayStudyError as exc:
+        _fail(str(exc))
+    except KeyboardInterrupt:
+        print(f"experiment: --ray {address}: interrupted while Ray started or connected; nothing written",
+              file=sys.stderr)
+        raise SystemExit(EXIT_INTERRUPTED) from None
 
 
 if __name__ == "__main__":
