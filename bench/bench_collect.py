@@ -22,10 +22,12 @@ from __future__ import annotations
 
 import argparse
 import cProfile
+import json
 import pstats
 import statistics
 import time
 from collections.abc import Callable
+from pathlib import Path
 
 import torch
 
@@ -48,6 +50,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--k", type=int, nargs="+", default=[4], help="stacked run counts (default 4)")
     parser.add_argument("--repeats", type=int, default=3, help="interleaved rounds per K (default 3)")
     parser.add_argument("--profile", action="store_true", help="profile one stacked round of the largest K")
+    parser.add_argument("--json", type=Path, metavar="FILE", help="also write the figures here")
     args = parser.parse_args(argv)
     if min(args.k) < 1 or args.repeats < 1:
         parser.error("--k and --repeats take positive integers")
@@ -76,6 +79,13 @@ def main(argv: list[str] | None = None) -> int:
     parts = [f"stacked K={k} {statistics.median(v):.3f} s (ratio {a / statistics.median(v):.2f} x)"
              for k, v in stacked_s.items()]
     print(f"collection per run-episode: alone {a:.3f} s, " + ", ".join(parts), flush=True)
+    if args.json is not None:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps({
+            "what": "collection per 60 s run-episode, thread CPU [s], medians", "repeats": args.repeats,
+            "alone_s": alone_s, "stacked_s": {str(k): v for k, v in stacked_s.items()},
+            "alone_median_s": a, "stacked_median_s": {str(k): statistics.median(v) for k, v in stacked_s.items()},
+        }, indent=2) + "\n")
 
     if args.profile:
         profiler = cProfile.Profile()

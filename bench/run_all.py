@@ -25,6 +25,7 @@ QUICK = [
     ("console_latency", ["bench/bench_console.py", "latency", "--repeats", "20"]),
     ("console_tap", ["bench/bench_console.py", "latency", "--via", "browser", "--repeats", "20"]),
     ("fused", ["bench/bench_fused.py", "--pairs", "2", "--stack", "1", "4", "--stack-repeats", "1"]),
+    ("collect", ["bench/bench_collect.py", "--repeats", "2"]),
 ]
 FULL = [
     ("plant", ["bench/bench_plant.py"]),
@@ -39,6 +40,8 @@ FULL = [
     ("console_jitter", ["bench/bench_console.py", "jitter", "--phase-seconds", "15", "--phases", "8"]),
     ("console_speed", ["bench/bench_console.py", "speed", "--phase-seconds", "20", "--phases", "8"]),
     ("fused", ["bench/bench_fused.py"]),
+    ("collect", ["bench/bench_collect.py", "--k", "1", "2", "4", "8"]),
+    ("peer", ["bench/bench_peer.py"]),
 ]
 
 
@@ -46,7 +49,7 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--full", action="store_true", help="the long benchmarks too")
     ap.add_argument("--only", nargs="*", help="run only these: plant policy graph recorder train_speed hop "
-                    "learning console_latency console_tap console_jitter console_speed")
+                    "learning console_latency console_tap console_jitter console_speed fused collect peer")
     args = ap.parse_args()
     RESULTS.mkdir(parents=True, exist_ok=True)
     failed = []
