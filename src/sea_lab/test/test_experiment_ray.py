@@ -25,6 +25,7 @@ SMALL = {"ppo.hidden_units": 32, "ppo.num_epochs": 2, "ppo.train_batch_size": 15
 # Timing columns: the only ones two runs of the same seeds may differ in.
 WALL_COLUMNS = {"train_wall_s", "wall_time_s", "speed_x_realtime", "update_time_s"}
 RUNS = ("paper-s1", "paper-s2")
+LONG_EPISODES = 40
 
 
 def rows(path: Path) -> list[dict[str, str]]:
@@ -66,6 +67,19 @@ def local_run(study, tmp_path_factory) -> Path:
     out = tmp_path_factory.mktemp("local") / "study"
     assert main([str(study), "--workers", "2", "--out", str(out)]) == 0
     return out
+
+
+@pytest.fixture(scope="module")
+def long_study(study, tmp_path_factory) -> tuple[Path, Path]:
+    """The study at 40 episodes, and its local workers' run: long enough that a Ctrl-C sent at the first
+    checkpoint lands mid-study on an idle machine too (4 tiny episodes end within the stop's latency)."""
+    doc = yaml.safe_load(study.read_text())
+    doc.update(episodes=LONG_EPISODES)
+    path = tmp_path_factory.mktemp("long") / "study.yaml"
+    path.write_text(yaml.safe_dump(doc))
+    out = path.parent / "local"
+    assert main([str(path), "--workers", "2", "--out", str(out)]) == 0
+    return path, out
 
 
 @pytest.fixture(scope="module")
@@ -147,8 +161,9 @@ def test_a_run_whose_worker_died_before_its_first_checkpoint_starts_over_without
     assert_same_study(out, local_run)
 
 
-def test_ctrl_c_stops_the_tasks_at_a_checkpoint_and_resume_on_ray_ends_alike(study, local_run, ray_instance,
+def test_ctrl_c_stops_the_tasks_at_a_checkpoint_and_resume_on_ray_ends_alike(long_study, ray_instance,
                                                                            tmp_path, capsys):
+    study, local_run = long_study
     out = tmp_path / "study"
 
     def ctrl_c_after_the_first_checkpoint() -> None:
@@ -168,7 +183,7 @@ def test_ctrl_c_stops_the_tasks_at_a_checkpoint_and_resume_on_ray_ends_alike(stu
     watcher.join(timeout=5)
     assert "every run checkpointed" in capsys.readouterr().out
     done = [episodes_done(out / run) for run in RUNS]
-    assert max(done) >= 1 and min(done) < 4, done  # stopped mid-study, at a checkpoint
+    assert max(done) >= 1 and min(done) < LONG_EPISODES, done  # stopped mid-study, at a checkpoint
     for run, n in zip(RUNS, done, strict=True):
         csv_file = out / run / "episodes.csv"
         assert (len(rows(csv_file)) if csv_file.exists() else 0) == n  # no row past the checkpoint
