@@ -137,9 +137,7 @@ class EpisodeBagWriter:
         writer.path, writer.metapath = self.path, self.path / METADATA_FILE
         assert writer.storage is not None
         writer.storage.path = self.path / writer.storage.path.name
-        os.rmdir(staging)
-        with contextlib.suppress(OSError):
-            _fsync_path(parent)
+        os.rmdir(staging)  # no fsync here: it can stall the recorder's thread for seconds; close() syncs
 
     def flush(self) -> None:
         """Write the MCAP chunk in memory out and metadata.yaml anew (marked not closed).
