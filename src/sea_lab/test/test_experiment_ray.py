@@ -120,27 +120,38 @@ def ray_task_pids() -> list[int]:
     return pids
 
 
-def test_a_killed_task_reruns_from_its_checkpoints_and_the_study_ends_alike(study, local_run, ray_instance,
-                                                                          tmp_path, capsys):
-    out = tmp_path / "study"
-    killed: list[int] = []
-
-    def kill_a_task_mid_study() -> None:
+def at_checkpoint(out: Path, which, act) -> threading.Thread:
+    """A thread calling act() once which() (all/any) of the runs in out has its first checkpoint, until
+    act() returns True or 240 s pass."""
+    def watch() -> None:
         deadline = time.monotonic() + 240
         while time.monotonic() < deadline:
             try:
-                if all(episodes_done(out / run) >= 1 for run in RUNS):
-                    pids = ray_task_pids()
-                    if pids:
-                        os.kill(pids[0], signal.SIGKILL)
-                        killed.append(pids[0])
+                if which(episodes_done(out / run) >= 1 for run in RUNS) and act():
                     return
             except (OSError, EOFError, RuntimeError):  # a checkpoint being replaced: look again
                 pass
             time.sleep(0.02)
 
-    watcher = threading.Thread(target=kill_a_task_mid_study, daemon=True)
-    watcher.start()
+    thread = threading.Thread(target=watch, daemon=True)
+    thread.start()
+    return thread
+
+
+def test_a_killed_task_reruns_from_its_checkpoints_and_the_study_ends_alike(long_study, ray_instance, tmp_path,
+                                                                          capsys):
+    study, local_run = long_study  # 4 tiny episodes may all end before the kill on an idle machine
+    out = tmp_path / "study"
+    killed: list[int] = []
+
+    def kill_a_task_mid_study() -> bool:
+        pids = ray_task_pids()
+        if pids:
+            os.kill(pids[0], signal.SIGKILL)
+            killed.append(pids[0])
+        return bool(pids)
+
+    watcher = at_checkpoint(out, all, kill_a_task_mid_study)
     assert main([str(study), "--ray", "--workers", "2", "--out", str(out)]) == 0
     watcher.join(timeout=5)
     printed = capsys.readouterr().out
@@ -166,19 +177,11 @@ def test_ctrl_c_stops_the_tasks_at_a_checkpoint_and_resume_on_ray_ends_alike(lon
     study, local_run = long_study
     out = tmp_path / "study"
 
-    def ctrl_c_after_the_first_checkpoint() -> None:
-        deadline = time.monotonic() + 240
-        while time.monotonic() < deadline:
-            try:
-                if any(episodes_done(out / run) >= 1 for run in RUNS):
-                    os.kill(os.getpid(), signal.SIGINT)  # what a terminal's Ctrl-C sends the parent
-                    return
-            except (OSError, EOFError, RuntimeError):
-                pass
-            time.sleep(0.02)
+    def ctrl_c() -> bool:
+        os.kill(os.getpid(), signal.SIGINT)  # what a terminal's Ctrl-C sends the parent
+        return True
 
-    watcher = threading.Thread(target=ctrl_c_after_the_first_checkpoint, daemon=True)
-    watcher.start()
+    watcher = at_checkpoint(out, any, ctrl_c)
     assert main([str(study), "--ray", "--workers", "2", "--out", str(out)]) == 130
     watcher.join(timeout=5)
     assert "every run checkpointed" in capsys.readouterr().out
