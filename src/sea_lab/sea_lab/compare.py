@@ -14,8 +14,9 @@ API:
 - ``evaluate(contenders, conditions, seeds, seconds) -> list[Row]``: every contender x condition x
   plant seed (x training seed) in-process (``scenarios.run_baseline`` / ``run_policy``).
 - ``summarise(rows) -> list[dict]``: one row per contender x condition: MAE, max overshoot (mean and
-  95 % t interval over plant seeds and training seeds), e-stops, boundary hits, and for the chirp
-  the error per 0.05 Hz bin; ``write_tables(summary, out)``: table.csv and table.md.
+  95 % t interval over training seeds, each first averaged over its plant seeds; over the plant seeds
+  for a baseline; column ``interval``), e-stops, boundary hits, and for the chirp the error per
+  0.05 Hz bin; ``write_tables(summary, out)``: table.csv and table.md.
 - ``plot_figures(...)``: the paper's Fig. 5 a/b/c (fig5a_tracking_0.1hz.png, fig5b_chirp.png,
   fig5c_error_vs_frequency.png).
 - ``build_parser()``, ``setup(argv) -> Setup`` (checked options, contenders, conditions, plant seeds),
@@ -47,6 +48,7 @@ from sea_agent.ppo.policy import FastPolicy, PolicyWeights, configure_torch_thre
 from sea_agent.sim.env import load_plant
 from sea_agent.sim.scenarios import Outcome, mean_ci95, perturbed_plant, run_baseline, run_policy
 from sea_common.packages import PackageError, package_prefix
+from sea_lab.stats import Interval, format_interval, nested_interval
 from sea_lab.study import StudyError, is_study_run, load_run_policy, variant_runs
 from sea_task.trajectory import ChirpTrajectory, SineTrajectory, chirp_for
 
@@ -233,18 +235,33 @@ def bin_names() -> list[str]:
     return [f"err_{a:.2f}_{b:.2f}hz_n" for a, b in itertools.pairwise(BIN_EDGES_HZ)]
 
 
+def _interval(sel: Sequence[Row], score: Callable[[Outcome], float]) -> Interval:
+    """A score's mean and 95 % t interval: over training seeds (each first averaged over its plant
+    seeds), or over the plant seeds where there is one training seed (a baseline)."""
+    by_seed: dict[int, list[float]] = {}
+    for r in sel:
+        by_seed.setdefault(r.train_index, []).append(score(r.outcome))
+    return nested_interval(by_seed)
+
+
 def summarise(rows: Sequence[Row]) -> list[dict]:
+    """One row per contender x condition: MAE and max overshoot (mean and 95 % t interval, see
+    ``stats.nested_interval``; the column ``interval`` says what it is over), e-stops and boundary hits
+    (totals), and for the chirp the mean error per bin over all the row's episodes."""
     out = []
     keys = list(dict.fromkeys((r.contender, r.condition) for r in rows))
     for name, cond in keys:
         sel = [r for r in rows if r.contender == name and r.condition == cond]
-        mae, mae_ci = mean_ci95([r.outcome.mae_n for r in sel])
-        ovs, ovs_ci = mean_ci95([r.outcome.max_overshoot_pct for r in sel])
+        mae = _interval(sel, lambda o: o.mae_n)
+        ovs = _interval(sel, lambda o: o.max_overshoot_pct)
+        # The two differ only where a score is non-finite in some episodes; then the row names both.
+        kind = mae.label if mae.label == ovs.label else f"MAE: {mae.label}; overshoot: {ovs.label}"
         row = {"controller": name, "condition": cond.label, "trajectory": cond.trajectory,
                "encoder_offset_rad": cond.encoder_offset_rad, "plant": "perturbed" if cond.perturbed else "nominal",
                "episodes": len(sel), "plant_seeds": len({r.plant_seed for r in sel}),
-               "training_seeds": len({r.train_index for r in sel}), "mae_n": mae, "mae_ci95_n": mae_ci,
-               "max_overshoot_pct": ovs, "max_overshoot_ci95_pct": ovs_ci,
+               "training_seeds": len({r.train_index for r in sel}), "interval": kind,
+               "mae_n": mae.mean, "mae_ci95_n": mae.half_width,
+               "max_overshoot_pct": ovs.mean, "max_overshoot_ci95_pct": ovs.half_width,
                "estops": sum(r.outcome.estop for r in sel),
                "boundary_hits": sum(r.outcome.boundary_hits for r in sel)}
         bins = np.array([chirp_bins(r.outcome) for r in sel]) if cond.trajectory == "chirp" else None
@@ -252,12 +269,6 @@ def summarise(rows: Sequence[Row]) -> list[dict]:
             row[b] = float(np.nanmean(bins[:, i])) if bins is not None else math.nan
         out.append(row)
     return out
-
-
-def _fmt(value: float, ci: float, digits: int = 1) -> str:
-    if not math.isfinite(value):
-        return "-"
-    return f"{value:.{digits}f}" + (f" ± {ci:.{digits}f}" if math.isfinite(ci) else "")
 
 
 def write_tables(summary: Sequence[dict], out: Path, command: str) -> None:
@@ -268,14 +279,17 @@ def write_tables(summary: Sequence[dict], out: Path, command: str) -> None:
         for row in summary:
             w.writerow({k: (f"{v:.4g}" if isinstance(v, float) else v) for k, v in row.items()})
     lines = [f"Written by `{command}`.", "",
-             "MAE and max overshoot: mean ± 95 % t interval over plant seeds (and training seeds where several);",
-             "e-stops and boundary hits: totals over those episodes.", "",
-             "| controller | condition | episodes | MAE [N] | max overshoot [%] | e-stops | boundary hits |",
-             "|---|---|---|---|---|---|---|"]
+             "MAE and max overshoot: mean ± 95 % t interval. A controller of several training seeds (PPO): over",
+             "its training seeds, each seed's episodes first averaged over the plant seeds (n = training seeds).",
+             "A baseline, or PPO of one training seed: over the plant seeds (n = plant seeds). The column",
+             "\"interval\" says which. e-stops and boundary hits: totals over all the row's episodes.", "",
+             "| controller | condition | episodes | MAE [N] | max overshoot [%] | interval | e-stops | boundary hits |",
+             "|---|---|---|---|---|---|---|---|"]
     for r in summary:
-        lines.append(f"| {r['controller']} | {r['condition']} | {r['episodes']} | {_fmt(r['mae_n'], r['mae_ci95_n'])}"
-                     f" | {_fmt(r['max_overshoot_pct'], r['max_overshoot_ci95_pct'], 0)} | {r['estops']} |"
-                     f" {r['boundary_hits']} |")
+        mae = format_interval(r["mae_n"], r["mae_ci95_n"])
+        ovs = format_interval(r["max_overshoot_pct"], r["max_overshoot_ci95_pct"], 0)
+        lines.append(f"| {r['controller']} | {r['condition']} | {r['episodes']} | {mae} | {ovs} | {r['interval']} |"
+                     f" {r['estops']} | {r['boundary_hits']} |")
     chirps = [r for r in summary if r["trajectory"] == "chirp"]
     if chirps:
         names = bin_names()

@@ -1,17 +1,22 @@
-"""A study folder's summary.csv and plots: per-variant mean and 95 % band over seeds, per episode."""
+"""A study folder's summary.csv (per run), summary.md (per variant, over its training seeds) and plots."""
 
 from __future__ import annotations
 
 import csv
 import math
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from sea_lab.stats import Interval, format_interval, nested_interval
+
 SUMMARY_COLUMNS = ("study", "variant", "seed", "episodes", "final_reward", "mae_sine_0p1hz_n", "mae_chirp_n",
                    "final_kl", "final_entropy", "train_wall_s")
+# summary.md's columns: summary.csv's column, its heading, digits
+VARIANT_METRICS = (("final_reward", "final reward", 2), ("mae_sine_0p1hz_n", "MAE sine 0.1 Hz [N]", 1),
+                   ("mae_chirp_n", "MAE chirp [N]", 1))
 FINAL_WINDOW = 10  # "final reward": mean episode reward of the last this-many training episodes
 SMOOTH = 10  # plots: trailing mean over this many episodes before the band over seeds
 # Student t quantile 0.975 for 1..30 degrees of freedom (the 95 % band of a mean over few seeds).
@@ -74,28 +79,78 @@ def smooth(x: np.ndarray, window: int = SMOOTH) -> np.ndarray:
 
 
 def write_summary(folder: Path, study: str, runs: Sequence[dict[str, Any]]) -> Path:
-    """summary.csv: one row per run (``runs``: variant, seed, dir, eval dict)."""
+    """summary.csv: one row per run (``runs``: variant, seed, dir, eval dict); summary.md: one row per
+    variant (``variant_intervals``). The path of summary.csv."""
+    rows = [_run_row(study, r) for r in runs]
     path = folder / "summary.csv"
     tmp = path.with_suffix(".csv.tmp")
     with tmp.open("w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=SUMMARY_COLUMNS)
         w.writeheader()
-        for r in runs:
-            run_dir = Path(r["dir"])
-            reward = series(run_dir, "episode_reward")
-            kl, ent = series(run_dir, "kl"), series(run_dir, "entropy")
-            ev = r.get("eval") or {}
-            tail = reward[-FINAL_WINDOW:] if len(reward) else np.array([np.nan])
-            w.writerow({"study": study, "variant": r["variant"], "seed": r["seed"], "episodes": len(reward),
-                        "final_reward": float(np.nanmean(tail)) if np.isfinite(tail).any() else math.nan,
-                        "mae_sine_0p1hz_n": ev.get("mae_sine_0p1hz_n", math.nan),
-                        "mae_chirp_n": ev.get("mae_chirp_n", math.nan),
-                        "final_kl": float(np.nanmean(kl[-FINAL_WINDOW:])) if np.isfinite(kl).any() else math.nan,
-                        "final_entropy": (float(np.nanmean(ent[-FINAL_WINDOW:])) if np.isfinite(ent).any()
-                                          else math.nan),
-                        "train_wall_s": r.get("train_wall_s", math.nan)})
+        w.writerows(rows)
+    tmp.replace(path)
+    write_variant_summary(folder / "summary.md", study, rows)
+    return path
+
+
+def _run_row(study: str, r: dict[str, Any]) -> dict[str, Any]:
+    """A run's summary.csv row, from its folder's episodes.csv and updates.csv and its evaluation."""
+    run_dir = Path(r["dir"])
+    reward = series(run_dir, "episode_reward")
+    kl, ent = series(run_dir, "kl"), series(run_dir, "entropy")
+    ev = r.get("eval") or {}
+    tail = reward[-FINAL_WINDOW:] if len(reward) else np.array([np.nan])
+    return {"study": study, "variant": r["variant"], "seed": r["seed"], "episodes": len(reward),
+            "final_reward": float(np.nanmean(tail)) if np.isfinite(tail).any() else math.nan,
+            "mae_sine_0p1hz_n": ev.get("mae_sine_0p1hz_n", math.nan),
+            "mae_chirp_n": ev.get("mae_chirp_n", math.nan),
+            "final_kl": float(np.nanmean(kl[-FINAL_WINDOW:])) if np.isfinite(kl).any() else math.nan,
+            "final_entropy": float(np.nanmean(ent[-FINAL_WINDOW:])) if np.isfinite(ent).any() else math.nan,
+            "train_wall_s": r.get("train_wall_s", math.nan)}
+
+
+def variant_intervals(rows: Sequence[Mapping[str, Any]]) -> list[dict[str, Any]]:
+    """Per variant (in the order of its first run): ``variant``, ``seeds`` and, for each VARIANT_METRICS
+    column, an ``Interval`` over the variant's training seeds (``stats.nested_interval``, rows grouped
+    by seed: a seed's several values would be averaged first). ``rows``: summary.csv's, one per run."""
+    out = []
+    for variant in dict.fromkeys(r["variant"] for r in rows):
+        sel = [r for r in rows if r["variant"] == variant]
+        row: dict[str, Any] = {"variant": variant, "seeds": len({int(r["seed"]) for r in sel})}
+        for key, _, _ in VARIANT_METRICS:
+            by_seed: dict[int, list[float]] = {}
+            for r in sel:
+                by_seed.setdefault(int(r["seed"]), []).append(_float(r.get(key)))
+            row[key] = nested_interval(by_seed)
+        out.append(row)
+    return out
+
+
+def write_variant_summary(path: Path, study: str, rows: Sequence[Mapping[str, Any]]) -> Path:
+    """summary.md: per variant, each metric's mean ± 95 % t interval over its training seeds."""
+    lines = [f"# {study}: per variant, over its training seeds", "",
+             "Mean ± 95 % t interval over the variant's training seeds (one run each; n = seeds; one seed: no",
+             "interval). Each run's evaluation is one deterministic episode per trajectory on one plant seed, so",
+             f"the spread is the training seeds'. Final reward: mean of a run's last {FINAL_WINDOW} training episodes.",
+             "One row per run: summary.csv.", "",
+             "| variant | " + " | ".join(head for _, head, _ in VARIANT_METRICS) + " | interval |",
+             "|---|" + "---|" * (len(VARIANT_METRICS) + 1)]
+    for v in variant_intervals(rows):
+        cells = [format_interval(v[key].mean, v[key].half_width, digits) for key, _, digits in VARIANT_METRICS]
+        kind = _kind([v[key] for key, _, _ in VARIANT_METRICS])
+        lines.append(f"| {v['variant']} | " + " | ".join(cells) + f" | {kind} |")
+    tmp = path.with_suffix(".md.tmp")
+    tmp.write_text("\n".join(lines) + "\n")
     tmp.replace(path)
     return path
+
+
+def _kind(intervals: Sequence[Interval]) -> str:
+    """What a row's intervals are over (each metric's where they differ: a run without an evaluation)."""
+    labels = [i.label if i.n > 1 else f"no interval (n={i.n})" for i in intervals]
+    if len(set(labels)) == 1:
+        return labels[0]
+    return "; ".join(f"{head}: {label}" for (_, head, _), label in zip(VARIANT_METRICS, labels, strict=True))
 
 
 def write_plots(folder: Path, study: str, metrics: Sequence[str], runs: Sequence[dict[str, Any]]) -> list[Path]:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import math
 from pathlib import Path
 
 import numpy as np
@@ -15,7 +16,7 @@ from sea_agent.ppo import checkpoint as ckpt
 from sea_agent.ppo.learner import Learner
 from sea_agent.sim.env import EnvConfig, load_plant
 from sea_agent.sim.inprocess import run_controller_episode
-from sea_agent.sim.scenarios import PERTURBED_FIELDS, EvalCore, perturbed_plant
+from sea_agent.sim.scenarios import PERTURBED_FIELDS, EvalCore, Outcome, perturbed_plant
 from sea_lab import compare
 from sea_task.trajectory import SineTrajectory
 
@@ -109,3 +110,51 @@ def test_perturbed_plants_stay_within_20_percent_and_follow_their_seed() -> None
     for name in PERTURBED_FIELDS:
         ratio = getattr(a, name) / getattr(base, name)
         assert 0.8 <= ratio <= 1.2
+
+
+# Student's t 0.975 quantiles in closed form (1 and 2 degrees of freedom): the definition, not compare's table.
+T975_DOF1 = math.tan(math.pi * (0.975 - 0.5))
+T975_DOF2 = (2 * 0.975 - 1) / math.sqrt(2 * 0.975 * (1 - 0.975))
+
+
+def scored(mae_n: float, overshoot_pct: float) -> Outcome:
+    return Outcome(mae_n=mae_n, rmse_n=mae_n, max_overshoot_pct=overshoot_pct, max_abs_force_n=50.0, estop=False,
+                   boundary_hits=0, boundary_steps=0, steps=100, hf_error_rms_n=0.0)
+
+
+@pytest.fixture()
+def nested_rows() -> list[compare.Row]:
+    """A PPO contender of 2 training seeds x 3 plant seeds and a baseline of 3 plant seeds, one condition."""
+    cond = compare.Condition("sine 0.1")
+    ppo = {0: [(4.0, 40.0), (5.0, 50.0), (9.0, 30.0)], 1: [(10.0, 80.0), (12.0, 70.0), (11.0, 90.0)]}
+    rows = [compare.Row("ppo", cond, compare.EVAL_SEED + j, i, scored(m, o))
+            for i, episodes in ppo.items() for j, (m, o) in enumerate(episodes)]
+    rows += [compare.Row("pid", cond, compare.EVAL_SEED + j, 0, scored(m, o))
+             for j, (m, o) in enumerate([(6.0, 20.0), (7.0, 25.0), (9.5, 60.0)])]
+    return rows
+
+
+def test_a_policy_group_s_interval_is_over_its_training_seeds(nested_rows: list[compare.Row]) -> None:
+    ppo, pid = compare.summarise(nested_rows)
+    seed_mae = np.array([np.mean([4.0, 5.0, 9.0]), np.mean([10.0, 12.0, 11.0])])
+    seed_overshoot = np.array([np.mean([40.0, 50.0, 30.0]), np.mean([80.0, 70.0, 90.0])])
+    assert ppo["interval"] == "training seeds (n=2)" and ppo["episodes"] == 6
+    assert ppo["mae_n"] == pytest.approx(seed_mae.mean())
+    assert ppo["mae_ci95_n"] == pytest.approx(T975_DOF1 * seed_mae.std(ddof=1) / math.sqrt(2), rel=1e-4)
+    assert ppo["max_overshoot_ci95_pct"] == pytest.approx(
+        T975_DOF1 * seed_overshoot.std(ddof=1) / math.sqrt(2), rel=1e-4)
+    # A baseline is one "training seed": its interval is over the plant seeds.
+    pid_mae = np.array([6.0, 7.0, 9.5])
+    assert pid["interval"] == "plant seeds (n=3)"
+    assert pid["mae_n"] == pytest.approx(pid_mae.mean())
+    assert pid["mae_ci95_n"] == pytest.approx(T975_DOF2 * pid_mae.std(ddof=1) / math.sqrt(3), rel=1e-4)
+
+
+def test_the_tables_say_which_interval_each_row_has(nested_rows: list[compare.Row], tmp_path: Path) -> None:
+    compare.write_tables(compare.summarise(nested_rows), tmp_path, "compare --test")
+    with open(tmp_path / "table.csv") as fh:
+        by_name = {r["controller"]: r for r in csv.DictReader(fh)}
+    assert by_name["ppo"]["interval"] == "training seeds (n=2)" and by_name["pid"]["interval"] == "plant seeds (n=3)"
+    md = (tmp_path / "table.md").read_text()
+    assert "training seeds" in md.split("|")[0] and "plant seeds" in md.split("|")[0]  # the header text
+    assert "| ppo | sine 0.1 | 6 |" in md and "| training seeds (n=2) |" in md and "| plant seeds (n=3) |" in md
