@@ -29,6 +29,7 @@ import numpy as np
 from sea_agent.config import AgentConfig
 from sea_agent.control.baselines import Controller
 from sea_agent.sim.scenarios import Outcome, run_baseline, training_sines
+from sea_sim.plant import PlantParams
 from sea_task.trajectory import SineTrajectory
 
 MARGIN_FACTOR = 1.5  # issue 12: a candidate whose loop oscillates at Kp x 1.5 is rejected
@@ -97,7 +98,8 @@ class GainSearch:
     def __init__(self, space: Sequence[Param], objective: Callable[[dict[str, float]], Verdict],
                  n_trials: int, seed: int = 0, n_startup_trials: int | None = None,
                  enqueue: Sequence[Mapping[str, float]] = (),
-                 on_trial: Callable[[TrialRecord], None] | None = None, timeout_s: float | None = None) -> None:
+                 on_trial: Callable[[TrialRecord], None] | None = None, timeout_s: float | None = None,
+                 stop: Callable[[], bool] | None = None) -> None:
         if n_trials < 1:
             raise TuningError(f"n_trials must be >= 1, got {n_trials}")
         names = [p.name for p in space]
@@ -111,6 +113,7 @@ class GainSearch:
         self.enqueue = [dict(e) for e in enqueue]
         self.on_trial = on_trial
         self.timeout_s = timeout_s  # stop starting trials after this long (n_trials is then an upper bound)
+        self.stop = stop  # after each trial: True ends the search (e.g. a budget of episodes is spent)
 
     def run(self) -> SearchResult:
         import optuna
@@ -137,7 +140,11 @@ class GainSearch:
                 self.on_trial(rec)
             return verdict.cost if math.isfinite(verdict.cost) else 1e9
 
-        study.optimize(objective, n_trials=self.n_trials, timeout=self.timeout_s)
+        def maybe_stop(study: optuna.Study, _trial: optuna.trial.FrozenTrial) -> None:
+            if self.stop is not None and self.stop():
+                study.stop()
+
+        study.optimize(objective, n_trials=self.n_trials, timeout=self.timeout_s, callbacks=[maybe_stop])
         feasible = [r for r in records if r.verdict.feasible]
         if not feasible:
             return SearchResult(None, None, records, self.seed)
@@ -164,7 +171,8 @@ class BaselineObjective:
 
     def __init__(self, cfg: AgentConfig, make_controller: ControllerFactory, seeds: Sequence[int],
                  n_frequencies: int = 5, seconds: float = 60.0, check_frequencies_hz: Sequence[float] = (),
-                 oscillation_limit_n: float | None = None, margin_factor: float = MARGIN_FACTOR) -> None:
+                 oscillation_limit_n: float | None = None, margin_factor: float = MARGIN_FACTOR,
+                 plant: PlantParams | None = None) -> None:
         if not seeds:
             raise TuningError("need at least one plant seed")
         self.cfg = cfg
@@ -179,10 +187,12 @@ class BaselineObjective:
         self.oscillation_limit_n = (oscillation_limit_n if oscillation_limit_n is not None
                                     else 0.5 * f.force_amplitude_n)
         self.margin_factor = margin_factor
+        self.plant = plant  # None: config/sim.yaml's plant
 
     def episode(self, params: Mapping[str, float], kp_factor: float, trajectory: SineTrajectory,
                 seed: int) -> Outcome:
-        return run_baseline(self.cfg, self.make_controller(params, kp_factor), trajectory, seed, self.seconds)
+        return run_baseline(self.cfg, self.make_controller(params, kp_factor), trajectory, seed, self.seconds,
+                            plant=self.plant)
 
     def check(self, params: Mapping[str, float], kp_factor: float) -> tuple[bool, str]:
         """(passes, reason) of the loop at Kp x kp_factor on the check sines, first plant seed."""

@@ -46,11 +46,27 @@ class FormulationConfig:
                                 "+-0.25 rad", "rad", 0.01, 3.2)
     seed: int = _p(0, "Run seed: network init, action sampling, per-episode trajectory draws (ours)",
                    "", 0, 2**31 - 1)
+    residual_base: str = _p("none", "Residual learning: the command is this base controller's plus the policy's "
+                            "bounded residual, and the observation gets the base's command (none: the paper's "
+                            "formulation; tuned-pid: config/pid_tuned.yaml's PID) (ours)", "",
+                            choices=("none", "tuned-pid"))
+    residual_limit_a: float = _p(0.25, "Bound of the residual: the policy's action +-1 maps to +-this, added to "
+                                 "the base's command before the current limit (ours)", "A", 0.001, 1.5)
 
     @property
     def steps_per_episode(self) -> int:
         """Derived: control steps per episode, round(episode_seconds x control_rate_hz)."""
         return max(1, round(self.episode_seconds * self.control_rate_hz))
+
+    @property
+    def residual(self) -> bool:
+        """Derived: the policy's command is a residual on a base controller (residual_base != none)."""
+        return self.residual_base != "none"
+
+    @property
+    def obs_dim(self) -> int:
+        """Derived: observation width, q, q_dot, q_ddot, F, F_d, and with a residual the base's command [A]."""
+        return 6 if self.residual else 5
 
     @property
     def dt_s(self) -> float:

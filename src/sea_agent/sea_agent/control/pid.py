@@ -12,9 +12,11 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import numpy as np
+
 from sea_common.params import check_fields, param
 
-__all__ = ["PidController", "PidError", "PidGains"]
+__all__ = ["PidBatch", "PidController", "PidError", "PidGains"]
 
 
 class PidError(ValueError):
@@ -104,3 +106,86 @@ class PidController:
         self.saturated = abs(out) > limit
         self._output = min(max(out, -limit), limit)
         return self._output
+
+
+class PidBatch:
+    """``PidController`` for B elements as arrays (one gain set), plus anti-windup from the applied current.
+
+    ``step(force_desired_n, force_measured_n) -> current [A] (B,)`` is ``PidController.step`` element by
+    element (a test holds them equal). ``applied(base_applied_a)`` tells it what of its command reached the
+    motor: where that differs from its output (the supervisor or a downstream limit clamped the total),
+    this tick's integration is undone if it pushed the integral further the same way, so the integral does
+    not wind up against a limit the PID cannot see.
+    """
+
+    STATE = ("error_f_n", "integral_n_s", "prev_error_f_n", "has_prev", "output_a", "_integral_before")
+
+    def __init__(self, gains: PidGains | None, batch_size: int) -> None:
+        if batch_size < 1:
+            raise PidError(f"batch_size must be >= 1, got {batch_size}")
+        self.gains = gains if gains is not None else PidGains()
+        g = self.gains
+        self._alpha = 1.0 - math.exp(-2.0 * math.pi * g.error_filter_hz * g.dt_s) if g.error_filter_hz > 0 else 1.0
+        self.b = int(batch_size)
+        self.error_f_n = np.zeros(self.b)
+        self.integral_n_s = np.zeros(self.b)
+        self.prev_error_f_n = np.zeros(self.b)
+        self.has_prev = np.zeros(self.b, bool)
+        self.output_a = np.zeros(self.b)
+        self._integral_before = np.zeros(self.b)
+
+    def reset(self, mask: np.ndarray | None = None) -> None:
+        """Forget the state of the masked elements (all if None): a new episode."""
+        m = slice(None) if mask is None else np.asarray(mask, bool)
+        for name in self.STATE:
+            getattr(self, name)[m] = 0
+
+    def element_state(self, b: int) -> dict[str, float]:
+        return {name: getattr(self, name)[b].item() for name in self.STATE}
+
+    def set_element_state(self, b: int, state: dict[str, float]) -> None:
+        for name in self.STATE:
+            getattr(self, name)[b] = state[name]
+
+    def step(self, force_desired_n: np.ndarray, force_measured_n: np.ndarray,
+             mask: np.ndarray | None = None) -> np.ndarray:
+        """One control period of the masked elements (all if None; the others keep state and output).
+
+        A non-finite input gives 0 A for that element and leaves its state untouched.
+        """
+        g = self.gains
+        fd = np.asarray(force_desired_n, np.float64)
+        fm = np.asarray(force_measured_n, np.float64)
+        if mask is not None:
+            m = np.asarray(mask, bool)
+            before = {name: getattr(self, name).copy() for name in self.STATE}
+            out = self.step(fd, fm)
+            for name, old in before.items():
+                setattr(self, name, np.where(m, getattr(self, name), old))
+            return np.where(m, out, before["output_a"])
+        ok = np.isfinite(fd) & np.isfinite(fm)
+        error = np.where(ok, fd - fm, 0.0)
+        error_f = np.where(ok, self.error_f_n + self._alpha * (error - self.error_f_n), self.error_f_n)
+        derivative = np.zeros(self.b)
+        if g.kd_a_s_per_n > 0.0:
+            derivative = np.where(self.has_prev, (error_f - self.prev_error_f_n) / g.dt_s, 0.0)
+        candidate = self.integral_n_s + error_f * g.dt_s
+        unsat = g.kp_a_per_n * error_f + g.ki_a_per_n_s * candidate + g.kd_a_s_per_n * derivative
+        limit = g.output_limit_a
+        integrate = ok & ((np.abs(unsat) <= limit) | ((unsat > limit) & (error_f < 0.0))
+                          | ((unsat < -limit) & (error_f > 0.0)))
+        self._integral_before = self.integral_n_s.copy()
+        self.integral_n_s = np.where(integrate, candidate, self.integral_n_s)
+        out = g.kp_a_per_n * error_f + g.ki_a_per_n_s * self.integral_n_s + g.kd_a_s_per_n * derivative
+        self.error_f_n = error_f
+        self.prev_error_f_n = np.where(ok, error_f, self.prev_error_f_n)
+        self.has_prev |= ok
+        self.output_a = np.where(ok, np.clip(out, -limit, limit), 0.0)
+        return self.output_a.copy()
+
+    def applied(self, base_applied_a: np.ndarray) -> None:
+        """Anti-windup from what reached the motor of the base's command (B,); see the class docstring."""
+        clamped_by = self.output_a - np.asarray(base_applied_a, np.float64)  # > 0: the motor got less
+        pushed = self.integral_n_s - self._integral_before  # this tick's integration
+        undo = ((clamped_by > 1e-6) & (pushed > 0.0)) | ((clamped_by < -1e-6) & (pushed < 0.0))
+        self.integral_n_s = np.where(undo, self._integral_before, self.integral_n_s)

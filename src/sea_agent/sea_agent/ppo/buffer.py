@@ -95,17 +95,18 @@ def learn_mask(td: TensorDict, override_handling: str) -> torch.Tensor:
 class EpisodeBuffer:
     """Preallocated arrays for one episode's steps (grows if an episode runs long)."""
 
-    def __init__(self, capacity_steps: int = 6000) -> None:
+    def __init__(self, capacity_steps: int = 6000, obs_dim: int = OBS_DIM) -> None:
         if capacity_steps < 1:
             raise ValueError(f"capacity must be >= 1 step, got {capacity_steps}")
+        self.obs_dim = int(obs_dim)
         self._alloc(int(capacity_steps))
         self._n = 0
         self._finished = False
 
     def _alloc(self, cap: int) -> None:
         self._cap = cap
-        self.obs = np.zeros((cap, OBS_DIM), np.float32)
-        self.next_obs = np.zeros((cap, OBS_DIM), np.float32)
+        self.obs = np.zeros((cap, self.obs_dim), np.float32)
+        self.next_obs = np.zeros((cap, self.obs_dim), np.float32)
         self.action = np.zeros(cap, np.float32)
         self.log_prob = np.zeros(cap, np.float32)
         self.loc = np.zeros(cap, np.float32)
@@ -238,18 +239,19 @@ class BatchEpisodeBuffer:
     step by step (finite reward, applied current and observations, as stored) are made at ``finish``.
     """
 
-    def __init__(self, batch_size: int, capacity_steps: int = 6000) -> None:
+    def __init__(self, batch_size: int, capacity_steps: int = 6000, obs_dim: int = OBS_DIM) -> None:
         if batch_size < 1 or capacity_steps < 1:
             raise ValueError(f"batch size and capacity must be >= 1, got {batch_size}, {capacity_steps}")
         self.batch_size = int(batch_size)
+        self.obs_dim = int(obs_dim)
         self._alloc(int(capacity_steps))
         self.clear()
 
     def _alloc(self, cap: int) -> None:
         b = self.batch_size
         self._cap = cap
-        self.obs = np.zeros((cap, b, OBS_DIM), np.float32)
-        self.next_obs = np.zeros((cap, b, OBS_DIM), np.float32)
+        self.obs = np.zeros((cap, b, self.obs_dim), np.float32)
+        self.next_obs = np.zeros((cap, b, self.obs_dim), np.float32)
         self.action = np.zeros((cap, b), np.float32)
         self.log_prob = np.zeros((cap, b), np.float32)
         self.loc = np.zeros((cap, b), np.float32)

@@ -65,9 +65,8 @@ _ACTIVATIONS = {"tanh": torch.tanh, "relu": torch.relu, "elu": nn.functional.elu
 METRIC_KEYS = ("loss_objective", "loss_critic", "loss_kl", "loss_entropy", "entropy", "kl", "approx_kl",
                "clip_fraction", "explained_variance")
 # Columns of the packed per-step table one epoch gathers at once (one index op instead of ten).
-_C_OBS, _C_ACT, _C_LOGP, _C_LOC, _C_SCALE, _C_ADV, _C_TGT, _C_LEARN, _C_VALID, _C_OLDV = 0, 5, 6, 7, 8, 9, 10, \
-    11, 12, 13
-_NCOLS = 14
+# The observation's columns come last: their number is the networks' input width.
+_C_ACT, _C_LOGP, _C_LOC, _C_SCALE, _C_ADV, _C_TGT, _C_LEARN, _C_VALID, _C_OLDV, _C_OBS = range(10)
 # CPU flags of a native bf16 dot product (x86). oneDNN's own check passes on CPUs that only emulate it.
 _BF16_FLAGS = frozenset({"avx512_bf16", "amx_bf16"})
 
@@ -126,8 +125,8 @@ def matmul_dtype(ppo: PPOConfig) -> torch.dtype:
 class RunData:
     """One run's batch as flat tensors of n steps."""
 
-    obs: torch.Tensor  # [n, 5] normalised observation (the networks' input)
-    next_obs: torch.Tensor  # [n, 5] normalised next observation
+    obs: torch.Tensor  # [n, D] normalised observation (the networks' input)
+    next_obs: torch.Tensor  # [n, D] normalised next observation
     action: torch.Tensor  # [n] unclipped normalised sample
     log_prob: torch.Tensor  # [n] behaviour log-prob
     loc: torch.Tensor  # [n] behaviour Gaussian mean
@@ -169,6 +168,7 @@ class FusedPPO:
         layers = [(_linears(p.body), _linears(v.body)) for p, v in nets]
         depth = len(layers[0][0])
         self.out_dim = layers[0][0][-1].out_features  # 2: loc and log-std
+        self.obs_dim = layers[0][0][0].in_features
         self.weights: list[torch.Tensor] = []  # [2K, in, out] per layer
         self.biases: list[torch.Tensor] = []  # [2K, 1, out] per layer
         with torch.no_grad():
@@ -276,7 +276,7 @@ class FusedPPO:
 
     # ---- forward ----------------------------------------------------------------------------------
     def _forward(self, x: torch.Tensor) -> torch.Tensor:
-        """x [2K, B, 5] -> [2K, B, 2]: the policies' (loc, log-std) then the critics' (V, 0)."""
+        """x [2K, B, D] -> [2K, B, 2]: the policies' (loc, log-std) then the critics' (V, 0)."""
         h = x
         last = len(self.weights) - 1
         for i, (w, b) in enumerate(zip(self.weights, self.biases, strict=True)):
@@ -287,7 +287,7 @@ class FusedPPO:
 
     @torch.no_grad()
     def values(self, obs: torch.Tensor) -> torch.Tensor:
-        """Critic values [K, n] of normalised observations [K, n, 5] (policy half not computed)."""
+        """Critic values [K, n] of normalised observations [K, n, D] (policy half not computed)."""
         h = obs
         last = len(self.weights) - 1
         for i, (w, b) in enumerate(zip(self.weights, self.biases, strict=True)):
@@ -300,7 +300,7 @@ class FusedPPO:
                    scale: torch.Tensor, advantage: torch.Tensor, target: torch.Tensor, learn: torch.Tensor,
                    valid: torch.Tensor, kl_coeff: torch.Tensor, out: torch.Tensor | None = None
                    ) -> dict[str, torch.Tensor]:
-        """Per-run loss terms [K] of one minibatch; every input [K, B] but x [K, B, 5], kl_coeff [K].
+        """Per-run loss terms [K] of one minibatch; every input [K, B] but x [K, B, D], kl_coeff [K].
 
         ``valid``: the row belongs to the minibatch (padding otherwise); ``learn``: it also enters the
         policy terms (``valid & learn_mask``). Value terms are means over the valid rows. ``out``: the
@@ -372,7 +372,7 @@ class FusedPPO:
 
     @torch.no_grad()
     def activations(self, x2: torch.Tensor) -> list[torch.Tensor]:
-        """``step_grads``' forward of x2 [2K, B, 5]: every layer's input in that layer's dtype, then the output.
+        """``step_grads``' forward of x2 [2K, B, D]: every layer's input in that layer's dtype, then the output.
 
         The activation of layer i - 1 writes layer i's dtype (tanh with an ``out`` of the other dtype: the
         cast costs no pass of its own). tanh and relu only.
@@ -519,8 +519,8 @@ class FusedPPO:
         p = self.ppo
         out = []
         n_max = max(d.n for d in data)
-        obs = torch.zeros(self.k, n_max, 5)
-        nxt = torch.zeros(self.k, n_max, 5)
+        obs = torch.zeros(self.k, n_max, self.obs_dim)
+        nxt = torch.zeros(self.k, n_max, self.obs_dim)
         for i, d in enumerate(data):
             obs[i, : d.n] = d.obs
             nxt[i, : d.n] = d.next_obs
@@ -536,10 +536,10 @@ class FusedPPO:
         return out
 
     def _pack(self, data: Sequence[RunData], adv: Sequence[tuple[torch.Tensor, ...]], n_max: int) -> torch.Tensor:
-        table = torch.zeros(self.k, n_max + 1, _NCOLS)  # + 1: a padding row every index can point at
+        table = torch.zeros(self.k, n_max + 1, _C_OBS + self.obs_dim)  # + 1: a padding row every index can point at
         for i, (d, (a, t, v)) in enumerate(zip(data, adv, strict=True)):
             n = d.n
-            table[i, :n, _C_OBS:_C_OBS + 5] = d.obs
+            table[i, :n, _C_OBS:] = d.obs
             table[i, :n, _C_ACT] = d.action
             table[i, :n, _C_LOGP] = d.log_prob
             table[i, :n, _C_LOC] = d.loc
@@ -578,8 +578,8 @@ class FusedPPO:
                 idx[i, :n] = torch.randperm(n, generator=gen) if shuffle[i] else torch.arange(n)
             shuffled = table[rows, idx]
             # Column-major copies, once per epoch: every minibatch input below is a contiguous slice.
-            obs_all = shuffled[..., _C_OBS:_C_OBS + 5].contiguous()
-            cols = shuffled[..., _C_ACT:].permute(2, 0, 1).contiguous()  # [columns, K, N]
+            obs_all = shuffled[..., _C_OBS:].contiguous()
+            cols = shuffled[..., _C_ACT:_C_OBS].permute(2, 0, 1).contiguous()  # [columns, K, N]
             flags = cols[_C_VALID - _C_ACT] > 0, cols[_C_LEARN - _C_ACT] > 0
             for start in range(0, n_max, mb):
                 size = [min(mb, n - start) for n in ns]

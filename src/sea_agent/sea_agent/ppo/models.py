@@ -47,7 +47,7 @@ LOG_PROB_KEY = "sample_log_prob"
 LOC_KEY = "loc"
 SCALE_KEY = "scale"
 VALUE_KEY = "state_value"
-OBS_DIM = 5
+OBS_DIM = 5  # the paper's observation; a residual formulation adds the base's command (formulation.obs_dim)
 ACTION_DIM = 1
 OBS_NAMES = ("q_rad", "q_dot_rad_s", "q_ddot_rad_s2", "force_n", "desired_force_n")
 
@@ -202,12 +202,13 @@ def make_actor_critic(cfg: AgentConfig, seed: int | None = None) -> ActorCritic:
     """
     p = cfg.ppo
     gen = torch.Generator().manual_seed(cfg.formulation.seed if seed is None else seed)
-    obs_norm = RunningObsNorm(OBS_DIM, clip=p.obs_norm_clip, enabled=p.obs_norm == "running",
+    obs_dim = cfg.formulation.obs_dim
+    obs_norm = RunningObsNorm(obs_dim, clip=p.obs_norm_clip, enabled=p.obs_norm == "running",
                               q_limit_rad=cfg.formulation.obs_q_limit_rad)
     act = _ACTIVATIONS[p.activation]
-    policy_body = MLP(in_features=OBS_DIM, out_features=2 * ACTION_DIM, num_cells=list(p.hidden_sizes),
+    policy_body = MLP(in_features=obs_dim, out_features=2 * ACTION_DIM, num_cells=list(p.hidden_sizes),
                       activation_class=act)
-    value_body = MLP(in_features=OBS_DIM, out_features=1, num_cells=list(p.hidden_sizes),
+    value_body = MLP(in_features=obs_dim, out_features=1, num_cells=list(p.hidden_sizes),
                      activation_class=act)
     # RLlib: normc(1.0) hidden layers, normc(0.01) for the action logits and the value output, so
     # the first policy is ~N(0, 1) and the first value ~0. TorchRL sota: orthogonal, policy gain 1.0,

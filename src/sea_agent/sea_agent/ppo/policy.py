@@ -11,7 +11,8 @@ API:
       saturates q to +-obs_q_limit_rad (as the paper's observation is) and normalises.
     - ``load(weights)``: swap weights (call between episodes only: the statistics freeze per episode).
     - ``version``, ``rng_state()``/``set_rng_state()`` (for checkpoints: bit-exact resumption).
-- ``PolicyOutput``: ``current_a`` (the motor command, clipped to +-current_limit_a), ``action``
+- ``PolicyOutput``: ``current_a`` (the policy's command, clipped to +-current_limit_a; for a residual
+  policy its residual, clipped to +-formulation.residual_limit_a, which the env adds to the base's), ``action``
   (the normalised Gaussian sample u, unclipped: keep it for the log-prob), ``log_prob``, ``loc``,
   ``scale``, ``policy_version``, ``deterministic``; ``requested_current_a`` = ``current_a``.
 - ``observation_vector(...)`` builds the 5-vector in the right order; ``configure_torch_threads(n)``.
@@ -34,7 +35,7 @@ import numpy as np
 import torch
 
 from sea_agent.config import AgentConfig
-from sea_agent.ppo.models import OBS_DIM, PolicyNet, make_actor_critic
+from sea_agent.ppo.models import PolicyNet, make_actor_critic
 
 _LOG_SQRT_2PI = math.log(math.sqrt(2 * math.pi))
 
@@ -95,7 +96,9 @@ class FastPolicy:
     def __init__(self, cfg: AgentConfig, weights: PolicyWeights | None = None,
                  seed: int | None = None) -> None:
         self.cfg = cfg
-        self.current_limit_a = cfg.formulation.current_limit_a
+        f = cfg.formulation
+        self.current_limit_a = f.residual_limit_a if f.residual else f.current_limit_a
+        self.obs_dim = f.obs_dim
         net = make_actor_critic(cfg).policy_net
         net.eval()
         for param in net.parameters():
@@ -136,8 +139,8 @@ class FastPolicy:
     def prepare(self, obs: Sequence[float] | np.ndarray) -> torch.Tensor:
         """The (1, 5) input tensor of an observation; raises PolicyError on bad input."""
         values = [float(v) for v in obs]
-        if len(values) != OBS_DIM:
-            raise PolicyError(f"observation must have {OBS_DIM} values, got {len(values)}")
+        if len(values) != self.obs_dim:
+            raise PolicyError(f"observation must have {self.obs_dim} values, got {len(values)}")
         for v in values:
             if not math.isfinite(v):
                 raise PolicyError(f"non-finite observation {values}: the agent must not act on it")

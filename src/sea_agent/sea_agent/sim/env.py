@@ -46,8 +46,8 @@ from torchrl.data import Binary, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
 from sea_agent.config import AgentConfig
+from sea_agent.control.pid import PidBatch, PidGains
 from sea_agent.ppo.buffer import LIMIT_STALE, overridden_mask
-from sea_agent.ppo.models import OBS_DIM
 from sea_common.derivatives import ForwardEuler
 from sea_common.packages import config_file
 from sea_safety.supervisor import SafetyConfig, State
@@ -100,6 +100,7 @@ class EnvConfig:
     safety: SafetyConfig | None = None  # None: config/safety.yaml
     command_latency_s: float = 0.0  # the previous command holds this long into each period [s]
     seed: int | None = None  # plant noise and trajectory-draw seed; None: formulation.seed
+    base_gains: PidGains | None = None  # residual base's gains; None: config/pid_tuned.yaml
 
 
 @dataclass(frozen=True)
@@ -141,6 +142,13 @@ class SeaEnvCore:
         if lat < 0 or lat >= self.dt or abs(lat / step - round(lat / step)) > 1e-6:
             raise EnvError(f"command_latency_s {lat} must be a multiple of {step} s in [0, {self.dt})")
         self.fixed_trajectory = trajectory
+        self.obs_dim = f.obs_dim
+        self.base_gains: PidGains | None = None
+        if f.residual:
+            from sea_agent.control.baselines import load_tuned_gains
+
+            gains = env_cfg.base_gains or load_tuned_gains()
+            self.base_gains = replace(gains, output_limit_a=f.current_limit_a, dt_s=self.dt)
         self.seed(env_cfg.seed if env_cfg.seed is not None else f.seed)
 
     # ---- set-up ----------------------------------------------------------------------------------
@@ -158,7 +166,9 @@ class SeaEnvCore:
         self.trajectories: list[Trajectory | None] = [None] * self.b
         steps = self.cfg.formulation.steps_per_episode
         self.desired_grid_n = np.zeros((self.b, steps + 1))  # F_d of each element's episode at k x dt
-        self.obs = np.zeros((self.b, OBS_DIM))
+        self.obs = np.zeros((self.b, self.obs_dim))
+        # The residual's base controller: its command for the open tick is the observation's last column.
+        self.base = PidBatch(self.base_gains, self.b) if self.base_gains is not None else None
         self.pending = self.safety.no_command  # the supervisor's own answer to the open tick
         self._started = False  # every element has had a reset
         self.last_cmd = np.zeros(self.b)
@@ -219,7 +229,11 @@ class SeaEnvCore:
         latched = m & ((self.safety.state == State.ESTOP) | (self.safety.state == State.SHUTOFF))
         if latched.any():
             self.safety.rearm("in-process env reset", now, latched)
-        self.obs[m] = np.stack([q, q_dot, q_ddot, force, self.desired_grid_n[:, 0]], axis=1)[m]
+        columns = [q, q_dot, q_ddot, force, self.desired_grid_n[:, 0]]
+        if self.base is not None:
+            self.base.reset(m)
+            columns.append(self.base.step(self.desired_grid_n[:, 0], force, m))
+        self.obs[m] = np.stack(columns, axis=1)[m]
         return self.obs.copy()
 
     def step(self, action: np.ndarray | float) -> CoreStep:
@@ -233,7 +247,13 @@ class SeaEnvCore:
         if not self._started and np.any(self.episode_ids < 0):
             raise EnvError("reset() before step()")
         self._started = True
-        requested = np.minimum(np.maximum(u, -1.0), 1.0) * self.cfg.formulation.current_limit_a
+        form = self.cfg.formulation
+        clipped = np.minimum(np.maximum(u, -1.0), 1.0)
+        if self.base is not None:
+            residual = clipped * form.residual_limit_a
+            requested = np.clip(self.base.output_a + residual, -form.current_limit_a, form.current_limit_a)
+        else:
+            requested = clipped * form.current_limit_a
         # The agent answers every tick; when not ARMED the supervisor has already answered it itself
         # (``pending``) and only takes note of the agent (as in the graph).
         now = self.ticks * self.dt
@@ -257,6 +277,8 @@ class SeaEnvCore:
         else:
             self.plant.step(applied, self.dt, enabled)
         self.last_cmd = applied.copy()
+        if self.base is not None:
+            self.base.applied(applied - residual)
         meas = self.plant.measure()
         q, force = meas.q_joint_rad, meas.force_n
         q_dot, q_ddot = self.euler.update_batch(now, q)
@@ -268,6 +290,8 @@ class SeaEnvCore:
         states = self.safety.state.copy()
         obs = self.obs
         obs[:, 0], obs[:, 1], obs[:, 2], obs[:, 3], obs[:, 4] = q, q_dot, q_ddot, force, desired
+        if self.base is not None:
+            obs[:, 5] = self.base.step(desired, force)
         terminated = states == State.ESTOP
         truncated = (self.step_in_episode >= self.cfg.formulation.steps_per_episode) & ~terminated
         return CoreStep(
@@ -289,7 +313,7 @@ class SeaEnv(EnvBase):
         b = env_cfg.batch_size
         f32 = torch.float32
         self.observation_spec = Composite(
-            observation=Unbounded((b, OBS_DIM), dtype=f32),
+            observation=Unbounded((b, self.core.obs_dim), dtype=f32),
             requested_current_a=Unbounded((b,), dtype=f32),
             applied_current_a=Unbounded((b,), dtype=f32),
             limit=Categorical(9, (b,), dtype=torch.uint8),

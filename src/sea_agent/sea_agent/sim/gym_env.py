@@ -34,7 +34,6 @@ import numpy as np
 from gymnasium import spaces
 
 from sea_agent.config import AgentConfig
-from sea_agent.ppo.models import OBS_DIM
 from sea_agent.sim.env import EnvConfig, EnvError, SeaEnvCore, Trajectory
 
 
@@ -49,7 +48,7 @@ class SeaGymEnv(gymnasium.Env[np.ndarray, np.ndarray]):
         if env_cfg.batch_size != 1:
             raise EnvError(f"SeaGymEnv wraps one plant: env_cfg.batch_size must be 1, got {env_cfg.batch_size}")
         self.core = SeaEnvCore(cfg or AgentConfig(), env_cfg, trajectory)
-        self.observation_space = spaces.Box(-np.inf, np.inf, (OBS_DIM,), np.float64)
+        self.observation_space = spaces.Box(-np.inf, np.inf, (self.core.obs_dim,), np.float64)
         self.action_space = spaces.Box(-1.0, 1.0, (1,), np.float32)
         self._episode_over = True  # reset() first
 

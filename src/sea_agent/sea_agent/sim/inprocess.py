@@ -75,7 +75,8 @@ def run_episode(core: SeaEnvCore, policy: FastPolicy, buffer: EpisodeBuffer | No
         s = core.step(out.action)
         next_obs = s.obs[0]
         if buffer is not None:
-            buffer.add(obs, out, float(s.reward[0]), next_obs, float(s.applied_current_a[0]), int(s.limit[0]))
+            buffer.add(obs, out, float(s.reward[0]), next_obs, float(s.applied_current_a[0]), int(s.limit[0]),
+                       overridden=bool(s.overridden[0]))
         acc.add(float(s.desired_force_n[0]), float(s.force_n[0]))
         overridden += int(s.overridden[0])
         if keep_trace:
@@ -131,10 +132,11 @@ class InProcessTrainer:
     """PPO on the in-process plant with the trainer's pieces (FastPolicy, EpisodeBuffer, Learner)."""
 
     def __init__(self, cfg: AgentConfig, env_cfg: EnvConfig | None = None, asynchronous: bool = False,
-                 trajectory: Trajectory | None = None) -> None:
+                 trajectory: Trajectory | None = None, core: SeaEnvCore | None = None) -> None:
         self.cfg = cfg
-        self.core = SeaEnvCore(cfg, env_cfg or EnvConfig(), trajectory)
-        self.buffer = EpisodeBuffer(cfg.formulation.steps_per_episode)
+        # ``core``: a batch-1 core of the caller's (e.g. one that counts boundary entries), else built here.
+        self.core = core if core is not None else SeaEnvCore(cfg, env_cfg or EnvConfig(), trajectory)
+        self.buffer = EpisodeBuffer(cfg.formulation.steps_per_episode, cfg.formulation.obs_dim)
         self.asynchronous = asynchronous
         self.learner: Learner | None = None
         self.async_learner: AsyncLearner | None = None
@@ -217,7 +219,8 @@ class InProcessTrainer:
         if episode_seconds is not None:
             cfg = cfg.replace(formulation={"episode_seconds": episode_seconds})
         env_cfg = EnvConfig(batch_size=1, plant=self.core.plant_params, safety=self.core.safety_config,
-                            command_latency_s=self.core.env_cfg.command_latency_s, seed=seed)
+                            command_latency_s=self.core.env_cfg.command_latency_s, seed=seed,
+                            base_gains=self.core.base_gains)
         core = SeaEnvCore(cfg, env_cfg, trajectory)
         policy = FastPolicy(self.cfg, self.policy.weights(), seed=seed)
         return run_episode(core, policy, None, deterministic=deterministic, keep_trace=keep_trace)

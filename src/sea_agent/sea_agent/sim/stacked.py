@@ -44,7 +44,7 @@ from sea_agent.config import AgentConfig
 from sea_agent.ppo.buffer import BatchEpisodeBuffer, concat_episodes
 from sea_agent.ppo.fused import FusedPPO
 from sea_agent.ppo.learner import Learner, LearnerError, UpdateMetrics
-from sea_agent.ppo.models import OBS_DIM, make_actor_critic
+from sea_agent.ppo.models import make_actor_critic
 from sea_agent.ppo.policy import PolicyWeights
 from sea_agent.sim.env import EnvConfig, SeaEnvCore, Trajectory
 from sea_agent.sim.inprocess import EpisodeRecord
@@ -102,11 +102,14 @@ class StackedEnvCore(SeaEnvCore):
     def element_state(self, b: int) -> dict[str, Any]:
         # The supervisor and its pending command as scalar objects: the checkpoint format of the
         # per-element code, which either code resumes.
-        return {"plant": self.plant.element_state(b),
-                "core": {n: copy.deepcopy(getattr(self, n)[b]) for n in _CORE_ARRAYS},
-                "euler": self.euler.element_state(b),
-                "lists": {"supervisors": self.safety.supervisor(b), "pending": self.pending.command(b),
-                          "trajectories": copy.deepcopy(self.trajectories[b])}}
+        state = {"plant": self.plant.element_state(b),
+                 "core": {n: copy.deepcopy(getattr(self, n)[b]) for n in _CORE_ARRAYS},
+                 "euler": self.euler.element_state(b),
+                 "lists": {"supervisors": self.safety.supervisor(b), "pending": self.pending.command(b),
+                           "trajectories": copy.deepcopy(self.trajectories[b])}}
+        if self.base is not None:
+            state["base"] = self.base.element_state(b)
+        return state
 
     def set_element_state(self, b: int, state: dict[str, Any]) -> None:
         self.plant.set_element_state(b, state["plant"])
@@ -119,6 +122,8 @@ class StackedEnvCore(SeaEnvCore):
             euler = {"_t_s": float(self.ticks[b] * self.dt), "_q_rad": euler["q"],
                      "_q_dot_rad_s": euler["q_dot"], "_n": euler["n"]}
         self.euler.set_element_state(b, euler)
+        if self.base is not None:
+            self.base.set_element_state(b, state["base"])
         lists = state["lists"]
         trajectory = lists["trajectories"]
         if trajectory is not None:
@@ -143,7 +148,9 @@ class StackedPolicy:
         self.nets = [make_actor_critic(c).policy_net for c in cfgs]
         self.generators = [torch.Generator().manual_seed(int(c.formulation.seed)) for c in cfgs]
         self.versions = [0] * self.k
-        self.limit_a = cfgs[0].formulation.current_limit_a
+        f = cfgs[0].formulation
+        self.limit_a = f.residual_limit_a if f.residual else f.current_limit_a  # the policy's own command
+        self.obs_dim = f.obs_dim
         self._z = torch.zeros(self.k)  # each run's standard normal draw, into its own 1-element view
         self._z_views = [self._z[k:k + 1] for k in range(self.k)]
         self._z_np = self._z.numpy()
@@ -179,7 +186,7 @@ class StackedPolicy:
             self.log_std_min, self.log_std_max = head.log_std_min, head.log_std_max
             # act's input side in numpy float32 (the same IEEE operations): q clamped to +-q_limit (the
             # other inputs unbounded), then the filter's (x - loc) / scale clamped to +-clip.
-            self._obs_high = torch.cat([self.q_limit, torch.full((self.k, OBS_DIM - 1), math.inf)], 1).numpy()
+            self._obs_high = torch.cat([self.q_limit, torch.full((self.k, self.obs_dim - 1), math.inf)], 1).numpy()
             self._obs_low = -self._obs_high
             self._loc, self._scale = self.loc.numpy(), self.scale.numpy()
             self._clip_high = self.clip.numpy()
@@ -207,7 +214,7 @@ class StackedPolicy:
         np.divide(x, self._scale, out=x)
         np.minimum(x, self._clip_high, out=x)
         np.maximum(x, self._clip_low, out=x)
-        h = torch.from_numpy(x.reshape(self.k, 1, OBS_DIM))
+        h = torch.from_numpy(x.reshape(self.k, 1, self.obs_dim))
         last = len(self.w) - 1
         for i, (w, b) in enumerate(zip(self.w, self.b, strict=True)):
             h = torch.baddbmm(b, h, w)
@@ -243,7 +250,7 @@ class StackedRuns:
         for k, learner in enumerate(self.learners):
             self.policy.load(k, learner.policy_weights())
         steps = cfgs[0].formulation.steps_per_episode
-        self.buffer = BatchEpisodeBuffer(self.k, steps)
+        self.buffer = BatchEpisodeBuffer(self.k, steps, self.env.obs_dim)
         self._forces_n = np.zeros((steps, 2, self.k))  # (F_d, F) per step, for the episode metrics
         self.pending: list[list[TensorDict]] = [[] for _ in range(self.k)]  # episodes of an unfilled batch
         self.rounds = 0
