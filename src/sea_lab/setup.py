@@ -29,6 +29,7 @@ setup(
             'compare = sea_lab.compare:main',
             'tune-pid = sea_lab.tune_pid:main',
             'identify = sea_lab.identify:main',
+            'transfer = sea_lab.transfer:main',
         ],
     },
 )

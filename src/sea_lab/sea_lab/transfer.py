@@ -1,0 +1,383 @@
+"""`ros2 run sea_lab transfer --stand PLANT.yaml --methods ... --stand-episodes N --seeds S --out DIR`.
+
+The stand trial: each method gets the same budget of episodes on a held-out plant (a stand nobody trained or
+tuned on, a file in config/sim.yaml's layout), in-process. After every stand episode one row of
+``DIR/curves.csv`` holds that episode's own figures (mae_train_n, max_overshoot_pct, estops, boundary_hits)
+and the method's deterministic controller scored off the budget on the stand: mae_chirp_n (the 50 N chirp
+0.05 -> 0.35 Hz) and mae_sine_0p1hz_n (free in simulation; one more episode each on a real stand).
+
+Methods:
+
+- ``base``: the residual's base controller (config/pid_tuned.yaml's PID, tuned on the nominal simulator),
+  unchanged on the stand: the controller a user brings.
+- ``tuned-pid``: ``tune-pid``'s search (``sea_lab.tuning``: Optuna TPE, no e-stop, no oscillation at
+  Kp x MARGIN_FACTOR) run on the stand, starting from the base's gains. Every episode a trial runs is a
+  stand episode (one training sine + the two check sines per trial); a row holds the best gains so far.
+- ``scratch``: PPO from scratch (config/agent.yaml, the paper's formulation).
+- ``residual``: PPO as a bounded residual on the base (``formulation.residual_base: tuned-pid``,
+  ``residual_limit_a`` 0.25 A, initial log-std ``RESIDUAL_INIT_LOG_STD``): the command is base + residual.
+
+Training seed s seeds the network, the sampling, the trajectory draws, the stand's noise and the PID search;
+the off-budget evaluations use plant seed ``EVAL_SEED`` for every method. ``DIR/summary.md`` gives, per
+method and seed, the first stand episode whose chirp MAE is below the stand-tuned PID's (its best gains at
+the end of the budget, same seed), the final MAEs with their 95 % t interval over seeds, and the worst
+overshoot of the first 5 stand episodes. The output ends with one line per learning method:
+``transfer: <method> beats tuned-pid after <median> stand episodes (<k>/<S> seeds)``.
+
+An existing DIR/curves.csv is resumed: (method, seed) jobs with all their rows are kept, the others rerun.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import math
+import shlex
+import statistics
+import sys
+import time
+from collections.abc import Callable, Sequence
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass
+from multiprocessing import get_context
+from pathlib import Path
+from typing import Any
+
+from sea_agent.config import AgentConfig, load_agent_config
+from sea_agent.control.baselines import GAIN_KEYS, BaselineError, load_tuned_gains, pid_controller, pid_factory
+from sea_agent.control.pid import PidController
+from sea_agent.ppo.policy import configure_torch_threads
+from sea_agent.sim.env import EnvConfig
+from sea_agent.sim.inprocess import InProcessTrainer
+from sea_agent.sim.scenarios import EvalCore, Outcome, mean_ci95, run_baseline, run_policy
+from sea_sim.plant import PlantError, PlantParams, load_plant_params
+from sea_task.trajectory import SineTrajectory, chirp_for
+
+METHODS = ("base", "tuned-pid", "scratch", "residual")
+LEARNERS = ("scratch", "residual")
+EVAL_SEED = 777_000  # compare's first evaluation plant seed: never a training seed here
+RESIDUAL_INIT_LOG_STD = -1.6  # std 0.2 of the +-1 action: +-0.05 A of residual at the start
+GENTLE_EPISODES = 5  # the "gentle start" figure: worst overshoot over these first stand episodes
+FIELDS = ("method", "seed", "stand_episode", "mae_train_n", "max_overshoot_pct", "estops", "boundary_hits",
+          "mae_chirp_n", "mae_sine_0p1hz_n", "gains", "wall_s")
+
+
+class TransferError(ValueError):
+    """A bad option or stand file; the message names it."""
+
+
+@dataclass(frozen=True)
+class Trial:
+    """What every job of one transfer run shares (picklable: jobs run in worker processes)."""
+
+    stand: PlantParams
+    cfg: AgentConfig
+    stand_episodes: int
+    episode_seconds: float
+    eval_seconds: float
+
+
+def method_config(method: str, cfg: AgentConfig, seed: int) -> AgentConfig:
+    """The agent config a learning method trains with, for training seed ``seed``."""
+    if method == "scratch":
+        return cfg.replace(formulation={"seed": seed})
+    if method == "residual":
+        return cfg.replace(formulation={"seed": seed, "residual_base": "tuned-pid"},
+                           ppo={"init_log_std": RESIDUAL_INIT_LOG_STD})
+    raise TransferError(f"{method!r} is not a learning method ({', '.join(LEARNERS)})")
+
+
+def _evaluate(trial: Trial, score: Callable[[Any, float], Outcome]) -> tuple[float, float]:
+    """(chirp MAE, 0.1 Hz sine MAE) [N] of one deterministic controller on the stand, off the budget."""
+    f = trial.cfg.formulation
+    chirp = score(chirp_for(f, trial.eval_seconds), trial.eval_seconds)
+    sine = score(SineTrajectory(0.1, f.force_amplitude_n), trial.eval_seconds)
+    return chirp.mae_n, sine.mae_n
+
+
+def _row(method: str, seed: int, episode: int, mae_train_n: float, overshoot_pct: float, estop: bool,
+         boundary_hits: int, evaluated: tuple[float, float], gains: str, t0: float) -> dict[str, Any]:
+    return {"method": method, "seed": seed, "stand_episode": episode, "mae_train_n": mae_train_n,
+            "max_overshoot_pct": overshoot_pct, "estops": int(estop), "boundary_hits": int(boundary_hits),
+            "mae_chirp_n": evaluated[0], "mae_sine_0p1hz_n": evaluated[1], "gains": gains,
+            "wall_s": time.perf_counter() - t0}
+
+
+def run_learner(method: str, seed: int, trial: Trial) -> list[dict[str, Any]]:
+    """PPO (scratch or residual) for the stand budget: one row per stand episode."""
+    cfg = method_config(method, trial.cfg, seed).replace(formulation={"episode_seconds": trial.episode_seconds})
+    core = EvalCore(cfg, EnvConfig(plant=trial.stand, seed=seed), None)  # training draws, counts boundaries
+    rows = []
+    t0 = time.perf_counter()
+    with InProcessTrainer(cfg, core=core) as trainer:
+        for episode in range(1, trial.stand_episodes + 1):
+            rec = trainer.train_episode()
+            policy = trainer.policy
+
+            def score(traj, seconds, policy=policy):
+                return run_policy(cfg, policy, traj, EVAL_SEED, seconds, plant=trial.stand)
+
+            rows.append(_row(method, seed, episode, rec.metrics.mae_n, rec.metrics.max_overshoot_pct,
+                             rec.terminated, core.boundary_hits, _evaluate(trial, score), "", t0))
+    return rows
+
+
+def _gains_text(params: dict[str, float]) -> str:
+    return " ".join(f"{k}={params[k]:.4g}" for k in GAIN_KEYS if k in params)
+
+
+def run_base(seed: int, trial: Trial) -> list[dict[str, Any]]:
+    """The base controller on the stand's training draws, unchanged: one row per stand episode."""
+    from sea_task.trajectory import training_trajectory
+
+    gains = load_tuned_gains()
+    form = trial.cfg.replace(formulation={"seed": seed, "episode_seconds": trial.episode_seconds}).formulation
+
+    def score(traj, seconds):
+        return run_baseline(trial.cfg, pid_controller(PidController(gains)), traj, EVAL_SEED, seconds,
+                            plant=trial.stand)
+
+    evaluated = _evaluate(trial, score)
+    text = _gains_text({k: getattr(gains, k) for k in GAIN_KEYS})
+    rows = []
+    t0 = time.perf_counter()
+    for episode in range(1, trial.stand_episodes + 1):
+        traj, _ = training_trajectory(form, episode - 1)
+        o = run_baseline(trial.cfg, pid_controller(PidController(gains)), traj, seed, trial.episode_seconds,
+                         plant=trial.stand)
+        rows.append(_row("base", seed, episode, o.mae_n, o.max_overshoot_pct, o.estop, o.boundary_hits,
+                         evaluated, text, t0))
+    return rows
+
+
+class _BudgetSpentError(Exception):
+    """The PID search has used every stand episode."""
+
+
+def run_tuned_pid(seed: int, trial: Trial) -> list[dict[str, Any]]:
+    """tune-pid's search on the stand within the episode budget; each row holds the best gains so far."""
+    from sea_lab.tune_pid import PID_SPACE
+    from sea_lab.tuning import BaselineObjective, GainSearch, Verdict
+
+    cfg = trial.cfg
+    base = load_tuned_gains()
+    make = pid_factory(base)
+    rows: list[dict[str, Any]] = []
+    best: dict[str, Any] = {"params": {k: getattr(base, k) for k in GAIN_KEYS}, "cost": math.inf}
+    scored: dict[str, tuple[float, float]] = {}
+    t0 = time.perf_counter()
+
+    def best_scores() -> tuple[float, float]:
+        key = _gains_text(best["params"])
+        if key not in scored:
+            def score(traj, seconds):
+                return run_baseline(cfg, make(best["params"]), traj, EVAL_SEED, seconds, plant=trial.stand)
+            scored[key] = _evaluate(trial, score)
+        return scored[key]
+
+    class Objective(BaselineObjective):
+        def episode(self, params, kp_factor, trajectory, plant_seed):
+            if len(rows) >= trial.stand_episodes:
+                raise _BudgetSpentError
+            o = super().episode(params, kp_factor, trajectory, plant_seed)
+            rows.append(_row("tuned-pid", seed, len(rows) + 1, o.mae_n, o.max_overshoot_pct, o.estop,
+                             o.boundary_hits, best_scores(), _gains_text(best["params"]), t0))
+            return o
+
+        def __call__(self, params):
+            try:
+                return super().__call__(params)
+            except _BudgetSpentError:  # the trial the budget cut short is not scored
+                return Verdict(cost=math.inf, oscillating=True, detail={"reason": "stand budget spent"})
+
+    objective = Objective(cfg, make, [seed], n_frequencies=1, seconds=trial.episode_seconds, plant=trial.stand)
+
+    def on_trial(rec) -> None:
+        if rec.verdict.feasible and rec.verdict.cost < best["cost"]:
+            best.update(params=dict(rec.params), cost=rec.verdict.cost)
+
+    start = {k: getattr(base, k) for k in GAIN_KEYS}
+    search = GainSearch(PID_SPACE, objective, n_trials=trial.stand_episodes, seed=seed, enqueue=[start],
+                        on_trial=on_trial, stop=lambda: len(rows) >= trial.stand_episodes)
+    search.run()
+    # Rows written before the last trial finished show the best gains as they were then; the last row
+    # (the budget's end) gets the final best, which the summary compares against.
+    if rows:
+        rows[-1]["mae_chirp_n"], rows[-1]["mae_sine_0p1hz_n"] = best_scores()
+        rows[-1]["gains"] = _gains_text(best["params"])
+    return rows
+
+
+def run_job(method: str, seed: int, trial: Trial) -> list[dict[str, Any]]:
+    configure_torch_threads(1)
+    if method == "base":
+        return run_base(seed, trial)
+    if method == "tuned-pid":
+        return run_tuned_pid(seed, trial)
+    return run_learner(method, seed, trial)
+
+
+# ---- summary -------------------------------------------------------------------------------------
+
+
+def _final(rows: Sequence[dict[str, Any]], method: str, seed: int) -> dict[str, Any] | None:
+    mine = [r for r in rows if r["method"] == method and int(r["seed"]) == seed]
+    return max(mine, key=lambda r: int(r["stand_episode"])) if mine else None
+
+
+def summarise(rows: Sequence[dict[str, Any]], methods: Sequence[str], seeds: Sequence[int]) -> tuple[str, list[str]]:
+    """summary.md's text and the final output lines (see the module docstring)."""
+    ref = "tuned-pid" if "tuned-pid" in methods else ("base" if "base" in methods else None)
+    lines = ["| method | seed | first episode below the stand-tuned PID (chirp) | final chirp MAE [N] | "
+             "final 0.1 Hz MAE [N] | worst overshoot, first 5 episodes [%] | e-stops |",
+             "|---|---|---|---|---|---|---|"]
+    out_lines = []
+    finals: dict[str, dict[str, list[float]]] = {}
+    beats: dict[str, list[int | None]] = {}
+    for method in methods:
+        for seed in seeds:
+            mine = sorted((r for r in rows if r["method"] == method and int(r["seed"]) == seed),
+                          key=lambda r: int(r["stand_episode"]))
+            if not mine:
+                continue
+            target = _final(rows, ref, seed) if ref else None
+            first = None
+            if target is not None and method != ref:
+                first = next((int(r["stand_episode"]) for r in mine
+                              if float(r["mae_chirp_n"]) < float(target["mae_chirp_n"])), None)
+                beats.setdefault(method, []).append(first)
+            last = mine[-1]
+            gentle = max(float(r["max_overshoot_pct"]) for r in mine[:GENTLE_EPISODES])
+            estops = sum(int(r["estops"]) for r in mine)
+            f = finals.setdefault(method, {"chirp": [], "sine": [], "gentle": []})
+            f["chirp"].append(float(last["mae_chirp_n"]))
+            f["sine"].append(float(last["mae_sine_0p1hz_n"]))
+            f["gentle"].append(gentle)
+            beat = "reference" if method == ref else ("not within the budget" if first is None else str(first))
+            lines.append(f"| {method} | {seed} | {beat} | {float(last['mae_chirp_n']):.2f} | "
+                         f"{float(last['mae_sine_0p1hz_n']):.2f} | {gentle:.0f} | {estops} |")
+    lines += ["", "Final MAE over training seeds (mean ± 95 % t interval):", "",
+              "| method | seeds | chirp MAE [N] | 0.1 Hz MAE [N] | worst overshoot, first 5 episodes [%] |",
+              "|---|---|---|---|---|"]
+    for method, f in finals.items():
+        parts = []
+        for key in ("chirp", "sine", "gentle"):
+            m, ci = mean_ci95(f[key])
+            parts.append(f"{m:.2f}" + (f" ± {ci:.2f}" if math.isfinite(ci) else ""))
+        lines.append(f"| {method} | {len(f['chirp'])} | " + " | ".join(parts) + " |")
+    for method, found in beats.items():
+        hits = [x for x in found if x is not None]
+        median = f"{statistics.median(hits):g}" if hits else "-"
+        out_lines.append(f"transfer: {method} beats {ref} after {median} stand episodes "
+                         f"({len(hits)}/{len(found)} seeds)")
+    return "\n".join(lines) + "\n", out_lines
+
+
+# ---- command line --------------------------------------------------------------------------------
+
+
+def parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="ros2 run sea_lab transfer", description=__doc__.splitlines()[0])
+    p.add_argument("--stand", type=Path, required=True, help="held-out plant: a file in config/sim.yaml's layout")
+    p.add_argument("--methods", default="base,tuned-pid,scratch,residual",
+                   help=f"comma-separated, of {', '.join(METHODS)}")
+    p.add_argument("--stand-episodes", type=int, default=30, help="episodes on the stand per method and seed")
+    p.add_argument("--seeds", type=int, default=4, help="training seeds 1..S")
+    p.add_argument("--out", type=Path, required=True, help="output folder (curves.csv, summary.md)")
+    p.add_argument("--episode-seconds", type=float, default=60.0, help="length of a stand episode [s]")
+    p.add_argument("--eval-seconds", type=float, default=60.0, help="length of the off-budget evaluations [s]")
+    p.add_argument("--workers", type=int, default=1, help="jobs (method x seed) run in parallel processes")
+    p.add_argument("--through-graph", action="store_true", help="run the stand episodes through the node graph")
+    return p
+
+
+def check(opts: argparse.Namespace) -> tuple[list[str], PlantParams]:
+    methods = [m.strip() for m in opts.methods.split(",") if m.strip()]
+    unknown = [m for m in methods if m not in METHODS]
+    if not methods or unknown:
+        raise TransferError(f"--methods: unknown {', '.join(unknown) or '(none given)'}; use {', '.join(METHODS)}")
+    if len(set(methods)) != len(methods):
+        raise TransferError("--methods: a method is named twice")
+    if opts.stand_episodes < 1 or opts.seeds < 1 or opts.workers < 1:
+        raise TransferError("--stand-episodes, --seeds and --workers must be >= 1")
+    for name in ("episode_seconds", "eval_seconds"):
+        value = getattr(opts, name)
+        if not (math.isfinite(value) and 0.5 <= value <= 3600):
+            raise TransferError(f"--{name.replace('_', '-')}: must be within 0.5-3600 s, got {value}")
+    if opts.through_graph:
+        raise TransferError("--through-graph: the stand trial runs in-process only in this version")
+    if not opts.stand.is_file():
+        raise TransferError(f"--stand: no such file {opts.stand}")
+    try:
+        stand = load_plant_params(opts.stand)
+    except (PlantError, ValueError, TypeError) as exc:
+        raise TransferError(f"--stand {opts.stand}: {exc}") from exc
+    return methods, stand
+
+
+def _read_rows(path: Path) -> list[dict[str, Any]]:
+    if not path.is_file():
+        return []
+    with open(path, newline="") as fh:
+        return list(csv.DictReader(fh))
+
+
+def _write_rows(path: Path, rows: Sequence[dict[str, Any]]) -> None:
+    tmp = path.with_suffix(".csv.tmp")
+    with open(tmp, "w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=FIELDS)
+        w.writeheader()
+        for r in rows:
+            w.writerow({k: (f"{v:.4f}" if isinstance(v, float) else v) for k, v in r.items()})
+    tmp.replace(path)  # a crash mid-write leaves the previous file whole
+
+
+def main(args: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if args is None else args
+    opts = parser().parse_args(argv)
+    try:
+        methods, stand = check(opts)
+        cfg = load_agent_config()
+        if "residual" in methods or "base" in methods or "tuned-pid" in methods:
+            load_tuned_gains()
+    except (TransferError, BaselineError) as exc:
+        print(f"transfer: error: {exc}", file=sys.stderr)
+        return 2
+    trial = Trial(stand, cfg, opts.stand_episodes, opts.episode_seconds, opts.eval_seconds)
+    seeds = list(range(1, opts.seeds + 1))
+    opts.out.mkdir(parents=True, exist_ok=True)
+    curves = opts.out / "curves.csv"
+    rows = _read_rows(curves)
+    done = {(m, s) for m in methods for s in seeds
+            if sum(1 for r in rows if r["method"] == m and int(r["seed"]) == s) == opts.stand_episodes}
+    rows = [r for r in rows if (r["method"], int(r["seed"])) in done]
+    jobs = [(m, s) for m in methods for s in seeds if (m, s) not in done]
+    t0 = time.perf_counter()
+    print(f"transfer: {len(jobs)} jobs ({len(done)} already in {curves}), {opts.stand_episodes} stand episodes "
+          f"of {opts.episode_seconds:g} s each, {opts.workers} worker(s)", flush=True)
+    try:
+        with ProcessPoolExecutor(opts.workers, mp_context=get_context("spawn")) as pool:
+            futures = {pool.submit(run_job, m, s, trial): (m, s) for m, s in jobs}
+            for fut in futures:
+                m, s = futures[fut]
+                new = fut.result()
+                rows.extend(new)
+                _write_rows(curves, rows)
+                last = new[-1]
+                print(f"transfer: {m} seed {s}: chirp {last['mae_chirp_n']:.2f} N, "
+                      f"0.1 Hz {last['mae_sine_0p1hz_n']:.2f} N "
+                      f"after {len(new)} stand episodes, e-stops {sum(r['estops'] for r in new)} | "
+                      f"{time.perf_counter() - t0:.0f} s", flush=True)
+    except KeyboardInterrupt:
+        print(f"transfer: interrupted; finished jobs are in {curves} (rerun the command to resume)", file=sys.stderr)
+        return 130
+    text, lines = summarise(rows, methods, seeds)
+    command = "ros2 run sea_lab transfer " + " ".join(shlex.quote(a) for a in argv)
+    (opts.out / "summary.md").write_text(f"Written by `{command}`.\n\n{text}")
+    for line in lines:
+        print(line)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
