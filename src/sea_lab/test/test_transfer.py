@@ -1,0 +1,100 @@
+"""`transfer`: the stand trial, tiny (2 s episodes), from the command line to curves.csv and summary.md."""
+
+from __future__ import annotations
+
+import csv
+from pathlib import Path
+
+import pytest
+
+from sea_lab import transfer
+
+STAND = Path(__file__).resolve().parents[3] / "config" / "stands" / "heavy-sticky.yaml"
+FIELDS = ["method", "seed", "stand_episode", "mae_train_n", "max_overshoot_pct", "estops", "boundary_hits",
+          "mae_chirp_n", "mae_sine_0p1hz_n"]
+
+
+def tiny(out: Path, *extra: str) -> list[str]:
+    return ["--stand", str(STAND), "--stand-episodes", "3", "--seeds", "2", "--episode-seconds", "2",
+            "--eval-seconds", "2", "--out", str(out), *extra]
+
+
+def rows_of(out: Path) -> list[dict[str, str]]:
+    with open(out / "curves.csv", newline="") as fh:
+        return list(csv.DictReader(fh))
+
+
+def test_a_tiny_stand_trial_writes_a_row_per_stand_episode_and_a_summary(tmp_path, capsys):
+    out = tmp_path / "trial"
+    assert transfer.main(tiny(out, "--workers", "2")) == 0
+    rows = rows_of(out)
+    assert set(FIELDS) <= set(rows[0])
+    methods = ("base", "tuned-pid", "scratch", "residual")
+    for m in methods:
+        for seed in (1, 2):
+            mine = [r for r in rows if r["method"] == m and r["seed"] == str(seed)]
+            assert [int(r["stand_episode"]) for r in mine] == [1, 2, 3], (m, seed)
+            assert all(float(r["mae_chirp_n"]) > 0 and float(r["mae_sine_0p1hz_n"]) > 0 for r in mine)
+    # The base never changes: one evaluation for all its rows; the tuned PID's rows name gains.
+    base = [r for r in rows if r["method"] == "base"]
+    assert len({r["mae_chirp_n"] for r in base}) == 1
+    assert all("kp_a_per_n=" in r["gains"] for r in rows if r["method"] == "tuned-pid")
+    # Seeds differ: the learners' own episodes are not copies of each other.
+    scratch = [r["mae_train_n"] for r in rows if r["method"] == "scratch"]
+    assert len(set(scratch)) == len(scratch)
+    text = (out / "summary.md").read_text()
+    assert "Written by `ros2 run sea_lab transfer" in text and "| residual | 2 |" in text
+    lines = [ln for ln in capsys.readouterr().out.splitlines() if ln.startswith("transfer: ") and " beats " in ln]
+    assert [ln.split()[1] for ln in lines] == ["base", "scratch", "residual"]
+    assert all(ln.endswith("/2 seeds)") and "beats tuned-pid after" in ln for ln in lines)
+
+
+def test_a_rerun_keeps_finished_jobs_and_reruns_the_rest(tmp_path, capsys):
+    out = tmp_path / "trial"
+    args = tiny(out, "--methods", "base,residual", "--seeds", "1")
+    assert transfer.main(args) == 0
+    first = rows_of(out)
+    kept = [r for r in first if r["method"] == "base"]
+    with open(out / "curves.csv", "w", newline="") as fh:  # a run killed before residual's job ended
+        w = csv.DictWriter(fh, fieldnames=list(first[0]))
+        w.writeheader()
+        w.writerows(kept + [r for r in first if r["method"] == "residual"][:1])
+    capsys.readouterr()
+    assert transfer.main(args) == 0
+    assert "1 jobs (1 already in" in capsys.readouterr().out
+    again = rows_of(out)
+    assert [r for r in again if r["method"] == "base"] == kept
+    res = [(r["stand_episode"], r["mae_train_n"], r["mae_chirp_n"]) for r in again if r["method"] == "residual"]
+    assert res == [(r["stand_episode"], r["mae_train_n"], r["mae_chirp_n"]) for r in first
+                   if r["method"] == "residual"]  # the same seed gives the same episodes
+
+
+def test_the_residual_starts_at_the_base(tmp_path):
+    """Stand episode 1: the residual's deterministic controller is the base's within a few percent."""
+    out = tmp_path / "trial"
+    assert transfer.main(tiny(out, "--methods", "base,residual", "--seeds", "1", "--stand-episodes", "1")) == 0
+    by = {r["method"]: r for r in rows_of(out)}
+    for key in ("mae_chirp_n", "mae_sine_0p1hz_n"):
+        assert float(by["residual"][key]) == pytest.approx(float(by["base"][key]), rel=0.1)
+
+
+@pytest.mark.parametrize(("args", "message"), [
+    (["--methods", "scratch,nope"], "--methods: unknown nope"),
+    (["--methods", "base,base"], "named twice"),
+    (["--seeds", "0"], "must be >= 1"),
+    (["--episode-seconds", "nan"], "--episode-seconds"),
+    (["--through-graph"], "in-process only"),
+])
+def test_bad_options_are_named(tmp_path, capsys, args, message):
+    assert transfer.main([*tiny(tmp_path / "x"), *args]) == 2
+    assert message in capsys.readouterr().err
+
+
+def test_a_bad_stand_file_is_named(tmp_path, capsys):
+    missing = tmp_path / "missing.yaml"
+    assert transfer.main(["--stand", str(missing), "--out", str(tmp_path / "x")]) == 2
+    assert "no such file" in capsys.readouterr().err
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("sea_sim:\n  ros__parameters:\n    plant:\n      pendulum_mass_kg: -3.0\n")
+    assert transfer.main(["--stand", str(bad), "--out", str(tmp_path / "x")]) == 2
+    assert "pendulum_mass_kg" in capsys.readouterr().err
