@@ -13,6 +13,9 @@ Degrees of freedom per batch element: pendulum angle, housing (beam deflection),
 current: ninth order. Integration is semi-implicit Euler with a fixed internal step; the nut's
 stick-slip is Karnopp's model, so stiction holds exactly and stays stable with the stiff springs.
 
+Each element has its own row of packed parameters (``set_element_params``; all share the
+integration step), so a batch can hold differently built stands.
+
 Every random event (sensor noise, encoder slip, belt tooth skip) comes from a per-element
 xorshift64* stream seeded from ``numpy.random.SeedSequence(seed, spawn_key=(b,))``: the same seed
 and the same commands give the same arrays bit for bit, whatever the batch size.
@@ -250,7 +253,7 @@ def load_plant_params(path: str | Path | None = None) -> PlantParams:
 
 
 # ---------------------------------------------------------------------------------------
-# Derived constants, packed for the kernel (indices are compile-time constants for numba)
+# Derived constants, packed for the kernel: one row per element (indices are compile-time constants for numba)
 # ---------------------------------------------------------------------------------------
 
 (P_DT, P_G, P_MR, P_MS, P_JP, P_TG, P_R, P_BP, P_KF, P_BR, P_ALPHA, P_ILIM, P_VBUS, P_RW, P_KE,
@@ -370,34 +373,34 @@ def _contact(gap: float, gap_rate: float, half_gap: float, k: float, c: float) -
 def _link_force(x: np.ndarray, b: int, p: np.ndarray) -> float:
     """Force in the nut-sensor-joint chain [N], positive in compression (pushing the pendulum to +q)."""
     q = x[b, S_Q]
-    xp = p[P_R] * math.sin(q)
-    vp = p[P_R] * math.cos(q) * x[b, S_QD]
+    xp = p[b, P_R] * math.sin(q)
+    vp = p[b, P_R] * math.cos(q) * x[b, S_QD]
     gap = x[b, S_XH] + x[b, S_XN] - xp
     gap_rate = x[b, S_VH] + x[b, S_VN] - vp
-    return _contact(gap, gap_rate, p[P_HLINK], p[P_KCH], p[P_CCH])
+    return _contact(gap, gap_rate, p[b, P_HLINK], p[b, P_KCH], p[b, P_CCH])
 
 
 @njit(cache=True)
 def _measure(x: np.ndarray, rng: np.ndarray, p: np.ndarray, meas: np.ndarray, b: int) -> None:
     """Sample the sensors of element b into meas[b] (noise is drawn here, once per step call)."""
     q_enc = x[b, S_Q] + x[b, S_EOFF]
-    if p[P_QQ] > 0.0:
-        q_enc = math.floor(q_enc / p[P_QQ] + 0.5) * p[P_QQ]
-    theta_m = x[b, S_XR] * p[P_G]
+    if p[b, P_QQ] > 0.0:
+        q_enc = math.floor(q_enc / p[b, P_QQ] + 0.5) * p[b, P_QQ]
+    theta_m = x[b, S_XR] * p[b, P_G]
     q_mot = theta_m
-    if p[P_QM] > 0.0:
-        q_mot = math.floor(q_mot / p[P_QM] + 0.5) * p[P_QM]
+    if p[b, P_QM] > 0.0:
+        q_mot = math.floor(q_mot / p[b, P_QM] + 0.5) * p[b, P_QM]
     force = x[b, S_F]
-    if p[P_SIGF] > 0.0:
-        force += p[P_SIGF] * _normal(rng, b)
-    if p[P_VIB] > 0.0:
+    if p[b, P_SIGF] > 0.0:
+        force += p[b, P_SIGF] * _normal(rng, b)
+    if p[b, P_VIB] > 0.0:
         # Structure-borne vibration of the motor (torque ripple, commutation) reaching the sensor:
         # amplitude grows with motor speed, frequency is vibration_order x the shaft rotation.
-        omega_m = x[b, S_VR] * p[P_G]
-        force += p[P_VIB] * abs(omega_m) * math.sin(p[P_VORD] * theta_m)
+        omega_m = x[b, S_VR] * p[b, P_G]
+        force += p[b, P_VIB] * abs(omega_m) * math.sin(p[b, P_VORD] * theta_m)
     current = x[b, S_I]
-    if p[P_SIGI] > 0.0:
-        current += p[P_SIGI] * _normal(rng, b)
+    if p[b, P_SIGI] > 0.0:
+        current += p[b, P_SIGI] * _normal(rng, b)
     meas[b, M_Q] = q_enc
     meas[b, M_QM] = q_mot
     meas[b, M_F] = force
@@ -413,96 +416,134 @@ def _next_slip_steps(rng: np.ndarray, b: int, p_per_step: float) -> float:
 
 
 @njit(cache=True)
+def _advance(x: np.ndarray, rng: np.ndarray, p: np.ndarray, b: int, cmd_a: float, en: bool, n_sub: int,
+             meas: np.ndarray) -> None:
+    """Advance element b n_sub internal steps holding the setpoint cmd_a, then sample its sensors."""
+    # Element b's constants into locals once: inside the loop LLVM cannot prove p does not alias x.
+    dt, G = p[b, P_DT], p[b, P_G]
+    inv_mr, inv_ms, inv_jp, inv_mh = 1.0 / p[b, P_MR], 1.0 / p[b, P_MS], 1.0 / p[b, P_JP], 1.0 / p[b, P_MH]
+    r, tg, bp, kf, br = p[b, P_R], p[b, P_TG], p[b, P_BP], p[b, P_KF], p[b, P_BR]
+    alpha, ilim, vbus, rw = p[b, P_ALPHA], p[b, P_ILIM], p[b, P_VBUS], p[b, P_RW]
+    ke, bemf = p[b, P_KE], p[b, P_BEMF] > 0.0
+    kbelt, cbelt, hbelt, pitch = p[b, P_KBELT], p[b, P_CBELT], p[b, P_HBELT], p[b, P_PITCH]
+    fslip, pslip = p[b, P_FSLIP], p[b, P_PSLIP]
+    fc0, fs0, vs, bv, vstick, kload = p[b, P_FC], p[b, P_FS], p[b, P_VS], p[b, P_BV], p[b, P_VSTICK], p[b, P_LOAD]
+    hlink, kch, cch, kbeam, cbeam = p[b, P_HLINK], p[b, P_KCH], p[b, P_CCH], p[b, P_KBEAM], p[b, P_CBEAM]
+    penc, encstep, encmax = p[b, P_PENC], p[b, P_ENCSTEP], p[b, P_ENCMAX]
+    q, qd = x[b, S_Q], x[b, S_QD]
+    xr, vr = x[b, S_XR], x[b, S_VR]
+    xn, vn = x[b, S_XN], x[b, S_VN]
+    xh, vh = x[b, S_XH], x[b, S_VH]
+    i = x[b, S_I]
+    boff, eoff = x[b, S_BOFF], x[b, S_EOFF]
+    enc_next = x[b, S_ENC_NEXT]
+    gear_slips, enc_slips = x[b, S_NSLIP_GEAR], x[b, S_NSLIP_ENC]
+    # The supply's current limit acts on the setpoint; the power stage off means no current.
+    i_set = min(max(cmd_a, -ilim), ilim) if en else 0.0
+    for _ in range(n_sub):
+        # -- current loop: first-order lag to the setpoint, bounded by the bus voltage
+        i_target = i_set
+        if bemf and en:
+            emf = ke * vr * G
+            i_target = min(max(i_target, (-vbus - emf) / rw), (vbus - emf) / rw)
+        i += alpha * (i_target - i)
+        # -- forces at the present state
+        f_belt = _contact(xr - xn - boff, vr - vn, hbelt, kbelt, cbelt)
+        sq = math.sin(q)
+        cq = math.cos(q)
+        f_link = _contact(xh + xn - r * sq, vh + vn - r * cq * qd, hlink, kch, cch)
+        # -- housing on the beam: the chain's reaction pushes it back against the beam
+        ah = (-kbeam * xh - cbeam * vh - f_link) * inv_mh
+        # -- rotor (nut-equivalent coordinates)
+        ar = (kf * i - f_belt - br * vr) * inv_mr
+        # -- nut: Karnopp stick-slip with Stribeck, Coulomb, load-dependent and viscous friction
+        f_ext = f_belt - f_link
+        load = kload * abs(f_link)
+        fc = fc0 + load
+        fs = fs0 + load
+        if abs(vn) < vstick:
+            if abs(f_ext) <= fs:
+                an = 0.0
+                vn = 0.0
+            else:
+                an = (f_ext - math.copysign(fs, f_ext)) * inv_ms
+        else:
+            sv = vn / vs
+            f_fric = math.copysign(fc + (fs - fc) * math.exp(-sv * sv), vn) + bv * vn
+            an = (f_ext - f_fric) * inv_ms
+        # -- pendulum: actuator torque, gravity, pivot damping
+        aq = (f_link * r * cq - tg * sq - bp * qd) * inv_jp
+        # -- semi-implicit Euler: velocities first, positions with the new velocities
+        vr += ar * dt
+        vn_new = vn + an * dt
+        if vn != 0.0 and vn_new * vn < 0.0:
+            vn_new = 0.0  # friction stops the nut; it does not reverse it within a step
+        vn = vn_new
+        qd += aq * dt
+        vh += ah * dt
+        xr += vr * dt
+        xn += vn * dt
+        xh += vh * dt
+        q += qd * dt
+        # -- belt tooth skip: an overloaded belt jumps one tooth, relieving its stretch
+        if pslip > 0.0 and abs(f_belt) > fslip and _uniform(rng, b) < pslip:
+            boff += math.copysign(pitch, f_belt)
+            gear_slips += 1.0
+        # -- joint encoder slip: the reading jumps, the true angle does not
+        enc_next -= 1.0
+        if enc_next <= 0.0:
+            eoff = min(max(eoff + (2.0 * _uniform(rng, b) - 1.0) * encstep, -encmax), encmax)
+            enc_slips += 1.0
+            enc_next = _next_slip_steps(rng, b, penc)
+    x[b, S_Q], x[b, S_QD] = q, qd
+    x[b, S_XR], x[b, S_VR] = xr, vr
+    x[b, S_XN], x[b, S_VN] = xn, vn
+    x[b, S_XH], x[b, S_VH] = xh, vh
+    x[b, S_I] = i
+    x[b, S_BOFF], x[b, S_EOFF] = boff, eoff
+    x[b, S_ENC_NEXT] = enc_next
+    x[b, S_NSLIP_GEAR], x[b, S_NSLIP_ENC] = gear_slips, enc_slips
+    x[b, S_F] = _link_force(x, b, p)
+    x[b, S_IT] = i_set
+    _measure(x, rng, p, meas, b)
+
+
+@njit(cache=True)
 def _step_kernel(x: np.ndarray, rng: np.ndarray, p: np.ndarray, cmd_a: np.ndarray, enabled: np.ndarray,
                  n_sub: int, meas: np.ndarray) -> None:
     """Advance every element n_sub internal steps holding its setpoint, then sample its sensors."""
-    # Constants into locals once: inside the loop LLVM cannot prove p does not alias x.
-    dt, G = p[P_DT], p[P_G]
-    inv_mr, inv_ms, inv_jp, inv_mh = 1.0 / p[P_MR], 1.0 / p[P_MS], 1.0 / p[P_JP], 1.0 / p[P_MH]
-    r, tg, bp, kf, br = p[P_R], p[P_TG], p[P_BP], p[P_KF], p[P_BR]
-    alpha, ilim, vbus, rw, ke, bemf = p[P_ALPHA], p[P_ILIM], p[P_VBUS], p[P_RW], p[P_KE], p[P_BEMF] > 0.0
-    kbelt, cbelt, hbelt, pitch, fslip, pslip = p[P_KBELT], p[P_CBELT], p[P_HBELT], p[P_PITCH], p[P_FSLIP], p[P_PSLIP]
-    fc0, fs0, vs, bv, vstick, kload = p[P_FC], p[P_FS], p[P_VS], p[P_BV], p[P_VSTICK], p[P_LOAD]
-    hlink, kch, cch, kbeam, cbeam = p[P_HLINK], p[P_KCH], p[P_CCH], p[P_KBEAM], p[P_CBEAM]
-    penc, encstep, encmax = p[P_PENC], p[P_ENCSTEP], p[P_ENCMAX]
     for b in range(x.shape[0]):
-        q, qd = x[b, S_Q], x[b, S_QD]
-        xr, vr = x[b, S_XR], x[b, S_VR]
-        xn, vn = x[b, S_XN], x[b, S_VN]
-        xh, vh = x[b, S_XH], x[b, S_VH]
-        i = x[b, S_I]
-        boff, eoff = x[b, S_BOFF], x[b, S_EOFF]
-        enc_next = x[b, S_ENC_NEXT]
-        gear_slips, enc_slips = x[b, S_NSLIP_GEAR], x[b, S_NSLIP_ENC]
-        en = enabled[b]
-        # The supply's current limit acts on the setpoint; the power stage off means no current.
-        i_set = min(max(cmd_a[b], -ilim), ilim) if en else 0.0
-        for _ in range(n_sub):
-            # -- current loop: first-order lag to the setpoint, bounded by the bus voltage
-            i_target = i_set
-            if bemf and en:
-                emf = ke * vr * G
-                i_target = min(max(i_target, (-vbus - emf) / rw), (vbus - emf) / rw)
-            i += alpha * (i_target - i)
-            # -- forces at the present state
-            f_belt = _contact(xr - xn - boff, vr - vn, hbelt, kbelt, cbelt)
-            sq = math.sin(q)
-            cq = math.cos(q)
-            f_link = _contact(xh + xn - r * sq, vh + vn - r * cq * qd, hlink, kch, cch)
-            # -- housing on the beam: the chain's reaction pushes it back against the beam
-            ah = (-kbeam * xh - cbeam * vh - f_link) * inv_mh
-            # -- rotor (nut-equivalent coordinates)
-            ar = (kf * i - f_belt - br * vr) * inv_mr
-            # -- nut: Karnopp stick-slip with Stribeck, Coulomb, load-dependent and viscous friction
-            f_ext = f_belt - f_link
-            load = kload * abs(f_link)
-            fc = fc0 + load
-            fs = fs0 + load
-            if abs(vn) < vstick:
-                if abs(f_ext) <= fs:
-                    an = 0.0
-                    vn = 0.0
-                else:
-                    an = (f_ext - math.copysign(fs, f_ext)) * inv_ms
-            else:
-                sv = vn / vs
-                f_fric = math.copysign(fc + (fs - fc) * math.exp(-sv * sv), vn) + bv * vn
-                an = (f_ext - f_fric) * inv_ms
-            # -- pendulum: actuator torque, gravity, pivot damping
-            aq = (f_link * r * cq - tg * sq - bp * qd) * inv_jp
-            # -- semi-implicit Euler: velocities first, positions with the new velocities
-            vr += ar * dt
-            vn_new = vn + an * dt
-            if vn != 0.0 and vn_new * vn < 0.0:
-                vn_new = 0.0  # friction stops the nut; it does not reverse it within a step
-            vn = vn_new
-            qd += aq * dt
-            vh += ah * dt
-            xr += vr * dt
-            xn += vn * dt
-            xh += vh * dt
-            q += qd * dt
-            # -- belt tooth skip: an overloaded belt jumps one tooth, relieving its stretch
-            if pslip > 0.0 and abs(f_belt) > fslip and _uniform(rng, b) < pslip:
-                boff += math.copysign(pitch, f_belt)
-                gear_slips += 1.0
-            # -- joint encoder slip: the reading jumps, the true angle does not
-            enc_next -= 1.0
-            if enc_next <= 0.0:
-                eoff = min(max(eoff + (2.0 * _uniform(rng, b) - 1.0) * encstep, -encmax), encmax)
-                enc_slips += 1.0
-                enc_next = _next_slip_steps(rng, b, penc)
-        x[b, S_Q], x[b, S_QD] = q, qd
-        x[b, S_XR], x[b, S_VR] = xr, vr
-        x[b, S_XN], x[b, S_VN] = xn, vn
-        x[b, S_XH], x[b, S_VH] = xh, vh
-        x[b, S_I] = i
-        x[b, S_BOFF], x[b, S_EOFF] = boff, eoff
-        x[b, S_ENC_NEXT] = enc_next
-        x[b, S_NSLIP_GEAR], x[b, S_NSLIP_ENC] = gear_slips, enc_slips
-        x[b, S_F] = _link_force(x, b, p)
-        x[b, S_IT] = i_set
-        _measure(x, rng, p, meas, b)
+        _advance(x, rng, p, b, cmd_a[b], enabled[b], n_sub, meas)
+
+
+# _step_delayed_kernel's answers: all valid, or which argument is not (nothing was stepped then).
+_DELAYED_OK, _DELAYED_BAD_PREV, _DELAYED_BAD_CMD, _DELAYED_BAD_DELAY = range(4)
+
+
+@njit(cache=True)
+def _step_delayed_kernel(x: np.ndarray, rng: np.ndarray, p: np.ndarray, prev_a: np.ndarray, cmd_a: np.ndarray,
+                         delay: np.ndarray, enabled: np.ndarray, n_sub: int, meas: np.ndarray) -> int:
+    """Element b holds prev_a[b] for delay[b] internal steps, then cmd_a[b] for the rest of n_sub.
+
+    Each part is sampled at its end, as two step calls would be: the sample between them draws
+    its noise from the element's stream, so the two forms stay equal bit for bit. The arguments
+    are checked first (here, as a Python check would cost more than the step): a non-finite
+    setpoint or a delay outside [0, n_sub] returns its code before anything moves.
+    """
+    for b in range(x.shape[0]):
+        if not math.isfinite(prev_a[b]):
+            return _DELAYED_BAD_PREV
+        if not math.isfinite(cmd_a[b]):
+            return _DELAYED_BAD_CMD
+        if delay[b] < 0 or delay[b] > n_sub:
+            return _DELAYED_BAD_DELAY
+    for b in range(x.shape[0]):
+        d = delay[b]
+        if d > 0:
+            _advance(x, rng, p, b, prev_a[b], enabled[b], d, meas)
+        if n_sub > d:
+            _advance(x, rng, p, b, cmd_a[b], enabled[b], n_sub - d, meas)
+    return _DELAYED_OK
 
 
 @njit(cache=True)
@@ -512,7 +553,7 @@ def _reset_kernel(x: np.ndarray, rng: np.ndarray, p: np.ndarray, mask: np.ndarra
     for b in range(x.shape[0]):
         if not mask[b]:
             continue
-        xp = p[P_R] * math.sin(q0[b])
+        xp = p[b, P_R] * math.sin(q0[b])
         x[b, S_Q] = q0[b]
         x[b, S_QD] = 0.0
         x[b, S_XR] = xp
@@ -527,7 +568,7 @@ def _reset_kernel(x: np.ndarray, rng: np.ndarray, p: np.ndarray, mask: np.ndarra
         if clear_offset:
             x[b, S_EOFF] = 0.0
             x[b, S_NSLIP_ENC] = 0.0
-        x[b, S_ENC_NEXT] = _next_slip_steps(rng, b, p[P_PENC])
+        x[b, S_ENC_NEXT] = _next_slip_steps(rng, b, p[b, P_PENC])
         x[b, S_IT] = 0.0
         x[b, S_F] = _link_force(x, b, p)
         _measure(x, rng, p, meas, b)
@@ -569,7 +610,8 @@ class SeaPlant:
     """A batch of independent SEA + pendulum plants advanced together with a fixed internal step.
 
     Args:
-        params: the physical parameters (shared by every element).
+        params: the physical parameters every element starts with (``set_element_params`` changes
+            an element's).
         batch_size: number of independent plants B.
         seed: seeds every element's random stream (element b uses spawn key (b,)).
     """
@@ -577,9 +619,12 @@ class SeaPlant:
     def __init__(self, params: PlantParams, batch_size: int = 1, seed: int = 0) -> None:
         if not isinstance(batch_size, (int, np.integer)) or batch_size < 1:
             raise PlantError(f"batch_size must be a positive integer, got {batch_size!r}")
+        if not isinstance(params, PlantParams):
+            raise PlantError(f"params must be a PlantParams, got {type(params).__name__}")
         self._params = params
-        self._p = _pack(params)
         self._b = int(batch_size)
+        self._p = np.tile(_pack(params), (self._b, 1))  # row b: element b's constants
+        self._element_params = [params] * self._b
         self._x = np.zeros((self._b, S_NS))
         self._meas = np.zeros((self._b, M_NM))
         self._rng = np.empty(self._b, dtype=np.uint64)
@@ -596,6 +641,7 @@ class SeaPlant:
 
     @property
     def params(self) -> PlantParams:
+        """The construction parameters (an element's own: ``element_params``)."""
         return self._params
 
     @property
@@ -655,13 +701,7 @@ class SeaPlant:
         Raises:
             PlantError: a non-finite setpoint, or a duration that is not a whole number of steps.
         """
-        n_float = duration_s / self._dt if math.isfinite(duration_s) else -1.0
-        n_sub = round(n_float)
-        if not (n_sub >= 0 and abs(n_float - n_sub) < 1e-6):
-            raise PlantError(
-                f"duration_s={duration_s!r} is not a non-negative multiple of the "
-                f"{self._dt} s integration step"
-            )
+        n_sub = self._substeps(duration_s)
         if isinstance(current_cmd_a, float | int):
             if not math.isfinite(current_cmd_a):
                 raise PlantError(f"current_cmd_a must be finite, got {current_cmd_a!r}")
@@ -679,6 +719,115 @@ class SeaPlant:
             return
         _step_kernel(self._x, self._rng, self._p, self._cmd, self._enabled, n_sub, self._meas)
         self._time_s += n_sub * self._dt
+
+    def step_delayed(self, prev_cmd_a: np.ndarray | float, cmd_a: np.ndarray | float,
+                     delay_steps: np.ndarray | int, duration_s: float,
+                     motor_enabled: np.ndarray | bool = True) -> None:
+        """Per-element command latency: element b holds prev_cmd_a[b] for delay_steps[b] internal steps,
+        then cmd_a[b] for the rest of duration_s, then samples (one kernel call for the batch).
+
+        For each element this is ``step(prev, d * dt); step(cmd, duration_s - d * dt)`` bit for bit,
+        the sample between the two parts included (it draws noise).
+
+        Args:
+            prev_cmd_a: setpoint in force until the delay has passed [A], scalar or (B,).
+            cmd_a: the new setpoint [A], scalar or (B,).
+            delay_steps: integer internal steps of delay, scalar or (B,), each in [0, n_sub] where
+                n_sub = duration_s / integration_step_s.
+            duration_s: the whole duration; a multiple of integration_step_s.
+            motor_enabled: power stage on, scalar or (B,), for the whole duration.
+
+        Raises:
+            PlantError: naming the argument that is non-finite, of the wrong shape or type, or out of range.
+        """
+        n_sub = self._substeps(duration_s)
+        prev = self._per_element("prev_cmd_a", prev_cmd_a, np.float64)
+        cmd = self._per_element("cmd_a", cmd_a, np.float64)
+        if np.asarray(delay_steps).dtype.kind not in "iu":
+            raise PlantError(f"delay_steps must be integers (internal steps), got {delay_steps!r}")
+        delay = self._per_element("delay_steps", delay_steps, np.int64)
+        if np.asarray(motor_enabled).dtype.kind != "b":
+            raise PlantError(f"motor_enabled must be true/false, got {motor_enabled!r}")
+        enabled = self._per_element("motor_enabled", motor_enabled, np.bool_)
+        code = _step_delayed_kernel(self._x, self._rng, self._p, prev, cmd, delay, enabled, n_sub, self._meas)
+        if code == _DELAYED_BAD_PREV:
+            raise PlantError("prev_cmd_a must be finite")
+        if code == _DELAYED_BAD_CMD:
+            raise PlantError("cmd_a must be finite")
+        if code == _DELAYED_BAD_DELAY:
+            raise PlantError(
+                f"delay_steps must be in [0, {n_sub}] (the internal steps of duration_s), got {delay_steps!r}"
+            )
+        # What two step calls leave behind: the new setpoint is the one in force.
+        self._cmd[:] = cmd
+        self._enabled[:] = enabled
+        self._time_s += n_sub * self._dt
+
+    def set_element_params(self, mask_or_index: np.ndarray | int, params: PlantParams) -> None:
+        """The chosen elements run with params from their next step or reset; their state is kept.
+
+        Args:
+            mask_or_index: a bool mask (B,), an element index, or an integer array of indices.
+            params: the new parameters; integration_step_s must equal the plant's (one step for all).
+
+        Raises:
+            PlantError: params is not a PlantParams, has another integration_step_s, or the
+                elements are out of range.
+        """
+        if not isinstance(params, PlantParams):
+            raise PlantError(f"params must be a PlantParams, got {type(params).__name__}")
+        if params.integration_step_s != self._dt:
+            raise PlantError(
+                f"plant parameter 'integration_step_s': every element steps with the plant's {self._dt} s, "
+                f"got {params.integration_step_s} s"
+            )
+        chosen = self._elements(mask_or_index)
+        self._p[chosen] = _pack(params)
+        for b in chosen.tolist():
+            self._element_params[b] = params
+
+    def element_params(self, b: int) -> PlantParams:
+        """The parameters element b runs with."""
+        if isinstance(b, bool) or not isinstance(b, int | np.integer) or not 0 <= b < self._b:
+            raise PlantError(f"element index must be an integer in [0, {self._b}), got {b!r}")
+        return self._element_params[int(b)]
+
+    def _substeps(self, duration_s: float) -> int:
+        """Internal steps in duration_s, which must be a whole, non-negative number of them."""
+        n_float = duration_s / self._dt if math.isfinite(duration_s) else -1.0
+        n_sub = round(n_float)
+        if not (n_sub >= 0 and abs(n_float - n_sub) < 1e-6):
+            raise PlantError(
+                f"duration_s={duration_s!r} is not a non-negative multiple of the "
+                f"{self._dt} s integration step"
+            )
+        return n_sub
+
+    def _per_element(self, name: str, value: Any, dtype: type) -> np.ndarray:
+        """A scalar or (B,) argument as a contiguous (B,) array of dtype (the argument itself if it is one)."""
+        try:
+            arr = np.ascontiguousarray(value, dtype=dtype)  # a scalar comes back as shape (1,)
+        except (TypeError, ValueError) as exc:
+            raise PlantError(f"{name} must be a number or an array of shape ({self._b},), got {value!r}") from exc
+        if arr.shape == (self._b,):
+            return arr
+        if arr.shape == (1,):
+            return np.full(self._b, arr[0], dtype=dtype)
+        raise PlantError(f"{name} must be a scalar or of shape ({self._b},), got shape {np.shape(value)}")
+
+    def _elements(self, mask_or_index: Any) -> np.ndarray:
+        """Indices of the elements a bool mask (B,), an index or an index array names."""
+        arr = np.asarray(mask_or_index)
+        if arr.dtype.kind == "b":
+            if arr.shape != (self._b,):
+                raise PlantError(f"element mask must have shape ({self._b},), got {arr.shape}")
+            return np.flatnonzero(arr)
+        if arr.dtype.kind not in "iu" or arr.ndim > 1:
+            raise PlantError(f"elements must be a bool mask ({self._b},) or integer indices, got {mask_or_index!r}")
+        idx = arr.reshape(-1).astype(np.int64)
+        if np.any(idx < 0) or np.any(idx >= self._b):
+            raise PlantError(f"element index out of range [0, {self._b}): {mask_or_index!r}")
+        return idx
 
     def seed_element(self, b: int, seed: int, spawn: int = 0) -> None:
         """Give element b the random stream element ``spawn`` of ``SeaPlant(params, n, seed)`` would have."""
@@ -715,7 +864,7 @@ class SeaPlant:
     def truth(self) -> Truth:
         """The true state now; copies."""
         x = self._x
-        g = self._p[P_G]
+        g = self._p[:, P_G]
         return Truth(
             q_true_rad=x[:, S_Q].copy(),
             q_dot_true_rad_s=x[:, S_QD].copy(),

@@ -300,3 +300,140 @@ def test_gear_slip_happens_only_under_overload() -> None:
     weak = SeaPlant(PlantParams(**QUIET, gear_slip_force_n=20.0, gear_slip_rate_hz=200.0))
     run_current(weak, 0.3, 1.0)
     assert weak.truth().gear_slips[0] > 0
+
+
+# ---- per-element parameters ----------------------------------------------------------------
+
+OTHER = PlantParams(pendulum_mass_kg=15.0, lever_arm_m=0.2, chain_stiffness_n_per_m=1.5e7, friction_coulomb_n=30.0,
+                    force_noise_std_n=3.0, encoder_slip_rate_hz=20.0, current_time_constant_s=1e-3)
+
+
+def _drive(plant: SeaPlant, gains: tuple[float, ...] = (1.0, 0.8), steps: int = 300) -> np.ndarray:
+    """States and sensor samples (steps, B, n) under a sine command of amplitude 0.4 A x gains[b]."""
+    out = []
+    for k in range(steps):
+        plant.step(0.4 * math.sin(0.03 * k) * np.array(gains), 0.0025)
+        m = plant.measure()
+        out.append(np.column_stack([plant.state_array(), m.q_joint_rad, m.q_motor_rad, m.force_n, m.current_a]))
+    return np.array(out)
+
+
+def test_element_params_change_only_their_element_and_match_a_plant_built_with_them() -> None:
+    plain = SeaPlant(PlantParams(), 2, seed=3)
+    mixed = SeaPlant(PlantParams(), 2, seed=3)
+    mixed.set_element_params(1, OTHER)
+    for plant in (plain, mixed):
+        plant.seed_element(1, 3, spawn=1)  # a reset on a fresh stream: state depends only on params and seed
+        plant.reset(np.array([False, True]), q0_rad=0.1)
+    alone = SeaPlant(OTHER, 1, seed=3)
+    alone.seed_element(0, 3, spawn=1)
+    alone.reset(q0_rad=0.1)
+    a, b, c = _drive(plain), _drive(mixed), _drive(alone, (0.8,))
+    assert np.array_equal(a[:, 0], b[:, 0])
+    assert np.array_equal(b[:, 1], c[:, 0])
+    assert not np.allclose(a[:, 1], b[:, 1])  # the other parameters did act
+    assert mixed.element_params(1) is OTHER and mixed.element_params(0) == PlantParams()
+    assert mixed.params == PlantParams()
+    assert mixed.truth().motor_pos_rad[1] == alone.truth().motor_pos_rad[0]
+
+
+def test_element_params_take_a_mask_and_keep_the_state() -> None:
+    plant = SeaPlant(PlantParams(), 3)
+    run_current(plant, 0.3, 0.1)
+    before = plant.state_array()
+    plant.set_element_params(np.array([True, False, True]), OTHER)
+    assert np.array_equal(plant.state_array(), before)
+    assert [plant.element_params(b) is OTHER for b in range(3)] == [True, False, True]
+
+
+def test_element_params_must_share_the_integration_step() -> None:
+    plant = SeaPlant(PlantParams(), 2)
+    with pytest.raises(PlantError, match="integration_step_s"):
+        plant.set_element_params(0, PlantParams(integration_step_s=2.5e-5))
+
+
+@pytest.mark.parametrize("elements", [2, -1, np.array([True, False, True]), 0.5, np.array([[0]])])
+def test_element_params_reject_elements_that_do_not_exist(elements: object) -> None:
+    plant = SeaPlant(PlantParams(), 2)
+    with pytest.raises(PlantError, match="element"):
+        plant.set_element_params(elements, OTHER)  # type: ignore[arg-type]
+    with pytest.raises(PlantError, match="PlantParams"):
+        plant.set_element_params(0, {"pendulum_mass_kg": 1.0})  # type: ignore[arg-type]
+    with pytest.raises(PlantError, match="element"):
+        plant.element_params(elements)  # type: ignore[arg-type]
+
+
+# ---- per-element command latency ---------------------------------------------------------------
+
+
+def _commands(steps: int, batch: int) -> np.ndarray:
+    return np.random.default_rng(9).uniform(-0.8, 0.8, (steps, batch))
+
+
+def _record(plant: SeaPlant, out: list[np.ndarray], rngs: list[np.ndarray]) -> None:
+    m = plant.measure()
+    out.append(np.column_stack([plant.state_array(), m.q_joint_rad, m.q_motor_rad, m.force_n, m.current_a]))
+    rngs.append(plant.rng_state())
+
+
+def _two_steps(plant: SeaPlant, cmds: np.ndarray, d: int, enabled: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(states and samples, random streams) per 10 ms period, the previous command held d internal steps."""
+    dt, out, rngs, prev = plant.integration_step_s, [], [], np.zeros(plant.batch_size)
+    for k, u in enumerate(cmds):
+        plant.step(prev, d * dt, enabled[k])
+        plant.step(u, 0.01 - d * dt, enabled[k])
+        prev = u
+        _record(plant, out, rngs)
+    return np.array(out), np.array(rngs)
+
+
+def _delayed(plant: SeaPlant, cmds: np.ndarray, delay: np.ndarray,
+             enabled: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    out, rngs, prev = [], [], np.zeros(plant.batch_size)
+    for k, u in enumerate(cmds):
+        plant.step_delayed(prev, u, delay, 0.01, enabled[k])
+        prev = u
+        _record(plant, out, rngs)
+    return np.array(out), np.array(rngs)
+
+
+@pytest.mark.parametrize("d", [0, 1, 37, 199, 200])
+def test_step_delayed_equals_two_steps_bit_for_bit(d: int) -> None:
+    params = PlantParams(encoder_slip_rate_hz=20.0)
+    cmds = _commands(200, 3)
+    enabled = np.random.default_rng(1).uniform(size=(200, 3)) > 0.05
+    (a, rng_a), (b, rng_b) = (_two_steps(SeaPlant(params, 3, seed=4), cmds, d, enabled),
+                              _delayed(SeaPlant(params, 3, seed=4), cmds, np.full(3, d), enabled))
+    assert np.array_equal(a, b) and np.array_equal(rng_a, rng_b)
+
+
+def test_step_delayed_gives_each_element_its_own_delay() -> None:
+    delays = np.array([0, 20, 200])
+    cmds = _commands(150, 3)
+    enabled = np.ones((150, 3), bool)
+    mixed, mixed_rng = _delayed(SeaPlant(PlantParams(), 3, seed=2), cmds, delays, enabled)
+    for b, d in enumerate(delays):
+        alone, alone_rng = _two_steps(SeaPlant(PlantParams(), 3, seed=2), cmds, int(d), enabled)
+        assert np.array_equal(mixed[:, b], alone[:, b]), f"element {b}, delay {d}"
+        assert np.array_equal(mixed_rng[:, b], alone_rng[:, b]), f"element {b}, delay {d}"
+    uniform, _ = _delayed(SeaPlant(PlantParams(), 3, seed=2), cmds, np.zeros(3, int), enabled)
+    assert not np.array_equal(mixed[:, 1], uniform[:, 1])  # the delay did act
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "name"),
+    [({"prev_cmd_a": np.array([0.1, math.nan])}, "prev_cmd_a"), ({"cmd_a": math.inf}, "cmd_a"),
+     ({"cmd_a": np.zeros(3)}, "cmd_a"), ({"cmd_a": "fast"}, "cmd_a"),
+     ({"delay_steps": np.array([0, 201])}, "delay_steps"), ({"delay_steps": -1}, "delay_steps"),
+     ({"delay_steps": np.array([1.0, 2.0])}, "delay_steps"), ({"delay_steps": np.zeros((2, 1), int)}, "delay_steps"),
+     ({"duration_s": 0.01001}, "duration_s"), ({"motor_enabled": np.array([1.0, 0.0])}, "motor_enabled")],
+)
+def test_step_delayed_rejects_bad_arguments_naming_them(kwargs: dict[str, object], name: str) -> None:
+    plant = SeaPlant(PlantParams(), 2)
+    before = plant.state_array()
+    args: dict[str, object] = {"prev_cmd_a": 0.0, "cmd_a": np.array([0.1, 0.2]), "delay_steps": np.array([3, 4]),
+                               "duration_s": 0.01, **kwargs}
+    with pytest.raises(PlantError, match=name):
+        plant.step_delayed(**args)  # type: ignore[arg-type]
+    assert np.array_equal(plant.state_array(), before)
+    assert plant.time_s == 0.0
