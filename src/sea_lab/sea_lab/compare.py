@@ -43,7 +43,6 @@ import numpy as np
 from sea_agent.config import AgentConfig, from_ros_parameters, load_agent_config
 from sea_agent.control.baselines import BASELINES, BaselineError, baseline_controller
 from sea_agent.ppo import checkpoint as ckpt
-from sea_agent.ppo.models import OBS_DIM
 from sea_agent.ppo.policy import FastPolicy, PolicyWeights, configure_torch_threads
 from sea_agent.sim.env import load_plant
 from sea_agent.sim.scenarios import Outcome, mean_ci95, perturbed_plant, run_baseline, run_policy
@@ -107,17 +106,19 @@ def _load_study_run(run_dir: Path) -> tuple[Path, FastPolicy, AgentConfig]:
         run = load_run_policy(run_dir)
     except StudyError as exc:
         raise CompareError(str(exc)) from exc
-    _check_layout(run_dir, run.policy)
+    _check_layout(run_dir, run.policy, run.spec.cfg)
     policy = FastPolicy(run.spec.cfg)
     _load_weights(run_dir, policy, PolicyWeights(run.version, run.policy))
     return run_dir, policy, run.spec.cfg
 
 
-def _check_layout(path: Path, policy_sd: dict) -> None:
+def _check_layout(path: Path, policy_sd: dict, cfg: AgentConfig) -> None:
     widths = [v.shape[1] for k, v in policy_sd.items() if k.endswith("weight") and getattr(v, "ndim", 0) == 2]
-    if widths and widths[0] != OBS_DIM:
-        raise CompareError(f"{path}: its policy takes {widths[0]} observations, this code gives {OBS_DIM} "
-                           "(q, q_dot, q_ddot, F, F_d): a checkpoint of another observation layout")
+    want = cfg.formulation.obs_dim
+    if widths and widths[0] != want:
+        layout = "q, q_dot, q_ddot, F, F_d" + (", base command" if cfg.formulation.residual else "")
+        raise CompareError(f"{path}: its policy takes {widths[0]} observations, its config gives {want} "
+                           f"({layout}): a checkpoint of another observation layout")
 
 
 def _load_weights(path: Path, policy: FastPolicy, weights: PolicyWeights) -> None:
@@ -138,12 +139,12 @@ def load_policy(arg: str, base_cfg: AgentConfig) -> tuple[Path, FastPolicy, Agen
         state = ckpt.load(path)
     except ckpt.CheckpointError as exc:
         raise CompareError(str(exc)) from exc
-    _check_layout(path, state.learner["policy"])
     try:
         cfg = from_ros_parameters(state.config) if state.config else base_cfg
     except ValueError as exc:
         raise CompareError(f"{path}: its config does not fit this code ({exc}): another observation layout "
                            "or version") from exc
+    _check_layout(path, state.learner["policy"], cfg)
     policy = FastPolicy(cfg)
     _load_weights(path, policy, ckpt.policy_weights(state))
     return path, policy, cfg

@@ -37,6 +37,7 @@ from sea_lab.tuning import (
     TrialRecord,
     gain_margin,
 )
+from sea_sim.plant import PlantError, PlantParams, load_plant_params
 
 PID_SPACE = (Param("kp_a_per_n", 1e-3, 0.05), Param("ki_a_per_n_s", 1e-5, 0.02),
              Param("kd_a_s_per_n", 1e-6, 2e-3), Param("error_filter_hz", 0.3, 10.0))
@@ -68,6 +69,7 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--episode-seconds", type=float, default=60.0, help="episode length [s] (default 60)")
     p.add_argument("--timeout-min", type=float, help="start no trial after this many minutes")
     p.add_argument("--model", type=Path, help="dob: the nominal model written by `identify --out`")
+    p.add_argument("--plant", type=Path, help="plant file in config/sim.yaml's layout (default: config/sim.yaml)")
     p.add_argument("--out", type=Path, help=f"parameter file (default config/{TUNED_FILE} or config/{DOB_FILE})")
     p.add_argument("--log", type=Path, help="CSV of every trial (default: beside --out, .trials.csv)")
     return p
@@ -105,10 +107,12 @@ def main(args: list[str] | None = None) -> int:
     cfg = load_agent_config()
     try:
         search = _search_for(opts)
+        plant = _plant(opts.plant)
     except (BaselineError, DobError) as exc:
         print(f"tune-pid: error: {exc}", file=sys.stderr)
         return 2
-    objective = BaselineObjective(cfg, search.factory, opts.plant_seeds, opts.frequencies, opts.episode_seconds)
+    objective = BaselineObjective(cfg, search.factory, opts.plant_seeds, opts.frequencies, opts.episode_seconds,
+                                  plant=plant)
     log_path = opts.log or search.out.with_suffix(".trials.csv")
     log_path.parent.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
@@ -126,6 +130,18 @@ def main(args: list[str] | None = None) -> int:
           f"({margin.reason or 'no failure on the ladder'}); {result.feasible_trials}/{len(result.trials)} feasible; "
           f"wrote {search.out}, trials {log_path}", flush=True)
     return 0
+
+
+def _plant(path: Path | None) -> PlantParams | None:
+    """The plant of --plant (None: config/sim.yaml's); BaselineError naming the file."""
+    if path is None:
+        return None
+    if not path.is_file():
+        raise BaselineError(f"--plant: no such file {path}")
+    try:
+        return load_plant_params(path)
+    except (PlantError, ValueError, TypeError) as exc:
+        raise BaselineError(f"--plant {path}: {exc}") from exc
 
 
 def _search_for(opts: argparse.Namespace) -> _Search:
@@ -182,7 +198,9 @@ def _best_params(opts: argparse.Namespace, search: _Search, objective: BaselineO
                         f"{MARGIN_FACTOR})", "sampler_seed": opts.seed, "trials": len(result.trials),
               "feasible_trials": result.feasible_trials, "plant_seeds": opts.plant_seeds,
               "training_frequencies_hz": [round(s.frequency_hz, 4) for s in objective.sines],
-              "episode_seconds": opts.episode_seconds, "mean_mae_n": round(result.best.cost, 3),
+              "episode_seconds": opts.episode_seconds,
+              "plant_file": str(opts.plant) if opts.plant else "config/sim.yaml",
+              "mean_mae_n": round(result.best.cost, 3),
               "mae_by_frequency_n": {k: round(v, 3) for k, v in result.best.detail["mae_by_frequency_n"].items()},
               "gain_margin": margin.margin, "margin_failed_at": margin.failed_at if math.isfinite(margin.failed_at)
               else "none up to 8", "margin_failure": margin.reason,

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import pytest
 
@@ -59,3 +60,22 @@ def test_margin_check_on_the_plant_rejects_the_paper_gains_and_passes_a_gentle_p
     assert paper.margin < 1.5 and paper.failed_at <= 1.5 and paper.reason
     gentle = gain_margin(objective, {"kp_a_per_n": 0.004, "ki_a_per_n_s": 1e-5}, ladder=(1.0, 1.5))
     assert gentle.margin == 1.5 and math.isinf(gentle.failed_at)
+
+
+def test_tune_pid_searches_on_the_plant_file_it_is_given(tmp_path, capsys) -> None:
+    from sea_agent.control.baselines import read_provenance
+    from sea_lab import tune_pid
+
+    stand = Path(__file__).resolve().parents[3] / "config" / "stands" / "heavy-sticky.yaml"
+    common = ["--trials", "2", "--frequencies", "1", "--plant-seeds", "5", "--episode-seconds", "3"]
+    costs = {}
+    for name, extra in (("nominal", []), ("stand", ["--plant", str(stand)])):
+        out = tmp_path / f"{name}.yaml"
+        assert tune_pid.main([*common, *extra, "--out", str(out)]) == 0
+        prov = read_provenance(out)
+        costs[name] = prov["mean_mae_n"]
+        assert prov["plant_file"] == (str(stand) if extra else "config/sim.yaml")
+    assert costs["nominal"] != costs["stand"]  # the same two candidates, scored on another plant
+    capsys.readouterr()
+    assert tune_pid.main([*common, "--plant", str(tmp_path / "none.yaml"), "--out", str(tmp_path / "x.yaml")]) == 2
+    assert "--plant: no such file" in capsys.readouterr().err
