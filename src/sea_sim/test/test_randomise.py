@@ -129,7 +129,9 @@ def test_generated_ranges_draw_valid_params_inside_them(mapping: dict[str, Any],
         if "command_latency_s" in mapping:
             low, high = mapping["command_latency_s"]
             assert d.command_latency_s is not None and d.command_latency_steps is not None
-            assert low <= d.command_latency_s <= high and d.command_latency_s < MAX_COMMAND_LATENCY_S
+            # The grid points the range allows, within 1e-9 of a step (a bound a rounding error past one).
+            slack = 1e-9 * DT_S
+            assert low - slack <= d.command_latency_s <= high + slack and d.command_latency_s < MAX_COMMAND_LATENCY_S
             assert d.command_latency_s == d.command_latency_steps * DT_S
         else:
             assert d.command_latency_s is None and d.command_latency_steps is None

@@ -53,6 +53,7 @@ from sea_common.packages import config_file
 from sea_safety.supervisor import SafetyConfig, State
 from sea_safety.supervisor_batch import SupervisorBatch
 from sea_sim.plant import PlantParams, SeaPlant, load_plant_params
+from sea_sim.randomise import ParamRanges
 from sea_task.reward import step_reward
 from sea_task.trajectory import ChirpTrajectory, SineTrajectory, force_on_grid_n, training_trajectory
 
@@ -101,6 +102,9 @@ class EnvConfig:
     command_latency_s: float = 0.0  # the previous command holds this long into each period [s]
     seed: int | None = None  # plant noise and trajectory-draw seed; None: formulation.seed
     base_gains: PidGains | None = None  # residual base's gains; None: config/pid_tuned.yaml
+    # Domain randomisation: every reset draws the element's plant (and, where the ranges name them, its
+    # command latency and encoder offset) from these ranges; None: the fixed plant and latency above.
+    randomise: ParamRanges | None = None
 
 
 @dataclass(frozen=True)
@@ -141,6 +145,10 @@ class SeaEnvCore:
         lat = env_cfg.command_latency_s
         if lat < 0 or lat >= self.dt or abs(lat / step - round(lat / step)) > 1e-6:
             raise EnvError(f"command_latency_s {lat} must be a multiple of {step} s in [0, {self.dt})")
+        self.randomise = env_cfg.randomise
+        if self.randomise is not None and self.randomise.base.integration_step_s != step:
+            raise EnvError(f"randomise: its base plant's integration_step_s {self.randomise.base.integration_step_s} "
+                           f"differs from the plant's {step}")
         self.fixed_trajectory = trajectory
         self.obs_dim = f.obs_dim
         self.base_gains: PidGains | None = None
@@ -173,6 +181,25 @@ class SeaEnvCore:
         self._started = False  # every element has had a reset
         self.last_cmd = np.zeros(self.b)
         self._rows = np.arange(self.b)
+        step = self.plant_params.integration_step_s
+        self.latency_steps = np.full(self.b, round(self.env_cfg.command_latency_s / step), np.int64)
+        self.dr_rngs = ([np.random.default_rng(self._randomise_seed(b)) for b in range(self.b)]
+                        if self.randomise is not None else [])
+
+    def _randomise_seed(self, b: int) -> list[int]:
+        """Seed of element b's randomisation draws (a stacked core gives each run its own seed's)."""
+        return [self.run_seed, b, 0xD0A1]
+
+    def _draw_plants(self, m: np.ndarray) -> None:
+        """New plant parameters (and latency, encoder offset) for the masked elements, before their reset."""
+        assert self.randomise is not None
+        for b in np.flatnonzero(m).tolist():
+            d = self.randomise.draw(self.dr_rngs[b])
+            self.plant.set_element_params(b, d.params)
+            if d.command_latency_steps is not None:
+                self.latency_steps[b] = d.command_latency_steps
+            if d.encoder_offset_rad is not None:
+                self.plant.set_encoder_offset(d.encoder_offset_rad, self._rows == b)
 
     def set_trajectory(self, b: int, trajectory: Trajectory) -> None:
         """Element b follows ``trajectory`` from its episode start (F_d on the control grid)."""
@@ -211,7 +238,12 @@ class SeaEnvCore:
         m = np.ones(self.b, bool) if mask is None else np.asarray(mask, bool).reshape(self.b)
         if not m.any():
             return self.obs.copy()
-        self.plant.reset(m, 0.0)
+        if self.randomise is not None:
+            self._draw_plants(m)
+            keep_offset = self.randomise.encoder_offset_rad is not None
+            self.plant.reset(m, 0.0, clear_encoder_offset=not keep_offset)
+        else:
+            self.plant.reset(m, 0.0)
         self.euler.reset(m)
         meas = self.plant.measure()
         q, force = meas.q_joint_rad, meas.force_n
@@ -270,10 +302,8 @@ class SeaEnvCore:
             if np.count_nonzero(unanswered):  # cannot happen with one answer per tick; zero is the safe reading
                 applied[unanswered], limit[unanswered], enabled[unanswered] = 0.0, LIMIT_STALE, True
         self.pending = self.safety.no_command
-        lat = self.env_cfg.command_latency_s
-        if lat > 0.0:
-            self.plant.step(self.last_cmd, lat, enabled)
-            self.plant.step(applied, self.dt - lat, enabled)
+        if np.count_nonzero(self.latency_steps):
+            self.plant.step_delayed(self.last_cmd, applied, self.latency_steps, self.dt, enabled)
         else:
             self.plant.step(applied, self.dt, enabled)
         self.last_cmd = applied.copy()

@@ -93,6 +93,9 @@ class StackedEnvCore(SeaEnvCore):
         self.plant.reset()  # the draws a fresh plant's own reset takes, now from each run's stream
         self.next_episodes = np.zeros(self.b, np.int64)
 
+    def _randomise_seed(self, b: int) -> list[int]:
+        return [self.run_seeds[b], 0, 0xD0A1]  # element 0 of a batch-1 core of that run's seed
+
     def _draw(self, b: int) -> tuple[Trajectory, int, int]:
         episode = int(self.next_episodes[b])
         self.next_episodes[b] += 1
@@ -109,6 +112,9 @@ class StackedEnvCore(SeaEnvCore):
                            "trajectories": copy.deepcopy(self.trajectories[b])}}
         if self.base is not None:
             state["base"] = self.base.element_state(b)
+        if self.randomise is not None:
+            state["randomise"] = {"rng": copy.deepcopy(self.dr_rngs[b].bit_generator.state),
+                                  "params": self.plant.element_params(b), "latency_steps": int(self.latency_steps[b])}
         return state
 
     def set_element_state(self, b: int, state: dict[str, Any]) -> None:
@@ -124,6 +130,11 @@ class StackedEnvCore(SeaEnvCore):
         self.euler.set_element_state(b, euler)
         if self.base is not None:
             self.base.set_element_state(b, state["base"])
+        if self.randomise is not None:
+            dr = state["randomise"]
+            self.dr_rngs[b].bit_generator.state = copy.deepcopy(dr["rng"])
+            self.plant.set_element_params(b, dr["params"])
+            self.latency_steps[b] = dr["latency_steps"]
         lists = state["lists"]
         trajectory = lists["trajectories"]
         if trajectory is not None:
