@@ -28,17 +28,20 @@ import re
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import yaml
 
 from sea_agent.config import AgentConfig, load_agent_config
 
+if TYPE_CHECKING:
+    from sea_agent.sim.env import EnvConfig
+
 STUDY_FORMAT = "sea-rl-study/1"
 PLOT_METRICS = ("episode_reward", "mae_n", "kl", "entropy", "explained_variance", "lr")
 _NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$")
 _KEYS = {"study", "description", "seeds", "episodes", "episode_seconds", "progress_every", "checkpoint_every",
-         "base", "variants", "plots"}
+         "base", "variants", "plots", "env"}
 
 
 class StudyError(ValueError):
@@ -53,6 +56,7 @@ class RunSpec:
     variant: str
     seed: int
     cfg: AgentConfig
+    env: str = ""  # the study's env section, canonical YAML ("" = the nominal simulator): part of run_key
 
     @property
     def name(self) -> str:
@@ -75,10 +79,21 @@ class Study:
     plots: tuple[str, ...]
     source: str = ""
     config_path: str | None = None  # agent YAML the runs start from (None: config/agent.yaml)
+    env: dict[str, Any] = field(default_factory=dict)  # the env section: {"randomise": ranges} or {}
     _runs: list[RunSpec] = field(default_factory=list, compare=False, repr=False)
 
     def runs(self) -> list[RunSpec]:
         return list(self._runs)
+
+    def env_config(self) -> EnvConfig:
+        """The environment the runs train in: the nominal simulator, or the env section's randomised one."""
+        from sea_agent.sim.env import EnvConfig, load_plant
+        from sea_sim.randomise import ParamRanges
+
+        ranges = self.env.get("randomise")
+        if not ranges:
+            return EnvConfig()
+        return EnvConfig(randomise=ParamRanges.from_mapping(ranges, load_plant()))
 
 
 def _config_dir_candidates() -> list[Path]:
@@ -178,6 +193,8 @@ def parse_study(doc: Any, source: str, seeds: int | None = None, episodes: int |
         raise StudyError(f"{where}: 'plots' must be a list of {', '.join(PLOT_METRICS)}, got {plots!r}")
     description = str(doc.get("description", ""))
     config_path = config_path if config_path is not None else doc.get("config_path")
+    env = _env_section(doc.get("env"), where)
+    env_text = yaml.safe_dump(env, sort_keys=True) if env else ""
     runs = []
     from sea_common.params import ParameterError
 
@@ -188,9 +205,36 @@ def parse_study(doc: Any, source: str, seeds: int | None = None, episodes: int |
                 cfg = load_agent_config(config_path, overrides=overrides)
             except ParameterError as exc:
                 raise StudyError(f"{where}: variant '{vname}': {exc}") from exc
-            runs.append(RunSpec(name, vname, seed, cfg))
+            runs.append(RunSpec(name, vname, seed, cfg, env_text))
     return Study(name, description, n_seeds, n_episodes, float(secs), progress, ckpt, base, variants,
-                 tuple(plots), source, config_path, runs)
+                 tuple(plots), source, config_path, env=env, _runs=runs)
+
+
+def _env_section(value: Any, where: str) -> dict[str, Any]:
+    """The study's ``env:`` section, checked: ``{randomise: stand | {key: range}}`` or nothing.
+
+    ``randomise: stand`` is ``sea_sim.randomise.STAND_RANGES``; a mapping is checked as
+    ``ParamRanges.from_mapping`` checks it (against config/sim.yaml's plant).
+    """
+    if value is None:
+        return {}
+    if not isinstance(value, Mapping) or set(value) - {"randomise"}:
+        raise StudyError(f"{where}: 'env' must be a mapping with the one key 'randomise', got {value!r}")
+    ranges = value.get("randomise")
+    if ranges is None:
+        return {}
+    from sea_agent.sim.env import load_plant
+    from sea_sim.randomise import STAND_RANGES, ParamRanges, RandomiseError
+
+    if ranges == "stand":
+        ranges = STAND_RANGES
+    if not isinstance(ranges, Mapping):
+        raise StudyError(f"{where}: 'env.randomise' must be 'stand' or a mapping of ranges, got {ranges!r}")
+    try:
+        checked = ParamRanges.from_mapping(ranges, load_plant())
+    except RandomiseError as exc:
+        raise StudyError(f"{where}: 'env.randomise': {exc}") from exc
+    return {"randomise": checked.to_mapping()}
 
 
 def load_study(path: Path, seeds: int | None = None, episodes: int | None = None,
@@ -209,7 +253,7 @@ def study_record(study: Study) -> dict[str, Any]:
             "seeds": study.seeds, "episodes": study.episodes, "episode_seconds": study.episode_seconds,
             "progress_every": study.progress_every, "checkpoint_every": study.checkpoint_every,
             "base": study.base, "variants": study.variants, "plots": list(study.plots),
-            "config_path": study.config_path}
+            "config_path": study.config_path, **({"env": study.env} if study.env else {})}
 
 
 def study_from_record(folder: Path, episodes: int | None = None) -> Study:
@@ -282,7 +326,7 @@ def run_key(spec: RunSpec, episodes: int) -> tuple:
 
     rest = sorted((k, repr(v)) for k, v in to_flat_dict(spec.cfg).items() if not k.startswith("ppo.lr_"))
     schedule = LrSchedule.from_config(spec.cfg.ppo)
-    return (spec.seed, tuple(rest), tuple(schedule(e) for e in range(episodes)))
+    return (spec.seed, spec.env, tuple(rest), tuple(schedule(e) for e in range(episodes)))
 
 
 def identical_runs(study: Study) -> dict[str, str]:

@@ -136,6 +136,30 @@ def test_resume_continues_exactly(tmp_path):
     assert row["episodes"] == "3" and row["mae_chirp_n"] == rows(b / "summary.csv")[0]["mae_chirp_n"]
 
 
+def test_a_randomised_study_resumes_exactly_and_is_not_the_nominal_one(tmp_path, capsys):
+    """env: randomise: each run's stands are drawn from its own seed's stream, checkpointed with it."""
+    small = {"ppo.hidden_units": 32, "ppo.num_epochs": 2, "ppo.train_batch_size": 150}
+    spec = study_file(tmp_path, seeds=1, episodes=2, episode_seconds=2.0, checkpoint_every=1, base=small,
+                      env={"randomise": "stand"})
+    (tmp_path / "n").mkdir()
+    nominal = study_file(tmp_path / "n", seeds=1, episodes=3, episode_seconds=2.0, checkpoint_every=1, base=small)
+    a, b, n = tmp_path / "a", tmp_path / "b", tmp_path / "nominal"
+    assert main([str(spec), "--out", str(a)]) == 0
+    assert yaml.safe_load((a / "study.yaml").read_text())["env"]["randomise"]["lever_arm_m"] == [0.16, 0.2]
+    assert main(["--resume", str(a), "--episodes", "3"]) == 0
+    assert main([str(spec), "--episodes", "3", "--out", str(b)]) == 0
+    ra, rb = rows(a / "paper-s1" / "episodes.csv"), rows(b / "paper-s1" / "episodes.csv")
+    assert [r["episode_reward"] for r in ra] == [r["episode_reward"] for r in rb]
+    assert main([str(nominal), "--out", str(n)]) == 0
+    rn = rows(n / "paper-s1" / "episodes.csv")
+    assert [r["episode_reward"] for r in rn] != [r["episode_reward"] for r in rb]
+    capsys.readouterr()
+    c = tmp_path / "c"  # a randomised study may not take a nominal run as its own
+    assert main([str(spec), "--episodes", "3", "--out", str(c), "--reuse", str(n)]) == 0
+    assert "copied" not in capsys.readouterr().out
+    assert [r["episode_reward"] for r in rows(c / "paper-s1" / "episodes.csv")] == [r["episode_reward"] for r in rb]
+
+
 @pytest.mark.parametrize(("args", "message"), [
     (["no-such-study"], "unknown study 'no-such-study'"),
     (["smoke", "--workers", "3"], "--workers 3: between 1 and the study's 2 runs to train"),
@@ -158,6 +182,9 @@ def test_bad_input_is_one_line_exit_2_and_writes_nothing(tmp_path, capsys, args,
     ({"variants": {}}, "'variants' must be a non-empty mapping"),
     ({"episode_seconds": 0.01}, "'episode_seconds' must be a number in [1, 3600]"),
     ({"colour": "blue"}, "unknown key(s) colour"),
+    ({"env": {"noise": 1}}, "'env' must be a mapping with the one key 'randomise'"),
+    ({"env": {"randomise": "somewhere"}}, "'env.randomise' must be 'stand' or a mapping"),
+    ({"env": {"randomise": {"pendulum_mass_kg": [30.0, 20.0]}}}, "'env.randomise': "),
 ])
 def test_malformed_or_out_of_range_study_files_are_refused(tmp_path, changes, message):
     with pytest.raises(StudyError, match=None) as exc:
@@ -174,7 +201,7 @@ def test_resume_of_a_folder_that_is_not_a_study(tmp_path, capsys):
 
 
 def test_shipped_studies_parse():
-    for name in ("smoke", "paper-lr", "obs-filter", "rllib-semantics"):
+    for name in ("smoke", "paper-lr", "obs-filter", "rllib-semantics", "pretrain-stand"):
         study = load_study(find_study(name))
         assert study.runs() and len({r.name for r in study.runs()}) == len(study.runs())
     lr = {r.variant: r.cfg.ppo for r in load_study(find_study("paper-lr")).runs()}
