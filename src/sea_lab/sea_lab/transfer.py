@@ -16,6 +16,10 @@ Methods:
 - ``scratch``: PPO from scratch (config/agent.yaml, the paper's formulation).
 - ``residual``: PPO as a bounded residual on the base (``formulation.residual_base: tuned-pid``,
   ``residual_limit_a`` 0.25 A, initial log-std ``RESIDUAL_INIT_LOG_STD``): the command is base + residual.
+- ``pretrained`` / ``pretrained-residual``: the run of the same seed of a pretraining study (``--pretrained
+  DIR``, e.g. ``experiment pretrain-stand``: the randomised simulator), variant ``scratch`` / ``residual``,
+  fine-tuned on the stand (``sea_agent.ppo.init_from``: ``--finetune-lr``, ``--obs-stats``,
+  ``--critic-warmup``). The pretraining's episodes are simulator time, not stand episodes.
 
 Training seed s seeds the network, the sampling, the trajectory draws, the stand's noise and the PID search;
 the off-budget evaluations use plant seed ``EVAL_SEED`` for every method. ``DIR/summary.md`` gives, per
@@ -53,8 +57,10 @@ from sea_agent.sim.scenarios import EvalCore, Outcome, mean_ci95, run_baseline, 
 from sea_sim.plant import PlantError, PlantParams, load_plant_params
 from sea_task.trajectory import SineTrajectory, chirp_for
 
-METHODS = ("base", "tuned-pid", "scratch", "residual")
-LEARNERS = ("scratch", "residual")
+METHODS = ("base", "tuned-pid", "scratch", "residual", "pretrained", "pretrained-residual")
+LEARNERS = ("scratch", "residual", "pretrained", "pretrained-residual")
+# The pretraining study's variant each pretrained method fine-tunes (config/experiments/pretrain-stand.yaml).
+PRETRAINED_VARIANT = {"pretrained": "scratch", "pretrained-residual": "residual"}
 EVAL_SEED = 777_000  # compare's first evaluation plant seed: never a training seed here
 RESIDUAL_INIT_LOG_STD = -1.6  # std 0.2 of the +-1 action: +-0.05 A of residual at the start
 GENTLE_EPISODES = 5  # the "gentle start" figure: worst overshoot over these first stand episodes
@@ -75,6 +81,8 @@ class Trial:
     stand_episodes: int
     episode_seconds: float
     eval_seconds: float
+    pretrained: Path | None = None  # the pretraining study's folder (DIR/<variant>-s<seed>/)
+    fine_tune: dict[str, Any] | None = None  # FineTune's options but run_dir
 
 
 def method_config(method: str, cfg: AgentConfig, seed: int) -> AgentConfig:
@@ -103,13 +111,32 @@ def _row(method: str, seed: int, episode: int, mae_train_n: float, overshoot_pct
             "wall_s": time.perf_counter() - t0}
 
 
+def pretrained_run(trial: Trial, method: str, seed: int) -> Path:
+    """The pretraining run a pretrained method of training seed ``seed`` fine-tunes."""
+    assert trial.pretrained is not None
+    return trial.pretrained / f"{PRETRAINED_VARIANT[method]}-s{seed}"
+
+
 def run_learner(method: str, seed: int, trial: Trial) -> list[dict[str, Any]]:
-    """PPO (scratch or residual) for the stand budget: one row per stand episode."""
-    cfg = method_config(method, trial.cfg, seed).replace(formulation={"episode_seconds": trial.episode_seconds})
+    """PPO (scratch, residual, or either fine-tuned from its pretraining) for the stand budget: one row
+    per stand episode."""
+    from sea_agent.ppo.init_from import FineTune, fine_tune_config, init_learner, read_run
+
+    episode_cfg = trial.cfg.replace(formulation={"seed": seed, "episode_seconds": trial.episode_seconds})
+    pre = ft = None
+    if method in PRETRAINED_VARIANT:
+        ft = FineTune(pretrained_run(trial, method, seed), **(trial.fine_tune or {}))
+        pre = read_run(ft.run_dir)
+        cfg = fine_tune_config(episode_cfg, pre, ft)
+    else:
+        cfg = method_config(method, trial.cfg, seed).replace(formulation={"episode_seconds": trial.episode_seconds})
     core = EvalCore(cfg, EnvConfig(plant=trial.stand, seed=seed), None)  # training draws, counts boundaries
     rows = []
     t0 = time.perf_counter()
     with InProcessTrainer(cfg, core=core) as trainer:
+        if pre is not None:
+            init_learner(trainer.learner, pre, ft)
+            trainer.policy.load(trainer.learner.policy_weights())
         for episode in range(1, trial.stand_episodes + 1):
             rec = trainer.train_episode()
             policy = trainer.policy
@@ -287,6 +314,14 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--episode-seconds", type=float, default=60.0, help="length of a stand episode [s]")
     p.add_argument("--eval-seconds", type=float, default=60.0, help="length of the off-budget evaluations [s]")
     p.add_argument("--workers", type=int, default=1, help="jobs (method x seed) run in parallel processes")
+    p.add_argument("--pretrained", type=Path, help="pretraining study folder (experiment pretrain-stand): "
+                   "pretrained fine-tunes its scratch-s<seed>, pretrained-residual its residual-s<seed>")
+    p.add_argument("--finetune-lr", type=float, help="constant learning rate of the fine-tuning "
+                   "(default: the pretrained run's own schedule from episode 0)")
+    p.add_argument("--obs-stats", choices=("keep", "restart"), default="keep",
+                   help="observation statistics of the pretraining: keep, or restart them on the stand")
+    p.add_argument("--critic-warmup", type=int, default=1, help="first updates on the stand that train only the "
+                   "critic (default 1)")
     p.add_argument("--through-graph", action="store_true", help="run the stand episodes through the node graph")
     return p
 
@@ -306,6 +341,21 @@ def check(opts: argparse.Namespace) -> tuple[list[str], PlantParams]:
             raise TransferError(f"--{name.replace('_', '-')}: must be within 0.5-3600 s, got {value}")
     if opts.through_graph:
         raise TransferError("--through-graph: the stand trial runs in-process only in this version")
+    wants = [m for m in methods if m in PRETRAINED_VARIANT]
+    if wants and opts.pretrained is None:
+        raise TransferError(f"--methods {', '.join(wants)}: needs --pretrained STUDY_DIR (experiment pretrain-stand)")
+    if wants:
+        from sea_agent.ppo.init_from import FineTune, FineTuneError
+
+        try:
+            FineTune(opts.pretrained, opts.finetune_lr, opts.obs_stats, opts.critic_warmup)
+        except FineTuneError as exc:
+            raise TransferError(f"fine-tuning option {exc}") from exc
+        missing = [str(opts.pretrained / f"{PRETRAINED_VARIANT[m]}-s{s}") for m in wants
+                   for s in range(1, opts.seeds + 1)
+                   if not (opts.pretrained / f"{PRETRAINED_VARIANT[m]}-s{s}" / "checkpoints" / "state.pt").is_file()]
+        if missing:
+            raise TransferError(f"--pretrained: no checkpoint in {', '.join(missing)}")
     if not opts.stand.is_file():
         raise TransferError(f"--stand: no such file {opts.stand}")
     try:
@@ -343,7 +393,8 @@ def main(args: list[str] | None = None) -> int:
     except (TransferError, BaselineError) as exc:
         print(f"transfer: error: {exc}", file=sys.stderr)
         return 2
-    trial = Trial(stand, cfg, opts.stand_episodes, opts.episode_seconds, opts.eval_seconds)
+    fine_tune = {"lr": opts.finetune_lr, "obs_stats": opts.obs_stats, "critic_warmup_updates": opts.critic_warmup}
+    trial = Trial(stand, cfg, opts.stand_episodes, opts.episode_seconds, opts.eval_seconds, opts.pretrained, fine_tune)
     seeds = list(range(1, opts.seeds + 1))
     opts.out.mkdir(parents=True, exist_ok=True)
     curves = opts.out / "curves.csv"

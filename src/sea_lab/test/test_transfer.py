@@ -98,3 +98,31 @@ def test_a_bad_stand_file_is_named(tmp_path, capsys):
     bad.write_text("sea_sim:\n  ros__parameters:\n    plant:\n      pendulum_mass_kg: -3.0\n")
     assert transfer.main(["--stand", str(bad), "--out", str(tmp_path / "x")]) == 2
     assert "pendulum_mass_kg" in capsys.readouterr().err
+
+
+def test_pretrained_methods_fine_tune_their_pretraining_run_of_the_same_seed(tmp_path, capsys):
+    import yaml
+
+    from sea_lab.experiment import main as experiment
+
+    spec = tmp_path / "pretrain.yaml"
+    spec.write_text(yaml.safe_dump({
+        "study": "tiny-pretrain", "seeds": 1, "episodes": 1, "episode_seconds": 2.0, "checkpoint_every": 1,
+        "env": {"randomise": "stand"}, "base": {"ppo.hidden_units": 32, "ppo.train_batch_size": 150},
+        "variants": {"scratch": {}, "residual": {"formulation.residual_base": "tuned-pid",
+                                                  "ppo.init_log_std": -1.6}}}))
+    assert experiment([str(spec), "--out", str(tmp_path / "pre")]) == 0
+    out = tmp_path / "trial"
+    args = tiny(out, "--methods", "base,pretrained,pretrained-residual", "--seeds", "1",
+                "--pretrained", str(tmp_path / "pre"), "--critic-warmup", "0")
+    assert transfer.main(args) == 0
+    rows = rows_of(out)
+    assert {r["method"] for r in rows} == {"base", "pretrained", "pretrained-residual"}
+    assert len(rows) == 9
+    capsys.readouterr()
+    # A seed the pretraining does not have is named before anything runs.
+    assert transfer.main([*args[:-4], "--seeds", "2", "--pretrained", str(tmp_path / "pre")]) == 2
+    err = capsys.readouterr().err
+    assert "no checkpoint in" in err and "scratch-s2" in err and "residual-s2" in err
+    assert transfer.main(tiny(out, "--methods", "pretrained")) == 2
+    assert "needs --pretrained" in capsys.readouterr().err

@@ -170,6 +170,9 @@ class Learner:
         self.generator = torch.Generator().manual_seed(seed + 7919)
         self.version = 0
         self.episodes_seen = 0
+        # Updates left that train the critic only (fine-tuning a pretrained policy on a new plant: its
+        # critic is off there, and its first advantages would move the policy by that error).
+        self.critic_warmup_left = 0
 
     # ---- what the trainer reads ----------------------------------------------------------------
     @property
@@ -222,7 +225,26 @@ class Learner:
         except Exception:
             self._restore(job.backup)
             raise
+        if self.critic_warmup_left > 0:
+            self._keep_policy(job.backup)
+            result = {k: v for k, v in result.items() if k != "kl"}  # no KL adaptation: the policy stays
+            self.critic_warmup_left -= 1
         return self.end_update(job, result)
+
+    def _keep_policy(self, snap: dict[str, Any]) -> None:
+        """Put the policy's weights and Adam moments back to ``snap`` (a critic-only update).
+
+        The step count stays the update's: the fused update keeps one per run for all its parameters.
+        """
+        self.models.policy_net.load_state_dict(snap["policy"])
+        n_policy = len(list(self.models.policy_net.parameters()))
+        state = self.optimizer.state_dict()
+        old = snap["optimizer"]["state"]
+        for index in range(n_policy):
+            now = state["state"][index]
+            for key in ("exp_avg", "exp_avg_sq"):
+                now[key] = old[index][key].clone() if index in old else torch.zeros_like(now[key])
+        self.optimizer.load_state_dict(state)
 
     def begin_update(self, batch: TensorDict, episodes: int = 1) -> UpdateJob:
         """Checks, learn mask, lr and KL coefficient of the update, a backup; the batch as RunData."""
@@ -340,6 +362,7 @@ class Learner:
             "version": self.version,
             "episodes_seen": self.episodes_seen,
             "shuffle_rng": self.generator.get_state(),
+            "critic_warmup_left": self.critic_warmup_left,
         }
 
     def load_state_dict(self, state: dict[str, Any], weights_only: bool = False) -> None:
@@ -360,6 +383,7 @@ class Learner:
         self.version = int(state["version"])
         self.episodes_seen = int(state["episodes_seen"])
         self.generator.set_state(state["shuffle_rng"])
+        self.critic_warmup_left = int(state.get("critic_warmup_left", 0))  # states saved before it: 0
 
 
 # ---- the learner process ---------------------------------------------------------------------
