@@ -37,6 +37,9 @@ from sea_common.params import param_specs as _specs_of
 from sea_task.formulation import FormulationConfig
 
 SECTIONS = ("formulation", "ppo", "prune")
+# Initial log-std of a residual policy (formulation.residual_base): std 0.2 of the +-1 action, so the
+# sampled residual starts within a few hundredths of an ampere of the base.
+RESIDUAL_INIT_LOG_STD = -1.6
 
 
 # A config field: default plus its one-line doc (with source), unit and valid range.

@@ -47,13 +47,14 @@ from multiprocessing import get_context
 from pathlib import Path
 from typing import Any
 
-from sea_agent.config import AgentConfig, load_agent_config
+import numpy as np
+
+from sea_agent.config import RESIDUAL_INIT_LOG_STD, AgentConfig, load_agent_config
 from sea_agent.control.baselines import GAIN_KEYS, BaselineError, load_tuned_gains, pid_controller, pid_factory
 from sea_agent.control.pid import PidController
 from sea_agent.ppo.policy import configure_torch_threads
 from sea_agent.sim.env import EnvConfig
-from sea_agent.sim.inprocess import InProcessTrainer
-from sea_agent.sim.scenarios import EvalCore, Outcome, mean_ci95, run_baseline, run_policy
+from sea_agent.sim.scenarios import Outcome, mean_ci95, run_baseline
 from sea_sim.plant import PlantError, PlantParams, load_plant_params
 from sea_task.trajectory import SineTrajectory, chirp_for
 
@@ -62,7 +63,6 @@ LEARNERS = ("scratch", "residual", "pretrained", "pretrained-residual")
 # The pretraining study's variant each pretrained method fine-tunes (config/experiments/pretrain-stand.yaml).
 PRETRAINED_VARIANT = {"pretrained": "scratch", "pretrained-residual": "residual"}
 EVAL_SEED = 777_000  # compare's first evaluation plant seed: never a training seed here
-RESIDUAL_INIT_LOG_STD = -1.6  # std 0.2 of the +-1 action: +-0.05 A of residual at the start
 GENTLE_EPISODES = 5  # the "gentle start" figure: worst overshoot over these first stand episodes
 FIELDS = ("method", "seed", "stand_episode", "mae_train_n", "max_overshoot_pct", "estops", "boundary_hits",
           "mae_chirp_n", "mae_sine_0p1hz_n", "gains", "wall_s")
@@ -117,36 +117,70 @@ def pretrained_run(trial: Trial, method: str, seed: int) -> Path:
     return trial.pretrained / f"{PRETRAINED_VARIANT[method]}-s{seed}"
 
 
-def run_learner(method: str, seed: int, trial: Trial) -> list[dict[str, Any]]:
-    """PPO (scratch, residual, or either fine-tuned from its pretraining) for the stand budget: one row
-    per stand episode."""
+def run_learners(method: str, seeds: Sequence[int], trial: Trial) -> list[dict[str, Any]]:
+    """PPO (scratch, residual, or either fine-tuned from its pretraining) for the stand budget, its seeds
+    stacked (``StackedRuns``: each seed's run as it would be alone): one row per seed and stand episode."""
     from sea_agent.ppo.init_from import FineTune, fine_tune_config, init_learner, read_run
+    from sea_agent.sim.stacked import StackedRuns
 
-    episode_cfg = trial.cfg.replace(formulation={"seed": seed, "episode_seconds": trial.episode_seconds})
-    pre = ft = None
-    if method in PRETRAINED_VARIANT:
-        ft = FineTune(pretrained_run(trial, method, seed), **(trial.fine_tune or {}))
-        pre = read_run(ft.run_dir)
-        cfg = fine_tune_config(episode_cfg, pre, ft)
-    else:
-        cfg = method_config(method, trial.cfg, seed).replace(formulation={"episode_seconds": trial.episode_seconds})
-    core = EvalCore(cfg, EnvConfig(plant=trial.stand, seed=seed), None)  # training draws, counts boundaries
+    cfgs, starts = [], []
+    for seed in seeds:
+        episode_cfg = trial.cfg.replace(formulation={"seed": seed, "episode_seconds": trial.episode_seconds})
+        if method in PRETRAINED_VARIANT:
+            ft = FineTune(pretrained_run(trial, method, seed), **(trial.fine_tune or {}))
+            pre = read_run(ft.run_dir)
+            cfgs.append(fine_tune_config(episode_cfg, pre, ft))
+            starts.append((pre, ft))
+        else:
+            cfgs.append(method_config(method, trial.cfg, seed).replace(
+                formulation={"episode_seconds": trial.episode_seconds}))
+            starts.append(None)
+    runs = StackedRuns(cfgs, EnvConfig(plant=trial.stand))  # element k: the stand with seed k's noise
+    for k, start in enumerate(starts):
+        if start is not None:
+            init_learner(runs.learners[k], *start)
+            runs.policy.load(k, runs.learners[k].policy_weights())
     rows = []
     t0 = time.perf_counter()
-    with InProcessTrainer(cfg, core=core) as trainer:
-        if pre is not None:
-            init_learner(trainer.learner, pre, ft)
-            trainer.policy.load(trainer.learner.policy_weights())
-        for episode in range(1, trial.stand_episodes + 1):
-            rec = trainer.train_episode()
-            policy = trainer.policy
-
-            def score(traj, seconds, policy=policy):
-                return run_policy(cfg, policy, traj, EVAL_SEED, seconds, plant=trial.stand)
-
+    for episode in range(1, trial.stand_episodes + 1):
+        records = runs.train_round()
+        chirp, sine = evaluate_stack(runs.policy, cfgs[0], trial)
+        for k, (seed, rec) in enumerate(zip(seeds, records, strict=True)):
             rows.append(_row(method, seed, episode, rec.metrics.mae_n, rec.metrics.max_overshoot_pct,
-                             rec.terminated, core.boundary_hits, _evaluate(trial, score), "", t0))
+                             rec.terminated, rec.boundary_hits, (chirp[k], sine[k]), "", t0))
     return rows
+
+
+def evaluate_stack(policy: Any, cfg: AgentConfig, trial: Trial) -> tuple[list[float], list[float]]:
+    """(chirp MAE, 0.1 Hz sine MAE) [N] of each of a stack's K deterministic policies on the stand, off the
+    budget: every element is the evaluation plant of ``run_policy`` (plant seed EVAL_SEED, its stream 0)."""
+    from sea_agent.sim.env import SeaEnvCore
+    from sea_task.reward import accumulated_metrics
+
+    f = cfg.formulation
+    k = policy.k
+    ecfg = cfg.replace(formulation={"episode_seconds": trial.eval_seconds})
+    out = []
+    for traj in (chirp_for(f, trial.eval_seconds), SineTrajectory(0.1, f.force_amplitude_n)):
+        core = SeaEnvCore(ecfg, EnvConfig(batch_size=k, plant=trial.stand, seed=EVAL_SEED), traj)
+        for b in range(k):
+            core.plant.seed_element(b, EVAL_SEED, 0)
+        core.plant.reset()
+        obs = core.reset()
+        desired, force = [], []
+        live = np.ones(k, bool)
+        steps = np.zeros(k, np.int64)
+        while live.any():
+            s = core.step(np.where(live, policy.mean(obs), 0.0))
+            desired.append(s.desired_force_n.copy())
+            force.append(s.force_n.copy())
+            steps += live
+            live &= ~(s.terminated | s.truncated)
+            obs = s.obs
+        d, m = np.array(desired), np.array(force)
+        out.append([accumulated_metrics(d[: steps[b], b], m[: steps[b], b], f.force_amplitude_n,
+                                        f.reward_divisor).mae_n for b in range(k)])
+    return out[0], out[1]
 
 
 def _gains_text(params: dict[str, float]) -> str:
@@ -235,13 +269,13 @@ def run_tuned_pid(seed: int, trial: Trial) -> list[dict[str, Any]]:
     return rows
 
 
-def run_job(method: str, seed: int, trial: Trial) -> list[dict[str, Any]]:
+def run_job(method: str, seeds: Sequence[int], trial: Trial) -> list[dict[str, Any]]:
+    """One method's rows: a learning method's seeds stacked in one job, a fixed controller's one by one."""
     configure_torch_threads(1)
-    if method == "base":
-        return run_base(seed, trial)
-    if method == "tuned-pid":
-        return run_tuned_pid(seed, trial)
-    return run_learner(method, seed, trial)
+    if method in LEARNERS:
+        return run_learners(method, seeds, trial)
+    run = run_base if method == "base" else run_tuned_pid
+    return [row for seed in seeds for row in run(seed, trial)]
 
 
 # ---- summary -------------------------------------------------------------------------------------
@@ -402,23 +436,29 @@ def main(args: list[str] | None = None) -> int:
     done = {(m, s) for m in methods for s in seeds
             if sum(1 for r in rows if r["method"] == m and int(r["seed"]) == s) == opts.stand_episodes}
     rows = [r for r in rows if (r["method"], int(r["seed"])) in done]
-    jobs = [(m, s) for m in methods for s in seeds if (m, s) not in done]
+    # A learning method's missing seeds are one stacked job; a fixed controller's, one job per seed.
+    jobs: list[tuple[str, tuple[int, ...]]] = []
+    for m in methods:
+        missing = tuple(s for s in seeds if (m, s) not in done)
+        if missing:
+            jobs += [(m, missing)] if m in LEARNERS else [(m, (s,)) for s in missing]
     t0 = time.perf_counter()
-    print(f"transfer: {len(jobs)} jobs ({len(done)} already in {curves}), {opts.stand_episodes} stand episodes "
-          f"of {opts.episode_seconds:g} s each, {opts.workers} worker(s)", flush=True)
+    print(f"transfer: {len(jobs)} jobs ({len(done)} method-seeds already in {curves}), {opts.stand_episodes} "
+          f"stand episodes of {opts.episode_seconds:g} s each, {opts.workers} worker(s)", flush=True)
     try:
         with ProcessPoolExecutor(opts.workers, mp_context=get_context("spawn")) as pool:
-            futures = {pool.submit(run_job, m, s, trial): (m, s) for m, s in jobs}
+            futures = {pool.submit(run_job, m, job_seeds, trial): (m, job_seeds) for m, job_seeds in jobs}
             for fut in futures:
-                m, s = futures[fut]
+                m, job_seeds = futures[fut]
                 new = fut.result()
                 rows.extend(new)
                 _write_rows(curves, rows)
-                last = new[-1]
-                print(f"transfer: {m} seed {s}: chirp {last['mae_chirp_n']:.2f} N, "
-                      f"0.1 Hz {last['mae_sine_0p1hz_n']:.2f} N "
-                      f"after {len(new)} stand episodes, e-stops {sum(r['estops'] for r in new)} | "
-                      f"{time.perf_counter() - t0:.0f} s", flush=True)
+                for s in job_seeds:
+                    mine = [r for r in new if r["seed"] == s]
+                    last = mine[-1]
+                    print(f"transfer: {m} seed {s}: chirp {last['mae_chirp_n']:.2f} N, "
+                          f"0.1 Hz {last['mae_sine_0p1hz_n']:.2f} N after {len(mine)} stand episodes, "
+                          f"e-stops {sum(r['estops'] for r in mine)} | {time.perf_counter() - t0:.0f} s", flush=True)
     except KeyboardInterrupt:
         print(f"transfer: interrupted; finished jobs are in {curves} (rerun the command to resume)", file=sys.stderr)
         return 130

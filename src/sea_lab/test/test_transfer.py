@@ -61,7 +61,7 @@ def test_a_rerun_keeps_finished_jobs_and_reruns_the_rest(tmp_path, capsys):
         w.writerows(kept + [r for r in first if r["method"] == "residual"][:1])
     capsys.readouterr()
     assert transfer.main(args) == 0
-    assert "1 jobs (1 already in" in capsys.readouterr().out
+    assert "1 jobs (1 method-seeds already in" in capsys.readouterr().out
     again = rows_of(out)
     assert [r for r in again if r["method"] == "base"] == kept
     res = [(r["stand_episode"], r["mae_train_n"], r["mae_chirp_n"]) for r in again if r["method"] == "residual"]
@@ -126,3 +126,25 @@ def test_pretrained_methods_fine_tune_their_pretraining_run_of_the_same_seed(tmp
     assert "no checkpoint in" in err and "scratch-s2" in err and "residual-s2" in err
     assert transfer.main(tiny(out, "--methods", "pretrained")) == 2
     assert "needs --pretrained" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("method", ["scratch", "residual"])
+def test_the_stacked_evaluation_is_run_policys_on_the_stand(method):
+    """Every stacked element scores as ``run_policy`` does alone (plant seed EVAL_SEED, stream 0)."""
+    from sea_agent.config import load_agent_config
+    from sea_agent.ppo.policy import FastPolicy
+    from sea_agent.sim.scenarios import run_policy
+    from sea_agent.sim.stacked import StackedPolicy
+    from sea_sim.plant import load_plant_params
+    from sea_task.trajectory import SineTrajectory, chirp_for
+
+    cfgs = [transfer.method_config(method, load_agent_config(), s) for s in (1, 2)]
+    trial = transfer.Trial(load_plant_params(STAND), cfgs[0], 1, 2.0, 3.0)
+    stacked = StackedPolicy(cfgs)
+    chirp, sine = transfer.evaluate_stack(stacked, cfgs[0], trial)
+    for k, c in enumerate(cfgs):
+        alone = FastPolicy(c)
+        want = [run_policy(c, alone, traj, transfer.EVAL_SEED, 3.0, plant=trial.stand).mae_n
+                for traj in (chirp_for(c.formulation, 3.0), SineTrajectory(0.1, c.formulation.force_amplitude_n))]
+        assert [chirp[k], sine[k]] == pytest.approx(want, rel=1e-4), k  # float32 products: bmm vs addmm
+    assert chirp[0] != chirp[1]  # two seeds' networks, not one

@@ -1,10 +1,13 @@
 """Fine-tuning: a learner starts from a pretrained study run instead of from scratch (plain Python, no ROS).
 
 - ``FineTune(run_dir, lr=None, obs_stats="keep", critic_warmup_updates=1)``: where from and how.
-- ``read_run(run_dir) -> PretrainedRun``: a study run's latest checkpoint (``DIR/<variant>-s<seed>/``,
-  ``checkpoints/state.pt``) with the run's agent config; ``FineTuneError`` names what is wrong.
+- ``is_pretrained_run(path)``; ``read_run(run_dir) -> PretrainedRun``: a study run's latest checkpoint
+  (``DIR/<variant>-s<seed>/``, ``checkpoints/state.pt``) with the run's agent config; ``FineTuneError``
+  names what is wrong.
 - ``fine_tune_config(cfg, run, ft) -> AgentConfig``: the run's own config (networks, formulation, PPO)
   with this run's seed and episode length, and ``ft.lr`` as a constant learning rate when given.
+- ``fine_tune_state(learner_state, ft)`` / ``prepare_state(run, ft)``: the learner state a fine-tuning run
+  starts from (what the graph's trainer sends its learner process).
 - ``init_learner(learner, run, ft)``: the run's policy and critic weights and observation statistics;
   ``obs_stats="restart"`` keeps the statistics' current loc/scale for acting but restarts their counts,
   so the first update on the new plant replaces them with its own episode's; the first
@@ -24,6 +27,8 @@ from sea_agent.config import AgentConfig, from_ros_parameters
 from sea_agent.ppo.learner import Learner, LearnerError
 
 OBS_STATS = ("keep", "restart")
+# The running statistics' sums a restart zeroes; loc and scale stay until the first update replaces them.
+_RESTARTED = frozenset({"obs_norm.count", "obs_norm.mean", "obs_norm.m2"})
 
 
 class FineTuneError(ValueError):
@@ -59,6 +64,11 @@ class PretrainedRun:
     episodes_done: int
 
 
+def is_pretrained_run(path: Path) -> bool:
+    """A study run folder (DIR/<variant>-s<seed>/ of ``sea_lab experiment``), not a trainer run or a file."""
+    return (path / "checkpoints" / "state.pt").is_file() and (path.parent / "study.yaml").is_file()
+
+
 def read_run(run_dir: Path) -> PretrainedRun:
     """The latest checkpoint of a study run folder; FineTuneError naming the folder and the problem."""
     import yaml
@@ -90,17 +100,27 @@ def fine_tune_config(cfg: AgentConfig, run: PretrainedRun, ft: FineTune) -> Agen
     return out
 
 
+def fine_tune_state(learner_state: dict[str, Any], ft: FineTune) -> dict[str, Any]:
+    """A learner state (``Learner.state_dict()``: a study run's or a trainer checkpoint's) made the start of
+    a fine-tuning run, for ``Learner.load_state_dict(..., weights_only=True)``: its networks and observation
+    statistics (their counts restarted with ``obs_stats="restart"``) and ``critic_warmup_left``. The graph's
+    trainer sends it to its learner process as it is."""
+    state = dict(learner_state)
+    if ft.obs_stats == "restart":
+        for net in ("policy", "value"):
+            state[net] = {k: torch.zeros_like(v) if k in _RESTARTED else v for k, v in state[net].items()}
+    state["critic_warmup_left"] = ft.critic_warmup_updates
+    return state
+
+
+def prepare_state(run: PretrainedRun, ft: FineTune) -> dict[str, Any]:
+    """``fine_tune_state`` of a pretrained study run's learner."""
+    return fine_tune_state(run.learner, ft)
+
+
 def init_learner(learner: Learner, run: PretrainedRun, ft: FineTune) -> None:
     """Load the pretrained weights and statistics into a fresh learner (see the module docstring)."""
     try:
-        learner.load_state_dict(run.learner, weights_only=True)
-        learner.models.obs_norm.load_state_dict(run.obs_norm)
+        learner.load_state_dict(prepare_state(run, ft), weights_only=True)
     except (LearnerError, RuntimeError) as exc:
         raise FineTuneError(f"{run.run_dir}: its networks do not fit this config ({exc})") from exc
-    if ft.obs_stats == "restart":
-        norm = learner.models.obs_norm
-        with torch.no_grad():
-            norm.count.zero_()
-            norm.mean.zero_()
-            norm.m2.zero_()
-    learner.critic_warmup_left = ft.critic_warmup_updates

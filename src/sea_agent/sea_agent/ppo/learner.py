@@ -225,11 +225,16 @@ class Learner:
         except Exception:
             self._restore(job.backup)
             raise
-        if self.critic_warmup_left > 0:
-            self._keep_policy(job.backup)
-            result = {k: v for k, v in result.items() if k != "kl"}  # no KL adaptation: the policy stays
-            self.critic_warmup_left -= 1
-        return self.end_update(job, result)
+        return self.end_update(job, self.warm_up_critic(job, result))
+
+    def warm_up_critic(self, job: UpdateJob, result: dict[str, float]) -> dict[str, float]:
+        """During the critic warm-up, after an update's epochs: the policy as before them (a critic-only
+        update), and no KL for the adaptation. Otherwise ``result`` unchanged."""
+        if self.critic_warmup_left <= 0:
+            return result
+        self._keep_policy(job.backup)
+        self.critic_warmup_left -= 1
+        return {k: v for k, v in result.items() if k != "kl"}
 
     def _keep_policy(self, snap: dict[str, Any]) -> None:
         """Put the policy's weights and Adam moments back to ``snap`` (a critic-only update).
@@ -375,6 +380,7 @@ class Learner:
             self.models.value_net.load_state_dict(state["value"], strict=True)
         except RuntimeError as exc:
             raise LearnerError(f"checkpoint weights do not fit this config's networks: {exc}") from exc
+        self.critic_warmup_left = int(state.get("critic_warmup_left", 0))  # states saved before it: 0
         if weights_only:
             return
         self.optimizer.load_state_dict(state["optimizer"])
@@ -383,7 +389,6 @@ class Learner:
         self.version = int(state["version"])
         self.episodes_seen = int(state["episodes_seen"])
         self.generator.set_state(state["shuffle_rng"])
-        self.critic_warmup_left = int(state.get("critic_warmup_left", 0))  # states saved before it: 0
 
 
 # ---- the learner process ---------------------------------------------------------------------

@@ -52,6 +52,7 @@ class EpisodeRecord:
     force_n: np.ndarray | None = None
     current_a: np.ndarray | None = None
     update: UpdateMetrics | None = field(default=None)  # the update this episode's batch fed
+    boundary_hits: int = 0  # entries into the supervisor's BOUNDARY state (stacked collection counts them)
 
 
 def run_episode(core: SeaEnvCore, policy: FastPolicy, buffer: EpisodeBuffer | None = None,

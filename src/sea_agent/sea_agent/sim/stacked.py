@@ -48,7 +48,7 @@ from sea_agent.ppo.models import make_actor_critic
 from sea_agent.ppo.policy import PolicyWeights
 from sea_agent.sim.env import EnvConfig, SeaEnvCore, Trajectory
 from sea_agent.sim.inprocess import EpisodeRecord
-from sea_safety.supervisor import Supervisor
+from sea_safety.supervisor import State, Supervisor
 from sea_task.reward import accumulated_metrics
 from sea_task.trajectory import training_trajectory
 
@@ -59,6 +59,7 @@ PER_RUN_PPO = frozenset({"lr_start", "lr_mid", "lr_mid_episode", "lr_end", "lr_e
                          "learner_num_threads", "learner_nice"})
 _ACTIVATIONS = {"tanh": torch.tanh, "relu": torch.relu, "elu": nn.functional.elu}
 _LOG_SQRT_2PI = float(np.log(np.sqrt(2 * np.pi)))
+BOUNDARY = int(State.BOUNDARY)
 _CORE_ARRAYS = ("episode_ids", "episode_seeds", "step_in_episode", "ticks", "obs", "last_cmd", "next_episodes")
 
 
@@ -203,6 +204,28 @@ class StackedPolicy:
             self._clip_high = self.clip.numpy()
             self._clip_low = -self._clip_high
 
+    def _forward(self, obs: np.ndarray) -> np.ndarray:
+        """The K networks at their raw observations [K, D]: (loc, log-std) [K, 1, 2] (in inference mode)."""
+        x = np.array(obs, np.float32)  # a new array: the steps below work in place
+        np.minimum(x, self._obs_high, out=x)
+        np.maximum(x, self._obs_low, out=x)
+        np.subtract(x, self._loc, out=x)
+        np.divide(x, self._scale, out=x)
+        np.minimum(x, self._clip_high, out=x)
+        np.maximum(x, self._clip_low, out=x)
+        h = torch.from_numpy(x.reshape(self.k, 1, self.obs_dim))
+        last = len(self.w) - 1
+        for i, (w, b) in enumerate(zip(self.w, self.b, strict=True)):
+            h = torch.baddbmm(b, h, w)
+            if i < last:
+                h = self.act_fn(h)
+        return h.numpy()
+
+    def mean(self, obs: np.ndarray) -> np.ndarray:
+        """The K deterministic actions (the Gaussians' means) [K]: no draw, the generators are untouched."""
+        with torch.inference_mode():
+            return self._forward(obs)[:, 0, 0].astype(np.float64)
+
     def act(self, obs: np.ndarray, live: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Sample every live run's action at its observation (raw, [K, 5]); others get zeros."""
         with torch.inference_mode():
@@ -218,20 +241,7 @@ class StackedPolicy:
         arithmetic around them is numpy's float32, the same IEEE operations at a fraction of the
         per-call cost.
         """
-        x = np.array(obs, np.float32)  # a new array: the steps below work in place
-        np.minimum(x, self._obs_high, out=x)
-        np.maximum(x, self._obs_low, out=x)
-        np.subtract(x, self._loc, out=x)
-        np.divide(x, self._scale, out=x)
-        np.minimum(x, self._clip_high, out=x)
-        np.maximum(x, self._clip_low, out=x)
-        h = torch.from_numpy(x.reshape(self.k, 1, self.obs_dim))
-        last = len(self.w) - 1
-        for i, (w, b) in enumerate(zip(self.w, self.b, strict=True)):
-            h = torch.baddbmm(b, h, w)
-            if i < last:
-                h = self.act_fn(h)
-        head = h.numpy()  # [K, 1, 2]: loc, log-std
+        head = self._forward(obs)  # [K, 1, 2]: loc, log-std
         loc = head[:, 0, 0]
         scale_t = torch.from_numpy(np.maximum(np.minimum(head[:, 0, 1], self.log_std_max), self.log_std_min)).exp()
         scale = scale_t.numpy()
@@ -285,6 +295,8 @@ class StackedRuns:
         live = np.ones(k_all, bool)
         ended: list[dict[str, Any] | None] = [None] * k_all
         terminated = np.zeros(k_all, bool)
+        boundary_hits = np.zeros(k_all, np.int64)  # entries into BOUNDARY per run
+        in_boundary = np.zeros(k_all, bool)
         forces = self._forces_n
         act = self.policy.act_inference
         with torch.inference_mode():  # entered once for the episode, not at every step
@@ -296,6 +308,9 @@ class StackedRuns:
                 if t == len(forces):
                     forces = self._forces_n = np.concatenate([forces, np.zeros_like(forces)])
                 forces[t, 0], forces[t, 1] = s.desired_force_n, s.force_n
+                inside = s.safety_state == BOUNDARY
+                boundary_hits += inside & ~in_boundary & live
+                in_boundary = inside
                 done = (s.terminated | s.truncated) & live
                 if np.count_nonzero(done):
                     for k in np.flatnonzero(done).tolist():
@@ -319,7 +334,7 @@ class StackedRuns:
                 episode=int(env.episode_ids[k]), seed=int(env.episode_seeds[k]), trajectory=trajectories[k].label,
                 frequency_hz=float(trajectories[k].start_frequency_hz), policy_version=int(versions[k]),
                 metrics=metrics, terminated=bool(terminated[k]), overridden_steps=buf.overridden_steps(k),
-                wall_time_s=wall, batch=buf.to_tensordict(k)))
+                wall_time_s=wall, batch=buf.to_tensordict(k), boundary_hits=int(boundary_hits[k])))
         return records
 
     # ---- learning ----------------------------------------------------------------------------------
@@ -347,7 +362,7 @@ class StackedRuns:
             raise
         out = {}
         for k, lr, job, res in zip(runs, learners, jobs, results, strict=True):
-            out[k] = lr.end_update(job, res)
+            out[k] = lr.end_update(job, lr.warm_up_critic(job, res))
             self.policy.load(k, lr.policy_weights())
         return out
 
