@@ -1,16 +1,19 @@
 """The trainer against the real stand (sea_sim + sea_driver + sea_safety) in simulated time.
 
 Short episodes; learns between them; survives a remote shutoff and re-arm in the middle of the run
-without a restart; `--resume` continues from the checkpoint.
+without a restart; `--resume` continues from the checkpoint; `--residual` fine-tunes a pretrained run.
 """
 
 from __future__ import annotations
 
 import csv
+import math
 import threading
 from pathlib import Path
 
 import pytest
+import torch
+import yaml
 
 from sea_msgs.msg import EpisodeEvent, SafetyStatus
 from sea_msgs.srv import Rearm
@@ -231,3 +234,49 @@ def test_desired_force_follows_the_stands_clock_when_state_datagrams_are_lost(la
     for msg in episode:
         t_s = (stamp_ns(msg) - t0_ns) / 1e9
         assert msg.force_n == pytest.approx(float(trajectory.force_n(t_s)), abs=1e-9), t_s
+
+
+@pytest.fixture
+def pretrained(tmp_path):
+    """A one-episode residual pretraining on the randomised simulator (in-process)."""
+    from sea_lab.experiment import main as experiment
+
+    spec = tmp_path / "pretrain.yaml"
+    spec.write_text(yaml.safe_dump({
+        "study": "tiny-pretrain", "seeds": 1, "episodes": 1, "episode_seconds": EPISODE_S, "checkpoint_every": 1,
+        "env": {"randomise": "stand"}, "base": {"ppo.train_batch_size": 150},
+        "variants": {"residual": {"formulation.residual_base": "tuned-pid", "ppo.init_log_std": -1.6}}}))
+    assert experiment([str(spec), "--out", str(tmp_path / "pre")]) == 0
+    return tmp_path / "pre" / "residual-s1"
+
+
+def test_a_residual_trainer_fine_tunes_a_pretrained_run_on_the_stand(launch, ros_node, wait_for, tmp_path,
+                                                                     pretrained) -> None:
+    # Without --residual the pretrained residual policy does not fit: named before anything runs.
+    wrong = launch("sea_agent", "trainer", "--init-from", str(pretrained), "--episodes", "1", "--realtime",
+                   "--run-dir", str(tmp_path / "wrong"), name="trainer-wrong")
+    wait_for(lambda: not wrong.alive(), 60, "the mismatched trainer to stop")
+    assert wrong.proc.returncode == 2 and "add --residual tuned-pid" in wrong.output(), wrong.output()[-2000:]
+
+    log = EventLog(ros_node)
+    start_stand(launch)
+    run = tmp_path / "run"
+    trainer = launch("sea_agent", "trainer", "--residual", "tuned-pid", "--init-from", str(pretrained),
+                     "--critic-warmup", "1", "--episodes", "2", "--episode-seconds", str(EPISODE_S),
+                     "--run-dir", str(run))
+    wait_for(lambda: not trainer.alive(), 240, f"the trainer to finish\n{trainer.output()[-3000:]}")
+    assert trainer.proc.returncode == 0, trainer.output()[-3000:]
+    config = yaml.safe_load((run / "config.yaml").read_text())
+    params = next(iter(config["agent"].values()))["ros__parameters"] if "agent" in config else config
+    flat = yaml.safe_dump(params)
+    assert "residual_base: tuned-pid" in flat
+    ends = log.of(EpisodeEvent.EVENT_END)
+    assert [e.episode for e in ends] == [0, 1] and all(e.used_for_learning for e in ends)
+    # The base tracks from the first tick: no violent start (a policy from scratch starts near 100 N here).
+    assert ends[0].mae_n < 30.0 and ends[0].max_overshoot_pct < 100.0, ends[0]
+    updates = list(csv.DictReader((run / "updates.csv").open()))
+    assert len(updates) == 2
+    assert math.isnan(float(updates[0]["kl"])) and math.isfinite(float(updates[1]["kl"])), updates
+    state = torch.load(sorted((run / "checkpoints").glob("ckpt_*.pt"))[-1], weights_only=False)
+    first = next(v for k, v in state["learner"]["policy"].items() if k.endswith("weight"))
+    assert first.shape[1] == 6  # q, q_dot, q_ddot, F, F_d and the base's command

@@ -23,9 +23,21 @@ class ResumeState:
     """
 
     def __init__(self, opts: argparse.Namespace) -> None:
+        from sea_agent.ppo.init_from import FineTune, is_pretrained_run, read_run
+
         self.source: Path | None = opts.resume
         self.init_from: Path | None = opts.init_from
         self.state: ckpt.TrainerState | None = ckpt.load(ckpt.resolve(opts.resume)) if opts.resume else None
+        # --init-from a study run (pretraining; critic warm-up 1 update unless told) or a trainer checkpoint
+        # (re-training after a recalibration; none unless told), fine-tuned with the options given.
+        self.pretrained = None
+        self.fine_tune = None
+        if opts.init_from is not None:
+            study_run = is_pretrained_run(opts.init_from)
+            if study_run:
+                self.pretrained = read_run(opts.init_from)
+            warmup = opts.critic_warmup if opts.critic_warmup is not None else int(study_run)
+            self.fine_tune = FineTune(opts.init_from, opts.finetune_lr, opts.obs_stats, warmup)
 
     def open_run(self, run_dir: Path | None, run_root: Path) -> RunFolder:
         """The resumed run's folder, or a new one (``run_dir``, else a new folder under ``run_root``)."""
@@ -42,7 +54,11 @@ class ResumeState:
         if self.state is not None:
             return self.state.learner, False
         if self.init_from:
-            return ckpt.load(ckpt.resolve(self.init_from)).learner, True
+            from sea_agent.ppo.init_from import fine_tune_state
+
+            learner = (self.pretrained.learner if self.pretrained is not None
+                       else ckpt.load(ckpt.resolve(self.init_from)).learner)
+            return fine_tune_state(learner, self.fine_tune), True
         return None, False
 
     def restore_progress(self, prune: PruningMonitor) -> float:

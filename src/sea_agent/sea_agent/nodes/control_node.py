@@ -129,13 +129,46 @@ class EpisodeData:
         return limit not in (CurrentCommand.LIMIT_NONE,) or abs(current - record.requested_a) > 1e-9
 
 
+class ResidualBase:
+    """The residual formulation's base controller on the graph: config/pid_tuned.yaml's PID (one element
+    of ``PidBatch``, as the in-process environment runs it), with anti-windup from the applied current."""
+
+    def __init__(self, form: Any) -> None:
+        import dataclasses
+
+        import numpy as np
+
+        from sea_agent.control.baselines import load_tuned_gains
+        from sea_agent.control.pid import PidBatch
+
+        gains = dataclasses.replace(load_tuned_gains(), output_limit_a=form.current_limit_a, dt_s=form.dt_s)
+        self._np = np
+        self.pid = PidBatch(gains, 1)
+        self._base_a = 0.0
+
+    def reset(self) -> None:
+        self.pid.reset()
+        self._base_a = 0.0
+
+    def step(self, desired_n: float, force_n: float) -> float:
+        np = self._np
+        self._base_a = float(self.pid.step(np.array([desired_n]), np.array([force_n]))[0])
+        return self._base_a
+
+    def applied(self, applied_a: float, requested_a: float) -> None:
+        """What reached the motor of the last total request: its base part is applied - (requested - base)."""
+        np = self._np
+        residual_a = requested_a - self._base_a
+        self.pid.applied(np.array([applied_a - residual_a]))
+
+
 class ControlLoopNode(Node):
     """Base node: subscribe sensors and safety, publish commands, desired force and episode events."""
 
     source: int = CurrentCommand.SOURCE_AGENT
 
     def __init__(self, node_name: str, extra_specs: Sequence[ParamSpec] = (), episodes: int = 0,
-                 episode_seconds: float | None = None) -> None:
+                 episode_seconds: float | None = None, overrides: dict[str, Any] | None = None) -> None:
         super().__init__(node_name)
         preset = declare_parameters(self, [preset_spec()])
         specs = [s for s in agent_param_specs(preset["ppo.preset"]) if s.name != "ppo.preset"]
@@ -143,9 +176,12 @@ class ControlLoopNode(Node):
         values.update(preset)
         if episode_seconds is not None:
             values["formulation.episode_seconds"] = float(episode_seconds)
+        values.update(overrides or {})  # command-line choices (--residual) over the parameter files
         self.cfg: AgentConfig = from_ros_parameters(values)
         self.values = values
         form = self.cfg.formulation
+        # The residual's base controller: its command for the tick is the observation's sixth value.
+        self.base = ResidualBase(form) if form.residual else None
         self.rate_hz = form.control_rate_hz
         self.steps_per_episode = max(2, round(form.episode_seconds * self.rate_hz))
         self.episodes = EpisodeController(self.steps_per_episode, round(values["settle_seconds"] * self.rate_hz),
@@ -187,8 +223,17 @@ class ControlLoopNode(Node):
         raise NotImplementedError
 
     def compute_command(self, obs: list[float]) -> tuple[float, Any, int]:
-        """(current to request [A], per-step data, policy version) for the observation (5 values)."""
+        """(current to request [A], per-step data, policy version) for the observation (5 values, 6 with
+        a residual: ``residual_command`` adds a policy's output to the base's)."""
         raise NotImplementedError
+
+    def residual_command(self, obs: list[float], policy_a: float) -> float:
+        """The current to request: the policy's own command, or with a residual base + residual, within the
+        current limit."""
+        if self.base is None:
+            return policy_a
+        limit = self.cfg.formulation.current_limit_a
+        return min(max(obs[5] + policy_a, -limit), limit)
 
     def on_transition(self, episode: EpisodeData, step: StepRecord, next_obs: list[float] | None,
                       reward: float | None) -> None:
@@ -322,6 +367,8 @@ class ControlLoopNode(Node):
         index = self.next_episode_index
         trajectory, seed = self.choose_trajectory(index)
         self.episode = EpisodeData(index, trajectory, seed, 0, time.monotonic(), sample.stamp_ns)
+        if self.base is not None:
+            self.base.reset()
         self.on_episode_start(self.episode)
         self.metrics.reset()
         self._event(EpisodeEvent.EVENT_START, index, stamp_ns=sample.stamp_ns)
@@ -343,7 +390,7 @@ class ControlLoopNode(Node):
         episode = self.episode
         assert episode is not None
         desired_n = float(episode.trajectory.force_n(episode.stand_time_s(sample.stamp_ns)))
-        obs = [sample.q_rad, sample.q_dot_rad_s, sample.q_ddot_rad_s2, sample.force_n, desired_n]
+        obs = self._observe(episode, sample, desired_n)
         if episode.last_step is not None and sample.is_finite():
             # Step t is scored on tick t+1: the first measurement its action can have changed.
             reward = self.metrics.add(desired_n, sample.force_n)
@@ -360,6 +407,18 @@ class ControlLoopNode(Node):
         desired = ForceStamped(llc_seq=sample.llc_seq, force_n=desired_n)
         desired.header.stamp.sec, desired.header.stamp.nanosec = divmod(sample.stamp_ns, 1_000_000_000)
         self.desired_pub.publish(desired)
+
+    def _observe(self, episode: EpisodeData, sample: JoinedTick, desired_n: float) -> list[float]:
+        """The tick's observation: q, q_dot, q_ddot, F, F_d, and with a residual the base's command for it
+        (the base first learns what reached the motor of its last command: its anti-windup)."""
+        obs = [sample.q_rad, sample.q_dot_rad_s, sample.q_ddot_rad_s2, sample.force_n, desired_n]
+        if self.base is not None:
+            last = episode.last_step
+            if last is not None:
+                applied_a, _ = episode.applied_for(last)
+                self.base.applied(applied_a, last.requested_a)
+            obs.append(self.base.step(desired_n, sample.force_n))
+        return obs
 
     def _complete(self, episode: EpisodeData, step: StepRecord, next_obs: list[float] | None,
                   reward: float | None) -> None:
@@ -414,7 +473,7 @@ class ControlLoopNode(Node):
             episode.final_sample = final
             episode.final_desired_n = float(episode.trajectory.force_n(episode.stand_time_s(final.stamp_ns)))
             reward = self.metrics.add(episode.final_desired_n, final.force_n)
-            next_obs = [final.q_rad, final.q_dot_rad_s, final.q_ddot_rad_s2, final.force_n, episode.final_desired_n]
+            next_obs = self._observe(episode, final, episode.final_desired_n)
             self._complete(episode, last, next_obs, reward)
         elif last is not None:
             self._complete(episode, last, None, None)

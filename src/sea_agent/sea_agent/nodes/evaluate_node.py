@@ -38,8 +38,9 @@ class EvaluationNode(ControlLoopNode):
 
     kind = "eval"
 
-    def __init__(self, node_name: str, opts: argparse.Namespace, extra_specs=()) -> None:
-        super().__init__(node_name, extra_specs, episodes=opts.episodes, episode_seconds=opts.episode_seconds)
+    def __init__(self, node_name: str, opts: argparse.Namespace, extra_specs=(), overrides=None) -> None:
+        super().__init__(node_name, extra_specs, episodes=opts.episodes, episode_seconds=opts.episode_seconds,
+                         overrides=overrides)
         self.opts = opts
         self.trajectory = parse_trajectory(opts.trajectory, self.cfg.formulation,
                                            duration_s=self.steps_per_episode / self.rate_hz)
@@ -102,16 +103,19 @@ class Evaluate(EvaluationNode):
     source = CurrentCommand.SOURCE_AGENT
 
     def __init__(self, opts: argparse.Namespace) -> None:
-        super().__init__("evaluate", opts)
-        configure_torch_threads(1)
         state = ckpt.load(ckpt.resolve(opts.checkpoint))
+        # A residual policy needs its base and its observation: the checkpoint's formulation says so.
+        residual = {k: v for k, v in (state.config or {}).items()
+                    if k in ("formulation.residual_base", "formulation.residual_limit_a")}
+        super().__init__("evaluate", opts, overrides=residual)
+        configure_torch_threads(1)
         self.policy = FastPolicy(self.cfg)
         self.policy.load(ckpt.policy_weights(state))
         self.get_logger().info(f"policy version {self.policy.version} from {opts.checkpoint}")
 
     def compute_command(self, obs: list[float]) -> tuple[float, Any, int]:
         out = self.policy.act(obs, deterministic=True)
-        return out.current_a, out, out.policy_version
+        return self.residual_command(obs, out.current_a), out, out.policy_version
 
 
 def main(args: list[str] | None = None) -> int:

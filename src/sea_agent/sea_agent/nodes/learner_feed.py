@@ -12,7 +12,7 @@ from sea_agent.config import AgentConfig
 from sea_agent.nodes.control_node import EpisodeData, StepRecord
 from sea_agent.nodes.episode import Outcome
 from sea_agent.ppo.buffer import BufferError as EpisodeBufferError
-from sea_agent.ppo.buffer import EpisodeBuffer
+from sea_agent.ppo.buffer import EpisodeBuffer, is_overridden
 from sea_agent.ppo.learner import AsyncLearner, UpdateMetrics, UpdateResult
 from sea_agent.ppo.policy import FastPolicy
 from sea_task.reward import step_reward
@@ -33,7 +33,7 @@ class LearnerFeed:
         self.policy = policy  # the policy the trainer acts with
         self.learner = AsyncLearner(cfg, state=learner_state, weights_only=weights_only)
         policy.load(self.learner.initial_weights)
-        self.buffer = EpisodeBuffer(steps_per_episode + 1)
+        self.buffer = EpisodeBuffer(steps_per_episode + 1, cfg.formulation.obs_dim)
         self.batches: deque[TensorDict] = deque(queued)  # finished episodes waiting for the learner
         self.pending: UpdateResult | None = None  # the newest update, swapped in at the next episode's start
         self.last_update: dict[str, float] = {}  # the newest update's metrics
@@ -63,7 +63,9 @@ class LearnerFeed:
             reward = float(step_reward(step.desired_force_n, step.sample.force_n, self._reward_divisor))
         applied_a, limit = episode.applied_for(step)
         try:
-            self.buffer.add(step.obs, step.extra, float(reward), next_obs, applied_a, limit)
+            # Overridden compares the total request (with a residual: base + residual) with what was applied.
+            self.buffer.add(step.obs, step.extra, float(reward), next_obs, applied_a, limit,
+                            overridden=is_overridden(limit, step.requested_a, applied_a))
         except EpisodeBufferError as exc:
             self._logger.error(f"episode {episode.index}: step dropped from learning: {exc}")
 

@@ -20,7 +20,7 @@ from typing import Any
 from rclpy.utilities import remove_ros_args
 from tensordict import TensorDict
 
-from sea_agent.config import to_yaml_dict
+from sea_agent.config import RESIDUAL_INIT_LOG_STD, AgentConfig, to_yaml_dict
 from sea_agent.nodes.checkpoints import CheckpointCoordinator, ResumeState
 from sea_agent.nodes.control_node import ControlLoopNode, EpisodeData, StepRecord, run_control_node
 from sea_agent.nodes.learner_feed import LearnerFeed
@@ -62,8 +62,19 @@ def parse_options(argv: list[str]) -> argparse.Namespace:
     parser.add_argument("--run-dir", type=Path, help="this run's folder (default: RUN_ROOT/<date-time>)")
     parser.add_argument("--resume", type=Path, metavar="RUN", help="continue a run exactly from its latest "
                         "checkpoint (a run folder or a checkpoint file)")
-    parser.add_argument("--init-from", type=Path, metavar="CHECKPOINT", help="start a new run from learned "
-                        "weights (fresh counters, optimiser and schedule): re-training after recalibration")
+    parser.add_argument("--init-from", type=Path, metavar="RUN", help="start a new run from learned weights "
+                        "(fresh counters, optimiser and schedule): a checkpoint or trainer run folder (re-training "
+                        "after recalibration), or a study run folder STUDY_DIR/<variant>-s<seed> (fine-tuning a "
+                        "pretraining)")
+    parser.add_argument("--finetune-lr", type=float, help="with --init-from: a constant learning rate instead of "
+                        "the ppo.lr_* schedule")
+    parser.add_argument("--obs-stats", choices=("keep", "restart"), default="keep", help="with --init-from: keep "
+                        "the observation statistics, or restart their counts on this plant")
+    parser.add_argument("--critic-warmup", type=int, help="with --init-from: first updates that train only the "
+                        "critic (default 1 from a study run, 0 from a checkpoint)")
+    parser.add_argument("--residual", choices=("tuned-pid",), help="learn a bounded residual on this base "
+                        f"controller (formulation.residual_base; ppo.init_log_std becomes {RESIDUAL_INIT_LOG_STD}: "
+                        "a small initial spread)")
     parser.add_argument("--realtime", action="store_true", help="use the wall clock even if /clock is published")
     opts = parser.parse_args(argv)
     if opts.episodes is not None and opts.episodes < 1:
@@ -72,7 +83,41 @@ def parse_options(argv: list[str]) -> argparse.Namespace:
         parser.error("--episode-seconds must be within [0.05, 3600]")
     if opts.resume and opts.init_from:
         parser.error("--resume and --init-from exclude each other")
+    if not opts.init_from and (opts.finetune_lr is not None or opts.critic_warmup is not None
+                               or opts.obs_stats != "keep"):
+        parser.error("--finetune-lr, --obs-stats and --critic-warmup go with --init-from")
+    if opts.finetune_lr is not None and not (0.0 < opts.finetune_lr < 1.0):
+        parser.error("--finetune-lr must be in (0, 1)")
+    if opts.critic_warmup is not None and not 0 <= opts.critic_warmup <= 1000:
+        parser.error("--critic-warmup must be within [0, 1000]")
     return opts
+
+
+def residual_overrides(base: str | None) -> dict[str, Any]:
+    """The parameters ``--residual BASE`` sets: the base, and a small initial spread."""
+    if base is None:
+        return {}
+    return {"formulation.residual_base": base, "ppo.init_log_std": RESIDUAL_INIT_LOG_STD}
+
+
+def finetune_overrides(lr: float | None) -> dict[str, Any]:
+    """``--finetune-lr``: one constant learning rate."""
+    if lr is None:
+        return {}
+    return {"ppo.lr_start": lr, "ppo.lr_mid": lr, "ppo.lr_end": lr, "ppo.lr_decay_start_episode": 0}
+
+
+def check_pretrained_fits(pretrained: AgentConfig, cfg: AgentConfig, path: Path) -> None:
+    """The trainer's networks and formulation must be those of the pretrained run; ValueError naming the fix."""
+    p, f = pretrained.formulation, cfg.formulation
+    if p.residual_base != f.residual_base:
+        fix = f"add --residual {p.residual_base}" if p.residual else "drop --residual"
+        raise ValueError(f"--init-from {path}: its policy has residual_base {p.residual_base}, this run "
+                         f"{f.residual_base}: {fix}")
+    for name in ("hidden_layers", "hidden_units", "activation", "obs_norm"):
+        if getattr(pretrained.ppo, name) != getattr(cfg.ppo, name):
+            raise ValueError(f"--init-from {path}: its ppo.{name} is {getattr(pretrained.ppo, name)!r}, this "
+                             f"run's {getattr(cfg.ppo, name)!r}: set it so in the parameter file")
 
 
 class Trainer(ControlLoopNode):
@@ -87,7 +132,10 @@ class Trainer(ControlLoopNode):
 
     def __init__(self, opts: argparse.Namespace) -> None:
         resume = ResumeState(opts)
-        super().__init__("trainer", TRAINER_SPECS, episode_seconds=opts.episode_seconds)
+        super().__init__("trainer", TRAINER_SPECS, episode_seconds=opts.episode_seconds,
+                         overrides={**residual_overrides(opts.residual), **finetune_overrides(opts.finetune_lr)})
+        if resume.pretrained is not None:
+            check_pretrained_fits(resume.pretrained.cfg, self.cfg, opts.init_from)
         total = opts.episodes if opts.episodes is not None else self.values["episodes"]
         self.episodes.episodes = total
         # The ETA is in wall time; in real time (stand, realtime sim) that is the stand's time too.
@@ -136,7 +184,7 @@ class Trainer(ControlLoopNode):
 
     def compute_command(self, obs: list[float]) -> tuple[float, Any, int]:
         out = self.policy.act(obs)
-        return out.current_a, out, out.policy_version
+        return self.residual_command(obs, out.current_a), out, out.policy_version
 
     def on_transition(self, episode: EpisodeData, step: StepRecord, next_obs: list[float] | None,
                       reward: float | None) -> None:
