@@ -286,8 +286,10 @@ def _final(rows: Sequence[dict[str, Any]], method: str, seed: int) -> dict[str, 
     return max(mine, key=lambda r: int(r["stand_episode"])) if mine else None
 
 
-def summarise(rows: Sequence[dict[str, Any]], methods: Sequence[str], seeds: Sequence[int]) -> tuple[str, list[str]]:
-    """summary.md's text and the final output lines (see the module docstring)."""
+def summarise(rows: Sequence[dict[str, Any]], methods: Sequence[str], seeds: Sequence[int],
+              reference: tuple[str, float, float] | None = None) -> tuple[str, list[str]]:
+    """summary.md's text and the final output lines (see the module docstring). ``reference``: (file,
+    chirp MAE, 0.1 Hz MAE) of a PID tuned on the stand off the budget (``--reference-pid``)."""
     ref = "tuned-pid" if "tuned-pid" in methods else ("base" if "base" in methods else None)
     lines = ["| method | seed | first episode below the stand-tuned PID (chirp) | final chirp MAE [N] | "
              "final 0.1 Hz MAE [N] | worst overshoot, first 5 episodes [%] | e-stops |",
@@ -326,12 +328,53 @@ def summarise(rows: Sequence[dict[str, Any]], methods: Sequence[str], seeds: Seq
             m, ci = mean_ci95(f[key])
             parts.append(f"{m:.2f}" + (f" ± {ci:.2f}" if math.isfinite(ci) else ""))
         lines.append(f"| {method} | {len(f['chirp'])} | " + " | ".join(parts) + " |")
+    if reference is not None:
+        name, chirp, sine = reference
+        lines += ["", f"Reference: a PID tuned on this stand off the budget ({name}, `tune-pid --plant`): chirp "
+                  f"{chirp:.2f} N, 0.1 Hz {sine:.2f} N. Final chirp MAE against it (mean over seeds):", ""]
+        for method, f in finals.items():
+            m = float(np.mean(f["chirp"]))
+            lines.append(f"- {method}: {100 * (m - chirp) / chirp:+.0f} %")
     for method, found in beats.items():
         hits = [x for x in found if x is not None]
         median = f"{statistics.median(hits):g}" if hits else "-"
         out_lines.append(f"transfer: {method} beats {ref} after {median} stand episodes "
                          f"({len(hits)}/{len(found)} seeds)")
     return "\n".join(lines) + "\n", out_lines
+
+
+def plot_curves(rows: Sequence[dict[str, Any]], methods: Sequence[str], path: Path, title: str,
+                episode_seconds: float) -> Path:
+    """DIR/curves.png: chirp and 0.1 Hz MAE after each stand episode, per method the mean over seeds with
+    its 95 % t band (one seed: its curve)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4), sharex=True)
+    panels = ((axes[0], "mae_chirp_n", "chirp 0.05-0.35 Hz"), (axes[1], "mae_sine_0p1hz_n", "sine 0.1 Hz"))
+    for ax, key, label in panels:
+        for method in methods:
+            mine = [r for r in rows if r["method"] == method]
+            episodes = sorted({int(r["stand_episode"]) for r in mine})
+            if not episodes:
+                continue
+            stats = [mean_ci95([float(r[key]) for r in mine if int(r["stand_episode"]) == e]) for e in episodes]
+            mean = np.array([m for m, _ in stats])
+            half = np.array([0.0 if not math.isfinite(c) else c for _, c in stats])
+            (line,) = ax.plot(episodes, mean, label=method)
+            ax.fill_between(episodes, mean - half, mean + half, color=line.get_color(), alpha=0.2)
+        ax.set_title(f"deterministic MAE on the stand, {label}")
+        ax.set_xlabel(f"stand episode ({episode_seconds:g} s each)")
+        ax.set_ylabel("MAE [N]")
+        ax.grid(alpha=0.3)
+    axes[0].legend()
+    fig.suptitle(title, fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
 
 
 # ---- command line --------------------------------------------------------------------------------
@@ -356,6 +399,8 @@ def parser() -> argparse.ArgumentParser:
                    help="observation statistics of the pretraining: keep, or restart them on the stand")
     p.add_argument("--critic-warmup", type=int, default=1, help="first updates on the stand that train only the "
                    "critic (default 1)")
+    p.add_argument("--reference-pid", type=Path, help="a PID tuned on this stand off the budget (tune-pid --plant "
+                   "--out FILE): its MAE goes into summary.md as a reference")
     p.add_argument("--through-graph", action="store_true", help="run the stand episodes through the node graph")
     return p
 
@@ -392,6 +437,11 @@ def check(opts: argparse.Namespace) -> tuple[list[str], PlantParams]:
             raise TransferError(f"--pretrained: no checkpoint in {', '.join(missing)}")
     if not opts.stand.is_file():
         raise TransferError(f"--stand: no such file {opts.stand}")
+    if opts.reference_pid is not None:
+        try:
+            load_tuned_gains(opts.reference_pid)
+        except BaselineError as exc:
+            raise TransferError(f"--reference-pid: {exc}") from exc
     try:
         stand = load_plant_params(opts.stand)
     except (PlantError, ValueError, TypeError) as exc:
@@ -462,9 +512,19 @@ def main(args: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print(f"transfer: interrupted; finished jobs are in {curves} (rerun the command to resume)", file=sys.stderr)
         return 130
-    text, lines = summarise(rows, methods, seeds)
+    reference = None
+    if opts.reference_pid is not None:
+        gains = load_tuned_gains(opts.reference_pid)
+
+        def score(traj, seconds):
+            return run_baseline(cfg, pid_controller(PidController(gains)), traj, EVAL_SEED, seconds, plant=stand)
+
+        reference = (opts.reference_pid.name, *_evaluate(trial, score))
+    text, lines = summarise(rows, methods, seeds, reference)
     command = "ros2 run sea_lab transfer " + " ".join(shlex.quote(a) for a in argv)
     (opts.out / "summary.md").write_text(f"Written by `{command}`.\n\n{text}")
+    plot_curves(rows, methods, opts.out / "curves.png", f"{opts.stand.stem}: {command.split(' --out')[0]}",
+                opts.episode_seconds)
     for line in lines:
         print(line)
     return 0

@@ -42,6 +42,7 @@ def test_a_tiny_stand_trial_writes_a_row_per_stand_episode_and_a_summary(tmp_pat
     # Seeds differ: the learners' own episodes are not copies of each other.
     scratch = [r["mae_train_n"] for r in rows if r["method"] == "scratch"]
     assert len(set(scratch)) == len(scratch)
+    assert (out / "curves.png").stat().st_size > 10_000
     text = (out / "summary.md").read_text()
     assert "Written by `ros2 run sea_lab transfer" in text and "| residual | 2 |" in text
     lines = [ln for ln in capsys.readouterr().out.splitlines() if ln.startswith("transfer: ") and " beats " in ln]
@@ -72,10 +73,14 @@ def test_a_rerun_keeps_finished_jobs_and_reruns_the_rest(tmp_path, capsys):
 def test_the_residual_starts_at_the_base(tmp_path):
     """Stand episode 1: the residual's deterministic controller is the base's within a few percent."""
     out = tmp_path / "trial"
-    assert transfer.main(tiny(out, "--methods", "base,residual", "--seeds", "1", "--stand-episodes", "1")) == 0
+    reference = STAND.parents[1] / "pid_tuned.yaml"  # the base's own gains as the "reference": equal MAE
+    assert transfer.main(tiny(out, "--methods", "base,residual", "--seeds", "1", "--stand-episodes", "1",
+                              "--reference-pid", str(reference))) == 0
     by = {r["method"]: r for r in rows_of(out)}
     for key in ("mae_chirp_n", "mae_sine_0p1hz_n"):
         assert float(by["residual"][key]) == pytest.approx(float(by["base"][key]), rel=0.1)
+    text = (out / "summary.md").read_text()
+    assert f"chirp {float(by['base']['mae_chirp_n']):.2f} N" in text and "- base: +0 %" in text
 
 
 @pytest.mark.parametrize(("args", "message"), [
@@ -84,6 +89,7 @@ def test_the_residual_starts_at_the_base(tmp_path):
     (["--seeds", "0"], "must be >= 1"),
     (["--episode-seconds", "nan"], "--episode-seconds"),
     (["--through-graph"], "in-process only"),
+    (["--reference-pid", "/nonexistent/pid.yaml"], "--reference-pid: "),
 ])
 def test_bad_options_are_named(tmp_path, capsys, args, message):
     assert transfer.main([*tiny(tmp_path / "x"), *args]) == 2
