@@ -280,3 +280,9 @@ def test_a_residual_trainer_fine_tunes_a_pretrained_run_on_the_stand(launch, ros
     state = torch.load(sorted((run / "checkpoints").glob("ckpt_*.pt"))[-1], weights_only=False)
     first = next(v for k, v in state["learner"]["policy"].items() if k.endswith("weight"))
     assert first.shape[1] == 6  # q, q_dot, q_ddot, F, F_d and the base's command
+    # The checkpoint carries the run's config: compare (and evaluate) build the residual policy from it.
+    from sea_agent.config import AgentConfig
+    from sea_lab.compare import load_policy
+
+    _, policy, cfg = load_policy(str(run), AgentConfig())
+    assert cfg.formulation.residual_base == "tuned-pid" and policy.obs_dim == 6

@@ -26,7 +26,7 @@ import math
 import os
 import re
 from collections.abc import Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -41,7 +41,7 @@ STUDY_FORMAT = "sea-rl-study/1"
 PLOT_METRICS = ("episode_reward", "mae_n", "kl", "entropy", "explained_variance", "lr")
 _NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$")
 _KEYS = {"study", "description", "seeds", "episodes", "episode_seconds", "progress_every", "checkpoint_every",
-         "base", "variants", "plots", "env"}
+         "base", "variants", "plots", "env", "residual_base_gains"}
 
 
 class StudyError(ValueError):
@@ -80,6 +80,9 @@ class Study:
     source: str = ""
     config_path: str | None = None  # agent YAML the runs start from (None: config/agent.yaml)
     env: dict[str, Any] = field(default_factory=dict)  # the env section: {"randomise": ranges} or {}
+    # The residual runs' base (config/pid_tuned.yaml's gains when the study was made: a later tune-pid does
+    # not change a study's runs); None without residual runs.
+    residual_base_gains: dict[str, float] | None = None
     _runs: list[RunSpec] = field(default_factory=list, compare=False, repr=False)
 
     def runs(self) -> list[RunSpec]:
@@ -87,13 +90,15 @@ class Study:
 
     def env_config(self) -> EnvConfig:
         """The environment the runs train in: the nominal simulator, or the env section's randomised one."""
+        from sea_agent.control.pid import PidGains
         from sea_agent.sim.env import EnvConfig, load_plant
         from sea_sim.randomise import ParamRanges
 
+        gains = PidGains(**self.residual_base_gains) if self.residual_base_gains else None
         ranges = self.env.get("randomise")
         if not ranges:
-            return EnvConfig()
-        return EnvConfig(randomise=ParamRanges.from_mapping(ranges, load_plant()))
+            return EnvConfig(base_gains=gains)
+        return EnvConfig(randomise=ParamRanges.from_mapping(ranges, load_plant()), base_gains=gains)
 
 
 def _config_dir_candidates() -> list[Path]:
@@ -206,8 +211,30 @@ def parse_study(doc: Any, source: str, seeds: int | None = None, episodes: int |
             except ParameterError as exc:
                 raise StudyError(f"{where}: variant '{vname}': {exc}") from exc
             runs.append(RunSpec(name, vname, seed, cfg, env_text))
+    gains = _residual_base_gains(doc.get("residual_base_gains"), where) if any(
+        r.cfg.formulation.residual for r in runs) else None
+    if gains is not None:  # part of what decides a residual run
+        runs = [replace(r, env=r.env + yaml.safe_dump({"residual_base_gains": gains}, sort_keys=True))
+                if r.cfg.formulation.residual else r for r in runs]
     return Study(name, description, n_seeds, n_episodes, float(secs), progress, ckpt, base, variants,
-                 tuple(plots), source, config_path, env=env, _runs=runs)
+                 tuple(plots), source, config_path, env=env, residual_base_gains=gains, _runs=runs)
+
+
+def _residual_base_gains(recorded: Any, where: str) -> dict[str, float]:
+    """The residual base's gains: those a study folder recorded, else config/pid_tuned.yaml's now."""
+    from sea_agent.control.baselines import GAIN_KEYS, BaselineError, load_tuned_gains
+    from sea_agent.control.pid import PidError, PidGains
+
+    if recorded is None:
+        try:
+            g = load_tuned_gains()
+        except BaselineError as exc:
+            raise StudyError(f"{where}: residual variants need the tuned PID: {exc}") from exc
+        return {k: float(getattr(g, k)) for k in GAIN_KEYS}
+    try:
+        return {k: float(getattr(PidGains(**recorded), k)) for k in GAIN_KEYS}
+    except (TypeError, PidError) as exc:
+        raise StudyError(f"{where}: 'residual_base_gains': {exc}") from exc
 
 
 def _env_section(value: Any, where: str) -> dict[str, Any]:
@@ -253,7 +280,8 @@ def study_record(study: Study) -> dict[str, Any]:
             "seeds": study.seeds, "episodes": study.episodes, "episode_seconds": study.episode_seconds,
             "progress_every": study.progress_every, "checkpoint_every": study.checkpoint_every,
             "base": study.base, "variants": study.variants, "plots": list(study.plots),
-            "config_path": study.config_path, **({"env": study.env} if study.env else {})}
+            "config_path": study.config_path, **({"env": study.env} if study.env else {}),
+            **({"residual_base_gains": study.residual_base_gains} if study.residual_base_gains else {})}
 
 
 def study_from_record(folder: Path, episodes: int | None = None) -> Study:

@@ -41,7 +41,7 @@ import statistics
 import sys
 import time
 from collections.abc import Callable, Sequence
-from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
 from multiprocessing import get_context
 from pathlib import Path
@@ -291,7 +291,8 @@ def summarise(rows: Sequence[dict[str, Any]], methods: Sequence[str], seeds: Seq
     """summary.md's text and the final output lines (see the module docstring). ``reference``: (file,
     chirp MAE, 0.1 Hz MAE) of a PID tuned on the stand off the budget (``--reference-pid``)."""
     ref = "tuned-pid" if "tuned-pid" in methods else ("base" if "base" in methods else None)
-    lines = ["| method | seed | first episode below the stand-tuned PID (chirp) | final chirp MAE [N] | "
+    against = "the stand-tuned PID" if ref == "tuned-pid" else "the base"
+    lines = [f"| method | seed | first episode below {against} (chirp) | final chirp MAE [N] | "
              "final 0.1 Hz MAE [N] | worst overshoot, first 5 episodes [%] | e-stops |",
              "|---|---|---|---|---|---|---|"]
     out_lines = []
@@ -449,6 +450,45 @@ def check(opts: argparse.Namespace) -> tuple[list[str], PlantParams]:
     return methods, stand
 
 
+def _ignore_sigint() -> None:
+    """Workers leave Ctrl-C to the parent, which gives up the running jobs and keeps the finished ones."""
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+def _file_digest(path: Path | None) -> str | None:
+    import hashlib
+
+    return hashlib.sha256(path.read_bytes()).hexdigest()[:16] if path is not None and path.is_file() else None
+
+
+def trial_record(opts: argparse.Namespace) -> dict[str, Any]:
+    """What decides the rows of DIR/curves.csv besides method and seed: a resume must agree on all of it."""
+    from sea_common.packages import config_file
+
+    return {"stand": str(opts.stand), "stand_sha256": _file_digest(opts.stand),
+            "base_gains_sha256": _file_digest(config_file("pid_tuned.yaml")),
+            "stand_episodes": opts.stand_episodes, "episode_seconds": opts.episode_seconds,
+            "eval_seconds": opts.eval_seconds, "pretrained": str(opts.pretrained) if opts.pretrained else None,
+            "finetune_lr": opts.finetune_lr, "obs_stats": opts.obs_stats, "critic_warmup": opts.critic_warmup}
+
+
+def check_trial_record(path: Path, record: dict[str, Any]) -> None:
+    """Write DIR/trial.yaml, or check a resumed one against this command: TransferError naming what differs."""
+    import yaml
+
+    if path.is_file():
+        old = yaml.safe_load(path.read_text()) or {}
+        differs = [k for k in record if old.get(k) != record[k]]
+        if differs:
+            k = differs[0]
+            raise TransferError(f"{path.parent} holds a trial with {k} {old.get(k)!r}, this command's is "
+                                f"{record[k]!r}: give another --out, or the same options")
+        return
+    path.write_text(yaml.safe_dump(record, sort_keys=False))
+
+
 def _read_rows(path: Path) -> list[dict[str, Any]]:
     if not path.is_file():
         return []
@@ -472,8 +512,8 @@ def main(args: list[str] | None = None) -> int:
     try:
         methods, stand = check(opts)
         cfg = load_agent_config()
-        if "residual" in methods or "base" in methods or "tuned-pid" in methods:
-            load_tuned_gains()
+        if {"base", "tuned-pid", "residual", "pretrained-residual"} & set(methods):
+            load_tuned_gains()  # the base of these methods: a missing or broken file is named now
     except (TransferError, BaselineError) as exc:
         print(f"transfer: error: {exc}", file=sys.stderr)
         return 2
@@ -481,6 +521,11 @@ def main(args: list[str] | None = None) -> int:
     trial = Trial(stand, cfg, opts.stand_episodes, opts.episode_seconds, opts.eval_seconds, opts.pretrained, fine_tune)
     seeds = list(range(1, opts.seeds + 1))
     opts.out.mkdir(parents=True, exist_ok=True)
+    try:
+        check_trial_record(opts.out / "trial.yaml", trial_record(opts))
+    except TransferError as exc:
+        print(f"transfer: error: {exc}", file=sys.stderr)
+        return 2
     curves = opts.out / "curves.csv"
     rows = _read_rows(curves)
     done = {(m, s) for m in methods for s in seeds
@@ -495,23 +540,34 @@ def main(args: list[str] | None = None) -> int:
     t0 = time.perf_counter()
     print(f"transfer: {len(jobs)} jobs ({len(done)} method-seeds already in {curves}), {opts.stand_episodes} "
           f"stand episodes of {opts.episode_seconds:g} s each, {opts.workers} worker(s)", flush=True)
+    failed = []
+    pool = ProcessPoolExecutor(opts.workers, mp_context=get_context("spawn"), initializer=_ignore_sigint)
     try:
-        with ProcessPoolExecutor(opts.workers, mp_context=get_context("spawn")) as pool:
-            futures = {pool.submit(run_job, m, job_seeds, trial): (m, job_seeds) for m, job_seeds in jobs}
-            for fut in futures:
-                m, job_seeds = futures[fut]
+        futures = {pool.submit(run_job, m, job_seeds, trial): (m, job_seeds) for m, job_seeds in jobs}
+        for fut in as_completed(futures):
+            m, job_seeds = futures[fut]
+            try:
                 new = fut.result()
-                rows.extend(new)
-                _write_rows(curves, rows)
-                for s in job_seeds:
-                    mine = [r for r in new if r["seed"] == s]
-                    last = mine[-1]
-                    print(f"transfer: {m} seed {s}: chirp {last['mae_chirp_n']:.2f} N, "
-                          f"0.1 Hz {last['mae_sine_0p1hz_n']:.2f} N after {len(mine)} stand episodes, "
-                          f"e-stops {sum(r['estops'] for r in mine)} | {time.perf_counter() - t0:.0f} s", flush=True)
+            except Exception as exc:  # one job's failure (a diverged run, a bad pretrained run) is its own
+                failed.append(m)
+                print(f"transfer: error: {m} seeds {', '.join(map(str, job_seeds))}: {type(exc).__name__}: {exc} "
+                      "(its rows are not written; the other jobs go on)", file=sys.stderr, flush=True)
+                continue
+            rows.extend(new)
+            _write_rows(curves, rows)  # after every job: a kill loses only the jobs still running
+            for s in job_seeds:
+                mine = [r for r in new if r["seed"] == s]
+                last = mine[-1]
+                print(f"transfer: {m} seed {s}: chirp {last['mae_chirp_n']:.2f} N, "
+                      f"0.1 Hz {last['mae_sine_0p1hz_n']:.2f} N after {len(mine)} stand episodes, "
+                      f"e-stops {sum(r['estops'] for r in mine)} | {time.perf_counter() - t0:.0f} s", flush=True)
     except KeyboardInterrupt:
+        pool.shutdown(wait=False, cancel_futures=True)
+        for proc in list(getattr(pool, "_processes", {}).values()):  # the jobs running now are given up
+            proc.terminate()
         print(f"transfer: interrupted; finished jobs are in {curves} (rerun the command to resume)", file=sys.stderr)
         return 130
+    pool.shutdown()
     reference = None
     if opts.reference_pid is not None:
         gains = load_tuned_gains(opts.reference_pid)
@@ -527,7 +583,7 @@ def main(args: list[str] | None = None) -> int:
                 opts.episode_seconds)
     for line in lines:
         print(line)
-    return 0
+    return 1 if failed else 0
 
 
 if __name__ == "__main__":

@@ -107,7 +107,7 @@ def main(args: list[str] | None = None) -> int:
     cfg = load_agent_config()
     try:
         search = _search_for(opts)
-        plant = _plant(opts.plant)
+        plant = _plant(opts.plant, opts.out)
     except (BaselineError, DobError) as exc:
         print(f"tune-pid: error: {exc}", file=sys.stderr)
         return 2
@@ -132,10 +132,12 @@ def main(args: list[str] | None = None) -> int:
     return 0
 
 
-def _plant(path: Path | None) -> PlantParams | None:
+def _plant(path: Path | None, out: Path | None = None) -> PlantParams | None:
     """The plant of --plant (None: config/sim.yaml's); BaselineError naming the file."""
     if path is None:
         return None
+    if out is None:  # the default file is the nominal plant's baseline, which the residual builds on
+        raise BaselineError("--plant needs --out FILE: config/pid_tuned.yaml holds the nominal plant's gains")
     if not path.is_file():
         raise BaselineError(f"--plant: no such file {path}")
     try:

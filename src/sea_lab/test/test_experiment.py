@@ -246,3 +246,21 @@ def test_ctrl_c_checkpoints_every_run_and_resume_finishes(tmp_path):
     assert main(["--resume", str(out)]) == 0
     for run in ("paper-s1", "paper-s2"):
         assert [int(r["episode"]) for r in rows(out / run / "episodes.csv")] == list(range(6))
+
+
+def test_a_residual_study_keeps_the_base_gains_it_was_made_with(tmp_path):
+    from sea_agent.control.baselines import GAIN_KEYS, load_tuned_gains
+    from sea_lab.study import parse_study, run_key, study_record
+
+    spec = study_file(tmp_path, variants={"plain": {}, "res": {"formulation.residual_base": "tuned-pid"}})
+    study = load_study(spec)
+    now = load_tuned_gains()
+    assert study.residual_base_gains == {k: getattr(now, k) for k in GAIN_KEYS}
+    assert study.env_config().base_gains == now
+    record = study_record(study)
+    record["residual_base_gains"] = {**record["residual_base_gains"], "kp_a_per_n": 0.005}  # another tuning
+    again = parse_study(record, "study.yaml")
+    assert again.env_config().base_gains.kp_a_per_n == 0.005  # the recorded gains, not the file's
+    keys = {r.name: run_key(r, 3) for r in study.runs()}
+    keys_again = {r.name: run_key(r, 3) for r in again.runs()}
+    assert keys["plain-s1"] == keys_again["plain-s1"] and keys["res-s1"] != keys_again["res-s1"]

@@ -55,20 +55,25 @@ def test_a_learner_starts_from_the_runs_weights_and_statistics(pretrained, varia
     assert learner.critic_warmup_left == 1
 
 
-def test_restarted_statistics_act_as_before_and_follow_the_new_plant(pretrained):
+def test_restarted_statistics_keep_their_values_and_weigh_as_fewer_steps(pretrained):
     run = read_run(pretrained / "scratch-s1")
-    ft = FineTune(run.run_dir, obs_stats="restart", critic_warmup_updates=0)
+    assert float(run.obs_norm["count"]) == 400  # two 2 s episodes
+    ft = FineTune(run.run_dir, obs_stats="restart", critic_warmup_updates=0, obs_weight_steps=100)
     cfg = fine_tune_config(stand_cfg(), run, ft)
     stand = PlantParams(pendulum_mass_kg=30.0, lever_arm_m=0.22)
     with InProcessTrainer(cfg, EnvConfig(plant=stand)) as trainer:
         init_learner(trainer.learner, run, ft)
         norm = trainer.learner.models.obs_norm
-        assert float(norm.count) == 0 and torch.equal(norm.loc, run.obs_norm["loc"])
+        assert float(norm.count) == 100 and torch.equal(norm.loc, run.obs_norm["loc"])
+        assert torch.allclose(norm.m2 / 99, run.obs_norm["m2"] / 399 * (100 / 99) * (399 / 400), rtol=1e-9)
         trainer.policy.load(trainer.learner.policy_weights())
         trainer.train(1)
-    # The statistics are the stand's episodes' alone now (200 steps), not 400 + 200.
-    assert float(norm.count) == 200
+    assert float(norm.count) == 300  # 100 + the stand's 200 steps: the stand weighs twice the pretraining
     assert not torch.equal(norm.loc, run.obs_norm["loc"])
+    kept = FineTune(run.run_dir, critic_warmup_updates=0)
+    learner = Learner(cfg)
+    init_learner(learner, run, kept)
+    assert float(learner.models.obs_norm.count) == 400
 
 
 def test_the_critic_warms_up_before_the_policy_moves(pretrained):
@@ -91,6 +96,19 @@ def test_the_critic_warms_up_before_the_policy_moves(pretrained):
         body = {k: v for k, v in trainer.learner.models.policy_net.state_dict().items() if "obs_norm" not in k}
         assert not all(torch.equal(v, policy0[k]) for k, v in body.items())  # then it learns
         assert trainer.learner.critic_warmup_left == 0
+
+
+def test_after_the_warm_up_adam_starts_afresh(pretrained):
+    """The first policy-moving update must have Adam's start-up correction (step 1), not the warm-up's count."""
+    run = read_run(pretrained / "scratch-s1")
+    ft = FineTune(run.run_dir, critic_warmup_updates=1)
+    with InProcessTrainer(fine_tune_config(stand_cfg(), run, ft), EnvConfig(plant=PlantParams())) as trainer:
+        init_learner(trainer.learner, run, ft)
+        trainer.train(1)
+        assert not trainer.learner.optimizer.state  # fresh: what a new run's Adam is
+        trainer.train(1)
+        steps = {float(s["step"]) for s in trainer.learner.optimizer.state.values()}
+    assert len(steps) == 1 and steps.pop() > 0
 
 
 def test_unusable_runs_and_options_are_named(tmp_path, pretrained):

@@ -154,3 +154,28 @@ def test_the_stacked_evaluation_is_run_policys_on_the_stand(method):
                 for traj in (chirp_for(c.formulation, 3.0), SineTrajectory(0.1, c.formulation.force_amplitude_n))]
         assert [chirp[k], sine[k]] == pytest.approx(want, rel=1e-4), k  # float32 products: bmm vs addmm
     assert chirp[0] != chirp[1]  # two seeds' networks, not one
+
+
+def test_a_resume_with_other_options_is_refused(tmp_path, capsys):
+    out = tmp_path / "trial"
+    assert transfer.main(tiny(out, "--methods", "base", "--seeds", "1", "--stand-episodes", "1")) == 0
+    capsys.readouterr()
+    assert transfer.main(tiny(out, "--methods", "base", "--seeds", "1", "--stand-episodes", "1",
+                              "--eval-seconds", "3")) == 2
+    err = capsys.readouterr().err
+    assert "eval_seconds 2.0" in err and "3.0" in err and "another --out" in err
+
+
+def test_a_failing_job_is_named_and_the_others_are_kept(tmp_path, capsys):
+    """A broken pretrained run fails its own job; base's rows are written and the exit status says so."""
+    pre = tmp_path / "pre"
+    (pre / "scratch-s1" / "checkpoints").mkdir(parents=True)
+    (pre / "scratch-s1" / "checkpoints" / "state.pt").write_bytes(b"not a checkpoint")
+    (pre / "scratch-s1" / "config.yaml").write_text("agent: {}\n")
+    (pre / "study.yaml").write_text("format: x\n")
+    out = tmp_path / "trial"
+    code = transfer.main(tiny(out, "--methods", "base,pretrained", "--seeds", "1", "--stand-episodes", "1",
+                              "--pretrained", str(pre)))
+    assert code == 1
+    assert "transfer: error: pretrained seeds 1" in capsys.readouterr().err
+    assert {r["method"] for r in rows_of(out)} == {"base"}

@@ -79,3 +79,5 @@ def test_tune_pid_searches_on_the_plant_file_it_is_given(tmp_path, capsys) -> No
     capsys.readouterr()
     assert tune_pid.main([*common, "--plant", str(tmp_path / "none.yaml"), "--out", str(tmp_path / "x.yaml")]) == 2
     assert "--plant: no such file" in capsys.readouterr().err
+    assert tune_pid.main([*common, "--plant", str(stand)]) == 2  # would overwrite config/pid_tuned.yaml
+    assert "--plant needs --out" in capsys.readouterr().err

@@ -155,10 +155,10 @@ class ResidualBase:
         self._base_a = float(self.pid.step(np.array([desired_n]), np.array([force_n]))[0])
         return self._base_a
 
-    def applied(self, applied_a: float, requested_a: float) -> None:
-        """What reached the motor of the last total request: its base part is applied - (requested - base)."""
+    def applied(self, applied_a: float, residual_a: float) -> None:
+        """What reached the motor of the last request: its base part is applied - the policy's residual, the
+        in-process environment's rule (a total cut at the current limit counts as the base's being cut)."""
         np = self._np
-        residual_a = requested_a - self._base_a
         self.pid.applied(np.array([applied_a - residual_a]))
 
 
@@ -415,8 +415,10 @@ class ControlLoopNode(Node):
         if self.base is not None:
             last = episode.last_step
             if last is not None:
+                # Known once the supervisor's answer for that tick is in (usually before the next tick;
+                # a later one leaves that tick without anti-windup).
                 applied_a, _ = episode.applied_for(last)
-                self.base.applied(applied_a, last.requested_a)
+                self.base.applied(applied_a, float(getattr(last.extra, "current_a", 0.0)))
             obs.append(self.base.step(desired_n, sample.force_n))
         return obs
 

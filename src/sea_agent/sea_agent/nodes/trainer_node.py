@@ -20,7 +20,7 @@ from typing import Any
 from rclpy.utilities import remove_ros_args
 from tensordict import TensorDict
 
-from sea_agent.config import RESIDUAL_INIT_LOG_STD, AgentConfig, to_yaml_dict
+from sea_agent.config import RESIDUAL_INIT_LOG_STD, AgentConfig, from_ros_parameters, to_flat_dict, to_yaml_dict
 from sea_agent.nodes.checkpoints import CheckpointCoordinator, ResumeState
 from sea_agent.nodes.control_node import ControlLoopNode, EpisodeData, StepRecord, run_control_node
 from sea_agent.nodes.learner_feed import LearnerFeed
@@ -107,17 +107,22 @@ def finetune_overrides(lr: float | None) -> dict[str, Any]:
     return {"ppo.lr_start": lr, "ppo.lr_mid": lr, "ppo.lr_end": lr, "ppo.lr_decay_start_episode": 0}
 
 
-def check_pretrained_fits(pretrained: AgentConfig, cfg: AgentConfig, path: Path) -> None:
-    """The trainer's networks and formulation must be those of the pretrained run; ValueError naming the fix."""
+def check_pretrained_fits(pretrained: AgentConfig, cfg: AgentConfig, source: str) -> None:
+    """The trainer's networks and what they mean must be those of the run it starts from (``source``: the
+    option and the path); ValueError naming the fix."""
     p, f = pretrained.formulation, cfg.formulation
     if p.residual_base != f.residual_base:
         fix = f"add --residual {p.residual_base}" if p.residual else "drop --residual"
-        raise ValueError(f"--init-from {path}: its policy has residual_base {p.residual_base}, this run "
+        raise ValueError(f"{source}: its policy has residual_base {p.residual_base}, this run "
                          f"{f.residual_base}: {fix}")
-    for name in ("hidden_layers", "hidden_units", "activation", "obs_norm"):
-        if getattr(pretrained.ppo, name) != getattr(cfg.ppo, name):
-            raise ValueError(f"--init-from {path}: its ppo.{name} is {getattr(pretrained.ppo, name)!r}, this "
-                             f"run's {getattr(cfg.ppo, name)!r}: set it so in the parameter file")
+    checks = [(f"formulation.{n}", getattr(p, n), getattr(f, n))
+              for n in ("residual_limit_a", "current_limit_a", "obs_q_limit_rad")]
+    checks += [(f"ppo.{n}", getattr(pretrained.ppo, n), getattr(cfg.ppo, n))
+               for n in ("hidden_layers", "hidden_units", "activation", "obs_norm", "obs_norm_clip")]
+    for name, theirs, ours in checks:
+        if theirs != ours:
+            raise ValueError(f"{source}: its {name} is {theirs!r}, this run's {ours!r}: set it so in the "
+                             "parameter file")
 
 
 class Trainer(ControlLoopNode):
@@ -135,7 +140,9 @@ class Trainer(ControlLoopNode):
         super().__init__("trainer", TRAINER_SPECS, episode_seconds=opts.episode_seconds,
                          overrides={**residual_overrides(opts.residual), **finetune_overrides(opts.finetune_lr)})
         if resume.pretrained is not None:
-            check_pretrained_fits(resume.pretrained.cfg, self.cfg, opts.init_from)
+            check_pretrained_fits(resume.pretrained.cfg, self.cfg, f"--init-from {opts.init_from}")
+        elif resume.state is not None and resume.state.config:  # before config.yaml is rewritten below
+            check_pretrained_fits(from_ros_parameters(resume.state.config), self.cfg, f"--resume {opts.resume}")
         total = opts.episodes if opts.episodes is not None else self.values["episodes"]
         self.episodes.episodes = total
         # The ETA is in wall time; in real time (stand, realtime sim) that is the stand's time too.
@@ -321,8 +328,10 @@ class Trainer(ControlLoopNode):
     def _trainer_state_fields(self) -> dict[str, Any]:
         """The trainer's side of a checkpoint, as it stands now (the learner adds its state)."""
         # An episode still waiting for its bag's confirmation is not learned yet: not counted.
+        # The run's config travels with its weights: evaluate and compare build the policy (a residual's
+        # base and observation) from it.
         return {"next_episode": self.next_episode_index, "completed": self.learned_episodes,
-                "policy_rng": self.policy.rng_state(), "run_id": self.run_id,
+                "policy_rng": self.policy.rng_state(), "run_id": self.run_id, "config": to_flat_dict(self.cfg),
                 "extra": {"training_s": self.training_s, "prune": self.prune.state_dict(),
                           "queued_batches": list(self.feed.batches),
                           "unconfirmed_episodes": sorted(self.checkpoints.unconfirmed)}}

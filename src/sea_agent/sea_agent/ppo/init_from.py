@@ -9,9 +9,10 @@
 - ``fine_tune_state(learner_state, ft)`` / ``prepare_state(run, ft)``: the learner state a fine-tuning run
   starts from (what the graph's trainer sends its learner process).
 - ``init_learner(learner, run, ft)``: the run's policy and critic weights and observation statistics;
-  ``obs_stats="restart"`` keeps the statistics' current loc/scale for acting but restarts their counts,
-  so the first update on the new plant replaces them with its own episode's; the first
-  ``critic_warmup_updates`` updates train the critic only (``Learner.critic_warmup_left``).
+  ``obs_stats="restart"`` keeps the statistics' mean and spread but lets them weigh as at most
+  ``obs_weight_steps`` steps (one 60 s episode), so the new plant's first episodes move them quickly
+  and without a jump; the first ``critic_warmup_updates`` updates train the critic only
+  (``Learner.critic_warmup_left``).
   The optimiser, KL coefficient and schedule start fresh.
 """
 
@@ -27,8 +28,6 @@ from sea_agent.config import AgentConfig, from_ros_parameters
 from sea_agent.ppo.learner import Learner, LearnerError
 
 OBS_STATS = ("keep", "restart")
-# The running statistics' sums a restart zeroes; loc and scale stay until the first update replaces them.
-_RESTARTED = frozenset({"obs_norm.count", "obs_norm.mean", "obs_norm.m2"})
 
 
 class FineTuneError(ValueError):
@@ -43,6 +42,7 @@ class FineTune:
     lr: float | None = None  # constant learning rate of the fine-tuning; None: the run's own schedule
     obs_stats: str = "keep"
     critic_warmup_updates: int = 1
+    obs_weight_steps: int = 6000  # obs_stats="restart": the statistics weigh as this many steps at most
 
     def __post_init__(self) -> None:
         if self.obs_stats not in OBS_STATS:
@@ -51,6 +51,8 @@ class FineTune:
             raise FineTuneError(f"lr: must be in (0, 1), got {self.lr}")
         if not 0 <= self.critic_warmup_updates <= 1000:
             raise FineTuneError(f"critic_warmup_updates: must be in [0, 1000], got {self.critic_warmup_updates}")
+        if self.obs_weight_steps < 2:
+            raise FineTuneError(f"obs_weight_steps: must be >= 2, got {self.obs_weight_steps}")
 
 
 @dataclass(frozen=True)
@@ -108,7 +110,13 @@ def fine_tune_state(learner_state: dict[str, Any], ft: FineTune) -> dict[str, An
     state = dict(learner_state)
     if ft.obs_stats == "restart":
         for net in ("policy", "value"):
-            state[net] = {k: torch.zeros_like(v) if k in _RESTARTED else v for k, v in state[net].items()}
+            weights = dict(state[net])
+            count = float(weights["obs_norm.count"])
+            if count > ft.obs_weight_steps:  # the same mean and variance, fewer steps behind them
+                keep = ft.obs_weight_steps / count
+                weights["obs_norm.count"] = torch.full_like(weights["obs_norm.count"], ft.obs_weight_steps)
+                weights["obs_norm.m2"] = weights["obs_norm.m2"] * keep
+            state[net] = weights
     state["critic_warmup_left"] = ft.critic_warmup_updates
     return state
 

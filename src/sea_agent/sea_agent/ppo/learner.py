@@ -228,28 +228,16 @@ class Learner:
         return self.end_update(job, self.warm_up_critic(job, result))
 
     def warm_up_critic(self, job: UpdateJob, result: dict[str, float]) -> dict[str, float]:
-        """During the critic warm-up, after an update's epochs: the policy as before them (a critic-only
-        update), and no KL for the adaptation. Otherwise ``result`` unchanged."""
+        """During the critic warm-up, after an update's epochs: the policy's weights as before them (a
+        critic-only update), no KL for the adaptation, and a fresh Adam (step 0, zero moments) for both
+        networks, so the first update that moves the policy starts with Adam's bias correction, as a new
+        run does. Otherwise ``result`` unchanged."""
         if self.critic_warmup_left <= 0:
             return result
-        self._keep_policy(job.backup)
+        self.models.policy_net.load_state_dict(job.backup["policy"])
+        self.optimizer.state.clear()
         self.critic_warmup_left -= 1
         return {k: v for k, v in result.items() if k != "kl"}
-
-    def _keep_policy(self, snap: dict[str, Any]) -> None:
-        """Put the policy's weights and Adam moments back to ``snap`` (a critic-only update).
-
-        The step count stays the update's: the fused update keeps one per run for all its parameters.
-        """
-        self.models.policy_net.load_state_dict(snap["policy"])
-        n_policy = len(list(self.models.policy_net.parameters()))
-        state = self.optimizer.state_dict()
-        old = snap["optimizer"]["state"]
-        for index in range(n_policy):
-            now = state["state"][index]
-            for key in ("exp_avg", "exp_avg_sq"):
-                now[key] = old[index][key].clone() if index in old else torch.zeros_like(now[key])
-        self.optimizer.load_state_dict(state)
 
     def begin_update(self, batch: TensorDict, episodes: int = 1) -> UpdateJob:
         """Checks, learn mask, lr and KL coefficient of the update, a backup; the batch as RunData."""
