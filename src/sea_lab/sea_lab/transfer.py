@@ -148,6 +148,9 @@ def run_learners(method: str, seeds: Sequence[int], trial: Trial) -> list[dict[s
         for k, (seed, rec) in enumerate(zip(seeds, records, strict=True)):
             rows.append(_row(method, seed, episode, rec.metrics.mae_n, rec.metrics.max_overshoot_pct,
                              rec.terminated, rec.boundary_hits, (chirp[k], sine[k]), "", t0))
+        if episode % 5 == 0 or episode == trial.stand_episodes:  # an overnight log shows where it is
+            print(f"transfer: {method}: stand episode {episode}/{trial.stand_episodes}, chirp MAE "
+                  f"{np.mean(chirp):.2f} N (mean of {len(seeds)} seeds) | {time.perf_counter() - t0:.0f} s", flush=True)
     return rows
 
 
