@@ -348,9 +348,9 @@ def summarise(rows: Sequence[dict[str, Any]], methods: Sequence[str], seeds: Seq
 
 
 def plot_curves(rows: Sequence[dict[str, Any]], methods: Sequence[str], path: Path, title: str,
-                episode_seconds: float) -> Path:
+                episode_seconds: float, reference: tuple[str, float, float] | None = None) -> Path:
     """DIR/curves.png: chirp and 0.1 Hz MAE after each stand episode, per method the mean over seeds with
-    its 95 % t band (one seed: its curve)."""
+    its 95 % t band (one seed: its curve); ``reference`` (``--reference-pid``) as a dashed line."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -367,8 +367,12 @@ def plot_curves(rows: Sequence[dict[str, Any]], methods: Sequence[str], path: Pa
             stats = [mean_ci95([float(r[key]) for r in mine if int(r["stand_episode"]) == e]) for e in episodes]
             mean = np.array([m for m, _ in stats])
             half = np.array([0.0 if not math.isfinite(c) else c for _, c in stats])
-            (line,) = ax.plot(episodes, mean, label=method)
+            (line,) = ax.plot(episodes, mean, label=method, linestyle=":" if method == "base" else "-",
+                              linewidth=2.5 if method == "base" else 1.5, zorder=3 if method == "base" else 2)
             ax.fill_between(episodes, mean - half, mean + half, color=line.get_color(), alpha=0.2)
+        if reference is not None:
+            value = reference[1] if key == "mae_chirp_n" else reference[2]
+            ax.axhline(value, color="black", linestyle="--", linewidth=1, label="PID tuned off the budget")
         ax.set_title(f"deterministic MAE on the stand, {label}")
         ax.set_xlabel(f"stand episode ({episode_seconds:g} s each)")
         ax.set_ylabel("MAE [N]")
@@ -582,8 +586,9 @@ def main(args: list[str] | None = None) -> int:
     text, lines = summarise(rows, methods, seeds, reference)
     command = "ros2 run sea_lab transfer " + " ".join(shlex.quote(a) for a in argv)
     (opts.out / "summary.md").write_text(f"Written by `{command}`.\n\n{text}")
-    plot_curves(rows, methods, opts.out / "curves.png", f"{opts.stand.stem}: {command.split(' --out')[0]}",
-                opts.episode_seconds)
+    plot_curves(rows, methods, opts.out / "curves.png",
+                f"stand {opts.stand.stem}: {opts.seeds} training seeds, mean and 95 % t band", opts.episode_seconds,
+                reference)
     for line in lines:
         print(line)
     return 1 if failed else 0
