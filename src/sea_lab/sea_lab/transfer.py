@@ -470,30 +470,34 @@ def _file_digest(path: Path | None) -> str | None:
     return hashlib.sha256(path.read_bytes()).hexdigest()[:16] if path is not None and path.is_file() else None
 
 
-def trial_record(opts: argparse.Namespace) -> dict[str, Any]:
-    """What decides the rows of DIR/curves.csv besides method and seed: a resume must agree on all of it."""
+def trial_record(opts: argparse.Namespace, methods: Sequence[str]) -> dict[str, Any]:
+    """What decides the rows of DIR/curves.csv besides method and seed: a resume must agree on all of it
+    (the pretraining and fine-tuning options once a pretrained method has run)."""
     from sea_common.packages import config_file
 
-    return {"stand": str(opts.stand), "stand_sha256": _file_digest(opts.stand),
-            "base_gains_sha256": _file_digest(config_file("pid_tuned.yaml")),
-            "stand_episodes": opts.stand_episodes, "episode_seconds": opts.episode_seconds,
-            "eval_seconds": opts.eval_seconds, "pretrained": str(opts.pretrained) if opts.pretrained else None,
-            "finetune_lr": opts.finetune_lr, "obs_stats": opts.obs_stats, "critic_warmup": opts.critic_warmup}
+    record = {"stand": str(opts.stand), "stand_sha256": _file_digest(opts.stand),
+              "base_gains_sha256": _file_digest(config_file("pid_tuned.yaml")),
+              "stand_episodes": opts.stand_episodes, "episode_seconds": opts.episode_seconds,
+              "eval_seconds": opts.eval_seconds}
+    if any(m in PRETRAINED_VARIANT for m in methods):
+        record.update(pretrained=str(opts.pretrained), finetune_lr=opts.finetune_lr, obs_stats=opts.obs_stats,
+                      critic_warmup=opts.critic_warmup)
+    return record
 
 
 def check_trial_record(path: Path, record: dict[str, Any]) -> None:
-    """Write DIR/trial.yaml, or check a resumed one against this command: TransferError naming what differs."""
+    """Write DIR/trial.yaml, or check a resumed one against this command (TransferError naming what
+    differs); options a resume adds (pretrained methods to an earlier trial) are added to it."""
     import yaml
 
-    if path.is_file():
-        old = yaml.safe_load(path.read_text()) or {}
-        differs = [k for k in record if old.get(k) != record[k]]
-        if differs:
-            k = differs[0]
-            raise TransferError(f"{path.parent} holds a trial with {k} {old.get(k)!r}, this command's is "
-                                f"{record[k]!r}: give another --out, or the same options")
-        return
-    path.write_text(yaml.safe_dump(record, sort_keys=False))
+    old = (yaml.safe_load(path.read_text()) or {}) if path.is_file() else {}
+    differs = [k for k in record if k in old and old[k] != record[k]]
+    if differs:
+        k = differs[0]
+        raise TransferError(f"{path.parent} holds a trial with {k} {old[k]!r}, this command's is "
+                            f"{record[k]!r}: give another --out, or the same options")
+    if any(k not in old for k in record):
+        path.write_text(yaml.safe_dump({**old, **record}, sort_keys=False))
 
 
 def _read_rows(path: Path) -> list[dict[str, Any]]:
@@ -529,7 +533,7 @@ def main(args: list[str] | None = None) -> int:
     seeds = list(range(1, opts.seeds + 1))
     opts.out.mkdir(parents=True, exist_ok=True)
     try:
-        check_trial_record(opts.out / "trial.yaml", trial_record(opts))
+        check_trial_record(opts.out / "trial.yaml", trial_record(opts, methods))
     except TransferError as exc:
         print(f"transfer: error: {exc}", file=sys.stderr)
         return 2
