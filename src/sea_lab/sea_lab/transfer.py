@@ -541,7 +541,8 @@ def main(args: list[str] | None = None) -> int:
     rows = _read_rows(curves)
     done = {(m, s) for m in methods for s in seeds
             if sum(1 for r in rows if r["method"] == m and int(r["seed"]) == s) == opts.stand_episodes}
-    rows = [r for r in rows if (r["method"], int(r["seed"])) in done]
+    # Rows of methods this command does not run stay; an unfinished job's rows go (it reruns).
+    rows = [r for r in rows if (r["method"], int(r["seed"])) in done or r["method"] not in methods]
     # A learning method's missing seeds are one stacked job; a fixed controller's, one job per seed.
     jobs: list[tuple[str, tuple[int, ...]]] = []
     for m in methods:

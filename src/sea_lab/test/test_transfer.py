@@ -65,6 +65,9 @@ def test_a_rerun_keeps_finished_jobs_and_reruns_the_rest(tmp_path, capsys):
     assert "1 jobs (1 method-seeds already in" in capsys.readouterr().out
     again = rows_of(out)
     assert [r for r in again if r["method"] == "base"] == kept
+    # A later command with another method keeps the rows of these.
+    assert transfer.main(tiny(out, "--methods", "scratch", "--seeds", "1")) == 0
+    assert {r["method"] for r in rows_of(out)} == {"base", "residual", "scratch"}
     res = [(r["stand_episode"], r["mae_train_n"], r["mae_chirp_n"]) for r in again if r["method"] == "residual"]
     assert res == [(r["stand_episode"], r["mae_train_n"], r["mae_chirp_n"]) for r in first
                    if r["method"] == "residual"]  # the same seed gives the same episodes
