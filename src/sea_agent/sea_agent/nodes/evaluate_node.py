@@ -103,11 +103,16 @@ class Evaluate(EvaluationNode):
     source = CurrentCommand.SOURCE_AGENT
 
     def __init__(self, opts: argparse.Namespace) -> None:
-        state = ckpt.load(ckpt.resolve(opts.checkpoint))
+        try:
+            state = ckpt.load(ckpt.resolve(opts.checkpoint))
+        except ckpt.CheckpointError:
+            state = None  # named below, after the parameters: a bad parameter file is reported first
         # A residual policy needs its base and its observation: the checkpoint's formulation says so.
         residual = {k: v for k, v in (state.config or {}).items()
-                    if k in ("formulation.residual_base", "formulation.residual_limit_a")}
+                    if k in ("formulation.residual_base", "formulation.residual_limit_a")} if state else {}
         super().__init__("evaluate", opts, overrides=residual)
+        if state is None:
+            state = ckpt.load(ckpt.resolve(opts.checkpoint))
         configure_torch_threads(1)
         self.policy = FastPolicy(self.cfg)
         self.policy.load(ckpt.policy_weights(state))
