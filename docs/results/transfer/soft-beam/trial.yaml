@@ -4,7 +4,3 @@ base_gains_sha256: 14a7aeee048ff05e
 stand_episodes: 30
 episode_seconds: 60.0
 eval_seconds: 60.0
-pretrained: null
-finetune_lr: null
-obs_stats: keep
-critic_warmup: 1
