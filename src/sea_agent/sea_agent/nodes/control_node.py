@@ -12,15 +12,18 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
+import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 
 from sea_agent.config import AgentConfig, from_ros_parameters, preset_spec
 from sea_agent.config import param_specs as agent_param_specs
+from sea_agent.control.baselines import load_tuned_gains
+from sea_agent.control.pid import PidBatch
 from sea_agent.nodes.episode import EpisodeController, Outcome
 from sea_agent.nodes.recorder_protocol import (
     RECORDED_FROM_THE_START,
@@ -42,6 +45,7 @@ from sea_common.sign_off import SIGN_OFF_ACK_S, sign_off
 from sea_common.tick_join import JoinedTick
 from sea_common.tick_subscriber import stamp_ns, subscribe_ticks
 from sea_msgs.msg import CurrentCommand, EpisodeEvent, ForceStamped, SafetyStatus
+from sea_task.formulation import FormulationConfig
 from sea_task.reward import MetricsAccumulator
 from sea_task.trajectory import ChirpTrajectory, SineTrajectory
 
@@ -133,16 +137,8 @@ class ResidualBase:
     """The residual formulation's base controller on the graph: config/pid_tuned.yaml's PID (one element
     of ``PidBatch``, as the in-process environment runs it), with anti-windup from the applied current."""
 
-    def __init__(self, form: Any) -> None:
-        import dataclasses
-
-        import numpy as np
-
-        from sea_agent.control.baselines import load_tuned_gains
-        from sea_agent.control.pid import PidBatch
-
-        gains = dataclasses.replace(load_tuned_gains(), output_limit_a=form.current_limit_a, dt_s=form.dt_s)
-        self._np = np
+    def __init__(self, form: FormulationConfig) -> None:
+        gains = replace(load_tuned_gains(), output_limit_a=form.current_limit_a, dt_s=form.dt_s)
         self.pid = PidBatch(gains, 1)
         self._base_a = 0.0
 
@@ -151,14 +147,12 @@ class ResidualBase:
         self._base_a = 0.0
 
     def step(self, desired_n: float, force_n: float) -> float:
-        np = self._np
         self._base_a = float(self.pid.step(np.array([desired_n]), np.array([force_n]))[0])
         return self._base_a
 
     def applied(self, applied_a: float, residual_a: float) -> None:
         """What reached the motor of the last request: its base part is applied - the policy's residual, the
         in-process environment's rule (a total cut at the current limit counts as the base's being cut)."""
-        np = self._np
         self.pid.applied(np.array([applied_a - residual_a]))
 
 
