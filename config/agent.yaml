@@ -33,7 +33,7 @@ trainer:
     formulation.obs_q_limit_rad: 0.25
     # Run seed: network init, action sampling, per-episode trajectory draws (ours)
     formulation.seed: 0
-    # Residual learning: the command is this base controller's plus the policy's bounded residual, and the observation gets the base's command (none: the paper's formulation; tuned-pid: config/pid_tuned.yaml's PID) (ours)
+    # Residual learning: the command is this base controller's plus the policy's bounded residual, and the observation gets the base's command (none: the paper's formulation; tuned-pid: config/pid_tuned.yaml's PID; dob: config/pid_dob.yaml's DOB + PID, the residual added after its compensation) (ours)
     formulation.residual_base: none
     # Bound of the residual: the policy's action +-1 maps to +-this, added to the base's command before the current limit (ours) [A]
     formulation.residual_limit_a: 0.25

@@ -286,3 +286,20 @@ def test_a_residual_trainer_fine_tunes_a_pretrained_run_on_the_stand(launch, ros
 
     _, policy, cfg = load_policy(str(run), AgentConfig())
     assert cfg.formulation.residual_base == "tuned-pid" and policy.obs_dim == 6
+
+
+def test_a_residual_trainer_learns_on_the_dob_base(launch, ros_node, wait_for, tmp_path) -> None:
+    log = EventLog(ros_node)
+    start_stand(launch)
+    run = tmp_path / "run"
+    trainer = launch("sea_agent", "trainer", "--residual", "dob", "--episodes", "1", "--episode-seconds",
+                     str(EPISODE_S), "--run-dir", str(run))
+    wait_for(lambda: not trainer.alive(), 240, f"the trainer to finish\n{trainer.output()[-3000:]}")
+    assert trainer.proc.returncode == 0, trainer.output()[-3000:]
+    (end,) = log.of(EpisodeEvent.EVENT_END)
+    assert end.used_for_learning and end.mae_n < 30.0 and end.max_overshoot_pct < 100.0, end
+    from sea_agent.config import AgentConfig
+    from sea_lab.compare import load_policy
+
+    _, policy, cfg = load_policy(str(run), AgentConfig())
+    assert cfg.formulation.residual_base == "dob" and policy.obs_dim == 6

@@ -11,6 +11,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from sea_agent.config import AgentConfig
+from sea_agent.control.dob import DobSettings, NominalModel
 from sea_agent.control.pid import PidBatch, PidController, PidGains
 from sea_agent.ppo.buffer import EpisodeBuffer
 from sea_agent.ppo.policy import FastPolicy
@@ -20,20 +21,23 @@ from sea_agent.sim.stacked import StackedEnvCore, StackedRuns
 from sea_sim.plant import PlantParams
 
 GAINS = PidGains(kp_a_per_n=0.012, ki_a_per_n_s=0.004, kd_a_s_per_n=2e-4, error_filter_hz=2.0)
+DOB_SETTINGS = DobSettings(NominalModel(a=(-0.19, -0.08, -0.71), b=(80.0, -74.6)), q_cutoff_hz=10.0, q_order=2)
+BASES = ("tuned-pid", "dob")
 LIMIT_A = 0.75
 RESIDUAL_A = 0.25
 
 
-def residual_cfg(seed: int = 3, seconds: float = 2.0, **ppo) -> AgentConfig:
+def residual_cfg(seed: int = 3, seconds: float = 2.0, base: str = "tuned-pid", **ppo) -> AgentConfig:
     return AgentConfig().replace(
-        formulation={"episode_seconds": seconds, "seed": seed, "residual_base": "tuned-pid",
+        formulation={"episode_seconds": seconds, "seed": seed, "residual_base": base,
                      "residual_limit_a": RESIDUAL_A},
         ppo={"hidden_units": 32, "num_epochs": 2, "minibatch_size": 64, "train_batch_size": 150,
              "init_log_std": -1.6, **ppo})
 
 
 def env_cfg(seed: int | None = None) -> EnvConfig:
-    return EnvConfig(plant=PlantParams(), seed=seed, base_gains=GAINS)
+    """The tuned-pid base with GAINS; a dob run takes DOB_SETTINGS on the same PID."""
+    return EnvConfig(plant=PlantParams(), seed=seed, base_gains=GAINS, base_dob=DOB_SETTINGS)
 
 
 finite_force = st.floats(-300.0, 300.0, allow_nan=False)
@@ -103,11 +107,12 @@ def test_the_residual_observation_carries_the_base_command():
     assert clamped == 1  # the first tick: the supervisor arms on it (DISARMED, 0 A applied)
 
 
-@settings(max_examples=25, deadline=None)
+@pytest.mark.parametrize("base", BASES)
+@settings(max_examples=20, deadline=None)
 @given(seed=st.integers(0, 2**31 - 1), steps=st.integers(50, 300))
-def test_at_the_start_the_residual_policy_stays_within_the_bases_bounds(seed, steps):
+def test_at_the_start_the_residual_policy_stays_within_the_bases_bounds(base, seed, steps):
     """Untrained policy, sampled as in training: the total is base + at most residual_limit_a, within +-limit."""
-    cfg = residual_cfg(seed=seed % 1000 + 1)
+    cfg = residual_cfg(seed=seed % 1000 + 1, base=base)
     core = SeaEnvCore(cfg, env_cfg(seed))
     policy = FastPolicy(cfg, seed=seed)
     obs = core.reset()[0]
@@ -142,8 +147,9 @@ def test_a_residual_run_trains_in_process_and_masks_only_what_safety_changed():
     assert int(overridden.sum()) < overridden.numel() // 10  # what safety changed, not every step
 
 
-def test_stacked_residual_runs_equal_the_runs_alone():
-    cfgs = [residual_cfg(seed=31), residual_cfg(seed=32)]
+@pytest.mark.parametrize("base", BASES)
+def test_stacked_residual_runs_equal_the_runs_alone(base):
+    cfgs = [residual_cfg(seed=31, base=base), residual_cfg(seed=32, base=base)]
     stacked = StackedRuns(cfgs, env_cfg())
     alone = [StackedRuns([c], env_cfg()) for c in cfgs]
     for _ in range(2):
@@ -156,8 +162,9 @@ def test_stacked_residual_runs_equal_the_runs_alone():
             assert torch.allclose(x, y, rtol=1e-5, atol=1e-6), k
 
 
-def test_a_stacked_element_resumes_with_its_base_state():
-    core = StackedEnvCore([residual_cfg(seed=41), residual_cfg(seed=42)], env_cfg())
+@pytest.mark.parametrize("base", BASES)
+def test_a_stacked_element_resumes_with_its_base_state(base):
+    core = StackedEnvCore([residual_cfg(seed=41, base=base), residual_cfg(seed=42, base=base)], env_cfg())
     core.reset()
     for _ in range(40):
         core.step(np.full(2, 0.3))

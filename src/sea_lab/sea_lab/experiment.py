@@ -199,7 +199,7 @@ def _open_stacks(folder: Path, study: Study, specs: list[RunSpec], wall: dict[st
     done = {s.name: int(states[s.name]["episodes_done"]) if s.name in states else 0 for s in specs}
     stacks = []
     for group in _groups(specs, done):
-        runs = StackedRuns([s.cfg for s in group], study.env_config())
+        runs = StackedRuns([s.cfg for s in group], study.env_config(group[0].cfg.formulation.residual_base))
         for k, spec in enumerate(group):
             run_dir = folder / spec.name
             if spec.name in states:

@@ -41,7 +41,7 @@ STUDY_FORMAT = "sea-rl-study/1"
 PLOT_METRICS = ("episode_reward", "mae_n", "kl", "entropy", "explained_variance", "lr")
 _NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$")
 _KEYS = {"study", "description", "seeds", "episodes", "episode_seconds", "progress_every", "checkpoint_every",
-         "base", "variants", "plots", "env", "residual_base_gains"}
+         "base", "variants", "plots", "env", "residual_base_gains", "residual_base_dob"}
 
 
 class StudyError(ValueError):
@@ -83,22 +83,29 @@ class Study:
     # The residual runs' base (config/pid_tuned.yaml's gains when the study was made: a later tune-pid does
     # not change a study's runs); None without residual runs.
     residual_base_gains: dict[str, float] | None = None
+    # The dob base's PID gains and DOB (config/pid_dob.yaml's when the study was made); None without dob runs.
+    residual_base_dob: dict[str, Any] | None = None
     _runs: list[RunSpec] = field(default_factory=list, compare=False, repr=False)
 
     def runs(self) -> list[RunSpec]:
         return list(self._runs)
 
-    def env_config(self) -> EnvConfig:
-        """The environment the runs train in: the nominal simulator, or the env section's randomised one."""
+    def env_config(self, residual_base: str = "tuned-pid") -> EnvConfig:
+        """The environment runs with this residual base train in: the nominal simulator, or the env section's
+        randomised one, with the base as the study recorded it."""
         from sea_agent.control.pid import PidGains
         from sea_agent.sim.env import EnvConfig, load_plant
         from sea_sim.randomise import ParamRanges
 
-        gains = PidGains(**self.residual_base_gains) if self.residual_base_gains else None
+        if residual_base == "dob" and self.residual_base_dob:
+            gains, dob = _dob_from_record(self.residual_base_dob)
+        else:
+            gains = PidGains(**self.residual_base_gains) if self.residual_base_gains else None
+            dob = None
         ranges = self.env.get("randomise")
         if not ranges:
-            return EnvConfig(base_gains=gains)
-        return EnvConfig(randomise=ParamRanges.from_mapping(ranges, load_plant()), base_gains=gains)
+            return EnvConfig(base_gains=gains, base_dob=dob)
+        return EnvConfig(randomise=ParamRanges.from_mapping(ranges, load_plant()), base_gains=gains, base_dob=dob)
 
 
 def _config_dir_candidates() -> list[Path]:
@@ -211,13 +218,16 @@ def parse_study(doc: Any, source: str, seeds: int | None = None, episodes: int |
             except ParameterError as exc:
                 raise StudyError(f"{where}: variant '{vname}': {exc}") from exc
             runs.append(RunSpec(name, vname, seed, cfg, env_text))
-    gains = _residual_base_gains(doc.get("residual_base_gains"), where) if any(
-        r.cfg.formulation.residual for r in runs) else None
-    if gains is not None:  # part of what decides a residual run
-        runs = [replace(r, env=r.env + yaml.safe_dump({"residual_base_gains": gains}, sort_keys=True))
-                if r.cfg.formulation.residual else r for r in runs]
+    bases = {r.cfg.formulation.residual_base for r in runs}
+    gains = _residual_base_gains(doc.get("residual_base_gains"), where) if "tuned-pid" in bases else None
+    dob = _residual_base_dob(doc.get("residual_base_dob"), where) if "dob" in bases else None
+    recorded = {"tuned-pid": {"residual_base_gains": gains}, "dob": {"residual_base_dob": dob}}
+    # part of what decides a residual run
+    runs = [replace(r, env=r.env + yaml.safe_dump(recorded[r.cfg.formulation.residual_base], sort_keys=True))
+            if r.cfg.formulation.residual else r for r in runs]
     return Study(name, description, n_seeds, n_episodes, float(secs), progress, ckpt, base, variants,
-                 tuple(plots), source, config_path, env=env, residual_base_gains=gains, _runs=runs)
+                 tuple(plots), source, config_path, env=env, residual_base_gains=gains, residual_base_dob=dob,
+                 _runs=runs)
 
 
 def _residual_base_gains(recorded: Any, where: str) -> dict[str, float]:
@@ -235,6 +245,35 @@ def _residual_base_gains(recorded: Any, where: str) -> dict[str, float]:
         return {k: float(getattr(PidGains(**recorded), k)) for k in GAIN_KEYS}
     except (TypeError, PidError) as exc:
         raise StudyError(f"{where}: 'residual_base_gains': {exc}") from exc
+
+
+def _residual_base_dob(recorded: Any, where: str) -> dict[str, Any]:
+    """The dob base: the one a study folder recorded, else config/pid_dob.yaml's now (checked either way)."""
+    from sea_agent.control.baselines import GAIN_KEYS, BaselineError, load_dob
+    from sea_agent.control.dob import DobError
+    from sea_agent.control.pid import PidError
+
+    if recorded is None:
+        try:
+            g, d = load_dob()
+        except (BaselineError, DobError) as exc:
+            raise StudyError(f"{where}: dob residual variants need config/pid_dob.yaml: {exc}") from exc
+        recorded = {"gains": {k: float(getattr(g, k)) for k in GAIN_KEYS},
+                    "model_a": list(d.model.a), "model_b": list(d.model.b), "q_cutoff_hz": d.q_cutoff_hz,
+                    "q_order": d.q_order}
+    try:
+        _dob_from_record(recorded)
+    except (KeyError, TypeError, PidError, DobError) as exc:
+        raise StudyError(f"{where}: 'residual_base_dob': {exc}") from exc
+    return recorded
+
+
+def _dob_from_record(d: dict[str, Any]):
+    from sea_agent.control.dob import DobSettings, NominalModel
+    from sea_agent.control.pid import PidGains
+
+    return PidGains(**d["gains"]), DobSettings(NominalModel(tuple(d["model_a"]), tuple(d["model_b"])),
+                                              q_cutoff_hz=float(d["q_cutoff_hz"]), q_order=int(d["q_order"]))
 
 
 def _env_section(value: Any, where: str) -> dict[str, Any]:
@@ -281,7 +320,8 @@ def study_record(study: Study) -> dict[str, Any]:
             "progress_every": study.progress_every, "checkpoint_every": study.checkpoint_every,
             "base": study.base, "variants": study.variants, "plots": list(study.plots),
             "config_path": study.config_path, **({"env": study.env} if study.env else {}),
-            **({"residual_base_gains": study.residual_base_gains} if study.residual_base_gains else {})}
+            **({"residual_base_gains": study.residual_base_gains} if study.residual_base_gains else {}),
+            **({"residual_base_dob": study.residual_base_dob} if study.residual_base_dob else {})}
 
 
 def study_from_record(folder: Path, episodes: int | None = None) -> Study:

@@ -264,3 +264,26 @@ def test_a_residual_study_keeps_the_base_gains_it_was_made_with(tmp_path):
     keys = {r.name: run_key(r, 3) for r in study.runs()}
     keys_again = {r.name: run_key(r, 3) for r in again.runs()}
     assert keys["plain-s1"] == keys_again["plain-s1"] and keys["res-s1"] != keys_again["res-s1"]
+
+
+def test_a_dob_residual_study_keeps_the_dob_it_was_made_with(tmp_path):
+    from sea_agent.control.baselines import load_dob
+    from sea_lab.study import parse_study, run_key, study_record
+
+    spec = study_file(tmp_path, variants={"pid": {"formulation.residual_base": "tuned-pid"},
+                                          "dob": {"formulation.residual_base": "dob"}})
+    study = load_study(spec)
+    gains, dob = load_dob()
+    env = study.env_config("dob")
+    assert env.base_gains == gains and env.base_dob == dob
+    assert study.env_config("tuned-pid").base_dob is None  # each base with its own recorded settings
+    record = study_record(study)
+    record["residual_base_dob"] = {**record["residual_base_dob"], "q_cutoff_hz": 4.0}
+    again = parse_study(record, "study.yaml")
+    assert again.env_config("dob").base_dob.q_cutoff_hz == 4.0
+    keys = {r.name: run_key(r, 3) for r in study.runs()}
+    keys_again = {r.name: run_key(r, 3) for r in again.runs()}
+    assert keys["pid-s1"] == keys_again["pid-s1"] and keys["dob-s1"] != keys_again["dob-s1"]
+    record["residual_base_dob"] = {**record["residual_base_dob"], "model_b": [1e-12]}
+    with pytest.raises(StudyError, match="residual_base_dob"):
+        parse_study(record, "study.yaml")

@@ -48,8 +48,9 @@ class FormulationConfig:
                    "", 0, 2**31 - 1)
     residual_base: str = _p("none", "Residual learning: the command is this base controller's plus the policy's "
                             "bounded residual, and the observation gets the base's command (none: the paper's "
-                            "formulation; tuned-pid: config/pid_tuned.yaml's PID) (ours)", "",
-                            choices=("none", "tuned-pid"))
+                            "formulation; tuned-pid: config/pid_tuned.yaml's PID; dob: config/pid_dob.yaml's "
+                            "DOB + PID, the residual added after its compensation) (ours)", "",
+                            choices=("none", "tuned-pid", "dob"))
     residual_limit_a: float = _p(0.25, "Bound of the residual: the policy's action +-1 maps to +-this, added to "
                                  "the base's command before the current limit (ours)", "A", 0.001, 1.5)
 

@@ -28,7 +28,7 @@ from typing import Any
 
 import numpy as np
 
-from sea_agent.control.pid import PidController, PidGains
+from sea_agent.control.pid import PidBatch, PidController, PidGains
 
 
 class DobError(ValueError):
@@ -213,3 +213,129 @@ class DobController:
         out = min(max(u_pid - self.disturbance_a, -limit), limit)
         self._u_prev = out
         return out
+
+
+class DobBatch:
+    """``DobController`` for B elements as arrays, the residual formulation's DOB base.
+
+    ``step(force_desired_n, force_measured_n) -> current [A] (B,)`` is ``DobController.step`` element by
+    element while ``applied`` is told the DOB's own output (a test holds them equal). As a residual's
+    base, ``applied(applied_a, residual_a)`` tells it the total current that reached the motor (base +
+    residual, after the supervisor): the observer takes that as the known input of the last tick, so the
+    residual's effect on the force is explained by the model and not estimated as a disturbance and
+    cancelled. The PID inside gets ``PidBatch``'s anti-windup from its part of what was applied.
+    """
+
+    def __init__(self, gains: PidGains, settings: DobSettings, batch_size: int) -> None:
+        if batch_size < 1:
+            raise DobError(f"batch_size must be >= 1, got {batch_size}")
+        self.gains = gains
+        self.settings = settings
+        self.b = int(batch_size)
+        self.pid = PidBatch(gains, self.b)
+        m = settings.model
+        self._a = np.asarray(m.a, np.float64)
+        self._b = np.asarray(m.b, np.float64)
+        qb, qa = butterworth_lowpass(settings.q_order, settings.q_cutoff_hz, gains.dt_s)
+        n = max(len(qa), len(qb))
+        self._qb = np.pad(np.asarray(qb, np.float64) / qa[0], (0, n - len(qb)))
+        self._qa = np.pad(np.asarray(qa, np.float64) / qa[0], (0, n - len(qa)))
+        self.f_hist_n = np.zeros((self.b, len(m.a) + 1))  # F[k], F[k-1], ... (newest first)
+        self.n_f = np.zeros(self.b, np.int64)  # how many of f_hist_n are filled
+        self.u_model_a = np.zeros((self.b, max(len(m.b) - 1, 1)))  # u_model[k-2], u_model[k-3], ...
+        self.n_u_model = np.zeros(self.b, np.int64)
+        self.u_prev_a = np.zeros(self.b)  # the last tick's input as the observer takes it
+        self.ticks = np.zeros(self.b, np.int64)
+        self.q_state = np.zeros((self.b, n - 1))
+        self.disturbance_a = np.zeros(self.b)
+        self.output_a = np.zeros(self.b)
+
+    _ARRAYS = ("f_hist_n", "n_f", "u_model_a", "n_u_model", "u_prev_a", "ticks", "q_state", "disturbance_a",
+               "output_a")
+
+    def reset(self, mask: np.ndarray | None = None) -> None:
+        """Forget the state of the masked elements (all if None): a new episode."""
+        m = slice(None) if mask is None else np.asarray(mask, bool)
+        self.pid.reset(mask)
+        for name in self._ARRAYS:
+            getattr(self, name)[m] = 0
+
+    def element_state(self, b: int) -> dict[str, Any]:
+        return {"pid": self.pid.element_state(b), **{name: getattr(self, name)[b].tolist() for name in self._ARRAYS}}
+
+    def set_element_state(self, b: int, state: dict[str, Any]) -> None:
+        self.pid.set_element_state(b, state["pid"])
+        for name in self._ARRAYS:
+            getattr(self, name)[b] = state[name]
+
+    def step(self, force_desired_n: np.ndarray, force_measured_n: np.ndarray,
+             mask: np.ndarray | None = None) -> np.ndarray:
+        """One control period of the masked elements (all if None; the others keep state and output).
+
+        A non-finite input gives 0 A for that element and leaves its observer untouched.
+        """
+        fd = np.asarray(force_desired_n, np.float64)
+        fm = np.asarray(force_measured_n, np.float64)
+        if mask is not None:
+            m = np.asarray(mask, bool)
+            return self.step(fd, fm) if m.all() else self._masked(fd, fm, m)
+        ok = np.isfinite(fd) & np.isfinite(fm)
+        u_pid = self.pid.step(fd, fm)
+        self.f_hist_n = np.where(ok[:, None], np.concatenate([np.where(ok, fm, 0.0)[:, None],
+                                                              self.f_hist_n[:, :-1]], axis=1), self.f_hist_n)
+        self.n_f = np.where(ok, np.minimum(self.n_f + 1, self.f_hist_n.shape[1]), self.n_f)
+        self.ticks = np.where(ok, self.ticks + 1, self.ticks)
+        observe = ok & (self.n_f == self.f_hist_n.shape[1]) & (self.ticks > 1)
+        if observe.any():
+            # Elementwise in the scalar code's order (a matrix product's rounding would depend on B).
+            ar = np.zeros(self.b)
+            for i, a_i in enumerate(self._a):
+                ar = ar + a_i * self.f_hist_n[:, i + 1]
+            acc = self.f_hist_n[:, 0] + ar
+            br = np.zeros(self.b)
+            for j in range(1, len(self._b)):  # until the model's input history fills, the last input stands in
+                past = np.where(self.n_u_model > j - 1, self.u_model_a[:, j - 1], self.u_prev_a)
+                br = br + self._b[j] * past
+            acc = acc - br
+            u_model = acc / self._b[0]
+            shifted = np.concatenate([u_model[:, None], self.u_model_a[:, :-1]], axis=1)
+            self.u_model_a = np.where(observe[:, None], shifted, self.u_model_a)
+            self.n_u_model = np.where(observe, np.minimum(self.n_u_model + 1, self.u_model_a.shape[1]),
+                                      self.n_u_model)
+            q = self._q_step(u_model - self.u_prev_a, observe)
+            lim = self.settings.disturbance_limit_a
+            self.disturbance_a = np.where(observe, np.clip(q, -lim, lim), self.disturbance_a)
+        limit = self.gains.output_limit_a
+        self.output_a = np.where(ok, np.clip(u_pid - self.disturbance_a, -limit, limit), 0.0)
+        self.u_prev_a = np.where(ok, self.output_a, self.u_prev_a)  # until applied() says otherwise
+        return self.output_a.copy()
+
+    def _masked(self, fd: np.ndarray, fm: np.ndarray, m: np.ndarray) -> np.ndarray:
+        before = {name: getattr(self, name).copy() for name in self._ARRAYS}
+        pid_before = {name: getattr(self.pid, name).copy() for name in self.pid.STATE}
+        out = self.step(fd, fm)
+        for name, old in before.items():
+            new = getattr(self, name)
+            setattr(self, name, np.where(m.reshape((-1,) + (1,) * (new.ndim - 1)), new, old))
+        for name, old in pid_before.items():
+            setattr(self.pid, name, np.where(m, getattr(self.pid, name), old))
+        return np.where(m, out, before["output_a"])
+
+    def _q_step(self, x: np.ndarray, active: np.ndarray) -> np.ndarray:
+        """The Q-filter's direct-form II transposed step on the active elements."""
+        z, b, a = self.q_state, self._qb, self._qa
+        y = b[0] * x + (z[:, 0] if z.shape[1] else 0.0)
+        new = z.copy()
+        for i in range(z.shape[1] - 1):
+            new[:, i] = b[i + 1] * x - a[i + 1] * y + z[:, i + 1]
+        if z.shape[1]:
+            new[:, -1] = b[-1] * x - a[-1] * y
+        self.q_state = np.where(active[:, None], new, z)
+        return y
+
+    def applied(self, applied_a: np.ndarray, residual_a: np.ndarray | float = 0.0) -> None:
+        """What reached the motor (B,) of the last total request, and the residual in it (see the class)."""
+        applied = np.asarray(applied_a, np.float64)
+        self.u_prev_a = applied.copy()
+        # The PID's part: what of the base reached the motor, plus the compensation the DOB subtracted.
+        self.pid.applied(applied - np.asarray(residual_a, np.float64) + self.disturbance_a)

@@ -112,8 +112,8 @@ class PidBatch:
     """``PidController`` for B elements as arrays (one gain set), plus anti-windup from the applied current.
 
     ``step(force_desired_n, force_measured_n) -> current [A] (B,)`` is ``PidController.step`` element by
-    element (a test holds them equal). ``applied(base_applied_a)`` tells it what of its command reached the
-    motor: where that differs from its output (the supervisor or a downstream limit clamped the total),
+    element (a test holds them equal). ``applied(applied_a, residual_a)`` tells it what of its command
+    reached the motor: where that differs from its output (the supervisor or a downstream limit clamped the total),
     this tick's integration is undone if it pushed the integral further the same way, so the integral does
     not wind up against a limit the PID cannot see.
     """
@@ -183,9 +183,11 @@ class PidBatch:
         self.output_a = np.where(ok, np.clip(out, -limit, limit), 0.0)
         return self.output_a.copy()
 
-    def applied(self, base_applied_a: np.ndarray) -> None:
-        """Anti-windup from what reached the motor of the base's command (B,); see the class docstring."""
-        clamped_by = self.output_a - np.asarray(base_applied_a, np.float64)  # > 0: the motor got less
+    def applied(self, applied_a: np.ndarray, residual_a: np.ndarray | float = 0.0) -> None:
+        """Anti-windup from what reached the motor (B,) of a total request that held ``residual_a`` on top
+        of this PID's command: the base's part is applied - residual (see the class docstring)."""
+        base_applied_a = np.asarray(applied_a, np.float64) - np.asarray(residual_a, np.float64)
+        clamped_by = self.output_a - base_applied_a  # > 0: the motor got less
         pushed = self.integral_n_s - self._integral_before  # this tick's integration
         undo = ((clamped_by > 1e-6) & (pushed > 0.0)) | ((clamped_by < -1e-6) & (pushed < 0.0))
         self.integral_n_s = np.where(undo, self._integral_before, self.integral_n_s)

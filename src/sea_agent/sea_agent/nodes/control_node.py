@@ -12,7 +12,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -22,8 +22,7 @@ from rclpy.node import Node
 
 from sea_agent.config import AgentConfig, from_ros_parameters, preset_spec
 from sea_agent.config import param_specs as agent_param_specs
-from sea_agent.control.baselines import load_tuned_gains
-from sea_agent.control.pid import PidBatch
+from sea_agent.control.residual import residual_base
 from sea_agent.nodes.episode import EpisodeController, Outcome
 from sea_agent.nodes.recorder_protocol import (
     RECORDED_FROM_THE_START,
@@ -134,26 +133,27 @@ class EpisodeData:
 
 
 class ResidualBase:
-    """The residual formulation's base controller on the graph: config/pid_tuned.yaml's PID (one element
-    of ``PidBatch``, as the in-process environment runs it), with anti-windup from the applied current."""
+    """The residual formulation's base controller on the graph: one element of the batched base the
+    in-process environment runs (``control.residual``: the tuned PID, or DOB + PID), told after each tick
+    what reached the motor."""
 
     def __init__(self, form: FormulationConfig) -> None:
-        gains = replace(load_tuned_gains(), output_limit_a=form.current_limit_a, dt_s=form.dt_s)
-        self.pid = PidBatch(gains, 1)
+        self.spec = residual_base(form.residual_base, form.current_limit_a, form.dt_s)
+        self.batch = self.spec.batch(1)
         self._base_a = 0.0
 
     def reset(self) -> None:
-        self.pid.reset()
+        self.batch.reset()
         self._base_a = 0.0
 
     def step(self, desired_n: float, force_n: float) -> float:
-        self._base_a = float(self.pid.step(np.array([desired_n]), np.array([force_n]))[0])
+        self._base_a = float(self.batch.step(np.array([desired_n]), np.array([force_n]))[0])
         return self._base_a
 
     def applied(self, applied_a: float, residual_a: float) -> None:
-        """What reached the motor of the last request: its base part is applied - the policy's residual, the
-        in-process environment's rule (a total cut at the current limit counts as the base's being cut)."""
-        self.pid.applied(np.array([applied_a - residual_a]))
+        """What reached the motor of the last request and the policy's residual in it: the PID's
+        anti-windup takes the base part (applied - residual), the DOB's observer the total."""
+        self.batch.applied(np.array([applied_a]), np.array([residual_a]))
 
 
 class ControlLoopNode(Node):

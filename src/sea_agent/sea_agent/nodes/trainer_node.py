@@ -21,6 +21,7 @@ from rclpy.utilities import remove_ros_args
 from tensordict import TensorDict
 
 from sea_agent.config import RESIDUAL_INIT_LOG_STD, AgentConfig, from_ros_parameters, to_flat_dict, to_yaml_dict
+from sea_agent.control.residual import RESIDUAL_BASES
 from sea_agent.nodes.checkpoints import CheckpointCoordinator, ResumeState
 from sea_agent.nodes.control_node import ControlLoopNode, EpisodeData, StepRecord, run_control_node
 from sea_agent.nodes.learner_feed import LearnerFeed
@@ -72,7 +73,7 @@ def parse_options(argv: list[str]) -> argparse.Namespace:
                         "the observation statistics, or restart their counts on this plant")
     parser.add_argument("--critic-warmup", type=int, help="with --init-from: first updates that train only the "
                         "critic (default 1 from a study run, 0 from a checkpoint)")
-    parser.add_argument("--residual", choices=("tuned-pid",), help="learn a bounded residual on this base "
+    parser.add_argument("--residual", choices=RESIDUAL_BASES, help="learn a bounded residual on this base "
                         f"controller (formulation.residual_base; ppo.init_log_std becomes {RESIDUAL_INIT_LOG_STD}: "
                         "a small initial spread)")
     parser.add_argument("--realtime", action="store_true", help="use the wall clock even if /clock is published")

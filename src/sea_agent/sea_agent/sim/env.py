@@ -46,7 +46,9 @@ from torchrl.data import Binary, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
 from sea_agent.config import AgentConfig
-from sea_agent.control.pid import PidBatch, PidGains
+from sea_agent.control.dob import DobSettings
+from sea_agent.control.pid import PidGains
+from sea_agent.control.residual import ResidualBaseSpec, residual_base
 from sea_agent.ppo.buffer import LIMIT_STALE, overridden_mask
 from sea_common.derivatives import ForwardEuler
 from sea_common.packages import config_file
@@ -101,7 +103,10 @@ class EnvConfig:
     safety: SafetyConfig | None = None  # None: config/safety.yaml
     command_latency_s: float = 0.0  # the previous command holds this long into each period [s]
     seed: int | None = None  # plant noise and trajectory-draw seed; None: formulation.seed
-    base_gains: PidGains | None = None  # residual base's gains; None: config/pid_tuned.yaml
+    # The residual base's PID gains and, for the dob base, its DOB; None: config/pid_tuned.yaml for
+    # tuned-pid, config/pid_dob.yaml for dob.
+    base_gains: PidGains | None = None
+    base_dob: DobSettings | None = None
     # Domain randomisation: every reset draws the element's plant (and, where the ranges name them, its
     # command latency and encoder offset) from these ranges; None: the fixed plant and latency above.
     randomise: ParamRanges | None = None
@@ -151,12 +156,10 @@ class SeaEnvCore:
                            f"differs from the plant's {step}")
         self.fixed_trajectory = trajectory
         self.obs_dim = f.obs_dim
-        self.base_gains: PidGains | None = None
+        self.base_spec: ResidualBaseSpec | None = None
         if f.residual:
-            from sea_agent.control.baselines import load_tuned_gains
-
-            gains = env_cfg.base_gains or load_tuned_gains()
-            self.base_gains = replace(gains, output_limit_a=f.current_limit_a, dt_s=self.dt)
+            self.base_spec = residual_base(f.residual_base, f.current_limit_a, self.dt, env_cfg.base_gains,
+                                           env_cfg.base_dob)
         self.seed(env_cfg.seed if env_cfg.seed is not None else f.seed)
 
     # ---- set-up ----------------------------------------------------------------------------------
@@ -176,7 +179,7 @@ class SeaEnvCore:
         self.desired_grid_n = np.zeros((self.b, steps + 1))  # F_d of each element's episode at k x dt
         self.obs = np.zeros((self.b, self.obs_dim))
         # The residual's base controller: its command for the open tick is the observation's last column.
-        self.base = PidBatch(self.base_gains, self.b) if self.base_gains is not None else None
+        self.base = self.base_spec.batch(self.b) if self.base_spec is not None else None
         self.pending = self.safety.no_command  # the supervisor's own answer to the open tick
         self._started = False  # every element has had a reset
         self.last_cmd = np.zeros(self.b)
@@ -308,7 +311,7 @@ class SeaEnvCore:
             self.plant.step(applied, self.dt, enabled)
         self.last_cmd = applied.copy()
         if self.base is not None:
-            self.base.applied(applied - residual)
+            self.base.applied(applied, residual)
         meas = self.plant.measure()
         q, force = meas.q_joint_rad, meas.force_n
         q_dot, q_ddot = self.euler.update_batch(now, q)

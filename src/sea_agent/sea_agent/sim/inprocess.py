@@ -221,7 +221,7 @@ class InProcessTrainer:
             cfg = cfg.replace(formulation={"episode_seconds": episode_seconds})
         env_cfg = EnvConfig(batch_size=1, plant=self.core.plant_params, safety=self.core.safety_config,
                             command_latency_s=self.core.env_cfg.command_latency_s, seed=seed,
-                            base_gains=self.core.base_gains)
+                            base_gains=self.core.env_cfg.base_gains, base_dob=self.core.env_cfg.base_dob)
         core = SeaEnvCore(cfg, env_cfg, trajectory)
         policy = FastPolicy(self.cfg, self.policy.weights(), seed=seed)
         return run_episode(core, policy, None, deterministic=deterministic, keep_trace=keep_trace)
