@@ -159,3 +159,20 @@ def ros_node() -> Iterator[object]:
         node.destroy_node()
         rclpy.try_shutdown(context=context)
         thread.join(5)
+
+
+@pytest.fixture
+def tiny_pretraining(tmp_path: Path) -> Path:
+    """A study folder: one 2 s episode of residual pretraining on the randomised simulator (in-process);
+    its run is DIR/residual-s1."""
+    import yaml
+
+    from sea_lab.experiment import main as experiment
+
+    spec = tmp_path / "pretrain.yaml"
+    spec.write_text(yaml.safe_dump({
+        "study": "tiny-pretrain", "seeds": 1, "episodes": 1, "episode_seconds": 2.0, "checkpoint_every": 1,
+        "env": {"randomise": "stand"}, "base": {"ppo.train_batch_size": 150},
+        "variants": {"residual": {"formulation.residual_base": "tuned-pid", "ppo.init_log_std": -1.6}}}))
+    assert experiment([str(spec), "--out", str(tmp_path / "pre")]) == 0
+    return tmp_path / "pre"

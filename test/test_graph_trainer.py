@@ -236,22 +236,9 @@ def test_desired_force_follows_the_stands_clock_when_state_datagrams_are_lost(la
         assert msg.force_n == pytest.approx(float(trajectory.force_n(t_s)), abs=1e-9), t_s
 
 
-@pytest.fixture
-def pretrained(tmp_path):
-    """A one-episode residual pretraining on the randomised simulator (in-process)."""
-    from sea_lab.experiment import main as experiment
-
-    spec = tmp_path / "pretrain.yaml"
-    spec.write_text(yaml.safe_dump({
-        "study": "tiny-pretrain", "seeds": 1, "episodes": 1, "episode_seconds": EPISODE_S, "checkpoint_every": 1,
-        "env": {"randomise": "stand"}, "base": {"ppo.train_batch_size": 150},
-        "variants": {"residual": {"formulation.residual_base": "tuned-pid", "ppo.init_log_std": -1.6}}}))
-    assert experiment([str(spec), "--out", str(tmp_path / "pre")]) == 0
-    return tmp_path / "pre" / "residual-s1"
-
-
 def test_a_residual_trainer_fine_tunes_a_pretrained_run_on_the_stand(launch, ros_node, wait_for, tmp_path,
-                                                                     pretrained) -> None:
+                                                                     tiny_pretraining) -> None:
+    pretrained = tiny_pretraining / "residual-s1"
     # Without --residual the pretrained residual policy does not fit: named before anything runs.
     wrong = launch("sea_agent", "trainer", "--init-from", str(pretrained), "--episodes", "1", "--realtime",
                    "--run-dir", str(tmp_path / "wrong"), name="trainer-wrong")
@@ -296,8 +283,10 @@ def test_a_residual_trainer_learns_on_the_dob_base(launch, ros_node, wait_for, t
                      str(EPISODE_S), "--run-dir", str(run))
     wait_for(lambda: not trainer.alive(), 240, f"the trainer to finish\n{trainer.output()[-3000:]}")
     assert trainer.proc.returncode == 0, trainer.output()[-3000:]
-    (end,) = log.of(EpisodeEvent.EVENT_END)
-    assert end.used_for_learning and end.mae_n < 30.0 and end.max_overshoot_pct < 100.0, end
+    ends = log.of(EpisodeEvent.EVENT_END)
+    learned = [e for e in ends if e.used_for_learning]  # an episode the recorder missed is run again
+    assert len(learned) == 1, ends
+    assert learned[0].mae_n < 30.0 and learned[0].max_overshoot_pct < 100.0, learned[0]
     from sea_agent.config import AgentConfig
     from sea_lab.compare import load_policy
 

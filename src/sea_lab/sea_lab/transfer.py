@@ -55,6 +55,8 @@ from sea_agent.control.pid import PidController
 from sea_agent.ppo.policy import configure_torch_threads
 from sea_agent.sim.env import EnvConfig
 from sea_agent.sim.scenarios import Outcome, mean_ci95, run_baseline
+from sea_lab.graph_compare import GraphCompareError
+from sea_lab.transfer_graph import GRAPH_METHODS, run_graph_job
 from sea_sim.plant import PlantError, PlantParams, load_plant_params
 from sea_task.trajectory import SineTrajectory, chirp_for
 
@@ -409,7 +411,9 @@ def parser() -> argparse.ArgumentParser:
                    "critic (default 1)")
     p.add_argument("--reference-pid", type=Path, help="a PID tuned on this stand off the budget (tune-pid --plant "
                    "--out FILE): its MAE goes into summary.md as a reference")
-    p.add_argument("--through-graph", action="store_true", help="run the stand episodes through the node graph")
+    p.add_argument("--through-graph", action="store_true", help="run the stand episodes of base and the learning "
+                   "methods through the node graph, one bring-up per method and seed (tuned-pid's search stays "
+                   "in-process); DIR/graph/<method>/seed-<S>/ keeps each run")
     return p
 
 
@@ -426,8 +430,6 @@ def check(opts: argparse.Namespace) -> tuple[list[str], PlantParams]:
         value = getattr(opts, name)
         if not (math.isfinite(value) and 0.5 <= value <= 3600):
             raise TransferError(f"--{name.replace('_', '-')}: must be within 0.5-3600 s, got {value}")
-    if opts.through_graph:
-        raise TransferError("--through-graph: the stand trial runs in-process only in this version")
     wants = [m for m in methods if m in PRETRAINED_VARIANT]
     if wants and opts.pretrained is None:
         raise TransferError(f"--methods {', '.join(wants)}: needs --pretrained STUDY_DIR (experiment pretrain-stand)")
@@ -478,7 +480,7 @@ def trial_record(opts: argparse.Namespace, methods: Sequence[str]) -> dict[str, 
     record = {"stand": str(opts.stand), "stand_sha256": _file_digest(opts.stand),
               "base_gains_sha256": _file_digest(config_file("pid_tuned.yaml")),
               "stand_episodes": opts.stand_episodes, "episode_seconds": opts.episode_seconds,
-              "eval_seconds": opts.eval_seconds}
+              "eval_seconds": opts.eval_seconds, "through_graph": bool(opts.through_graph)}
     if any(m in PRETRAINED_VARIANT for m in methods):
         record.update(pretrained=str(opts.pretrained), finetune_lr=opts.finetune_lr, obs_stats=opts.obs_stats,
                       critic_warmup=opts.critic_warmup)
@@ -539,40 +541,61 @@ def main(args: list[str] | None = None) -> int:
         return 2
     curves = opts.out / "curves.csv"
     rows = _read_rows(curves)
+    # Complete: every stand episode of the budget (through the graph, aborted episodes add rows).
     done = {(m, s) for m in methods for s in seeds
-            if sum(1 for r in rows if r["method"] == m and int(r["seed"]) == s) == opts.stand_episodes}
+            if sum(1 for r in rows if r["method"] == m and int(r["seed"]) == s) >= opts.stand_episodes}
     # Rows of methods this command does not run stay; an unfinished job's rows go (it reruns).
     rows = [r for r in rows if (r["method"], int(r["seed"])) in done or r["method"] not in methods]
     # A learning method's missing seeds are one stacked job; a fixed controller's, one job per seed.
     jobs: list[tuple[str, tuple[int, ...]]] = []
+    graph_jobs: list[tuple[str, int]] = []
     for m in methods:
         missing = tuple(s for s in seeds if (m, s) not in done)
-        if missing:
+        if not missing:
+            continue
+        if opts.through_graph and m in GRAPH_METHODS:
+            graph_jobs += [(m, s) for s in missing]
+        else:
             jobs += [(m, missing)] if m in LEARNERS else [(m, (s,)) for s in missing]
     t0 = time.perf_counter()
-    print(f"transfer: {len(jobs)} jobs ({len(done)} method-seeds already in {curves}), {opts.stand_episodes} "
-          f"stand episodes of {opts.episode_seconds:g} s each, {opts.workers} worker(s)", flush=True)
-    failed = []
+    print(f"transfer: {len(jobs) + len(graph_jobs)} jobs ({len(done)} method-seeds already in {curves}"
+          f"{f'; {len(graph_jobs)} through the graph' if graph_jobs else ''}), {opts.stand_episodes} stand episodes "
+          f"of {opts.episode_seconds:g} s each, {opts.workers} worker(s)", flush=True)
+    failed: list[str] = []
+
+    def done_job(m: str, job_seeds: Sequence[int], new: list[dict[str, Any]]) -> None:
+        rows.extend(new)
+        _write_rows(curves, rows)  # after every job: a kill loses only the jobs still running
+        for s in job_seeds:
+            mine = [r for r in new if r["seed"] == s]
+            last = mine[-1]
+            print(f"transfer: {m} seed {s}: chirp {last['mae_chirp_n']:.2f} N, "
+                  f"0.1 Hz {last['mae_sine_0p1hz_n']:.2f} N after {len(mine)} stand episodes, "
+                  f"e-stops {sum(r['estops'] for r in mine)} | {time.perf_counter() - t0:.0f} s", flush=True)
+
+    def job_failed(m: str, job_seeds: Sequence[int], exc: Exception) -> None:
+        failed.append(m)  # one job's failure (a diverged run, a bad pretrained run, a bring-up) is its own
+        print(f"transfer: error: {m} seeds {', '.join(map(str, job_seeds))}: {type(exc).__name__}: {exc} "
+              "(its rows are not written; the other jobs go on)", file=sys.stderr, flush=True)
+
     pool = ProcessPoolExecutor(opts.workers, mp_context=get_context("spawn"), initializer=_ignore_sigint)
     try:
         futures = {pool.submit(run_job, m, job_seeds, trial): (m, job_seeds) for m, job_seeds in jobs}
+        for m, s in graph_jobs:  # one bring-up at a time, beside the in-process jobs
+            try:
+                new = run_graph_job(m, s, trial, opts.out / "graph" / m / f"seed-{s}")
+            except GraphCompareError as exc:
+                job_failed(m, (s,), exc)
+                continue
+            done_job(m, (s,), new)
         for fut in as_completed(futures):
             m, job_seeds = futures[fut]
             try:
                 new = fut.result()
-            except Exception as exc:  # one job's failure (a diverged run, a bad pretrained run) is its own
-                failed.append(m)
-                print(f"transfer: error: {m} seeds {', '.join(map(str, job_seeds))}: {type(exc).__name__}: {exc} "
-                      "(its rows are not written; the other jobs go on)", file=sys.stderr, flush=True)
+            except Exception as exc:
+                job_failed(m, job_seeds, exc)
                 continue
-            rows.extend(new)
-            _write_rows(curves, rows)  # after every job: a kill loses only the jobs still running
-            for s in job_seeds:
-                mine = [r for r in new if r["seed"] == s]
-                last = mine[-1]
-                print(f"transfer: {m} seed {s}: chirp {last['mae_chirp_n']:.2f} N, "
-                      f"0.1 Hz {last['mae_sine_0p1hz_n']:.2f} N after {len(mine)} stand episodes, "
-                      f"e-stops {sum(r['estops'] for r in mine)} | {time.perf_counter() - t0:.0f} s", flush=True)
+            done_job(m, job_seeds, new)
     except KeyboardInterrupt:
         pool.shutdown(wait=False, cancel_futures=True)
         for proc in list(getattr(pool, "_processes", {}).values()):  # the jobs running now are given up

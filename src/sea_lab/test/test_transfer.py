@@ -91,7 +91,6 @@ def test_the_residual_starts_at_the_base(tmp_path):
     (["--methods", "base,base"], "named twice"),
     (["--seeds", "0"], "must be >= 1"),
     (["--episode-seconds", "nan"], "--episode-seconds"),
-    (["--through-graph"], "in-process only"),
     (["--reference-pid", "/nonexistent/pid.yaml"], "--reference-pid: "),
 ])
 def test_bad_options_are_named(tmp_path, capsys, args, message):

@@ -20,13 +20,16 @@ from sea_agent.ppo import checkpoint as ckpt
 from sea_agent.ppo.policy import FastPolicy, configure_torch_threads
 from sea_agent.run_dir import RunFolder
 from sea_msgs.msg import CurrentCommand, EpisodeEvent
-from sea_task.trajectory import parse_trajectory
+from sea_task.trajectory import parse_trajectory, training_trajectory
 
 # ---- what evaluate and pid share ---------------------------------------------------------------
 
 def add_common_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--trajectory", nargs="+", default=["chirp"], metavar="SPEC",
-                        help="'sine FREQ_HZ' or 'chirp' (50 N, linear 0.05 -> 0.35 Hz over the episode)")
+                        help="'sine FREQ_HZ', 'chirp' (50 N, linear 0.05 -> 0.35 Hz over the episode) or "
+                        "'training' (each episode the sine a trainer of --seed draws for it)")
+    parser.add_argument("--seed", type=int, help="the run seed whose training draws 'training' follows "
+                        "(formulation.seed)")
     parser.add_argument("--episodes", type=int, default=1, help="episodes to run (default 1)")
     parser.add_argument("--episode-seconds", type=float, help="episode length [s] (default 60)")
     parser.add_argument("--out", type=Path, help="folder for metrics and traces (default runs/eval-<time>-<kind>)")
@@ -39,19 +42,27 @@ class EvaluationNode(ControlLoopNode):
     kind = "eval"
 
     def __init__(self, node_name: str, opts: argparse.Namespace, extra_specs=(), overrides=None) -> None:
+        seed = {"formulation.seed": opts.seed} if opts.seed is not None else {}
         super().__init__(node_name, extra_specs, episodes=opts.episodes, episode_seconds=opts.episode_seconds,
-                         overrides=overrides)
+                         overrides={**(overrides or {}), **seed})
         self.opts = opts
-        self.trajectory = parse_trajectory(opts.trajectory, self.cfg.formulation,
-                                           duration_s=self.steps_per_episode / self.rate_hz)
+        # 'training': each episode's training draw (choose_trajectory); the first one names the run here.
+        self.training_draws = [w.lower() for w in opts.trajectory] == ["training"]
+        self.trajectory = (training_trajectory(self.cfg.formulation, 0)[0] if self.training_draws else
+                           parse_trajectory(opts.trajectory, self.cfg.formulation,
+                                            duration_s=self.steps_per_episode / self.rate_hz))
         stamp = datetime.now(UTC).strftime("%Y%m%d-%H%M%S")
         out = opts.out if opts.out is not None else Path("runs") / f"eval-{stamp}-{self.kind}"
         self.run = RunFolder.create(out, out.parent)
         self.run_id = self.run.run_id
         self.trace: list[dict[str, float]] = []
-        self.get_logger().info(f"{node_name}: {opts.episodes} x {self.trajectory.label} -> {self.run.path}")
+        what = (f"training draws of seed {self.cfg.formulation.seed}" if self.training_draws
+                else self.trajectory.label)
+        self.get_logger().info(f"{node_name}: {opts.episodes} x {what} -> {self.run.path}")
 
     def choose_trajectory(self, index: int):
+        if self.training_draws:
+            return training_trajectory(self.cfg.formulation, index)
         return self.trajectory, 0
 
     def on_transition(self, episode: EpisodeData, step: StepRecord, next_obs: list[float] | None,
@@ -89,6 +100,9 @@ def main_for(node_cls: type[EvaluationNode], parser: argparse.ArgumentParser, ar
         return int(exc.code or 0)
     if opts.episodes < 1 or (opts.episode_seconds is not None and not math.isfinite(opts.episode_seconds)):
         print(f"[{node_cls.node_name}] error: --episodes must be >= 1", file=sys.stderr)
+        return 2
+    if opts.seed is not None and not 0 <= opts.seed < 2**31:
+        print(f"[{node_cls.node_name}] error: --seed must be within [0, 2^31)", file=sys.stderr)
         return 2
     return run_control_node(lambda: node_cls(opts), argv, node_cls.node_name, opts.realtime)
 

@@ -76,8 +76,16 @@ def parse_options(argv: list[str]) -> argparse.Namespace:
     parser.add_argument("--residual", choices=RESIDUAL_BASES, help="learn a bounded residual on this base "
                         f"controller (formulation.residual_base; ppo.init_log_std becomes {RESIDUAL_INIT_LOG_STD}: "
                         "a small initial spread)")
+    parser.add_argument("--seed", type=int, help="the run seed (formulation.seed): network init, action sampling, "
+                        "trajectory draws")
+    parser.add_argument("--checkpoint-every", type=int, metavar="N", help="a checkpoint every N learned episodes "
+                        "(default: parameter checkpoint_every)")
     parser.add_argument("--realtime", action="store_true", help="use the wall clock even if /clock is published")
     opts = parser.parse_args(argv)
+    if opts.seed is not None and not 0 <= opts.seed < 2**31:
+        parser.error("--seed must be within [0, 2^31)")
+    if opts.checkpoint_every is not None and not 1 <= opts.checkpoint_every <= 1_000_000:
+        parser.error("--checkpoint-every must be >= 1")
     if opts.episodes is not None and opts.episodes < 1:
         parser.error("--episodes must be >= 1")
     if opts.episode_seconds is not None and not (0.05 <= opts.episode_seconds <= 3600):
@@ -139,7 +147,8 @@ class Trainer(ControlLoopNode):
     def __init__(self, opts: argparse.Namespace) -> None:
         resume = ResumeState(opts)
         super().__init__("trainer", TRAINER_SPECS, episode_seconds=opts.episode_seconds,
-                         overrides={**residual_overrides(opts.residual), **finetune_overrides(opts.finetune_lr)})
+                         overrides={**residual_overrides(opts.residual), **finetune_overrides(opts.finetune_lr),
+                                    **({"formulation.seed": opts.seed} if opts.seed is not None else {})})
         if resume.pretrained is not None:
             check_pretrained_fits(resume.pretrained.cfg, self.cfg, f"--init-from {opts.init_from}")
         elif resume.state is not None and resume.state.config:  # before config.yaml is rewritten below
@@ -157,7 +166,8 @@ class Trainer(ControlLoopNode):
         self.feed = self._start_learner(resume)
         self.logger = self.run.make_logger(self.values["logger"])
         self.checkpoints = CheckpointCoordinator(self.feed.learner, self.run.checkpoints,
-                                                 self.values["checkpoint_every"], self.values["learner_timeout_s"],
+                                                 opts.checkpoint_every or self.values["checkpoint_every"],
+                                                 self.values["learner_timeout_s"],
                                                  self._trainer_state_fields, self.get_logger())
         # The paper's pruning heuristic judges the first minutes of *training* (stand time of
         # learning episodes: simulated seconds on the simulator, real seconds on the stand).
