@@ -341,12 +341,45 @@ def summarise(rows: Sequence[dict[str, Any]], methods: Sequence[str], seeds: Seq
         for method, f in finals.items():
             m = float(np.mean(f["chirp"]))
             lines.append(f"- {method}: {100 * (m - chirp) / chirp:+.0f} %")
+    lines += _against_best_pid(rows, methods, seeds, reference)
     for method, found in beats.items():
         hits = [x for x in found if x is not None]
         median = f"{statistics.median(hits):g}" if hits else "-"
         out_lines.append(f"transfer: {method} beats {ref} after {median} stand episodes "
                          f"({len(hits)}/{len(found)} seeds)")
     return "\n".join(lines) + "\n", out_lines
+
+
+BEAT_BY = 0.30  # the stand trial's goal: a chirp MAE this fraction below the best PID on the stand
+
+
+def _against_best_pid(rows: Sequence[dict[str, Any]], methods: Sequence[str], seeds: Sequence[int],
+                      reference: tuple[str, float, float] | None) -> list[str]:
+    """summary.md's lines on each learner's final chirp MAE against the best PID a user has on the stand: per
+    seed the lowest final chirp MAE of the base, that seed's tuned-pid and the off-budget reference (a tuning
+    that comes out worse than the PID it started from is not what a user would keep)."""
+    pids = [m for m in ("base", "tuned-pid") if m in methods]
+    if not pids and reference is None:
+        return []
+    best: dict[int, float] = {}
+    for seed in seeds:
+        candidates = [float(r["mae_chirp_n"]) for m in pids if (r := _final(rows, m, seed)) is not None]
+        candidates += [reference[1]] if reference is not None else []
+        if candidates:
+            best[seed] = min(candidates)
+    names = [*pids, *(["the reference"] if reference is not None else [])]
+    out = ["", f"Final chirp MAE against the best PID on this stand (per seed the lowest of {', '.join(names)}: "
+           + ", ".join(f"{best[s]:.2f} N" for s in seeds if s in best) + "), per seed:", ""]
+    for method in methods:
+        if method in ("base", "tuned-pid"):
+            continue
+        diffs = [100 * (float(r["mae_chirp_n"]) - best[s]) / best[s] for s in seeds
+                 if s in best and (r := _final(rows, method, s)) is not None]
+        if diffs:
+            hits = sum(d <= -100 * BEAT_BY for d in diffs)
+            out.append(f"- {method}: " + ", ".join(f"{d:+.0f} %" for d in diffs)
+                       + f" ({hits}/{len(diffs)} seeds {100 * BEAT_BY:.0f} % or more below)")
+    return out
 
 
 def plot_curves(rows: Sequence[dict[str, Any]], methods: Sequence[str], path: Path, title: str,

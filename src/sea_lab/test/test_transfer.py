@@ -181,3 +181,16 @@ def test_a_failing_job_is_named_and_the_others_are_kept(tmp_path, capsys):
     assert code == 1
     assert "transfer: error: pretrained seeds 1" in capsys.readouterr().err
     assert {r["method"] for r in rows_of(out)} == {"base"}
+
+
+def test_the_summary_weighs_each_learner_against_the_best_pid_of_its_seed():
+    def row(method, seed, chirp):
+        return {"method": method, "seed": seed, "stand_episode": 1, "mae_chirp_n": chirp, "mae_sine_0p1hz_n": 1.0,
+                "max_overshoot_pct": 10.0, "estops": 0}
+
+    rows = [row("base", 1, 10.0), row("base", 2, 10.0), row("tuned-pid", 1, 30.0), row("tuned-pid", 2, 8.0),
+            row("residual", 1, 6.0), row("residual", 2, 6.0)]
+    text, _ = transfer.summarise(rows, ["base", "tuned-pid", "residual"], [1, 2], ("pid_stand.yaml", 12.0, 9.0))
+    # Seed 1: the tuning came out worse than the base (30 N): the base (10 N) is the best PID. Seed 2: 8 N.
+    assert "lowest of base, tuned-pid, the reference: 10.00 N, 8.00 N" in text
+    assert "- residual: -40 %, -25 % (1/2 seeds 30 % or more below)" in text
