@@ -37,9 +37,10 @@ from sea_common.params import param_specs as _specs_of
 from sea_task.formulation import FormulationConfig
 
 SECTIONS = ("formulation", "ppo", "prune")
-# Initial log-std of a residual policy (formulation.residual_base): std 0.2 of the +-1 action, so the
-# sampled residual starts within a few hundredths of an ampere of the base.
-RESIDUAL_INIT_LOG_STD = -1.6
+# Initial log-std of a residual policy learned from scratch (formulation.residual_base): std 0.05 of the
+# +-1 action, 0.0125 A of residual re-drawn every tick. At -1.6 (0.05 A) that noise alone doubled the
+# first stand episode's MAE on the held-out stands (docs/transfer.md); at -3.0 it is within 14 % of the base's.
+RESIDUAL_INIT_LOG_STD = -3.0
 
 
 # A config field: default plus its one-line doc (with source), unit and valid range.

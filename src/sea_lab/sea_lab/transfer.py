@@ -514,6 +514,8 @@ def trial_record(opts: argparse.Namespace, methods: Sequence[str]) -> dict[str, 
               "base_gains_sha256": _file_digest(config_file("pid_tuned.yaml")),
               "stand_episodes": opts.stand_episodes, "episode_seconds": opts.episode_seconds,
               "eval_seconds": opts.eval_seconds, "through_graph": bool(opts.through_graph)}
+    if "residual" in methods:
+        record["residual_init_log_std"] = RESIDUAL_INIT_LOG_STD
     if any(m in PRETRAINED_VARIANT for m in methods):
         record.update(pretrained=str(opts.pretrained), finetune_lr=opts.finetune_lr, obs_stats=opts.obs_stats,
                       critic_warmup=opts.critic_warmup)
