@@ -72,8 +72,8 @@ def test_the_node_builds_the_committed_baseline_from_its_ros_parameters(controll
     rclpy.init(args=["pid", "--ros-args", "--params-file", str(ROOT / "config" / "agent.yaml"),
                      "--params-file", str(ROOT / "config" / file)])
     try:
-        opts = argparse.Namespace(trajectory=["sine", "0.1"], episodes=1, episode_seconds=1.0, out=tmp_path / "run",
-                                  realtime=True, gains="tuned", controller=controller)
+        opts = argparse.Namespace(trajectory=["sine", "0.1"], seed=None, episodes=1, episode_seconds=1.0,
+                                  out=tmp_path / "run", realtime=True, gains="tuned", controller=controller)
         node = pid_node.Pid(opts)
         assert type(node.pid).__name__ == kind
         assert node.gains == gains_from_params(params), "the ROS parameters are the file's gains"
