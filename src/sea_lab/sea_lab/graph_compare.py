@@ -150,7 +150,7 @@ def run_bringup(argv: Sequence[str], log_path: Path, timeout_s: float) -> int:
             raise
 
 
-def _boundary_entries(ep: RecordedEpisode) -> int:
+def boundary_entries(ep: RecordedEpisode) -> int:
     state = ep.safety.get("state", np.zeros(0, np.int64))
     inside = state == SafetyStatus.STATE_BOUNDARY
     return int(np.sum(inside[1:] & ~inside[:-1]) + (1 if len(inside) and inside[0] else 0))
@@ -183,7 +183,7 @@ def bag_outcome(bag: Path, cfg: AgentConfig, trajectory: Trajectory, keep_trace:
     estop = str(end["end_reason"]).startswith("terminated") or bool(
         np.any(ep.safety.get("state", np.zeros(0)) == SafetyStatus.STATE_ESTOP))
     boundary_steps = int(np.sum(ep.ticks["limit"][acted] == CurrentCommand.LIMIT_BOUNDARY))
-    return trace_outcome(cfg.formulation, trajectory, desired[acted], force[acted], estop, _boundary_entries(ep),
+    return trace_outcome(cfg.formulation, trajectory, desired[acted], force[acted], estop, boundary_entries(ep),
                          boundary_steps, first_step=0, keep_trace=keep_trace)
 
 

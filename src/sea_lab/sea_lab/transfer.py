@@ -97,7 +97,7 @@ def method_config(method: str, cfg: AgentConfig, seed: int) -> AgentConfig:
     raise TransferError(f"{method!r} is not a learning method ({', '.join(LEARNERS)})")
 
 
-def _evaluate(trial: Trial, score: Callable[[Any, float], Outcome]) -> tuple[float, float]:
+def evaluate_controller(trial: Trial, score: Callable[[Any, float], Outcome]) -> tuple[float, float]:
     """(chirp MAE, 0.1 Hz sine MAE) [N] of one deterministic controller on the stand, off the budget."""
     f = trial.cfg.formulation
     chirp = score(chirp_for(f, trial.eval_seconds), trial.eval_seconds)
@@ -105,7 +105,7 @@ def _evaluate(trial: Trial, score: Callable[[Any, float], Outcome]) -> tuple[flo
     return chirp.mae_n, sine.mae_n
 
 
-def _row(method: str, seed: int, episode: int, mae_train_n: float, overshoot_pct: float, estop: bool,
+def stand_row(method: str, seed: int, episode: int, mae_train_n: float, overshoot_pct: float, estop: bool,
          boundary_hits: int, evaluated: tuple[float, float], gains: str, t0: float) -> dict[str, Any]:
     return {"method": method, "seed": seed, "stand_episode": episode, "mae_train_n": mae_train_n,
             "max_overshoot_pct": overshoot_pct, "estops": int(estop), "boundary_hits": int(boundary_hits),
@@ -148,7 +148,7 @@ def run_learners(method: str, seeds: Sequence[int], trial: Trial) -> list[dict[s
         records = runs.train_round()
         chirp, sine = evaluate_stack(runs.policy, cfgs[0], trial)
         for k, (seed, rec) in enumerate(zip(seeds, records, strict=True)):
-            rows.append(_row(method, seed, episode, rec.metrics.mae_n, rec.metrics.max_overshoot_pct,
+            rows.append(stand_row(method, seed, episode, rec.metrics.mae_n, rec.metrics.max_overshoot_pct,
                              rec.terminated, rec.boundary_hits, (chirp[k], sine[k]), "", t0))
         if episode % 5 == 0 or episode == trial.stand_episodes:  # an overnight log shows where it is
             print(f"transfer: {method}: stand episode {episode}/{trial.stand_episodes}, chirp MAE "
@@ -188,7 +188,7 @@ def evaluate_stack(policy: Any, cfg: AgentConfig, trial: Trial) -> tuple[list[fl
     return out[0], out[1]
 
 
-def _gains_text(params: dict[str, float]) -> str:
+def gains_text(params: dict[str, float]) -> str:
     return " ".join(f"{k}={params[k]:.4g}" for k in GAIN_KEYS if k in params)
 
 
@@ -203,15 +203,15 @@ def run_base(seed: int, trial: Trial) -> list[dict[str, Any]]:
         return run_baseline(trial.cfg, pid_controller(PidController(gains)), traj, EVAL_SEED, seconds,
                             plant=trial.stand)
 
-    evaluated = _evaluate(trial, score)
-    text = _gains_text({k: getattr(gains, k) for k in GAIN_KEYS})
+    evaluated = evaluate_controller(trial, score)
+    text = gains_text({k: getattr(gains, k) for k in GAIN_KEYS})
     rows = []
     t0 = time.perf_counter()
     for episode in range(1, trial.stand_episodes + 1):
         traj, _ = training_trajectory(form, episode - 1)
         o = run_baseline(trial.cfg, pid_controller(PidController(gains)), traj, seed, trial.episode_seconds,
                          plant=trial.stand)
-        rows.append(_row("base", seed, episode, o.mae_n, o.max_overshoot_pct, o.estop, o.boundary_hits,
+        rows.append(stand_row("base", seed, episode, o.mae_n, o.max_overshoot_pct, o.estop, o.boundary_hits,
                          evaluated, text, t0))
     return rows
 
@@ -234,11 +234,11 @@ def run_tuned_pid(seed: int, trial: Trial) -> list[dict[str, Any]]:
     t0 = time.perf_counter()
 
     def best_scores() -> tuple[float, float]:
-        key = _gains_text(best["params"])
+        key = gains_text(best["params"])
         if key not in scored:
             def score(traj, seconds):
                 return run_baseline(cfg, make(best["params"]), traj, EVAL_SEED, seconds, plant=trial.stand)
-            scored[key] = _evaluate(trial, score)
+            scored[key] = evaluate_controller(trial, score)
         return scored[key]
 
     class Objective(BaselineObjective):
@@ -246,8 +246,8 @@ def run_tuned_pid(seed: int, trial: Trial) -> list[dict[str, Any]]:
             if len(rows) >= trial.stand_episodes:
                 raise _BudgetSpentError
             o = super().episode(params, kp_factor, trajectory, plant_seed)
-            rows.append(_row("tuned-pid", seed, len(rows) + 1, o.mae_n, o.max_overshoot_pct, o.estop,
-                             o.boundary_hits, best_scores(), _gains_text(best["params"]), t0))
+            rows.append(stand_row("tuned-pid", seed, len(rows) + 1, o.mae_n, o.max_overshoot_pct, o.estop,
+                             o.boundary_hits, best_scores(), gains_text(best["params"]), t0))
             return o
 
         def __call__(self, params):
@@ -270,7 +270,7 @@ def run_tuned_pid(seed: int, trial: Trial) -> list[dict[str, Any]]:
     # (the budget's end) gets the final best, which the summary compares against.
     if rows:
         rows[-1]["mae_chirp_n"], rows[-1]["mae_sine_0p1hz_n"] = best_scores()
-        rows[-1]["gains"] = _gains_text(best["params"])
+        rows[-1]["gains"] = gains_text(best["params"])
     return rows
 
 
@@ -645,7 +645,7 @@ def main(args: list[str] | None = None) -> int:
         def score(traj, seconds):
             return run_baseline(cfg, pid_controller(PidController(gains)), traj, EVAL_SEED, seconds, plant=stand)
 
-        reference = (opts.reference_pid.name, *_evaluate(trial, score))
+        reference = (opts.reference_pid.name, *evaluate_controller(trial, score))
     text, lines = summarise(rows, methods, seeds, reference)
     command = "ros2 run sea_lab transfer " + " ".join(shlex.quote(a) for a in argv)
     (opts.out / "summary.md").write_text(f"Written by `{command}`.\n\n{text}")

@@ -40,7 +40,7 @@ from sea_data.dataset import load_episode
 from sea_lab.graph_compare import (
     STARTUP_ALLOWANCE_S,
     GraphCompareError,
-    _boundary_entries,
+    boundary_entries,
     episode_timeout_s,
     ros_float,
     run_bringup,
@@ -103,7 +103,7 @@ def _number(text: str | None) -> float:
 def _boundary_hits(run_dir: Path, episode: int) -> int:
     bag = run_dir / "bags" / f"episode_{episode:05d}"
     try:
-        return _boundary_entries(load_episode(bag))
+        return boundary_entries(load_episode(bag))
     except BagError as exc:
         raise GraphCompareError(f"{bag}: {exc}") from exc
 
@@ -124,7 +124,7 @@ def run_graph_job(method: str, seed: int, trial: Any, folder: Path) -> list[dict
         GraphCompareError: the bring-up failed or left no usable record (the message names its log).
     """
     from sea_lab.compare import load_policy
-    from sea_lab.transfer import EVAL_SEED, _evaluate, _gains_text, _row
+    from sea_lab.transfer import EVAL_SEED, evaluate_controller, gains_text, stand_row
 
     if folder.exists():
         shutil.rmtree(folder)  # this folder is ours: a rerun starts the job afresh
@@ -145,7 +145,7 @@ def run_graph_job(method: str, seed: int, trial: Any, folder: Path) -> list[dict
     def evaluation(path: Path) -> tuple[float, float]:
         if path not in scored:
             _, policy, cfg = load_policy(str(path), AgentConfig())
-            scored[path] = _evaluate(trial, lambda traj, secs: run_policy(cfg, policy, traj, EVAL_SEED, secs,
+            scored[path] = evaluate_controller(trial, lambda traj, secs: run_policy(cfg, policy, traj, EVAL_SEED, secs,
                                                                           plant=trial.stand))
         return scored[path]
 
@@ -156,8 +156,8 @@ def run_graph_job(method: str, seed: int, trial: Any, folder: Path) -> list[dict
         from sea_agent.sim.scenarios import run_baseline
 
         g = load_tuned_gains()
-        gains = _gains_text({k: getattr(g, k) for k in GAIN_KEYS})
-        base_scores = _evaluate(trial, lambda traj, secs: run_baseline(
+        gains = gains_text({k: getattr(g, k) for k in GAIN_KEYS})
+        base_scores = evaluate_controller(trial, lambda traj, secs: run_baseline(
             trial.cfg, pid_controller(PidController(g)), traj, EVAL_SEED, secs, plant=trial.stand))
     else:
         policies = _policies_by_episode(run_dir)
@@ -170,7 +170,7 @@ def run_graph_job(method: str, seed: int, trial: Any, folder: Path) -> list[dict
         else:
             fit = [p for n, p in policies if n <= k]
             scores = evaluation(fit[-1]) if fit else (math.nan, math.nan)  # no policy of that age was kept
-        rows.append(_row(method, seed, k, _number(ep.get("mae_n")), _number(ep.get("max_overshoot_pct")),
+        rows.append(stand_row(method, seed, k, _number(ep.get("mae_n")), _number(ep.get("max_overshoot_pct")),
                          str(ep["end_reason"]).startswith("terminated"), _boundary_hits(run_dir, int(ep["episode"])),
                          scores, gains, t0))
     return rows

@@ -13,7 +13,7 @@ import yaml
 from sea_agent.config import load_agent_config
 from sea_agent.sim.scenarios import run_policy
 from sea_lab.compare import load_policy
-from sea_lab.transfer import EVAL_SEED, Trial, _evaluate
+from sea_lab.transfer import EVAL_SEED, Trial, evaluate_controller
 from sea_lab.transfer_graph import graph_argv, stand_sim_params
 from sea_sim.plant import load_plant_params
 from sea_task.trajectory import training_trajectory
@@ -78,7 +78,7 @@ def test_transfer_through_the_graph_scores_what_the_stand_ran(tmp_path: Path, ro
     _, policy, pcfg = load_policy(str(ckpt_path), cfg)
     assert pcfg.formulation.residual_base == "tuned-pid"
     trial = Trial(load_plant_params(STAND), cfg, 2, EPISODE_S, EPISODE_S)
-    chirp, sine = _evaluate(trial, lambda traj, secs: run_policy(pcfg, policy, traj, EVAL_SEED, secs,
+    chirp, sine = evaluate_controller(trial, lambda traj, secs: run_policy(pcfg, policy, traj, EVAL_SEED, secs,
                                                                  plant=trial.stand))
     last = rows[-1]
     assert (float(last["mae_chirp_n"]), float(last["mae_sine_0p1hz_n"])) == pytest.approx((chirp, sine), abs=1e-4)
