@@ -102,6 +102,18 @@ def plot(path: Path, curve: dict, final: dict, traces: dict, chirp, bins: np.nda
     plt.close(fig)
 
 
+def fix_obs_scale(trainer: InProcessTrainer, scale: list[float]) -> None:
+    """The networks see obs / scale (q saturated first), statistics never updated: a fixed input scaling."""
+    import torch
+
+    norm = trainer.learner.models.obs_norm
+    norm.enabled = True
+    norm.loc.zero_()
+    norm.scale.copy_(torch.tensor(scale, dtype=norm.scale.dtype))
+    norm.update = lambda obs: None  # this instance only: the fixed scale stays
+    trainer.policy.load(trainer.learner.policy_weights())
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--episodes", type=int, default=300)
@@ -114,7 +126,20 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--plot", type=Path, default=Path("docs/img/learning_curve.png"))
     parser.add_argument("--json", type=Path, default=Path("bench/results/learning.json"))
     parser.add_argument("--run-dir", type=Path, default=Path("runs/bench_learning"))
+    parser.add_argument("--fixed-obs-scale", metavar="Q,QD,QDD,F,FD", help="divide the observation by these fixed "
+                        "scales instead of the running filter's statistics (a probe of why NoFilter does not "
+                        "learn; with --no-async)")
     args = parser.parse_args(argv)
+    fixed_scale = None
+    if args.fixed_obs_scale is not None:
+        try:
+            fixed_scale = [float(x) for x in args.fixed_obs_scale.split(",")]
+        except ValueError:
+            parser.error(f"--fixed-obs-scale: not numbers: {args.fixed_obs_scale!r}")
+        if len(fixed_scale) != 5 or not all(x > 0 for x in fixed_scale):
+            parser.error("--fixed-obs-scale: five positive scales (q, q_dot, q_ddot, F, F_d)")
+        if not args.no_async:
+            parser.error("--fixed-obs-scale goes with --no-async (the learner in this process)")
 
     configure_torch_threads(1)
     overrides: dict[str, object] = {}
@@ -141,6 +166,8 @@ def main(argv: list[str] | None = None) -> int:
 
     # ---- training ------------------------------------------------------------------------------
     trainer = InProcessTrainer(cfg, EnvConfig(), asynchronous=not args.no_async)
+    if fixed_scale is not None:
+        fix_obs_scale(trainer, fixed_scale)
     curve: dict[str, list] = {"episode": [], "reward": [], "mae_n": [], "max_overshoot_pct": [], "kl": [],
                               "entropy": [], "lr": [], "update_time_s": [], "wall_time_s": [],
                               "frequency_hz": [], "eval_episode": [], "eval_mae_n": [],
