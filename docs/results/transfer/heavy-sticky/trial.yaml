@@ -8,3 +8,5 @@ pretrained: /work/runs/pretrain-stand
 finetune_lr: null
 obs_stats: keep
 critic_warmup: 1
+through_graph: false
+residual_init_log_std: -3.0

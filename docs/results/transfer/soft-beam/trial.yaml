@@ -4,3 +4,9 @@ base_gains_sha256: 14a7aeee048ff05e
 stand_episodes: 30
 episode_seconds: 60.0
 eval_seconds: 60.0
+through_graph: false
+pretrained: /work/runs/pretrain-stand
+finetune_lr: null
+obs_stats: keep
+critic_warmup: 1
+residual_init_log_std: -3.0
