@@ -1,0 +1,11 @@
+stand: config/stands/heavy-sticky.yaml
+stand_sha256: 6098fcc81a9192b0
+base_gains_sha256: 14a7aeee048ff05e
+stand_episodes: 30
+episode_seconds: 60.0
+eval_seconds: 60.0
+through_graph: false
+pretrained: /work/runs/pretrain-stand-100
+finetune_lr: null
+obs_stats: keep
+critic_warmup: 1
