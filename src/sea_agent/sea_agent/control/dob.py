@@ -219,7 +219,7 @@ class DobBatch:
     """``DobController`` for B elements as arrays, the residual formulation's DOB base.
 
     ``step(force_desired_n, force_measured_n) -> current [A] (B,)`` is ``DobController.step`` element by
-    element while ``applied`` is told the DOB's own output (a test holds them equal). As a residual's
+    element when ``applied`` is not called (a test holds them equal). As a residual's
     base, ``applied(applied_a, residual_a)`` tells it the total current that reached the motor (base +
     residual, after the supervisor): the observer takes that as the known input of the last tick, so the
     residual's effect on the force is explained by the model and not estimated as a disturbance and
