@@ -390,8 +390,23 @@ def test_a_restarted_driver_latches_the_supervisor_until_re_armed(launch, spawn,
     stand.wait(lambda: stand.sim_time_s() > killed_s + 1.0, "a second of stand time with the new driver")
     assert all(motor_at_zero(m) for m in stand.truth if stamp_s(m) > killed_s + 0.1), "latched at zero"
     assert stand.status[-1].state_name == "SHUTOFF"
-    accepted = stand.call(rearm, Rearm.Request(area_clear=True, encoder_recalibrated=True))
-    assert accepted.success, accepted.message
+    # The stand's clock runs on before the new driver's ticks reach the supervisor (DDS discovery of the new
+    # publishers; seconds on a loaded machine): until then it refuses, as it must. Asked again after each
+    # of its reports, it accepts once they are in.
+    refusals: list[str] = []
+    reports = [len(stand.status)]
+
+    def rearmed() -> bool:
+        if refusals and len(stand.status) == reports[0]:
+            return False
+        reports[0] = len(stand.status)
+        answer = stand.call(rearm, Rearm.Request(area_clear=True, encoder_recalibrated=True))
+        if not answer.success:
+            refusals.append(answer.message)
+        return answer.success
+
+    stand.wait(rearmed, "the re-arm to be accepted with the new driver's ticks")
+    assert all(m == "refused: sensor data is stale, the limits cannot be checked" for m in refusals), refusals
     stand.state("ARMED")
     stand.plant(applying(0.1), "0.1 A applied after the re-arm", after_s=stand.sim_time_s())
 
