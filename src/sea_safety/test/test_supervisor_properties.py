@@ -80,10 +80,15 @@ class SupervisorMachine(RuleBasedStateMachine):
             if cmd is None and self.wait_since_s is None:
                 self.wait_since_s = self.t_s
             assert self.wait_since_s is None or self.t_s - self.wait_since_s < self.cfg.agent_timeout_s - 1e-9
-        elif self.sup.state == State.STALE and "agent" in self.sup.status().reason:
+        elif self.sup.state == State.STALE and self._agent_timed_out(self.sup.status().reason):
             self.agent_heard = False
         self.suspect = False
         self._check(cmd)
+
+    @staticmethod
+    def _agent_timed_out(reason: str) -> bool:
+        """STALE because the agent went quiet; an agent that sent a non-finite command is alive."""
+        return reason.startswith("agent stale") or "has not answered" in reason
 
     @rule(current=currents, offset=st.sampled_from([0, 0, 0, -4, 4, -40]))
     def agent(self, current: float, offset: int) -> None:
